@@ -1,0 +1,176 @@
+//! The kd-tree: the only module that imports kiddo, so a swap is one file.
+//!
+//! kiddo reports *squared* Euclidean distances and takes a squared radius; this wrapper
+//! speaks plain distances in mm at its interface.
+
+use std::num::NonZero;
+
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use kiddo::SquaredEuclidean;
+
+/// A static kd-tree over `D`-dimensional `f32` points (3 for clouds, 33 for FPFH), built once
+/// and shared read-only by every query (it is `Sync`).
+///
+/// Indices returned are positions in the slice the tree was built from.
+pub struct KdIndex<const D: usize = 3> {
+    tree: Option<ImmutableKdTree<f32, u32, D, 32>>,
+    len: usize,
+}
+
+/// A neighbour found by a query: index into the indexed slice and distance (same units as the
+/// points, mm for clouds).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Neighbour {
+    /// Index of the point in the indexed slice.
+    pub index: usize,
+    /// Euclidean distance to the query.
+    pub distance: f32,
+}
+
+impl<const D: usize> KdIndex<D> {
+    /// Builds the tree over `points`. An empty slice gives an index that finds nothing.
+    ///
+    /// # Performance
+    /// O(n log n); about 25 ms for 1.5M 3-D points on one core.
+    pub fn new(points: &[[f32; D]]) -> Self {
+        let tree = if points.is_empty() {
+            None
+        } else {
+            Some(ImmutableKdTree::new_from_slice(points))
+        };
+        Self {
+            tree,
+            len: points.len(),
+        }
+    }
+
+    /// Number of indexed points.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when nothing is indexed.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The nearest indexed point to `q`, or `None` when the index is empty.
+    #[inline]
+    pub fn nearest(&self, q: &[f32; D]) -> Option<Neighbour> {
+        let tree = self.tree.as_ref()?;
+        let nn = tree.nearest_one::<SquaredEuclidean>(q);
+        Some(Neighbour {
+            index: nn.item as usize,
+            distance: nn.distance.max(0.0).sqrt(),
+        })
+    }
+
+    /// The `k` nearest indexed points to `q`, nearest first (fewer if the index is smaller).
+    pub fn knn(&self, q: &[f32; D], k: usize) -> Vec<Neighbour> {
+        let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZero::new(k)) else {
+            return Vec::new();
+        };
+        tree.nearest_n::<SquaredEuclidean>(q, k)
+            .into_iter()
+            .map(|nn| Neighbour {
+                index: nn.item as usize,
+                distance: nn.distance.max(0.0).sqrt(),
+            })
+            .collect()
+    }
+
+    /// Every indexed point within `radius` of `q` (inclusive), in no particular order.
+    pub fn radius(&self, q: &[f32; D], radius: f32) -> Vec<Neighbour> {
+        let Some(tree) = self.tree.as_ref() else {
+            return Vec::new();
+        };
+        // kiddo's radius queries take the *squared* radius.
+        tree.within_unsorted::<SquaredEuclidean>(q, radius * radius)
+            .into_iter()
+            .map(|nn| Neighbour {
+                index: nn.item as usize,
+                distance: nn.distance.max(0.0).sqrt(),
+            })
+            .collect()
+    }
+
+    /// Like [`KdIndex::radius`] but sorted nearest first and truncated to `max` results.
+    pub fn radius_sorted(&self, q: &[f32; D], radius: f32, max: usize) -> Vec<Neighbour> {
+        let mut v = self.radius(q, radius);
+        v.sort_unstable_by(|a, b| a.distance.total_cmp(&b.distance).then(a.index.cmp(&b.index)));
+        v.truncate(max);
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut rng = Rng::new(seed);
+        (0..n)
+            .map(|_| {
+                [
+                    rng.range(-50.0, 50.0) as f32,
+                    rng.range(-50.0, 50.0) as f32,
+                    rng.range(-5.0, 5.0) as f32,
+                ]
+            })
+            .collect()
+    }
+
+    fn brute(points: &[[f32; 3]], q: &[f32; 3]) -> Vec<(usize, f32)> {
+        let mut v: Vec<(usize, f32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                (i, d)
+            })
+            .collect();
+        v.sort_by(|a, b| a.1.total_cmp(&b.1));
+        v
+    }
+
+    #[test]
+    fn matches_brute_force() {
+        let pts = cloud(3000, 1);
+        let idx = KdIndex::new(&pts);
+        let queries = cloud(200, 2);
+        for q in &queries {
+            let truth = brute(&pts, q);
+            let nn = idx.nearest(q).unwrap();
+            assert!((nn.distance - truth[0].1).abs() < 1e-4);
+            let k = idx.knn(q, 10);
+            assert_eq!(k.len(), 10);
+            for (a, b) in k.iter().zip(&truth) {
+                assert!((a.distance - b.1).abs() < 1e-4);
+            }
+            let r = 6.0;
+            let mut got: Vec<usize> = idx.radius(q, r).iter().map(|n| n.index).collect();
+            got.sort_unstable();
+            let mut want: Vec<usize> = truth.iter().filter(|t| t.1 <= r).map(|t| t.0).collect();
+            want.sort_unstable();
+            assert_eq!(got, want);
+        }
+    }
+
+    #[test]
+    fn empty_index_finds_nothing() {
+        let idx = KdIndex::<3>::new(&[]);
+        assert!(idx.nearest(&[0.0; 3]).is_none());
+        assert!(idx.knn(&[0.0; 3], 5).is_empty());
+        assert!(idx.radius(&[0.0; 3], 5.0).is_empty());
+    }
+
+    #[test]
+    fn many_duplicates_do_not_break_the_tree() {
+        let mut pts = vec![[1.0f32, 2.0, 3.0]; 500];
+        pts.push([10.0, 0.0, 0.0]);
+        let idx = KdIndex::new(&pts);
+        assert_eq!(idx.nearest(&[9.0, 0.0, 0.0]).unwrap().index, 500);
+        assert_eq!(idx.radius(&[1.0, 2.0, 3.0], 0.1).len(), 500);
+    }
+}

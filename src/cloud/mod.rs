@@ -1,0 +1,116 @@
+//! Point clouds and the geometry that works directly on them.
+//!
+//! - [`PointCloud`]: flat, cache-friendly `f32` storage (one `Vec<[f32; 3]>` per attribute).
+//! - [`KdIndex`]: the kd-tree (the only module that imports kiddo).
+//! - [`voxel_downsample`]: voxel-grid centroids (paper eq. 2).
+//! - [`estimate_normals`]: PCA normals with curvature, oriented toward a viewpoint.
+
+mod knn;
+mod normals;
+mod voxel;
+
+pub use knn::{KdIndex, Neighbour};
+pub use normals::{estimate_normals, orient_toward, NormalParams, Neighbourhood};
+pub use voxel::voxel_downsample;
+
+/// A point cloud in millimetres, stored as flat arrays of `f32` triples.
+///
+/// `normals` and `curvature`, when present, have exactly `points.len()` entries.
+/// Normals are unit vectors oriented toward the viewpoint (DESIGN.md conventions).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    /// Point positions (mm).
+    pub points: Vec<[f32; 3]>,
+    /// Unit normals, one per point, if known.
+    pub normals: Option<Vec<[f32; 3]>>,
+    /// Surface variation λ₀ / (λ₀ + λ₁ + λ₂) from the PCA of each neighbourhood, if computed.
+    pub curvature: Option<Vec<f32>>,
+}
+
+impl PointCloud {
+    /// A cloud of positions only.
+    pub fn from_points(points: Vec<[f32; 3]>) -> Self {
+        Self {
+            points,
+            normals: None,
+            curvature: None,
+        }
+    }
+
+    /// A cloud with positions and normals (same length; checked in debug builds).
+    pub fn with_normals(points: Vec<[f32; 3]>, normals: Vec<[f32; 3]>) -> Self {
+        debug_assert_eq!(points.len(), normals.len());
+        Self {
+            points,
+            normals: Some(normals),
+            curvature: None,
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// True when the cloud has no points.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Axis-aligned bounds `(min, max)` in mm, or `None` for an empty cloud.
+    pub fn bounds(&self) -> Option<([f32; 3], [f32; 3])> {
+        let first = *self.points.first()?;
+        Some(self.points.iter().fold((first, first), |(mut lo, mut hi), p| {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+            (lo, hi)
+        }))
+    }
+
+    /// Length of the bounding-box diagonal (mm); 0 for an empty cloud.
+    pub fn diagonal(&self) -> f64 {
+        self.bounds().map_or(0.0, |(lo, hi)| {
+            let d: f64 = (0..3).map(|k| f64::from(hi[k] - lo[k]).powi(2)).sum();
+            d.sqrt()
+        })
+    }
+
+    /// The cloud with every point (and normal) moved by `iso` (a `b_from_a` transform).
+    pub fn transformed(&self, iso: &crate::math::Iso3) -> Self {
+        let points = self
+            .points
+            .iter()
+            .map(|p| crate::math::to_f32(&iso.transform_point(&crate::math::to_point(p))))
+            .collect();
+        let normals = self.normals.as_ref().map(|ns| {
+            ns.iter()
+                .map(|n| {
+                    let v = iso.rotation * crate::math::to_vec(n);
+                    [v.x as f32, v.y as f32, v.z as f32]
+                })
+                .collect()
+        });
+        Self {
+            points,
+            normals,
+            curvature: self.curvature.clone(),
+        }
+    }
+
+    /// The sub-cloud at `indices` (normals and curvature carried along).
+    pub fn select(&self, indices: &[usize]) -> Self {
+        Self {
+            points: indices.iter().map(|&i| self.points[i]).collect(),
+            normals: self
+                .normals
+                .as_ref()
+                .map(|n| indices.iter().map(|&i| n[i]).collect()),
+            curvature: self
+                .curvature
+                .as_ref()
+                .map(|c| indices.iter().map(|&i| c[i]).collect()),
+        }
+    }
+}

@@ -1,0 +1,203 @@
+//! Voxel-grid downsampling (paper eq. 2): every occupied voxel is replaced by the centroid
+//! of its points.
+//!
+//! Occupied voxels live in a hash map keyed by packed integer voxel coordinates (no dense
+//! grid, so a 0.1 mm voxel over a 2 m part is ~20 000 cells per axis and costs nothing until
+//! occupied). Keys are 64-bit (21 bits per axis) when the extent allows, 128-bit otherwise,
+//! so nothing overflows. Points are accumulated in f64 per thread chunk, the chunk maps are
+//! merged, and the output is sorted by key, so the result is identical at any thread count.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hash, Hasher};
+
+use rayon::prelude::*;
+
+use super::PointCloud;
+
+/// A multiply-shift hasher for integer keys (keys are already well spread).
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ u64::from(b)).wrapping_mul(0x51_7CC1_B727_220A_95);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0 ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(29);
+    }
+    fn write_u128(&mut self, v: u128) {
+        self.write_u64(v as u64);
+        self.write_u64((v >> 64) as u64);
+    }
+}
+
+type FastMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+
+#[derive(Clone, Copy, Default)]
+struct Acc {
+    sum: [f64; 3],
+    nsum: [f64; 3],
+    count: u32,
+}
+
+/// Downsamples `cloud` to one centroid per occupied voxel of edge `voxel_mm` (paper eq. 2).
+///
+/// Normals, when present, are averaged per voxel and renormalised (a sample that carries
+/// normals keeps them); curvature is dropped. Output order is by voxel key (deterministic).
+/// A non-positive or non-finite `voxel_mm`, or an empty cloud, returns a copy of the input.
+///
+/// # Performance
+/// One hash insert per point, parallel over fixed chunks: 1.5M points → ~15k voxels in
+/// ~10 ms on 2 cores (see BENCHMARKS.md).
+pub fn voxel_downsample(cloud: &PointCloud, voxel_mm: f64) -> PointCloud {
+    let Some((lo, hi)) = cloud.bounds() else {
+        return cloud.clone();
+    };
+    if !(voxel_mm.is_finite() && voxel_mm > 0.0) {
+        return cloud.clone();
+    }
+    let inv = 1.0 / voxel_mm;
+    let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
+    let cells = (0..3)
+        .map(|k| ((f64::from(hi[k]) - origin[k]) * inv).floor() as u64 + 1)
+        .max()
+        .unwrap_or(1);
+    let cell = move |p: &[f32; 3]| -> [u64; 3] {
+        let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv).floor().max(0.0) as u64;
+        [c(0), c(1), c(2)]
+    };
+    if cells < (1 << 21) {
+        accumulate(cloud, |p| {
+            let c = cell(p);
+            (c[0] << 42) | (c[1] << 21) | c[2]
+        })
+    } else {
+        accumulate(cloud, |p| {
+            let c = cell(p);
+            (u128::from(c[0]) << 84) | (u128::from(c[1]) << 42) | u128::from(c[2])
+        })
+    }
+}
+
+fn accumulate<K, F>(cloud: &PointCloud, key: F) -> PointCloud
+where
+    K: Hash + Eq + Ord + Copy + Send + Sync,
+    F: Fn(&[f32; 3]) -> K + Sync,
+{
+    const CHUNK: usize = 1 << 16;
+    let normals = cloud.normals.as_deref();
+    let maps: Vec<FastMap<K, Acc>> = cloud
+        .points
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, pts)| {
+            let mut map: FastMap<K, Acc> = FastMap::default();
+            map.reserve(pts.len() / 16);
+            for (i, p) in pts.iter().enumerate() {
+                let a = map.entry(key(p)).or_default();
+                a.count += 1;
+                for k in 0..3 {
+                    a.sum[k] += f64::from(p[k]);
+                }
+                if let Some(ns) = normals {
+                    let n = ns[c * CHUNK + i];
+                    for k in 0..3 {
+                        a.nsum[k] += f64::from(n[k]);
+                    }
+                }
+            }
+            map
+        })
+        .collect();
+    // Merge in chunk order; f64 sums of a voxel are then added in a fixed order.
+    let mut iter = maps.into_iter();
+    let mut total = iter.next().unwrap_or_default();
+    for m in iter {
+        for (k, v) in m {
+            let a = total.entry(k).or_default();
+            a.count += v.count;
+            for j in 0..3 {
+                a.sum[j] += v.sum[j];
+                a.nsum[j] += v.nsum[j];
+            }
+        }
+    }
+    let mut cells: Vec<(K, Acc)> = total.into_iter().collect();
+    cells.par_sort_unstable_by_key(|c| c.0);
+    let points = cells
+        .iter()
+        .map(|(_, a)| {
+            let n = f64::from(a.count);
+            [(a.sum[0] / n) as f32, (a.sum[1] / n) as f32, (a.sum[2] / n) as f32]
+        })
+        .collect();
+    let normals = normals.map(|_| {
+        cells
+            .iter()
+            .map(|(_, a)| {
+                let l = (a.nsum[0].powi(2) + a.nsum[1].powi(2) + a.nsum[2].powi(2)).sqrt();
+                if l > 1e-12 {
+                    [(a.nsum[0] / l) as f32, (a.nsum[1] / l) as f32, (a.nsum[2] / l) as f32]
+                } else {
+                    [0.0, 0.0, 1.0]
+                }
+            })
+            .collect()
+    });
+    PointCloud {
+        points,
+        normals,
+        curvature: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn centroids_by_hand() {
+        // two points in voxel (0,0,0), one in voxel (1,0,0) at 1 mm voxels.
+        let cloud = PointCloud::from_points(vec![[0.1, 0.2, 0.3], [0.3, 0.4, 0.5], [1.5, 0.5, 0.5]]);
+        let out = voxel_downsample(&cloud, 1.0);
+        assert_eq!(out.len(), 2);
+        let a = out.points[0];
+        assert!((a[0] - 0.2).abs() < 1e-6 && (a[1] - 0.3).abs() < 1e-6 && (a[2] - 0.4).abs() < 1e-6);
+        assert_eq!(out.points[1], [1.5, 0.5, 0.5]);
+    }
+
+    #[test]
+    fn fine_voxels_over_a_large_part_do_not_overflow() {
+        // 0.1 mm voxels over 2 m: 20 000 cells per axis; 0.0001 mm forces the 128-bit key.
+        let cloud = PointCloud::from_points(vec![[-1000.0, -1000.0, 0.0], [1000.0, 1000.0, 1.0], [1000.0, 1000.0, 1.0]]);
+        assert_eq!(voxel_downsample(&cloud, 0.1).len(), 2);
+        assert_eq!(voxel_downsample(&cloud, 1e-4).len(), 2);
+    }
+
+    #[test]
+    fn deterministic_and_thread_independent() {
+        let mut rng = crate::rng::Rng::new(7);
+        let pts: Vec<[f32; 3]> = (0..200_000)
+            .map(|_| [rng.range(0.0, 100.0) as f32, rng.range(0.0, 50.0) as f32, rng.range(0.0, 1.0) as f32])
+            .collect();
+        let cloud = PointCloud::from_points(pts);
+        let a = voxel_downsample(&cloud, 1.0);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let b = pool.install(|| voxel_downsample(&cloud, 1.0));
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 100 * 50);
+    }
+
+    #[test]
+    fn normals_are_averaged() {
+        let cloud = PointCloud::with_normals(vec![[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]], vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+        let out = voxel_downsample(&cloud, 1.0);
+        let n = out.normals.unwrap()[0];
+        assert!((n[0] - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6 && n[2] == 0.0);
+    }
+}

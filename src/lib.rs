@@ -1,0 +1,35 @@
+//! # grindvis
+//!
+//! The 3D vision core of a robotic grinding cell: register a test scan against a qualified
+//! sample, find the extra material, turn it into a grinding path, and (later) calibrate the
+//! scanner against the robot. Method: Diao, Chen & Luo, *Sensors* 2018 (the "paper"),
+//! sections 3–4, improved where noted in each item's docs.
+//!
+//! # Layout
+//!
+//! | module | what lives there |
+//! |---|---|
+//! | [`cloud`] | [`cloud::PointCloud`], kd-tree ([`cloud::KdIndex`], the only kiddo user), voxel grid (eq. 2), PCA normals |
+//! | [`features`] | FPFH descriptors (eq. 3–5) |
+//! | [`registration`] | SAC-IA + LM (sec. 3.3), RANSAC default, ICP (sec. 3.4), quality gate, [`registration::register`] |
+//! | [`math`] | f64 transform aliases and f32 ↔ f64 conversions |
+//! | [`rng`] | the seeded PRNG every random stage draws from |
+//! | [`proto`] | generated wire types of `proto/grindvis/v1/vision.proto` (with proto3 JSON) |
+//!
+//! Conventions (DESIGN.md): millimetres and degrees at interfaces, clouds `f32`,
+//! transforms and solvers `f64`; a transform `scan_from_sample` maps sample coordinates into
+//! the scan frame (`sample_to_scan` on the wire).
+#![deny(missing_docs)]
+
+pub mod cloud;
+pub mod features;
+pub mod math;
+pub mod registration;
+pub mod rng;
+
+/// Generated wire types (`grindvis.v1`), with serde impls for the proto3 JSON mapping.
+#[allow(missing_docs, clippy::all, clippy::pedantic)]
+pub mod proto {
+    tonic::include_proto!("grindvis.v1");
+    include!(concat!(env!("OUT_DIR"), "/grindvis.v1.serde.rs"));
+}
