@@ -11,7 +11,7 @@ mod voxel;
 
 pub use knn::{KdIndex, Neighbour};
 pub use normals::{estimate_normals, orient_toward, NormalParams, Neighbourhood};
-pub use voxel::voxel_downsample;
+pub use voxel::{voxel_downsample, voxel_downsample_points};
 
 /// A point cloud in millimetres, stored as flat arrays of `f32` triples.
 ///

@@ -55,11 +55,27 @@ struct Acc {
 /// One hash insert per point, parallel over fixed chunks: 1.5M points → ~15k voxels in
 /// ~10 ms on 2 cores (see BENCHMARKS.md).
 pub fn voxel_downsample(cloud: &PointCloud, voxel_mm: f64) -> PointCloud {
-    let Some((lo, hi)) = cloud.bounds() else {
-        return cloud.clone();
-    };
+    downsample(&cloud.points, cloud.normals.as_deref(), voxel_mm).unwrap_or_else(|| cloud.clone())
+}
+
+/// [`voxel_downsample`] of positions only (any normals of the source are ignored, and no
+/// copy of the input is made). A non-positive voxel or empty input returns the points as
+/// they are.
+pub fn voxel_downsample_points(points: &[[f32; 3]], voxel_mm: f64) -> PointCloud {
+    downsample(points, None, voxel_mm).unwrap_or_else(|| PointCloud::from_points(points.to_vec()))
+}
+
+fn downsample(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, voxel_mm: f64) -> Option<PointCloud> {
+    let first = *points.first()?;
+    let (lo, hi) = points.iter().fold((first, first), |(mut lo, mut hi), p| {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+        (lo, hi)
+    });
     if !(voxel_mm.is_finite() && voxel_mm > 0.0) {
-        return cloud.clone();
+        return None;
     }
     let inv = 1.0 / voxel_mm;
     let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
@@ -71,28 +87,26 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel_mm: f64) -> PointCloud {
         let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv).floor().max(0.0) as u64;
         [c(0), c(1), c(2)]
     };
-    if cells < (1 << 21) {
-        accumulate(cloud, |p| {
+    Some(if cells < (1 << 21) {
+        accumulate(points, normals, |p| {
             let c = cell(p);
             (c[0] << 42) | (c[1] << 21) | c[2]
         })
     } else {
-        accumulate(cloud, |p| {
+        accumulate(points, normals, |p| {
             let c = cell(p);
             (u128::from(c[0]) << 84) | (u128::from(c[1]) << 42) | u128::from(c[2])
         })
-    }
+    })
 }
 
-fn accumulate<K, F>(cloud: &PointCloud, key: F) -> PointCloud
+fn accumulate<K, F>(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, key: F) -> PointCloud
 where
     K: Hash + Eq + Ord + Copy + Send + Sync,
     F: Fn(&[f32; 3]) -> K + Sync,
 {
     const CHUNK: usize = 1 << 16;
-    let normals = cloud.normals.as_deref();
-    let maps: Vec<FastMap<K, Acc>> = cloud
-        .points
+    let maps: Vec<FastMap<K, Acc>> = points
         .par_chunks(CHUNK)
         .enumerate()
         .map(|(c, pts)| {
@@ -104,8 +118,7 @@ where
                 for k in 0..3 {
                     a.sum[k] += f64::from(p[k]);
                 }
-                if let Some(ns) = normals {
-                    let n = ns[c * CHUNK + i];
+                if let Some(n) = normals.and_then(|ns| ns.get(c * CHUNK + i)) {
                     for k in 0..3 {
                         a.nsum[k] += f64::from(n[k]);
                     }

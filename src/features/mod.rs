@@ -1,1 +1,8 @@
-//! Feature descriptors.
+//! Local shape descriptors.
+//!
+//! - [`compute_fpfh`]: Fast Point Feature Histograms (paper eq. 3–5; Rusu et al. 2009),
+//!   33 bins laid out as PCL's `FPFHSignature33`.
+
+mod fpfh;
+
+pub use fpfh::{compute_fpfh, pair_features, Fpfh, FpfhParams, FpfhWeighting, FPFH_BINS};

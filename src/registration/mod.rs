@@ -1,1 +1,240 @@
-//! Registration.
+//! Registration of a qualified sample to a test scan (paper sec. 3.3–3.4, and better).
+//!
+//! Pipeline of [`register`]: voxel grid (eq. 2) → normals → FPFH (eq. 3–5) → coarse
+//! registration → coarse-to-fine ICP → quality. The sample side is done once per workpiece
+//! in [`SampleModel::build`]; a scan pays only for its own side.
+//!
+//! - [`ransac`]: the default coarse method — mutual FPFH matches, RANSAC with edge-length
+//!   prerejection, confidence-based early stop, refit on all inliers, top hypotheses
+//!   verified by geometric fitness.
+//! - [`sac_ia`]: the paper's SAC-IA (sec. 3.3, Huber eq. 6) + Levenberg–Marquardt.
+//! - [`icp`]: point-to-point (sec. 3.4) and point-to-plane with a robust kernel.
+//! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
+
+mod kabsch;
+mod model;
+pub mod icp;
+pub mod quality;
+pub mod ransac;
+pub mod sac_ia;
+mod scale;
+
+use std::time::Instant;
+
+pub use kabsch::rigid_fit;
+pub use model::{ModelScales, SampleModel, ScanFeatures};
+pub use quality::{GateFailure, Quality, QualityGate};
+pub use scale::{feature_voxel, point_spacing};
+
+use crate::cloud::PointCloud;
+use crate::math::Iso3;
+
+/// Coarse (global) registration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CoarseMethod {
+    /// Mutual FPFH correspondences + RANSAC with prerejection (default).
+    #[default]
+    Ransac,
+    /// The paper's SAC-IA followed by Levenberg–Marquardt.
+    SacIa,
+}
+
+/// Fine registration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum IcpMethod {
+    /// Point-to-plane with Tukey weights (default).
+    #[default]
+    PointToPlane,
+    /// The paper's point-to-point ICP (sec. 3.4).
+    PointToPoint,
+}
+
+/// Parameters of [`SampleModel::build`] and [`register`]. `None` scales are derived from the
+/// data; every value used is reported in [`Registration::scales`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegistrationParams {
+    /// Voxel edge (mm) of the feature level. Default: ≈ 10 000 voxels over the sample.
+    pub voxel_mm: Option<f64>,
+    /// Normal radius (mm) at the feature level. Default 2 voxels.
+    pub normal_radius_mm: Option<f64>,
+    /// FPFH radius (mm). Default 5 voxels.
+    pub feature_radius_mm: Option<f64>,
+    /// Maximum correspondence distance (mm) of the first ICP level. Default 2 voxels; later
+    /// levels shrink it down to the inlier distance.
+    pub icp_max_distance_mm: Option<f64>,
+    /// Inlier distance (mm) for fitness/RMSE. Default 2.5 × the finer of the two spacings,
+    /// at least 4 × the estimated noise.
+    pub inlier_distance_mm: Option<f64>,
+    /// Coarse method.
+    pub coarse: CoarseMethod,
+    /// Fine method.
+    pub icp: IcpMethod,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// RANSAC iteration cap (default 100 000) or SAC-IA iterations (default 1 000 when this
+    /// is left at the RANSAC default).
+    pub max_iterations: usize,
+    /// RANSAC early-stop confidence.
+    pub confidence: f64,
+    /// The scanner origin in scan coordinates (normals face it).
+    pub viewpoint: [f64; 3],
+    /// Viewpoint of the sample's normals when it carries none (its own scanner origin).
+    pub sample_viewpoint: [f64; 3],
+    /// Paper SAC-IA settings.
+    pub sac_ia: sac_ia::SacIaParams,
+    /// Skip the coarse stage and start ICP here (`scan_from_sample`).
+    pub initial: Option<Iso3>,
+    /// The gate.
+    pub gate: QualityGate,
+}
+
+impl Default for RegistrationParams {
+    fn default() -> Self {
+        Self {
+            voxel_mm: None,
+            normal_radius_mm: None,
+            feature_radius_mm: None,
+            icp_max_distance_mm: None,
+            inlier_distance_mm: None,
+            coarse: CoarseMethod::Ransac,
+            icp: IcpMethod::PointToPlane,
+            seed: 42,
+            max_iterations: 100_000,
+            confidence: 0.9999,
+            viewpoint: [0.0; 3],
+            sample_viewpoint: [0.0; 3],
+            sac_ia: sac_ia::SacIaParams::default(),
+            initial: None,
+            gate: QualityGate::default(),
+        }
+    }
+}
+
+/// Why registration could not even be attempted.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum RegistrationError {
+    /// A cloud has too few points to register.
+    #[error("{which} cloud has {got} points after filtering; at least {need} are needed")]
+    TooFewPoints {
+        /// `"sample"` or `"scan"`.
+        which: &'static str,
+        /// Points present.
+        got: usize,
+        /// Points needed.
+        need: usize,
+    },
+    /// A parameter is out of range.
+    #[error("parameter {field} = {value}: {reason}")]
+    BadParameter {
+        /// Field name.
+        field: &'static str,
+        /// Offending value.
+        value: f64,
+        /// What is allowed.
+        reason: &'static str,
+    },
+}
+
+/// Wall-clock time of each registration stage (ms).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RegistrationTimings {
+    /// Voxel grids of the scan.
+    pub downsample_ms: f64,
+    /// Scan normals.
+    pub normals_ms: f64,
+    /// Scan FPFH.
+    pub features_ms: f64,
+    /// Coarse registration.
+    pub coarse_ms: f64,
+    /// ICP, all levels.
+    pub icp_ms: f64,
+    /// Fitness and RMSE.
+    pub quality_ms: f64,
+    /// Everything.
+    pub total_ms: f64,
+}
+
+/// Outcome of the coarse stage.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoarseResult {
+    /// `scan_from_sample` estimate.
+    pub scan_from_sample: Iso3,
+    /// Feature correspondences considered.
+    pub correspondences: usize,
+    /// Correspondences consistent with the estimate.
+    pub inliers: usize,
+    /// Hypotheses drawn.
+    pub iterations: usize,
+    /// Geometric fitness at the feature level.
+    pub fitness: f64,
+    /// Geometric inlier RMSE (mm) at the feature level.
+    pub rmse_mm: f64,
+}
+
+/// A registration and its quality (data, not a verdict: see [`QualityGate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// Maps sample coordinates into the scan frame (`sample_to_scan` on the wire).
+    pub scan_from_sample: Iso3,
+    /// Fitness, RMSE, inliers at the inlier distance.
+    pub quality: Quality,
+    /// ICP iterations over all levels.
+    pub iterations: usize,
+    /// Did the last ICP level converge (update below tolerance)?
+    pub converged: bool,
+    /// The coarse stage.
+    pub coarse: CoarseResult,
+    /// Scales used.
+    pub scales: ModelScales,
+    /// Scan point spacing (mm), measured.
+    pub scan_spacing_mm: f64,
+    /// Stage timings.
+    pub timings: RegistrationTimings,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Registers `model` (built once per workpiece) to `scan` (scanner frame, full resolution).
+///
+/// Returns the transform and its quality; whether it is trustworthy is for
+/// [`QualityGate::check`] (Detect refuses when it fails).
+///
+/// # Errors
+/// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 finite points.
+pub fn register(model: &SampleModel, scan: &PointCloud, params: &RegistrationParams) -> Result<Registration, RegistrationError> {
+    let t0 = Instant::now();
+    let mut timings = RegistrationTimings::default();
+    let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
+
+    let t = Instant::now();
+    let coarse = match params.initial {
+        Some(initial) => ransac::evaluate(model, &feats, initial),
+        None => match params.coarse {
+            CoarseMethod::Ransac => ransac::coarse_ransac(model, &feats, params),
+            CoarseMethod::SacIa => sac_ia::coarse_sac_ia(model, &feats, params),
+        },
+    };
+    timings.coarse_ms = ms(t);
+
+    let t = Instant::now();
+    let fine = icp::refine(model, &feats, coarse.scan_from_sample, params);
+    timings.icp_ms = ms(t);
+
+    let t = Instant::now();
+    let quality = quality::measure(model, &feats.fine, &fine.scan_from_sample, feats.inlier_distance_mm);
+    timings.quality_ms = ms(t);
+    timings.total_ms = ms(t0);
+
+    Ok(Registration {
+        scan_from_sample: fine.scan_from_sample,
+        quality,
+        iterations: fine.iterations,
+        converged: fine.converged,
+        coarse,
+        scales: model.scales,
+        scan_spacing_mm: feats.spacing_mm,
+        timings,
+    })
+}

@@ -1,0 +1,234 @@
+//! Fine registration: ICP, coarse to fine.
+//!
+//! - Point-to-point, as the paper (sec. 3.4, Besl & McKay): closest points, closed-form
+//!   registration of the *original* source to them, stop when the decrease of the mean
+//!   square error `d_k − d_{k+1} < τ`.
+//! - Point-to-plane (default): residual `nᵢ · (T pᵢ − sᵢ)` to the tangent plane of the
+//!   nearest sample point, Tukey biweight with the level's correspondence distance as its
+//!   scale (weld beads and outliers get no say), Gauss–Newton on the linearised motion.
+//!   Converges in a few iterations to the noise floor where point-to-point on coarse voxels
+//!   stalls at 0.2–0.5 mm.
+//!
+//! The scan (partial view) is the source and the sample (fuller) the target, so every scan
+//! point on the part has a true partner. Levels: feature voxel → fine voxel with a shrinking
+//! maximum correspondence distance. All sums are over fixed chunks added in order, so the
+//! result does not depend on the thread count.
+
+use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3, Vector6};
+use rayon::prelude::*;
+
+use crate::cloud::KdIndex;
+use crate::math::{to_f32, to_point, to_vec, Iso3, Pt3};
+
+use super::{rigid_fit, IcpMethod, RegistrationParams, SampleModel, ScanFeatures};
+
+/// Result of [`refine`] or [`icp`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpResult {
+    /// Refined `scan_from_sample`.
+    pub scan_from_sample: Iso3,
+    /// Iterations run (all levels).
+    pub iterations: usize,
+    /// Whether the last level stopped on its tolerance rather than the iteration cap.
+    pub converged: bool,
+    /// Correspondences used in the last iteration.
+    pub correspondences: usize,
+}
+
+/// Settings of one ICP level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpSettings {
+    /// Method.
+    pub method: IcpMethod,
+    /// Maximum correspondence distance (mm).
+    pub max_distance_mm: f64,
+    /// Iteration cap.
+    pub max_iterations: usize,
+    /// Point-to-point: stop when the MSE decreases by less than this (mm²) — the paper's τ.
+    /// Point-to-plane: stop when the update moves points by less than this (mm) over the
+    /// cloud's extent.
+    pub tolerance: f64,
+}
+
+/// A target surface: points, unit normals (needed by point-to-plane) and their kd-tree.
+pub struct Target<'a> {
+    /// Points.
+    pub points: &'a [[f32; 3]],
+    /// Normals (same length) — may be empty for point-to-point.
+    pub normals: &'a [[f32; 3]],
+    /// kd-tree over `points`.
+    pub index: &'a KdIndex,
+}
+
+/// Runs one ICP level aligning `source` (scan frame) to `target` (sample frame), starting
+/// from `scan_from_sample`.
+pub fn icp(source: &[[f32; 3]], target: &Target<'_>, scan_from_sample: Iso3, s: &IcpSettings) -> IcpResult {
+    match s.method {
+        IcpMethod::PointToPlane if target.normals.len() == target.points.len() => point_to_plane(source, target, scan_from_sample, s),
+        _ => point_to_point(source, target, scan_from_sample, s),
+    }
+}
+
+/// The coarse-to-fine schedule used by [`super::register`].
+pub fn refine(model: &SampleModel, feats: &ScanFeatures, start: Iso3, params: &RegistrationParams) -> IcpResult {
+    let sc = model.scales;
+    let d_in = feats.inlier_distance_mm;
+    let coarse = Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
+    let fine = Target { points: &model.fine.cloud.points, normals: model.fine.normals(), index: &model.fine.index };
+    let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-5 };
+    let levels: [(&[[f32; 3]], &Target<'_>, f64); 3] = [
+        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm),
+        (&feats.icp_source, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in)),
+        (&feats.icp_source, &fine, d_in),
+    ];
+    let mut t = start;
+    let mut iterations = 0;
+    let mut last = None;
+    for (src, tgt, dmax) in levels {
+        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations: 50, tolerance: tol };
+        let r = icp(src, tgt, t, &settings);
+        iterations += r.iterations;
+        t = r.scan_from_sample;
+        last = Some(r);
+    }
+    IcpResult {
+        scan_from_sample: t,
+        iterations,
+        converged: last.is_some_and(|r| r.converged),
+        correspondences: last.map_or(0, |r| r.correspondences),
+    }
+}
+
+const CHUNK: usize = 2048;
+
+fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
+    let mut sample_from_scan = start.inverse();
+    let dmax = s.max_distance_mm as f32;
+    let c2 = s.max_distance_mm * s.max_distance_mm;
+    let mut converged = false;
+    let mut used = 0;
+    let mut it = 0;
+    while it < s.max_iterations {
+        it += 1;
+        let parts: Vec<(Matrix6<f64>, Vector6<f64>, usize)> = source
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let mut h = Matrix6::zeros();
+                let mut g = Vector6::zeros();
+                let mut n = 0;
+                for q in chunk {
+                    let p = sample_from_scan.transform_point(&to_point(q));
+                    let Some(nb) = target.index.nearest(&to_f32(&p)) else { continue };
+                    if nb.distance > dmax {
+                        continue;
+                    }
+                    let nrm = to_vec(&target.normals[nb.index]);
+                    let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
+                    // Tukey biweight, scale = the level's correspondence distance.
+                    let u = r * r / c2;
+                    if u >= 1.0 {
+                        continue;
+                    }
+                    let w = (1.0 - u) * (1.0 - u);
+                    let pxn = p.coords.cross(&nrm);
+                    let j = Vector6::new(pxn.x, pxn.y, pxn.z, nrm.x, nrm.y, nrm.z);
+                    h += j * j.transpose() * w;
+                    g += j * (w * r);
+                    n += 1;
+                }
+                (h, g, n)
+            })
+            .collect();
+        let (mut h, mut g, mut n) = (Matrix6::zeros(), Vector6::zeros(), 0);
+        for (ph, pg, pn) in parts {
+            h += ph;
+            g += pg;
+            n += pn;
+        }
+        used = n;
+        if n < 6 {
+            break;
+        }
+        let Some(chol) = h.cholesky() else { break };
+        let x = chol.solve(&(-g));
+        let omega = Vector3::new(x[0], x[1], x[2]);
+        let delta = Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
+        sample_from_scan = delta * sample_from_scan;
+        if omega.norm() * 100.0 + Vector3::new(x[3], x[4], x[5]).norm() < s.tolerance {
+            converged = true;
+            break;
+        }
+    }
+    IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used }
+}
+
+fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
+    let mut sample_from_scan = start.inverse();
+    let dmax = s.max_distance_mm as f32;
+    let mut prev_mse = f64::INFINITY;
+    let mut converged = false;
+    let mut used = 0;
+    let mut it = 0;
+    while it < s.max_iterations {
+        it += 1;
+        // Step 1: closest points Y_k = C(P_k, X).
+        let pairs: Vec<(Pt3, Pt3, f64)> = source
+            .par_iter()
+            .filter_map(|q| {
+                let p = sample_from_scan.transform_point(&to_point(q));
+                let nb = target.index.nearest(&to_f32(&p))?;
+                (nb.distance <= dmax).then(|| (to_point(q), to_point(&target.points[nb.index]), 1.0))
+            })
+            .collect();
+        used = pairs.len();
+        // Step 2: registration of the original P_0 to Y_k; step 3: apply it.
+        let Some(t) = rigid_fit(pairs.iter().copied()) else { break };
+        sample_from_scan = t;
+        let mse = pairs.iter().map(|(q, y, _)| (t * q - y).norm_squared()).sum::<f64>() / pairs.len().max(1) as f64;
+        // Step 4: stop when d_k − d_{k+1} < τ.
+        if (prev_mse - mse).abs() < s.tolerance {
+            converged = true;
+            break;
+        }
+        prev_mse = mse;
+    }
+    IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::{estimate_normals, NormalParams, PointCloud};
+    use crate::rng::Rng;
+
+    fn surface(n: usize, seed: u64) -> PointCloud {
+        let mut rng = Rng::new(seed);
+        let pts = (0..n)
+            .map(|_| {
+                let x = rng.range(-40.0, 40.0);
+                let y = rng.range(-30.0, 30.0);
+                [x as f32, y as f32, (5.0 * (x / 15.0).sin() * (y / 11.0).cos() + 0.01 * x * y) as f32]
+            })
+            .collect();
+        let mut c = PointCloud::from_points(pts);
+        let idx = KdIndex::new(&c.points);
+        estimate_normals(&mut c, &idx, &NormalParams { viewpoint: [0.0, 0.0, 100.0], ..NormalParams::default() });
+        c
+    }
+
+    #[test]
+    fn both_methods_recover_an_exactly_known_transform() {
+        let sample = surface(20_000, 1);
+        let index = KdIndex::new(&sample.points);
+        let truth = Iso3::new(Vector3::new(0.8, -0.5, 0.6), Vector3::new(0.02, -0.015, 0.03));
+        // The scan is the sample seen through the truth: exact correspondences exist.
+        let scan: Vec<[f32; 3]> = sample.points.iter().step_by(3).map(|p| to_f32(&(truth * to_point(p)))).collect();
+        let target = Target { points: &sample.points, normals: sample.normals.as_deref().unwrap(), index: &index };
+        for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
+            let s = IcpSettings { method, max_distance_mm: 3.0, max_iterations: 100, tolerance: 1e-9 };
+            let r = icp(&scan, &target, Iso3::identity(), &s);
+            let err = crate::math::rms_between(&sample.points, &r.scan_from_sample, &truth);
+            assert!(err < 1e-3, "{method:?}: {err} mm after {} iterations", r.iterations);
+        }
+    }
+}

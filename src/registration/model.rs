@@ -1,0 +1,199 @@
+//! The per-workpiece sample model and the per-scan features.
+
+use std::time::Instant;
+
+use crate::cloud::{estimate_normals, voxel_downsample, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams, PointCloud};
+use crate::features::{compute_fpfh, Fpfh, FpfhParams, FPFH_BINS};
+
+use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
+
+/// Scales the model was built with (mm); reported back to the user.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ModelScales {
+    /// Feature-level voxel.
+    pub voxel_mm: f64,
+    /// Normal radius at the feature level.
+    pub normal_radius_mm: f64,
+    /// FPFH radius.
+    pub feature_radius_mm: f64,
+    /// Voxel of the fine level (ICP target, quality, difference).
+    pub fine_voxel_mm: f64,
+    /// Measured spacing of the full-resolution sample.
+    pub sample_spacing_mm: f64,
+    /// First ICP level's maximum correspondence distance.
+    pub icp_max_distance_mm: f64,
+}
+
+/// A cloud with normals and its kd-tree.
+pub struct Level {
+    /// Points and normals.
+    pub cloud: PointCloud,
+    /// kd-tree over `cloud.points`.
+    pub index: KdIndex,
+}
+
+impl Level {
+    fn new(cloud: PointCloud) -> Self {
+        let index = KdIndex::new(&cloud.points);
+        Self { cloud, index }
+    }
+
+    /// Normals of the level (always present on model levels).
+    pub fn normals(&self) -> &[[f32; 3]] {
+        self.cloud.normals.as_deref().unwrap_or(&[])
+    }
+}
+
+/// Everything about a qualified sample that registration needs, built once per workpiece
+/// (and parameters) and reused for every scan: the feature level (voxel grid, normals,
+/// FPFH, kd-trees in 3-D and in feature space) and a fine level with normals.
+pub struct SampleModel {
+    /// Scales used.
+    pub scales: ModelScales,
+    /// Feature level.
+    pub coarse: Level,
+    /// FPFH per coarse point.
+    pub features: Vec<Fpfh>,
+    /// kd-tree over `features`.
+    pub feature_index: KdIndex<FPFH_BINS>,
+    /// Fine level (ICP target, quality, difference cloud).
+    pub fine: Level,
+    /// Points in the full-resolution sample.
+    pub full_points: usize,
+    /// Did the sample carry its own normals?
+    pub had_normals: bool,
+}
+
+/// Target voxel count of the feature level.
+const FEATURE_VOXELS: usize = 10_000;
+
+impl SampleModel {
+    /// Builds the model of `sample` (sample frame; normals used as given when present,
+    /// otherwise estimated toward `params.sample_viewpoint`).
+    ///
+    /// # Errors
+    /// Too few points, or a non-positive override scale.
+    pub fn build(sample: &PointCloud, params: &RegistrationParams) -> Result<Self, RegistrationError> {
+        check_scale("voxel_mm", params.voxel_mm)?;
+        check_scale("normal_radius_mm", params.normal_radius_mm)?;
+        check_scale("feature_radius_mm", params.feature_radius_mm)?;
+        check_scale("icp_max_distance_mm", params.icp_max_distance_mm)?;
+        if sample.len() < 30 {
+            return Err(RegistrationError::TooFewPoints { which: "sample", got: sample.len(), need: 30 });
+        }
+        let spacing = scale::point_spacing(sample);
+        let voxel = params.voxel_mm.unwrap_or_else(|| scale::feature_voxel(sample.len(), spacing, FEATURE_VOXELS));
+        let normal_radius = params.normal_radius_mm.unwrap_or(2.0 * voxel);
+        let feature_radius = params.feature_radius_mm.unwrap_or(5.0 * voxel);
+        let fine_voxel = spacing.max(voxel / 4.0);
+        let scales = ModelScales {
+            voxel_mm: voxel,
+            normal_radius_mm: normal_radius,
+            feature_radius_mm: feature_radius,
+            fine_voxel_mm: fine_voxel,
+            sample_spacing_mm: spacing,
+            icp_max_distance_mm: params.icp_max_distance_mm.unwrap_or(2.0 * voxel),
+        };
+        let had_normals = sample.normals.is_some();
+
+        let mut coarse = voxel_downsample(sample, voxel);
+        let mut fine = voxel_downsample(sample, fine_voxel);
+        if !had_normals {
+            let idx = KdIndex::new(&coarse.points);
+            estimate_normals(&mut coarse, &idx, &normal_params(normal_radius, params.sample_viewpoint));
+            let idx = KdIndex::new(&fine.points);
+            let np = NormalParams { neighbourhood: Neighbourhood::Knn(24), viewpoint: params.sample_viewpoint };
+            estimate_normals(&mut fine, &idx, &np);
+        }
+        let coarse = Level::new(coarse);
+        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
+        let feature_index = KdIndex::new(&features);
+        Ok(Self {
+            scales,
+            coarse,
+            features,
+            feature_index,
+            fine: Level::new(fine),
+            full_points: sample.len(),
+            had_normals,
+        })
+    }
+
+    /// Approximate heap size of the model (bytes), for cache budgets.
+    pub fn heap_bytes(&self) -> usize {
+        let cloud = |c: &PointCloud| c.len() * (12 + 12 + 4);
+        cloud(&self.coarse.cloud) * 3 + cloud(&self.fine.cloud) * 3 + self.features.len() * (FPFH_BINS * 4) * 3
+    }
+}
+
+fn check_scale(field: &'static str, v: Option<f64>) -> Result<(), RegistrationError> {
+    match v {
+        Some(x) if !(x.is_finite() && x > 0.0) => Err(RegistrationError::BadParameter { field, value: x, reason: "must be a positive number of mm" }),
+        _ => Ok(()),
+    }
+}
+
+fn normal_params(radius: f64, viewpoint: [f64; 3]) -> NormalParams {
+    NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: radius as f32, max_k: 30 }, viewpoint }
+}
+
+fn fpfh_params(radius: f64) -> FpfhParams {
+    FpfhParams { radius_mm: radius as f32, max_neighbours: 100, ..FpfhParams::default() }
+}
+
+/// The scan's side of registration: feature level with FPFH, fine level, ICP subsample.
+pub struct ScanFeatures {
+    /// Measured spacing of the full-resolution scan (mm).
+    pub spacing_mm: f64,
+    /// Feature level (same voxel as the model).
+    pub coarse: Level,
+    /// FPFH per coarse point.
+    pub features: Vec<Fpfh>,
+    /// kd-tree over `features` (for mutual matching).
+    pub feature_index: KdIndex<FPFH_BINS>,
+    /// Fine level (voxel of the model's fine level, or the scan spacing if coarser).
+    pub fine: PointCloud,
+    /// Evenly strided subset of `fine` used by the fine ICP levels (≤ 20 000 points).
+    pub icp_source: Vec<[f32; 3]>,
+    /// Inlier distance (mm) for quality.
+    pub inlier_distance_mm: f64,
+}
+
+impl ScanFeatures {
+    /// Computes the scan side for `model`, recording stage times in `timings`.
+    ///
+    /// # Errors
+    /// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 points.
+    pub fn build(model: &SampleModel, scan: &PointCloud, params: &RegistrationParams, timings: &mut RegistrationTimings) -> Result<Self, RegistrationError> {
+        check_scale("inlier_distance_mm", params.inlier_distance_mm)?;
+        if scan.len() < 30 {
+            return Err(RegistrationError::TooFewPoints { which: "scan", got: scan.len(), need: 30 });
+        }
+        let s = model.scales;
+        let t = Instant::now();
+        let spacing = scale::point_spacing(scan);
+        let coarse = voxel_downsample_points(&scan.points, s.voxel_mm);
+        let fine = voxel_downsample_points(&scan.points, s.fine_voxel_mm.max(spacing));
+        timings.downsample_ms = t.elapsed().as_secs_f64() * 1e3;
+        if coarse.len() < 10 {
+            return Err(RegistrationError::TooFewPoints { which: "scan (feature level)", got: coarse.len(), need: 10 });
+        }
+
+        let t = Instant::now();
+        let mut coarse = coarse;
+        let idx = KdIndex::new(&coarse.points);
+        estimate_normals(&mut coarse, &idx, &normal_params(s.normal_radius_mm, params.viewpoint));
+        let coarse = Level { cloud: coarse, index: idx };
+        timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        let t = Instant::now();
+        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
+        let feature_index = KdIndex::new(&features);
+        timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        let stride = fine.len().div_ceil(20_000).max(1);
+        let icp_source = fine.points.iter().step_by(stride).copied().collect();
+        let inlier = params.inlier_distance_mm.unwrap_or(2.5 * spacing.max(s.fine_voxel_mm));
+        Ok(Self { spacing_mm: spacing, coarse, features, feature_index, fine, icp_source, inlier_distance_mm: inlier })
+    }
+}

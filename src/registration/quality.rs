@@ -1,0 +1,143 @@
+//! Registration quality (fitness, inlier RMSE) and the gate that turns it into a verdict.
+
+use rayon::prelude::*;
+
+use crate::cloud::PointCloud;
+use crate::math::{to_f32, to_point, to_vec, Iso3};
+
+use super::SampleModel;
+
+/// Quality of a registration at a given inlier distance.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Quality {
+    /// Fraction of scan points (fine level) with a registered-sample point within the
+    /// inlier distance. The scan is the partial view, so a correct registration of a clean
+    /// scan is near 1.
+    pub fitness: f64,
+    /// RMS point-to-plane distance (mm) of the inliers to the sample surface — at the noise
+    /// floor when the registration is right.
+    pub inlier_rmse_mm: f64,
+    /// RMS point-to-point distance (mm) of the inliers (includes the sample's spacing).
+    pub point_rmse_mm: f64,
+    /// Inlier count.
+    pub inliers: usize,
+    /// Scan points considered.
+    pub points: usize,
+    /// Inlier distance used (mm).
+    pub inlier_distance_mm: f64,
+}
+
+/// Measures `scan_from_sample` over the scan's fine level against the model's fine level.
+pub fn measure(model: &SampleModel, scan_fine: &PointCloud, scan_from_sample: &Iso3, inlier_distance_mm: f64) -> Quality {
+    let sample_from_scan = scan_from_sample.inverse();
+    let normals = model.fine.normals();
+    let d_in = inlier_distance_mm as f32;
+    // Fixed chunks, summed in order: identical at any thread count.
+    let parts: Vec<(usize, f64, f64)> = scan_fine
+        .points
+        .par_chunks(4096)
+        .map(|chunk| {
+            let (mut n, mut s_plane, mut s_point) = (0usize, 0.0f64, 0.0f64);
+            for q in chunk {
+                let p = sample_from_scan.transform_point(&to_point(q));
+                let pf = to_f32(&p);
+                if let Some(nb) = model.fine.index.nearest(&pf) {
+                    if nb.distance <= d_in {
+                        let s = to_point(&model.fine.cloud.points[nb.index]);
+                        let r = normals.get(nb.index).map_or(f64::from(nb.distance), |nrm| to_vec(nrm).dot(&(p - s)));
+                        n += 1;
+                        s_plane += r * r;
+                        s_point += f64::from(nb.distance).powi(2);
+                    }
+                }
+            }
+            (n, s_plane, s_point)
+        })
+        .collect();
+    let (n, sp, spt) = parts.iter().fold((0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let total = scan_fine.len();
+    Quality {
+        fitness: if total > 0 { n as f64 / total as f64 } else { 0.0 },
+        inlier_rmse_mm: if n > 0 { (sp / n as f64).sqrt() } else { f64::INFINITY },
+        point_rmse_mm: if n > 0 { (spt / n as f64).sqrt() } else { f64::INFINITY },
+        inliers: n,
+        points: total,
+        inlier_distance_mm,
+    }
+}
+
+/// Thresholds that mark a registration unreliable (Detect refuses it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QualityGate {
+    /// Minimum fitness. Default 0.5: at least half the scan must be explained (clutter such
+    /// as a fixture or table can make up the rest).
+    pub min_fitness: f64,
+    /// Maximum inlier RMSE (mm). Default: 0.35 × the inlier distance.
+    pub max_rmse_mm: Option<f64>,
+    /// Minimum inlier count. Default 200.
+    pub min_inliers: usize,
+}
+
+impl Default for QualityGate {
+    fn default() -> Self {
+        Self {
+            min_fitness: 0.5,
+            max_rmse_mm: None,
+            min_inliers: 200,
+        }
+    }
+}
+
+/// Why the gate refused a registration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GateFailure {
+    /// Too little of the scan is explained by the sample.
+    #[error("registration unreliable: fitness {fitness:.3} is below the minimum {min:.3} (is this the right workpiece, and is it in view?)")]
+    LowFitness {
+        /// Measured.
+        fitness: f64,
+        /// Required.
+        min: f64,
+    },
+    /// The residuals are too large.
+    #[error("registration unreliable: inlier RMSE {rmse_mm:.4} mm exceeds {max_mm:.4} mm")]
+    HighRmse {
+        /// Measured (mm).
+        rmse_mm: f64,
+        /// Allowed (mm).
+        max_mm: f64,
+    },
+    /// Too few inliers to trust anything.
+    #[error("registration unreliable: only {inliers} inlier points (need {min})")]
+    FewInliers {
+        /// Measured.
+        inliers: usize,
+        /// Required.
+        min: usize,
+    },
+}
+
+impl QualityGate {
+    /// The maximum RMSE (mm) in force for `q`.
+    pub fn max_rmse_for(&self, q: &Quality) -> f64 {
+        self.max_rmse_mm.unwrap_or(0.35 * q.inlier_distance_mm)
+    }
+
+    /// Passes `q` or says why not.
+    ///
+    /// # Errors
+    /// The first failed criterion.
+    pub fn check(&self, q: &Quality) -> Result<(), GateFailure> {
+        if q.inliers < self.min_inliers {
+            return Err(GateFailure::FewInliers { inliers: q.inliers, min: self.min_inliers });
+        }
+        if q.fitness.is_nan() || q.fitness < self.min_fitness {
+            return Err(GateFailure::LowFitness { fitness: q.fitness, min: self.min_fitness });
+        }
+        let max = self.max_rmse_for(q);
+        if q.inlier_rmse_mm.is_nan() || q.inlier_rmse_mm > max {
+            return Err(GateFailure::HighRmse { rmse_mm: q.inlier_rmse_mm, max_mm: max });
+        }
+        Ok(())
+    }
+}
