@@ -1,1 +1,100 @@
-fn main() {}
+//! Per-stage benchmark of the registration pipeline at 2 threads.
+//!
+//! `cargo bench --bench pipeline` (add `-- --quick` for the small scene only). Scenes: the
+//! built-in part scanned at ~100k and ~1.5M points; the sample is the part's surface with
+//! normals, built once. Prints the best of N runs per stage, writes the clouds and the figures
+//! to `target/bench-data/` for `benches/open3d_compare.py`.
+
+use std::time::Instant;
+
+use grindvis::cloud::{estimate_normals, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams};
+use grindvis::features::{compute_fpfh, FpfhParams};
+use grindvis::io::{read_file, write_file};
+use grindvis::registration::{icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures};
+use grindvis::synth::{builtin_part, generate, SceneParams};
+
+fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut best = f64::INFINITY;
+    let mut out = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        let r = f();
+        best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        out = Some(r);
+    }
+    (best, out.expect("runs > 0"))
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let threads = std::env::var("GRINDVIS_BENCH_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().ok();
+    let out_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
+    std::fs::create_dir_all(&out_dir).ok();
+    let runs = if quick { 2 } else { 7 };
+
+    let part = builtin_part();
+    let mut scenes = vec![("scan-100k", 0.33)];
+    if !quick {
+        scenes.push(("scan-1.5M", 0.085));
+    }
+    let params = RegistrationParams::default();
+    let sample_scene = generate(&part, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() });
+    let (t_model, model) = best_ms(1, || SampleModel::build(&sample_scene.sample, &params).expect("model"));
+    println!("threads {threads}; sample {} points -> model in {t_model:.1} ms (feature level {} points, fine level {} points, voxel {:.3} mm)",
+        sample_scene.sample.len(), model.coarse.cloud.len(), model.fine.cloud.len(), model.scales.voxel_mm);
+    let sample_file = "sample.ply";
+    write_file(&out_dir.join(sample_file), &sample_scene.sample).expect("write sample");
+
+    let mut json_scenes = Vec::new();
+    for (name, spacing) in scenes {
+        let scene = generate(&part, &SceneParams { seed: 12, spacing_mm: spacing, ..SceneParams::default() });
+        let scan = &scene.scan;
+        let scan_file = format!("{name}.ply");
+        let path = out_dir.join(&scan_file);
+        write_file(&path, scan).expect("write scan");
+        let (t_load, loaded) = best_ms(runs, || read_file(&path).expect("read"));
+        assert_eq!(loaded.cloud.len(), scan.len());
+
+        let v = model.scales.voxel_mm;
+        let (t_voxel, coarse) = best_ms(runs, || voxel_downsample_points(&scan.points, v));
+        let np = NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: model.scales.normal_radius_mm as f32, max_k: 30 }, viewpoint: [0.0; 3] };
+        let (t_normals, with_normals) = best_ms(runs, || {
+            let mut c = coarse.clone();
+            let idx = KdIndex::new(&c.points);
+            estimate_normals(&mut c, &idx, &np);
+            c
+        });
+        let idx = KdIndex::new(&with_normals.points);
+        let fp = FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
+        let normals = with_normals.normals.as_deref().unwrap_or(&[]);
+        let (t_fpfh, _) = best_ms(runs, || compute_fpfh(&with_normals.points, normals, &idx, &fp));
+
+        let mut tm = RegistrationTimings::default();
+        let feats = ScanFeatures::build(&model, scan, &params, &mut tm).expect("features");
+        let (t_coarse, coarse_res) = best_ms(runs, || ransac::coarse_ransac(&model, &feats, &params));
+        let (t_icp, fine) = best_ms(runs, || icp::refine(&model, &feats, coarse_res.scan_from_sample, &params));
+        let (t_total, reg) = best_ms(runs, || register(&model, scan, &params).expect("register"));
+        let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
+        let _ = fine;
+
+        println!("\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})", scan.len(), coarse.len(), feats.fine.len(), feats.icp_source.len());
+        println!("  {:<28} {:>9.1} ms", "load binary PLY", t_load);
+        println!("  {:<28} {:>9.1} ms", "voxel grid (full scan)", t_voxel);
+        println!("  {:<28} {:>9.1} ms", "normals (feature level)", t_normals);
+        println!("  {:<28} {:>9.1} ms", "FPFH (feature level)", t_fpfh);
+        println!("  {:<28} {:>9.1} ms", "coarse (RANSAC)", t_coarse);
+        println!("  {:<28} {:>9.1} ms", "ICP (3 levels)", t_icp);
+        println!("  {:<28} {:>9.1} ms  (pose error {err:.4} mm, fitness {:.3}, rmse {:.4} mm)", "register() end to end", t_total, reg.quality.fitness, reg.quality.inlier_rmse_mm);
+        json_scenes.push(serde_json::json!({
+            "name": name, "scan_file": scan_file, "sample_file": sample_file, "points": scan.len(),
+            "scales": {
+                "voxel_mm": v, "normal_radius_mm": model.scales.normal_radius_mm, "feature_radius_mm": model.scales.feature_radius_mm,
+                "fine_voxel_mm": model.scales.fine_voxel_mm, "inlier_distance_mm": feats.inlier_distance_mm,
+            },
+            "ms": {"load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total},
+        }));
+    }
+    let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });
+    std::fs::write(out_dir.join("grindvis.json"), serde_json::to_string_pretty(&json).unwrap_or_default()).ok();
+}

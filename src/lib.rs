@@ -23,9 +23,12 @@
 
 pub mod cloud;
 pub mod features;
+pub mod inspect;
+pub mod io;
 pub mod math;
 pub mod registration;
 pub mod rng;
+pub mod synth;
 
 /// Generated wire types (`grindvis.v1`), with serde impls for the proto3 JSON mapping.
 #[allow(missing_docs, clippy::all, clippy::pedantic)]

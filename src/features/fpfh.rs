@@ -89,6 +89,14 @@ pub fn pair_features(p1: &[f32; 3], n1: &[f32; 3], p2: &[f32; 3], n2: &[f32; 3])
     Some([f1, f2, f3, d])
 }
 
+/// Neighbours whose normals differ by more than 120° belong to the opposite face of a thin
+/// wall: a scanner never sees both at once, so a CAD sample that has them would describe a
+/// different patch than the scan. They are left out of both clouds' neighbourhoods.
+#[inline]
+fn facing(a: &[f32; 3], b: &[f32; 3]) -> bool {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] > -0.5
+}
+
 #[inline]
 fn bin(value: f32, lo: f32, hi: f32) -> usize {
     let b = (BINS_PER_FEATURE as f32 * (value - lo) / (hi - lo)).floor();
@@ -112,7 +120,7 @@ pub fn compute_fpfh(points: &[[f32; 3]], normals: &[[f32; 3]], index: &KdIndex, 
             index
                 .radius_sorted(&points[i], params.radius_mm, params.max_neighbours + 1)
                 .into_iter()
-                .filter(|nb| nb.index != i && nb.index < n)
+                .filter(|nb| nb.index != i && nb.index < n && facing(&normals[i], &normals[nb.index]))
                 .map(|nb| (nb.index as u32, nb.distance))
                 .collect()
         })

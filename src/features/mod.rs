@@ -2,7 +2,10 @@
 //!
 //! - [`compute_fpfh`]: Fast Point Feature Histograms (paper eq. 3–5; Rusu et al. 2009),
 //!   33 bins laid out as PCL's `FPFHSignature33`.
+//! - [`FeatureIndex`]: nearest neighbours in FPFH space.
 
 mod fpfh;
+mod index;
 
+pub use index::FeatureIndex;
 pub use fpfh::{compute_fpfh, pair_features, Fpfh, FpfhParams, FpfhWeighting, FPFH_BINS};

@@ -23,14 +23,12 @@ impl std::fmt::Display for LzfError {
             Self::TruncatedInput(at) => {
                 write!(f, "LZF stream ends inside a run (compressed byte {at})")
             }
-            Self::BadReference(at) => write!(
-                f,
-                "LZF back-reference points before the start of the output (compressed byte {at})"
-            ),
-            Self::OutputOverflow(at) => write!(
-                f,
-                "LZF output exceeds the declared uncompressed size (compressed byte {at})"
-            ),
+            Self::BadReference(at) => {
+                write!(f, "LZF back-reference points before the start of the output (compressed byte {at})")
+            }
+            Self::OutputOverflow(at) => {
+                write!(f, "LZF output exceeds the declared uncompressed size (compressed byte {at})")
+            }
         }
     }
 }
@@ -51,9 +49,7 @@ pub(crate) fn decompress(input: &[u8], max_out: usize) -> Result<Vec<u8>, LzfErr
         let ctrl = usize::from(ctrl);
         if ctrl < 32 {
             let len = ctrl + 1;
-            let lit = input
-                .get(ip..ip + len)
-                .ok_or(LzfError::TruncatedInput(at))?;
+            let lit = input.get(ip..ip + len).ok_or(LzfError::TruncatedInput(at))?;
             if out.len() + len > max_out {
                 return Err(LzfError::OutputOverflow(at));
             }
@@ -72,10 +68,7 @@ pub(crate) fn decompress(input: &[u8], max_out: usize) -> Result<Vec<u8>, LzfErr
             if out.len() + len > max_out {
                 return Err(LzfError::OutputOverflow(at));
             }
-            let start = out
-                .len()
-                .checked_sub(distance)
-                .ok_or(LzfError::BadReference(at))?;
+            let start = out.len().checked_sub(distance).ok_or(LzfError::BadReference(at))?;
             if distance >= len {
                 out.extend_from_within(start..start + len);
             } else {

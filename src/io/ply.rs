@@ -8,8 +8,8 @@
 use std::io::Write;
 
 use super::{
-    checked_normals, decode_columns, flush_chunk, parse_f32, parse_f64, read_scalar, show,
-    CloudIoError, Column, Layout, LineCursor, Raw, Scalar,
+    checked_normals, decode_columns, flush_chunk, parse_f32, parse_f64, read_scalar, show, CloudIoError, Column,
+    Layout, LineCursor, Raw, Scalar,
 };
 use crate::cloud::PointCloud;
 
@@ -67,11 +67,7 @@ fn scalar_type(name: &str) -> Option<Scalar> {
 }
 
 fn header_err(line: usize, message: impl Into<String>) -> CloudIoError {
-    CloudIoError::Header {
-        format: FMT,
-        line,
-        message: message.into(),
-    }
+    CloudIoError::Header { format: FMT, line, message: message.into() }
 }
 
 fn parse_header(data: &[u8]) -> Result<Header, CloudIoError> {
@@ -123,11 +119,7 @@ fn parse_header(data: &[u8]) -> Result<Header, CloudIoError> {
                         ),
                     )
                 })?;
-                elements.push(Element {
-                    name: name.to_owned(),
-                    count,
-                    props: Vec::new(),
-                });
+                elements.push(Element { name: name.to_owned(), count, props: Vec::new() });
             }
             Some("property") => {
                 let Some(element) = elements.last_mut() else {
@@ -136,55 +128,30 @@ fn parse_header(data: &[u8]) -> Result<Header, CloudIoError> {
                 let Some(ty) = words.next() else {
                     return Err(header_err(line, "a property line needs a type and a name"));
                 };
-                let unknown =
-                    |t: &str| header_err(line, format!("property type '{}' unknown", show(t.as_bytes())));
+                let unknown = |t: &str| header_err(line, format!("property type '{}' unknown", show(t.as_bytes())));
                 let kind = if ty == "list" {
                     let (Some(ct), Some(it)) = (words.next(), words.next()) else {
-                        return Err(header_err(
-                            line,
-                            "a list property needs a count type, an item type and a name",
-                        ));
+                        return Err(header_err(line, "a list property needs a count type, an item type and a name"));
                     };
                     let count = scalar_type(ct).ok_or_else(|| unknown(ct))?;
                     if !count.is_integer() {
-                        return Err(header_err(
-                            line,
-                            format!("list count type '{ct}' must be an integer type"),
-                        ));
+                        return Err(header_err(line, format!("list count type '{ct}' must be an integer type")));
                     }
-                    Kind::List {
-                        count,
-                        item: scalar_type(it).ok_or_else(|| unknown(it))?,
-                    }
+                    Kind::List { count, item: scalar_type(it).ok_or_else(|| unknown(it))? }
                 } else {
                     Kind::Scalar(scalar_type(ty).ok_or_else(|| unknown(ty))?)
                 };
                 let Some(name) = words.next() else {
                     return Err(header_err(line, "the property has no name"));
                 };
-                element.props.push(Property {
-                    name: name.to_owned(),
-                    kind,
-                    line,
-                });
+                element.props.push(Property { name: name.to_owned(), kind, line });
             }
             Some("end_header") => break,
-            Some(other) => {
-                return Err(header_err(
-                    line,
-                    format!("unknown keyword '{}'", show(other.as_bytes())),
-                ))
-            }
+            Some(other) => return Err(header_err(line, format!("unknown keyword '{}'", show(other.as_bytes())))),
         }
     }
-    let encoding =
-        encoding.ok_or_else(|| header_err(lc.line(), "no 'format' line before end_header"))?;
-    Ok(Header {
-        encoding,
-        elements,
-        data_start: lc.pos(),
-        lines: lc.line(),
-    })
+    let encoding = encoding.ok_or_else(|| header_err(lc.line(), "no 'format' line before end_header"))?;
+    Ok(Header { encoding, elements, data_start: lc.pos(), lines: lc.line() })
 }
 
 /// What a vertex property feeds: nothing, or slot 0..6 of `x y z nx ny nz`.
@@ -196,14 +163,8 @@ enum Role {
 
 /// Assigns roles to the vertex properties; `true` when all three normal components exist.
 fn roles(el: &Element) -> Result<(Vec<Role>, bool), CloudIoError> {
-    const NAMES: [[&str; 2]; 6] = [
-        ["x", "x"],
-        ["y", "y"],
-        ["z", "z"],
-        ["nx", "normal_x"],
-        ["ny", "normal_y"],
-        ["nz", "normal_z"],
-    ];
+    const NAMES: [[&str; 2]; 6] =
+        [["x", "x"], ["y", "y"], ["z", "z"], ["nx", "normal_x"], ["ny", "normal_y"], ["nz", "normal_z"]];
     let mut found: [Option<usize>; 6] = [None; 6];
     for (i, p) in el.props.iter().enumerate() {
         if let Some(slot) = NAMES.iter().position(|n| n.contains(&p.name.as_str())) {
@@ -243,26 +204,16 @@ fn roles(el: &Element) -> Result<(Vec<Role>, bool), CloudIoError> {
 pub(crate) fn read(data: &[u8]) -> Result<Raw, CloudIoError> {
     let header = parse_header(data)?;
     let Some(vi) = header.elements.iter().position(|e| e.name == "vertex") else {
-        return Err(CloudIoError::MissingField {
-            format: FMT,
-            field: "element vertex",
-        });
+        return Err(CloudIoError::MissingField { format: FMT, field: "element vertex" });
     };
     let (before, rest) = header.elements.split_at(vi);
     let Some(vertex) = rest.first() else {
-        return Err(CloudIoError::MissingField {
-            format: FMT,
-            field: "element vertex",
-        });
+        return Err(CloudIoError::MissingField { format: FMT, field: "element vertex" });
     };
     let (roles, has_normals) = roles(vertex)?;
     match header.encoding {
         Encoding::Ascii => {
-            let mut tokens = Tokens {
-                data,
-                pos: header.data_start,
-                line: header.lines + 1,
-            };
+            let mut tokens = Tokens { data, pos: header.data_start, line: header.lines + 1 };
             for el in before {
                 skip_ascii(&mut tokens, el)?;
             }
@@ -330,9 +281,7 @@ fn walk_binary(
                         message: format!("list '{}' has a negative length {n}", p.name),
                     });
                 }
-                (n as u64)
-                    .saturating_mul(item.size() as u64)
-                    .saturating_add(count.size() as u64)
+                (n as u64).saturating_mul(item.size() as u64).saturating_add(count.size() as u64)
             }
         };
         let end = (pos as u64).saturating_add(advance);
@@ -344,22 +293,12 @@ fn walk_binary(
     Ok(pos)
 }
 
-fn skip_binary(
-    data: &[u8],
-    data_start: usize,
-    pos: usize,
-    el: &Element,
-    be: bool,
-) -> Result<usize, CloudIoError> {
+fn skip_binary(data: &[u8], data_start: usize, pos: usize, el: &Element, be: bool) -> Result<usize, CloudIoError> {
     if el.props.is_empty() || el.count == 0 {
         return Ok(pos);
     }
     if let Some(stride) = fixed_stride(el) {
-        let end = el
-            .count
-            .checked_mul(stride as u64)
-            .and_then(|b| b.checked_add(pos as u64))
-            .unwrap_or(u64::MAX);
+        let end = el.count.checked_mul(stride as u64).and_then(|b| b.checked_add(pos as u64)).unwrap_or(u64::MAX);
         if end > data.len() as u64 {
             return Err(truncated(data, data_start, end));
         }
@@ -390,41 +329,26 @@ fn read_binary_vertices(
         for (p, r) in el.props.iter().zip(roles) {
             if let (Kind::Scalar(ty), Role::Slot(s)) = (p.kind, r) {
                 if let Some(c) = cols.get_mut(*s) {
-                    *c = Some(Column {
-                        base: pos + off,
-                        stride,
-                        ty,
-                    });
+                    *c = Some(Column { base: pos + off, stride, ty });
                 }
             }
             if let Kind::Scalar(t) = p.kind {
                 off += t.size();
             }
         }
-        let needed = el
-            .count
-            .checked_mul(stride as u64)
-            .and_then(|b| b.checked_add(pos as u64))
-            .unwrap_or(u64::MAX);
+        let needed = el.count.checked_mul(stride as u64).and_then(|b| b.checked_add(pos as u64)).unwrap_or(u64::MAX);
         let n = usize::try_from(el.count)
             .ok()
             .filter(|_| needed <= data.len() as u64)
             .ok_or_else(|| truncated(data, data_start, needed))?;
         let [Some(x), Some(y), Some(z), nx, ny, nz] = cols else {
-            return Err(CloudIoError::MissingField {
-                format: FMT,
-                field: "x",
-            });
+            return Err(CloudIoError::MissingField { format: FMT, field: "x" });
         };
         let normals = match (has_normals, nx, ny, nz) {
             (true, Some(a), Some(b), Some(c)) => Some([a, b, c]),
             _ => None,
         };
-        let layout = Layout {
-            xyz: [x, y, z],
-            normals,
-            big_endian: be,
-        };
+        let layout = Layout { xyz: [x, y, z], normals, big_endian: be };
         return decode_columns(FMT, data, data_start, n, &layout);
     }
     // Variable-length records (a list property in the vertex element): walk each one.
@@ -495,18 +419,12 @@ impl<'a> Tokens<'a> {
 }
 
 fn list_len(tok: &[u8], line: usize, name: &str) -> Result<u64, CloudIoError> {
-    std::str::from_utf8(tok)
-        .ok()
-        .and_then(|s| s.parse::<u64>().ok())
-        .ok_or_else(|| CloudIoError::Data {
-            format: FMT,
-            byte_offset: None,
-            line: Some(line),
-            message: format!(
-                "list '{name}' length '{}' is not a non-negative integer",
-                show(tok)
-            ),
-        })
+    std::str::from_utf8(tok).ok().and_then(|s| s.parse::<u64>().ok()).ok_or_else(|| CloudIoError::Data {
+        format: FMT,
+        byte_offset: None,
+        line: Some(line),
+        message: format!("list '{name}' length '{}' is not a non-negative integer", show(tok)),
+    })
 }
 
 /// Consumes one ascii record, storing the properties with a role in `out`.
@@ -518,18 +436,13 @@ fn walk_ascii(
     out: &mut [f32; 6],
 ) -> Result<(), CloudIoError> {
     for (i, p) in el.props.iter().enumerate() {
-        let (tok, line) = tokens
-            .next()
-            .ok_or_else(|| tokens.ended(&format!("element '{}'", el.name), index, el.count))?;
+        let (tok, line) =
+            tokens.next().ok_or_else(|| tokens.ended(&format!("element '{}'", el.name), index, el.count))?;
         match p.kind {
             Kind::Scalar(t) => {
                 let role = roles.and_then(|r| r.get(i)).copied().unwrap_or(Role::Skip);
                 if let Role::Slot(s) = role {
-                    let v = if t == Scalar::F32 {
-                        parse_f32(tok)
-                    } else {
-                        parse_f64(tok).map(|v| v as f32)
-                    };
+                    let v = if t == Scalar::F32 { parse_f32(tok) } else { parse_f64(tok).map(|v| v as f32) };
                     let v = v.ok_or_else(|| CloudIoError::Data {
                         format: FMT,
                         byte_offset: None,
@@ -600,19 +513,11 @@ fn read_ascii_vertices(
 /// # Errors
 /// [`CloudIoError::LengthMismatch`] when `colors` or the normals do not have one entry per
 /// point, [`CloudIoError::Write`] when the writer fails.
-pub fn write_ply(
-    w: &mut impl Write,
-    cloud: &PointCloud,
-    colors: Option<&[[u8; 3]]>,
-) -> Result<(), CloudIoError> {
+pub fn write_ply(w: &mut impl Write, cloud: &PointCloud, colors: Option<&[[u8; 3]]>) -> Result<(), CloudIoError> {
     let normals = checked_normals(cloud)?;
     if let Some(c) = colors {
         if c.len() != cloud.points.len() {
-            return Err(CloudIoError::LengthMismatch {
-                what: "colors",
-                expected: cloud.points.len(),
-                actual: c.len(),
-            });
+            return Err(CloudIoError::LengthMismatch { what: "colors", expected: cloud.points.len(), actual: c.len() });
         }
     }
     let mut header = format!(
@@ -643,4 +548,267 @@ pub fn write_ply(
         flush_chunk(w, &mut buf, false)?;
     }
     flush_chunk(w, &mut buf, true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::{read_bytes, CloudFormat};
+
+    fn sample_cloud(n: usize, normals: bool) -> PointCloud {
+        let mut rng = crate::rng::Rng::new(7);
+        let points: Vec<[f32; 3]> = (0..n)
+            .map(|i| [rng.range(-500.0, 500.0) as f32, (i as f32) * 1e-3, if i % 3 == 0 { 1e-30 } else { -123_456.79 }])
+            .collect();
+        let ns = normals.then(|| {
+            (0..n)
+                .map(|_| {
+                    let v = rng.unit_vector();
+                    [v[0] as f32, v[1] as f32, v[2] as f32]
+                })
+                .collect()
+        });
+        PointCloud { points, normals: ns, curvature: None }
+    }
+
+    fn load(bytes: &[u8]) -> crate::io::LoadedCloud {
+        read_bytes(bytes, Some(CloudFormat::Ply)).unwrap()
+    }
+
+    /// Big- or little-endian byte builder.
+    struct Bin {
+        be: bool,
+        buf: Vec<u8>,
+    }
+
+    macro_rules! put {
+        ($($name:ident: $t:ty),*) => {
+            impl Bin {
+                $(fn $name(&mut self, v: $t) -> &mut Self {
+                    let b = if self.be { v.to_be_bytes() } else { v.to_le_bytes() };
+                    self.buf.extend_from_slice(&b);
+                    self
+                })*
+            }
+        };
+    }
+    put!(i8: i8, u8: u8, u16: u16, i16: i16, i32: i32, u32: u32, f32: f32, f64: f64);
+
+    #[test]
+    fn round_trip_with_normals_and_colors_is_exact() {
+        let cloud = sample_cloud(500, true);
+        let colors: Vec<[u8; 3]> = (0..500).map(|i| [i as u8, 7, 255]).collect();
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &cloud, Some(&colors)).unwrap();
+        let header = String::from_utf8_lossy(&bytes[..300]);
+        assert!(header.contains("property uchar red"), "{header}");
+        let got = read_bytes(&bytes, None).unwrap();
+        assert_eq!(got.format, CloudFormat::Ply);
+        assert_eq!(got.dropped_non_finite, 0);
+        assert_eq!(got.cloud, cloud);
+    }
+
+    #[test]
+    fn round_trip_positions_only_and_empty() {
+        let cloud = sample_cloud(33, false);
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &cloud, None).unwrap();
+        assert_eq!(load(&bytes).cloud, cloud);
+
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &PointCloud::default(), None).unwrap();
+        let got = load(&bytes);
+        assert!(got.cloud.is_empty());
+        assert!(got.cloud.normals.is_none());
+    }
+
+    #[test]
+    fn writer_rejects_mismatched_colors() {
+        let cloud = sample_cloud(3, false);
+        let err = write_ply(&mut Vec::new(), &cloud, Some(&[[0, 0, 0]])).unwrap_err();
+        assert!(matches!(err, CloudIoError::LengthMismatch { what: "colors", expected: 3, actual: 1 }));
+    }
+
+    #[test]
+    fn large_cloud_decodes_in_parallel_chunks_in_order() {
+        let mut cloud = sample_cloud(250_123, true);
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &cloud, None).unwrap();
+        assert_eq!(load(&bytes).cloud, cloud);
+        // NaNs in two different chunks are dropped and the order is kept.
+        cloud.points[70_000][1] = f32::NAN;
+        if let Some(ns) = &mut cloud.normals {
+            ns[240_000][2] = f32::INFINITY;
+        }
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &cloud, None).unwrap();
+        let got = load(&bytes);
+        assert_eq!(got.dropped_non_finite, 2);
+        assert_eq!(got.cloud.len(), 250_121);
+        assert_eq!(got.cloud.points[70_000], cloud.points[70_001]);
+        assert_eq!(got.cloud.points[239_998], cloud.points[239_999]);
+        assert_eq!(got.cloud.points[239_999], cloud.points[240_001]);
+        assert_eq!(got.cloud.points[250_120], cloud.points[250_122]);
+    }
+
+    const ASCII: &str = "ply\r\nformat ascii 1.0\r\ncomment hand made\r\nobj_info test\r\n\
+        element camera 2\r\nproperty float f\r\nproperty list uchar int ids\r\n\
+        element vertex 3\r\nproperty double x\r\nproperty double y\r\nproperty double z\r\n\
+        property uchar red\r\nproperty uchar green\r\nproperty uchar blue\r\n\
+        property list uchar int tags\r\nproperty float nx\r\nproperty float ny\r\nproperty float nz\r\n\
+        element face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n\
+        1.5 3 4 5 6\r\n2.5 0\r\n\
+        0.1 0.2 0.3 255 0 10 2 7 8 0 0 1\r\n\
+        -1e3 2.5e-3 -0 1 2 3 0 1 0 0\r\n\
+        4 5 6 9 9 9 3 1 2 3 0 -1 0\r\n\
+        3 0 1 2\r\n";
+
+    #[test]
+    fn ascii_doubles_lists_colours_faces_and_elements_before_vertex() {
+        let got = load(ASCII.as_bytes());
+        assert_eq!(
+            got.cloud.points,
+            vec![[0.1f64 as f32, 0.2f64 as f32, 0.3f64 as f32], [-1000.0, 2.5e-3f64 as f32, -0.0], [4.0, 5.0, 6.0]]
+        );
+        assert_eq!(got.cloud.normals, Some(vec![[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]));
+    }
+
+    /// A binary file: `camera` element (with a list) before `vertex`; the vertex element
+    /// has double x y z, extra scalars of several types, a list, and float32 normals;
+    /// then a face element.
+    fn binary(be: bool, lists_in_vertex: bool) -> Vec<u8> {
+        let enc = if be { "binary_big_endian" } else { "binary_little_endian" };
+        let list = if lists_in_vertex { "property list uint8 uint16 tags\n" } else { "" };
+        let header = format!(
+            "ply\nformat {enc} 1.0\nelement camera 2\nproperty int16 a\n\
+             property list uchar float v\nelement vertex 3\nproperty float64 x\n\
+             property int8 c\nproperty float64 y\nproperty float64 z\nproperty uint32 u\n\
+             {list}property float32 nx\nproperty float32 ny\nproperty float32 nz\n\
+             property short s\nelement face 2\nproperty list uchar int vertex_indices\n\
+             end_header\n"
+        );
+        let mut b = Bin { be, buf: header.into_bytes() };
+        b.i16(-5).u8(2).f32(1.0).f32(2.0);
+        b.i16(6).u8(0);
+        for i in 0..3 {
+            let f = f64::from(i);
+            b.f64(f + 0.5).i8(-1).f64(-f).f64(1e100 * 0.0 + f * 0.25).u32(u32::MAX);
+            if lists_in_vertex {
+                b.u8(i as u8);
+                for k in 0..i {
+                    b.u16(k as u16);
+                }
+            }
+            b.f32(0.0).f32(1.0).f32(0.0).i16(-3);
+        }
+        b.u8(3).i32(0).i32(1).i32(2);
+        b.u8(3).i32(2).i32(1).i32(0);
+        b.buf
+    }
+
+    #[test]
+    fn binary_le_and_be_with_extra_properties_lists_and_faces() {
+        for be in [false, true] {
+            for lists in [false, true] {
+                let got = load(&binary(be, lists));
+                assert_eq!(
+                    got.cloud.points,
+                    vec![[0.5, 0.0, 0.0], [1.5, -1.0, 0.25], [2.5, -2.0, 0.5]],
+                    "be {be} lists {lists}"
+                );
+                assert_eq!(got.cloud.normals, Some(vec![[0.0, 1.0, 0.0]; 3]));
+            }
+        }
+    }
+
+    #[test]
+    fn normals_need_all_three_components() {
+        let text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+            property float z\nproperty float nx\nproperty float ny\nend_header\n1 2 3 0 1\n";
+        let got = load(text.as_bytes());
+        assert_eq!(got.cloud.points, vec![[1.0, 2.0, 3.0]]);
+        assert_eq!(got.cloud.normals, None);
+    }
+
+    #[test]
+    fn header_errors_name_the_line() {
+        let text = "ply\nformat ascii 1.0\ncomment x\nelement vertex 1\nproperty float x\n\
+            property float y\nproperty flot z\nend_header\n1 2 3\n";
+        let err = read_bytes(text.as_bytes(), Some(CloudFormat::Ply)).unwrap_err();
+        assert_eq!(err.to_string(), "PLY header line 7: property type 'flot' unknown");
+        let cases = [
+            ("plyx\n", 1),
+            ("ply\nformat ascii 1.0\nelement vertex 1\n", 3),
+            ("ply\nformat binary 1.0\nend_header\n", 2),
+            ("ply\nproperty float x\nend_header\n", 2),
+            ("ply\nformat ascii 1.0\nelement vertex -3\nend_header\n", 3),
+            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty list float int x\nend_header\n", 4),
+            ("ply\nelement vertex 1\nend_header\n", 3),
+            ("ply\nformat ascii 1.0\nbogus\nend_header\n", 3),
+        ];
+        for (text, line) in cases {
+            match read_bytes(text.as_bytes(), Some(CloudFormat::Ply)) {
+                Err(CloudIoError::Header { line: l, .. }) => assert_eq!(l, line, "{text:?}"),
+                other => panic!("{text:?}: {other:?}"),
+            }
+        }
+        let no_z = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+            end_header\n1 2\n";
+        assert!(matches!(
+            read_bytes(no_z.as_bytes(), None),
+            Err(CloudIoError::MissingField { format: "PLY", field: "z" })
+        ));
+        let no_vertex = "ply\nformat ascii 1.0\nelement face 0\nend_header\n";
+        assert!(matches!(
+            read_bytes(no_vertex.as_bytes(), None),
+            Err(CloudIoError::MissingField { field: "element vertex", .. })
+        ));
+    }
+
+    #[test]
+    fn data_errors_and_truncation() {
+        let bad = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n1 2 3\n4 five 6\n";
+        let err = read_bytes(bad.as_bytes(), None).unwrap_err();
+        assert!(matches!(err, CloudIoError::Data { line: Some(9), .. }), "{err}");
+        assert!(err.to_string().contains("'five' is not a number"), "{err}");
+
+        let short = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n1 2 3\n4 5\n";
+        let err = read_bytes(short.as_bytes(), None).unwrap_err();
+        assert!(err.to_string().contains("ends in element 'vertex' 1 of 3"), "{err}");
+
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, &sample_cloud(10, true), None).unwrap();
+        bytes.truncate(bytes.len() - 5);
+        match read_bytes(&bytes, None) {
+            Err(CloudIoError::Truncated { expected_bytes: 240, actual_bytes: 235, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn huge_declared_counts_fail_fast_without_allocating() {
+        let huge = "18446744073709551615";
+        for enc in ["ascii", "binary_little_endian", "binary_big_endian"] {
+            for list in ["", "property list uchar int l\n"] {
+                let text = format!(
+                    "ply\nformat {enc} 1.0\nelement junk {huge}\nelement vertex {huge}\n\
+                     property float x\nproperty float y\nproperty float z\n{list}end_header\n\
+                     1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22\n"
+                );
+                let got = read_bytes(text.as_bytes(), None);
+                assert!(
+                    matches!(got, Err(CloudIoError::Truncated { .. } | CloudIoError::Data { .. })),
+                    "{enc} {list:?}: {got:?}"
+                );
+            }
+        }
+        let list_before = "ply\nformat binary_little_endian 1.0\nelement e 4000000000\n\
+            property list uint int l\nelement vertex 0\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n";
+        let mut bytes = list_before.as_bytes().to_vec();
+        bytes.extend_from_slice(&[0xff; 4]);
+        assert!(matches!(read_bytes(&bytes, None), Err(CloudIoError::Truncated { .. })));
+    }
 }

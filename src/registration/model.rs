@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use crate::cloud::{estimate_normals, voxel_downsample, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams, PointCloud};
-use crate::features::{compute_fpfh, Fpfh, FpfhParams, FPFH_BINS};
+use crate::features::{compute_fpfh, FeatureIndex, Fpfh, FpfhParams};
 
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
 
@@ -12,7 +12,7 @@ use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
 pub struct ModelScales {
     /// Feature-level voxel.
     pub voxel_mm: f64,
-    /// Normal radius at the feature level.
+    /// Normal radius at the fine level (feature-level normals are their voxel averages).
     pub normal_radius_mm: f64,
     /// FPFH radius.
     pub feature_radius_mm: f64,
@@ -55,7 +55,7 @@ pub struct SampleModel {
     /// FPFH per coarse point.
     pub features: Vec<Fpfh>,
     /// kd-tree over `features`.
-    pub feature_index: KdIndex<FPFH_BINS>,
+    pub feature_index: FeatureIndex,
     /// Fine level (ICP target, quality, difference cloud).
     pub fine: Level,
     /// Points in the full-resolution sample.
@@ -83,9 +83,9 @@ impl SampleModel {
         }
         let spacing = scale::point_spacing(sample);
         let voxel = params.voxel_mm.unwrap_or_else(|| scale::feature_voxel(sample.len(), spacing, FEATURE_VOXELS));
-        let normal_radius = params.normal_radius_mm.unwrap_or(2.0 * voxel);
-        let feature_radius = params.feature_radius_mm.unwrap_or(5.0 * voxel);
         let fine_voxel = spacing.max(voxel / 4.0);
+        let normal_radius = params.normal_radius_mm.unwrap_or(3.0 * fine_voxel);
+        let feature_radius = params.feature_radius_mm.unwrap_or(5.0 * voxel);
         let scales = ModelScales {
             voxel_mm: voxel,
             normal_radius_mm: normal_radius,
@@ -96,18 +96,20 @@ impl SampleModel {
         };
         let had_normals = sample.normals.is_some();
 
-        let mut coarse = voxel_downsample(sample, voxel);
+        // Normals live on the fine level: the sample's own when it has them, else PCA toward
+        // its viewpoint. The feature level averages them per voxel — exactly what the scan
+        // side does with its own fine-level PCA normals, so FPFH compares like with like
+        // (PCA on coarse voxels blurs edges, where FPFH is most distinctive, differently on
+        // a full CAD sample and on a partial scan).
         let mut fine = voxel_downsample(sample, fine_voxel);
         if !had_normals {
-            let idx = KdIndex::new(&coarse.points);
-            estimate_normals(&mut coarse, &idx, &normal_params(normal_radius, params.sample_viewpoint));
             let idx = KdIndex::new(&fine.points);
-            let np = NormalParams { neighbourhood: Neighbourhood::Knn(24), viewpoint: params.sample_viewpoint };
-            estimate_normals(&mut fine, &idx, &np);
+            estimate_normals(&mut fine, &idx, &normal_params(normal_radius, params.sample_viewpoint));
         }
+        let coarse = voxel_downsample(&fine, voxel);
         let coarse = Level::new(coarse);
         let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
-        let feature_index = KdIndex::new(&features);
+        let feature_index = FeatureIndex::new(&features);
         Ok(Self {
             scales,
             coarse,
@@ -122,7 +124,7 @@ impl SampleModel {
     /// Approximate heap size of the model (bytes), for cache budgets.
     pub fn heap_bytes(&self) -> usize {
         let cloud = |c: &PointCloud| c.len() * (12 + 12 + 4);
-        cloud(&self.coarse.cloud) * 3 + cloud(&self.fine.cloud) * 3 + self.features.len() * (FPFH_BINS * 4) * 3
+        cloud(&self.coarse.cloud) * 3 + cloud(&self.fine.cloud) * 3 + self.features.len() * (std::mem::size_of::<Fpfh>() * 2 + 48)
     }
 }
 
@@ -150,7 +152,7 @@ pub struct ScanFeatures {
     /// FPFH per coarse point.
     pub features: Vec<Fpfh>,
     /// kd-tree over `features` (for mutual matching).
-    pub feature_index: KdIndex<FPFH_BINS>,
+    pub feature_index: FeatureIndex,
     /// Fine level (voxel of the model's fine level, or the scan spacing if coarser).
     pub fine: PointCloud,
     /// Evenly strided subset of `fine` used by the fine ICP levels (≤ 20 000 points).
@@ -172,25 +174,25 @@ impl ScanFeatures {
         let s = model.scales;
         let t = Instant::now();
         let spacing = scale::point_spacing(scan);
-        let coarse = voxel_downsample_points(&scan.points, s.voxel_mm);
-        let fine = voxel_downsample_points(&scan.points, s.fine_voxel_mm.max(spacing));
+        let mut fine = voxel_downsample_points(&scan.points, s.fine_voxel_mm.max(spacing));
         timings.downsample_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        let t = Instant::now();
+        let fine_index = KdIndex::new(&fine.points);
+        estimate_normals(&mut fine, &fine_index, &normal_params(s.normal_radius_mm, params.viewpoint));
+        let coarse = voxel_downsample(&fine, s.voxel_mm);
         if coarse.len() < 10 {
             return Err(RegistrationError::TooFewPoints { which: "scan (feature level)", got: coarse.len(), need: 10 });
         }
-
-        let t = Instant::now();
-        let mut coarse = coarse;
-        let idx = KdIndex::new(&coarse.points);
-        estimate_normals(&mut coarse, &idx, &normal_params(s.normal_radius_mm, params.viewpoint));
-        let coarse = Level { cloud: coarse, index: idx };
+        let coarse = Level::new(coarse);
         timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
         let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
-        let feature_index = KdIndex::new(&features);
+        let feature_index = FeatureIndex::new(&features);
         timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
 
+        let fine = PointCloud { normals: None, curvature: None, ..fine };
         let stride = fine.len().div_ceil(20_000).max(1);
         let icp_source = fine.points.iter().step_by(stride).copied().collect();
         let inlier = params.inlier_distance_mm.unwrap_or(2.5 * spacing.max(s.fine_voxel_mm));

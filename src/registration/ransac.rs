@@ -2,6 +2,13 @@
 //! pairwise edge-length prerejection, confidence-based early stop, a refit over all
 //! inliers, and verification of the best hypotheses by geometric fitness.
 //!
+//! Each hypothesis is drawn from **two** oriented matches (point + normal): two oriented
+//! points fix a rigid motion, so a hypothesis is all-inlier with probability w² instead of
+//! the w³ of three-point sampling — on smooth cast parts, where only a few percent of FPFH
+//! matches are right, that is the difference between finding the pose and not. Prerejection
+//! checks everything a rigid motion preserves: the edge length, the angle between the two
+//! normals, and the angle of each normal to the edge.
+//!
 //! Better than the paper's SAC-IA in the ways our PCL rebuild showed it must be:
 //! hypotheses are scored on the correspondence set (O(matches), not O(points) kd-tree
 //! queries), most are rejected before any scoring, and the result is a pure function of the
@@ -10,7 +17,7 @@
 
 use rayon::prelude::*;
 
-use crate::math::{to_f32, to_point, Iso3, Pt3};
+use crate::math::{to_f32, to_point, to_vec, Iso3, Pt3, Vec3};
 use crate::rng::Rng;
 
 use super::{rigid_fit, CoarseResult, RegistrationParams, SampleModel, ScanFeatures};
@@ -50,9 +57,20 @@ pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> 
 }
 
 struct Hypothesis {
+    /// Geometric score on a fixed subsample of the scan (fraction within `eps`).
+    score: f64,
     inliers: usize,
     iteration: usize,
     scan_from_sample: Iso3,
+}
+
+fn quick_score(model: &SampleModel, probe: &[Pt3], scan_from_sample: &Iso3, eps: f32) -> f64 {
+    let inv = scan_from_sample.inverse();
+    let hits = probe
+        .iter()
+        .filter(|q| model.coarse.index.nearest(&to_f32(&(inv * *q))).is_some_and(|nb| nb.distance <= eps))
+        .count();
+    hits as f64 / probe.len().max(1) as f64
 }
 
 fn count_inliers(t: &Iso3, pairs: &[(Pt3, Pt3)], eps2: f64) -> usize {
@@ -67,18 +85,28 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
         .iter()
         .map(|&(j, i)| (to_point(&model.coarse.cloud.points[j]), to_point(&feats.coarse.cloud.points[i])))
         .collect();
+    let pair_normals: Vec<(Vec3, Vec3)> = matches
+        .iter()
+        .map(|&(j, i)| (to_vec(&model.coarse.normals()[j]), to_vec(&feats.coarse.normals()[i])))
+        .collect();
     let voxel = model.scales.voxel_mm;
     let eps = 1.5 * voxel;
     let eps2 = eps * eps;
-    let min_edge2 = (3.0 * voxel).powi(2);
-    const EDGE_SIMILARITY: f64 = 0.9;
-    const BATCH: usize = 512;
-    const KEEP: usize = 6;
+    let min_edge = 3.0 * voxel;
+    const LENGTH_TOLERANCE: f64 = 0.1;
+    const ANGLE_TOLERANCE: f64 = 0.15; // on cosines, ≈ 9° near perpendicular
+    const BATCH: usize = 1024;
+    const KEEP: usize = 16;
 
+    // Hypotheses are ranked by how much of the scan they explain (on a fixed probe subset),
+    // not by how many feature matches agree: on smooth parts a wrong pose can gather as many
+    // agreeing matches as the right one, but not as much of the surface.
+    let probe_stride = feats.coarse.cloud.len().div_ceil(256).max(1);
+    let probe: Vec<Pt3> = feats.coarse.cloud.points.iter().step_by(probe_stride).map(to_point).collect();
     let mut best: Vec<Hypothesis> = Vec::new();
     let mut needed = params.max_iterations;
     let mut drawn = 0;
-    if pairs.len() >= 3 {
+    if pairs.len() >= 2 {
         while drawn < needed.min(params.max_iterations) {
             let end = (drawn + BATCH).min(params.max_iterations);
             let batch: Vec<Hypothesis> = (drawn..end)
@@ -87,38 +115,49 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                     let mut rng = Rng::stream(params.seed, it as u64);
                     let a = rng.below(pairs.len());
                     let b = rng.below(pairs.len());
-                    let c = rng.below(pairs.len());
-                    if a == b || b == c || a == c {
+                    if a == b {
                         return None;
                     }
-                    let tri = [pairs[a], pairs[b], pairs[c]];
-                    // Prerejection: a rigid motion preserves every edge length.
-                    for (x, y) in [(0, 1), (1, 2), (0, 2)] {
-                        let ds = (tri[x].0 - tri[y].0).norm_squared();
-                        let dq = (tri[x].1 - tri[y].1).norm_squared();
-                        if ds < min_edge2 || dq < min_edge2 {
-                            return None;
-                        }
-                        let ratio = (ds.min(dq) / ds.max(dq)).sqrt();
-                        if ratio < EDGE_SIMILARITY {
-                            return None;
-                        }
+                    let (s1, q1) = pairs[a];
+                    let (s2, q2) = pairs[b];
+                    let (ns1, nq1) = pair_normals[a];
+                    let (ns2, nq2) = pair_normals[b];
+                    // Prerejection: a rigid motion preserves the edge and every angle.
+                    let es = s2 - s1;
+                    let eq = q2 - q1;
+                    let (ls, lq) = (es.norm(), eq.norm());
+                    if ls < min_edge || lq < min_edge || (ls - lq).abs() > LENGTH_TOLERANCE * ls.max(lq) {
+                        return None;
                     }
-                    let t = rigid_fit(tri.iter().map(|(s, q)| (*s, *q, 1.0)))?;
+                    let (es, eq) = (es / ls, eq / lq);
+                    if (ns1.dot(&ns2) - nq1.dot(&nq2)).abs() > ANGLE_TOLERANCE
+                        || (ns1.dot(&es) - nq1.dot(&eq)).abs() > ANGLE_TOLERANCE
+                        || (ns2.dot(&es) - nq2.dot(&eq)).abs() > ANGLE_TOLERANCE
+                    {
+                        return None;
+                    }
+                    // Two oriented points → four points, one rigid fit.
+                    let arm = 0.5 * ls;
+                    let quad = [(s1, q1), (s2, q2), (s1 + ns1 * arm, q1 + nq1 * arm), (s2 + ns2 * arm, q2 + nq2 * arm)];
+                    let t = rigid_fit(quad.iter().map(|(s, q)| (*s, *q, 1.0)))?;
                     let inliers = count_inliers(&t, &pairs, eps2);
-                    (inliers >= 3).then_some(Hypothesis { inliers, iteration: it, scan_from_sample: t })
+                    if inliers < 3 {
+                        return None;
+                    }
+                    let score = quick_score(model, &probe, &t, eps as f32);
+                    Some(Hypothesis { score, inliers, iteration: it, scan_from_sample: t })
                 })
                 .collect();
             drawn = end;
             best.extend(batch);
-            best.sort_by(|x, y| y.inliers.cmp(&x.inliers).then(x.iteration.cmp(&y.iteration)));
-            best.truncate(KEEP * 4);
+            best.sort_by(|x, y| y.score.total_cmp(&x.score).then(y.inliers.cmp(&x.inliers)).then(x.iteration.cmp(&y.iteration)));
+            best.truncate(KEEP * 8);
             if let Some(top) = best.first() {
                 let w = top.inliers as f64 / pairs.len() as f64;
-                let p_good = w.powi(3);
+                let p_good = w * w;
                 if p_good > 0.0 && p_good < 1.0 {
                     needed = ((1.0 - params.confidence).ln() / (1.0 - p_good).ln()).ceil() as usize;
-                    needed = needed.max(2 * BATCH);
+                    needed = needed.max(8 * BATCH);
                 } else if p_good >= 1.0 {
                     needed = drawn;
                 }

@@ -1,11 +1,10 @@
 //! Triangle meshes: geometry, outward orientation and uniform surface sampling.
 //!
-//! The file readers live in [`super::meshio`] ([`read_stl`](super::read_stl),
-//! [`read_obj`](super::read_obj)); they return meshes already oriented outward.
+//! The file readers ([`read_stl`](super::read_stl), [`read_obj`](super::read_obj)) return
+//! meshes already oriented outward; sampling is in [`TriMesh::sample`].
 
-use super::vec3::{add, cross, dot, norm, normalize, scale, sub, V3};
+use super::vec3::{add, cross, dot, norm, normalize, scale, sub};
 use crate::math::Iso3;
-use crate::rng::Rng;
 
 /// An indexed triangle mesh in mm (f64 vertices).
 ///
@@ -17,18 +16,6 @@ pub struct TriMesh {
     pub vertices: Vec<[f64; 3]>,
     /// Vertex indices of each triangle (into `vertices`).
     pub triangles: Vec<[u32; 3]>,
-}
-
-/// How densely [`TriMesh::sample`] samples the surface.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Sampling {
-    /// Exactly this many points, area-weighted independent uniform samples.
-    Count(usize),
-    /// A stratified (jittered-lattice) sampling with a surface density of one point per
-    /// `spacing × spacing` mm² — uniform in expectation like `Count`, but without the clumps
-    /// and holes of independent sampling. The nearest-neighbour distance averages about
-    /// 0.6–0.7 × spacing. Non-positive or non-finite spacings give no points.
-    Spacing(f64),
 }
 
 impl TriMesh {
@@ -75,8 +62,7 @@ impl TriMesh {
 
     /// Centre of the bounding box (mm); the origin for an empty mesh.
     pub fn bbox_centre(&self) -> [f64; 3] {
-        self.bounds()
-            .map_or([0.0; 3], |(lo, hi)| scale(add(lo, hi), 0.5))
+        self.bounds().map_or([0.0; 3], |(lo, hi)| scale(add(lo, hi), 0.5))
     }
 
     /// Bounding-box side lengths (mm).
@@ -91,11 +77,7 @@ impl TriMesh {
         let c = self.bbox_centre();
         let e = self.extent();
         let longest = e[0].max(e[1]).max(e[2]);
-        let s = if longest > 0.0 && longest_mm > 0.0 && longest_mm.is_finite() {
-            longest_mm / longest
-        } else {
-            1.0
-        };
+        let s = if longest > 0.0 && longest_mm > 0.0 && longest_mm.is_finite() { longest_mm / longest } else { 1.0 };
         TriMesh {
             vertices: self.vertices.iter().map(|&v| scale(sub(v, c), s)).collect(),
             triangles: self.triangles.clone(),
@@ -116,10 +98,7 @@ impl TriMesh {
                 out
             })
             .collect();
-        TriMesh {
-            vertices,
-            triangles: self.triangles.clone(),
-        }
+        TriMesh { vertices, triangles: self.triangles.clone() }
     }
 
     /// True when every edge is shared by exactly two triangles that traverse it in
@@ -203,122 +182,6 @@ impl TriMesh {
         }
         flipped
     }
-
-    /// Samples the surface uniformly by area: returns `(points, normals)` in the mesh frame
-    /// (mm, unit outward face normals). Deterministic given the state of `rng`.
-    pub fn sample(&self, sampling: Sampling, rng: &mut Rng) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let (points, faces) = self.sample_faces(sampling, rng, |_| true);
-        let normals = faces.iter().map(|&f| self.face_normal(f as usize)).collect();
-        (points, normals)
-    }
-
-    /// Like [`TriMesh::sample`], but returns the triangle index of each point and samples
-    /// only the triangles `keep` accepts.
-    pub(crate) fn sample_faces(
-        &self,
-        sampling: Sampling,
-        rng: &mut Rng,
-        keep: impl Fn(usize) -> bool,
-    ) -> (Vec<[f64; 3]>, Vec<u32>) {
-        match sampling {
-            Sampling::Count(n) => self.sample_count(n, rng, keep),
-            Sampling::Spacing(s) if s > 0.0 && s.is_finite() => self.sample_lattice(s, rng, keep),
-            Sampling::Spacing(_) => (Vec::new(), Vec::new()),
-        }
-    }
-
-    fn sample_count(
-        &self,
-        n: usize,
-        rng: &mut Rng,
-        keep: impl Fn(usize) -> bool,
-    ) -> (Vec<[f64; 3]>, Vec<u32>) {
-        let mut cumulative = Vec::with_capacity(self.triangles.len());
-        let mut total = 0.0;
-        for t in 0..self.triangles.len() {
-            if keep(t) {
-                total += self.triangle_area(t);
-            }
-            cumulative.push(total);
-        }
-        if n == 0 || total <= 0.0 || !total.is_finite() {
-            return (Vec::new(), Vec::new());
-        }
-        let mut points = Vec::with_capacity(n);
-        let mut faces = Vec::with_capacity(n);
-        for _ in 0..n {
-            let x = rng.uniform() * total;
-            let t = cumulative.partition_point(|&c| c <= x).min(cumulative.len() - 1);
-            let [a, b, c] = self.corners(t);
-            let r1 = rng.uniform().sqrt();
-            let r2 = rng.uniform();
-            let p = add(
-                scale(a, 1.0 - r1),
-                add(scale(b, r1 * (1.0 - r2)), scale(c, r1 * r2)),
-            );
-            points.push(p);
-            faces.push(t as u32);
-        }
-        (points, faces)
-    }
-
-    /// One jittered point per `s × s` cell of a lattice laid in each triangle's plane along
-    /// its longest edge; points outside the triangle are dropped. Each cell's point is
-    /// uniform in the cell, so the density is exactly `1 / s²` everywhere.
-    fn sample_lattice(
-        &self,
-        s: f64,
-        rng: &mut Rng,
-        keep: impl Fn(usize) -> bool,
-    ) -> (Vec<[f64; 3]>, Vec<u32>) {
-        let expected = (self.area() / (s * s)) as usize;
-        let mut points = Vec::with_capacity(expected + expected / 8);
-        let mut faces = Vec::with_capacity(expected + expected / 8);
-        for t in 0..self.triangles.len() {
-            if !keep(t) {
-                continue;
-            }
-            let [p0, p1, p2] = self.corners(t);
-            // Rotate the corners so that a→b is the longest edge.
-            let l01 = super::vec3::dist2(p0, p1);
-            let l12 = super::vec3::dist2(p1, p2);
-            let l20 = super::vec3::dist2(p2, p0);
-            let (a, b, c) = if l01 >= l12 && l01 >= l20 {
-                (p0, p1, p2)
-            } else if l12 >= l20 {
-                (p1, p2, p0)
-            } else {
-                (p2, p0, p1)
-            };
-            let ab = sub(b, a);
-            let len = norm(ab);
-            let Some(e1) = normalize(ab) else { continue };
-            let ac = sub(c, a);
-            let cx = dot(ac, e1);
-            let off = sub(ac, scale(e1, cx));
-            let height = norm(off);
-            let Some(e2) = normalize(off) else { continue };
-            // In-plane coordinates: a = (0, 0), b = (len, 0), c = (cx, height), 0 ≤ cx ≤ len.
-            let ox = rng.uniform() * s;
-            let oy = rng.uniform() * s;
-            let nx = ((len + ox) / s).ceil() as usize;
-            let ny = ((height + oy) / s).ceil() as usize;
-            for j in 0..ny {
-                for i in 0..nx {
-                    let x = (i as f64 + rng.uniform()) * s - ox;
-                    let y = (j as f64 + rng.uniform()) * s - oy;
-                    // Inside: y ≥ 0, left of c→a and right of b→c (edge functions).
-                    if y < 0.0 || x * height - y * cx < 0.0 || (len - x) * height - y * (len - cx) < 0.0
-                    {
-                        continue;
-                    }
-                    points.push(add(a, add(scale(e1, x), scale(e2, y))));
-                    faces.push(t as u32);
-                }
-            }
-        }
-        (points, faces)
-    }
 }
 
 /// Signed volume (mm³) of the triangles `tris`, by the divergence theorem about the
@@ -355,21 +218,12 @@ mod tests {
     use crate::synth::shapes::cuboid;
 
     #[test]
-    fn cube_geometry_and_outward_samples() {
+    fn cube_geometry() {
         let cube = cuboid([20.0, 10.0, 4.0]);
         assert!(cube.is_closed_and_consistent());
         assert!((cube.area() - 2.0 * (200.0 + 80.0 + 40.0)).abs() < 1e-9);
         assert!((cube.signed_volume() - 800.0).abs() < 1e-9);
-        for sampling in [Sampling::Spacing(0.5), Sampling::Count(3000)] {
-            let (p, n) = cube.sample(sampling, &mut Rng::new(3));
-            // Outward: the normal points away from the centroid (origin) for every sample.
-            assert!(p.iter().zip(&n).all(|(p, n)| dot(*p, *n) > 0.0));
-            assert!(n.iter().all(|n| (norm(*n) - 1.0).abs() < 1e-12));
-            if let Sampling::Spacing(s) = sampling {
-                let expected = cube.area() / (s * s);
-                assert!((p.len() as f64 - expected).abs() < 0.03 * expected, "{}", p.len());
-            }
-        }
+        assert_eq!(cube.face_normal(0), [0.0, 0.0, -1.0]);
     }
 
     #[test]

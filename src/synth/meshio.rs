@@ -61,27 +61,17 @@ pub enum MeshError {
 /// Units are whatever the file uses (often mm or inches): see
 /// [`TriMesh::scaled_to_longest_side`].
 pub fn read_stl(bytes: &[u8]) -> Result<TriMesh, MeshError> {
-    let binary_count = (bytes.len() >= 84)
-        .then(|| u64::from(u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]])));
+    let binary_count =
+        (bytes.len() >= 84).then(|| u64::from(u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]])));
     let looks_ascii = bytes.iter().skip_while(|b| b.is_ascii_whitespace()).take(5).eq(b"solid".iter());
     let soup = match binary_count {
         Some(n) if 84 + 50 * n == bytes.len() as u64 => read_binary_stl(bytes, n)?,
         _ if looks_ascii => read_ascii_stl(bytes)?,
         Some(n) if 84 + 50 * n < bytes.len() as u64 => read_binary_stl(bytes, n)?,
         Some(n) => {
-            return Err(MeshError::Truncated {
-                actual: bytes.len() as u64,
-                expected: 84 + 50 * n,
-                triangles: n,
-            })
+            return Err(MeshError::Truncated { actual: bytes.len() as u64, expected: 84 + 50 * n, triangles: n })
         }
-        None => {
-            return Err(MeshError::Truncated {
-                actual: bytes.len() as u64,
-                expected: 84,
-                triangles: 0,
-            })
-        }
+        None => return Err(MeshError::Truncated { actual: bytes.len() as u64, expected: 84, triangles: 0 }),
     };
     let mut mesh = merge_soup(&soup)?;
     mesh.orient_outward();
@@ -138,19 +128,14 @@ fn read_ascii_stl(bytes: &[u8]) -> Result<Vec<[[f64; 3]; 3]>, MeshError> {
 }
 
 fn parse_err(line: usize, message: &str) -> MeshError {
-    MeshError::Parse {
-        line,
-        message: message.to_string(),
-    }
+    MeshError::Parse { line, message: message.to_string() }
 }
 
 fn parse_xyz<'a>(tok: &mut impl Iterator<Item = &'a str>, line: usize) -> Result<[f64; 3], MeshError> {
     let mut v = [0.0; 3];
     for c in &mut v {
         let s = tok.next().ok_or_else(|| parse_err(line, "expected three coordinates"))?;
-        *c = s
-            .parse::<f64>()
-            .map_err(|e| parse_err(line, &format!("bad coordinate {s:?}: {e}")))?;
+        *c = s.parse::<f64>().map_err(|e| parse_err(line, &format!("bad coordinate {s:?}: {e}")))?;
         if !c.is_finite() {
             return Err(MeshError::NonFinite(line));
         }
@@ -200,8 +185,7 @@ fn merge_soup(soup: &[[[f64; 3]; 3]]) -> Result<TriMesh, MeshError> {
             *slot = match found {
                 Some(i) => i,
                 None => {
-                    let i = u32::try_from(vertices.len())
-                        .map_err(|_| parse_err(0, "more than 2^32 vertices"))?;
+                    let i = u32::try_from(vertices.len()).map_err(|_| parse_err(0, "more than 2^32 vertices"))?;
                     vertices.push(*v);
                     cells.entry(k).or_default().push(i);
                     i
@@ -238,9 +222,7 @@ pub fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
                 poly.clear();
                 for corner in tok {
                     let s = corner.split('/').next().unwrap_or("");
-                    let raw: i64 = s
-                        .parse()
-                        .map_err(|_| parse_err(line_no, &format!("bad face index {corner:?}")))?;
+                    let raw: i64 = s.parse().map_err(|_| parse_err(line_no, &format!("bad face index {corner:?}")))?;
                     let n = vertices.len() as i64;
                     let index = match raw {
                         r if r > 0 => r - 1,
@@ -248,11 +230,7 @@ pub fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
                         _ => -1,
                     };
                     if index < 0 {
-                        return Err(MeshError::IndexOutOfRange {
-                            line: line_no,
-                            index: raw,
-                            vertices: vertices.len(),
-                        });
+                        return Err(MeshError::IndexOutOfRange { line: line_no, index: raw, vertices: vertices.len() });
                     }
                     poly.push(index);
                 }
@@ -271,14 +249,11 @@ pub fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
     for (f, line) in faces {
         let mut t = [0u32; 3];
         for (slot, &index) in t.iter_mut().zip(&f) {
-            *slot = u32::try_from(index)
-                .ok()
-                .filter(|&i| (i as usize) < n)
-                .ok_or(MeshError::IndexOutOfRange {
-                    line,
-                    index: index + 1,
-                    vertices: n,
-                })?;
+            *slot = u32::try_from(index).ok().filter(|&i| (i as usize) < n).ok_or(MeshError::IndexOutOfRange {
+                line,
+                index: index + 1,
+                vertices: n,
+            })?;
         }
         if t[0] != t[1] && t[1] != t[2] && t[0] != t[2] {
             triangles.push(t);
@@ -294,11 +269,7 @@ pub fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
 
 /// Reads a mesh file, choosing the reader by extension (`.stl` or `.obj`, any case).
 pub fn load_mesh(path: &Path) -> Result<TriMesh, MeshError> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .unwrap_or_default();
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
     match ext.as_str() {
         "stl" => read_stl(&std::fs::read(path)?),
         "obj" => read_obj(&std::fs::read(path)?),

@@ -1,10 +1,43 @@
-//! Deterministic synthetic scenes for tests (scratch).
+//! Deterministic synthetic scenes with ground truth, for tests and benchmarks.
+//!
+//! A *sample* (the qualified part: its mesh surface with normals, or a single simulated scan
+//! of it) and a *test scan* of the same part carrying extra material (ridges / weld beads),
+//! seen by a scanner at the origin looking along +z (DESIGN.md conventions), in a random
+//! pose, with a partial view, range noise and outliers. Ground truth: the pose
+//! [`Scene::scan_from_sample`], each ridge's crest polyline ([`Ridge`]) and a label and
+//! excess height per scan point.
+//!
+//! - [`TriMesh`] with [`read_stl`] / [`read_obj`] / [`load_mesh`], area-weighted
+//!   [`TriMesh::sample`]ing and outward orientation.
+//! - [`builtin_part`]: a procedural cast-like part (no files needed); [`cuboid`].
+//! - [`generate`] a [`Scene`] from [`SceneParams`].
+//!
+//! ```
+//! use grindvis::synth::{builtin_part, generate, SceneParams};
+//! let scene = generate(&builtin_part(), &SceneParams::with_seed(7));
+//! assert_eq!(scene.ridges.len(), 1);
+//! ```
+//!
+//! All lengths are mm, all angles degrees; geometry is f64, the output clouds f32. Every
+//! random choice draws from [`crate::rng::Rng`] streams derived from [`SceneParams::seed`].
 
+mod generate;
+mod grid;
 mod mesh;
 mod meshio;
+mod ridge;
+mod sampling;
+mod scene;
 pub mod shapes;
 mod vec3;
+mod view;
 
-pub use mesh::{Sampling, TriMesh};
+#[cfg(test)]
+mod tests;
+
+pub use generate::generate;
+pub use mesh::TriMesh;
 pub use meshio::{load_mesh, read_obj, read_stl, MeshError};
+pub use sampling::Sampling;
+pub use scene::{PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

@@ -28,10 +28,7 @@ pub fn cuboid(size: [f64; 3]) -> TriMesh {
         [0, 4, 6, 2], // -x
         [1, 3, 7, 5], // +x
     ];
-    let triangles = quads
-        .iter()
-        .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-        .collect();
+    let triangles = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
     TriMesh { vertices, triangles }
 }
 
@@ -54,11 +51,7 @@ impl Feature {
     fn at(&self, x: f64, y: f64) -> f64 {
         let (dx, dy) = (self.b[0] - self.a[0], self.b[1] - self.a[1]);
         let l2 = dx * dx + dy * dy;
-        let t = if l2 > 0.0 {
-            (((x - self.a[0]) * dx + (y - self.a[1]) * dy) / l2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let t = if l2 > 0.0 { (((x - self.a[0]) * dx + (y - self.a[1]) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
         let (px, py) = (self.a[0] + t * dx - x, self.a[1] + t * dy - y);
         let d = (px * px + py * py).sqrt();
         let s = ((self.r + 0.5 * self.edge - d) / self.edge).clamp(0.0, 1.0);
@@ -68,7 +61,7 @@ impl Feature {
 
 const TOP: [Feature; 3] = [
     // Round boss, right front.
-    Feature { a: [46.0, 16.0], b: [46.0, 16.0], r: 11.0, height: 9.0, edge: 3.0 },
+    Feature { a: [46.0, 16.0], b: [46.0, 16.0], r: 11.0, height: 11.0, edge: 3.5 },
     // Slanted elongated boss, left rear.
     Feature { a: [-56.0, -18.0], b: [-30.0, -28.0], r: 6.0, height: 5.0, edge: 2.5 },
     // Round pocket, left front.
@@ -77,7 +70,7 @@ const TOP: [Feature; 3] = [
 
 const BOTTOM: [Feature; 2] = [
     // Rib underneath (protrudes downward).
-    Feature { a: [-24.0, -4.0], b: [38.0, -28.0], r: 4.0, height: 4.0, edge: 2.0 },
+    Feature { a: [-24.0, -4.0], b: [38.0, -28.0], r: 4.0, height: 5.0, edge: 2.5 },
     // Shallow recess underneath, right rear.
     Feature { a: [14.0, 30.0], b: [14.0, 30.0], r: 7.0, height: -2.5, edge: 2.0 },
 ];
@@ -89,7 +82,7 @@ const THICKNESS: f64 = 7.0;
 /// so that no half-turn maps it onto itself.
 fn mid_surface(x: f64, y: f64) -> f64 {
     let (u, v) = (x / 80.0, y / 50.0);
-    9.0 * u * u - 4.0 * v * v + 2.0 * u * v + 1.5 * u * u * u
+    10.0 * u * u - 5.0 * v * v + 2.0 * u * v + 1.5 * u * u * u
 }
 
 /// Footprint of the plate: the parameter square `[-1, 1]²` → a tapered rounded rectangle
@@ -186,11 +179,7 @@ pub fn builtin_part() -> TriMesh {
     let mesh = TriMesh { vertices, triangles };
     let c = mesh.bbox_centre();
     TriMesh {
-        vertices: mesh
-            .vertices
-            .iter()
-            .map(|v| [v[0] - c[0], v[1] - c[1], v[2] - c[2]])
-            .collect(),
+        vertices: mesh.vertices.iter().map(|v| [v[0] - c[0], v[1] - c[1], v[2] - c[2]]).collect(),
         triangles: mesh.triangles,
     }
 }

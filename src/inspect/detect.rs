@@ -1,0 +1,272 @@
+//! The Detect job: registration → gate → difference → targets → paths.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use nalgebra::Vector3;
+
+use crate::cloud::PointCloud;
+use crate::math::{to_f32, to_point, to_vec, Iso3};
+use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
+
+use super::{difference, euclidean_clusters, extract_path, min_volume_obb, ClusterParams, DifferenceParams, PathMode, PathPoint, PointClass, TargetPoints};
+
+/// Detect parameters. `None` values are derived from the data; [`DetectResult::scales`]
+/// reports what was used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectParams {
+    /// Registration (and gate) settings.
+    pub registration: RegistrationParams,
+    /// Height above the sample surface (mm) that counts as extra material.
+    /// Default: 4 × the registration's inlier RMSE (noise of both clouds plus registration
+    /// error), at least 0.05 mm.
+    pub difference_threshold_mm: Option<f64>,
+    /// Lateral margin (mm) beyond the sample's support. Default 3 × the fine voxel.
+    pub support_margin_mm: Option<f64>,
+    /// Heights above this (mm) are clutter, not material. Default 10.
+    pub max_height_mm: f64,
+    /// Clustering distance (mm). Default max(3 × scan spacing, 0.5 mm).
+    pub cluster_distance_mm: Option<f64>,
+    /// Minimum points per target. Default: the points of 4 mm² of surface, at least 10.
+    pub min_cluster_points: Option<usize>,
+    /// Minimum longest side of a target's box (mm). Default 2.
+    pub min_cluster_extent_mm: f64,
+    /// Path extraction.
+    pub path: PathMode,
+}
+
+impl Default for DetectParams {
+    fn default() -> Self {
+        Self {
+            registration: RegistrationParams::default(),
+            difference_threshold_mm: None,
+            support_margin_mm: None,
+            max_height_mm: 10.0,
+            cluster_distance_mm: None,
+            min_cluster_points: None,
+            min_cluster_extent_mm: 2.0,
+            path: PathMode::Refined { spacing_mm: 2.5 },
+        }
+    }
+}
+
+/// Why Detect gave no targets.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectError {
+    /// The input could not be registered at all.
+    #[error(transparent)]
+    Registration(#[from] RegistrationError),
+    /// The registration is not trustworthy: no path is produced from it.
+    #[error("{failure}")]
+    Unreliable {
+        /// Which criterion failed.
+        failure: GateFailure,
+        /// The registration that was refused (for diagnosis).
+        registration: Box<Registration>,
+    },
+    /// A parameter is out of range.
+    #[error("parameter {field}: {reason}")]
+    BadParameter {
+        /// Field name.
+        field: &'static str,
+        /// What is allowed.
+        reason: &'static str,
+    },
+}
+
+/// One machining target.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MachiningTarget {
+    /// Path points in the scan frame, in path order.
+    pub path: Vec<PathPoint>,
+    /// Difference points in the target.
+    pub points: usize,
+    /// Largest excess height (mm).
+    pub max_excess_mm: f64,
+    /// Longest side of the target's box (mm).
+    pub length_mm: f64,
+    /// Indices of the target's scan points (into the input scan).
+    pub indices: Vec<usize>,
+}
+
+/// Scales the inspection used (mm).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct InspectScales {
+    /// Difference threshold.
+    pub difference_threshold_mm: f64,
+    /// Support margin.
+    pub support_margin_mm: f64,
+    /// Clustering distance.
+    pub cluster_distance_mm: f64,
+    /// Minimum points per target.
+    pub min_cluster_points: usize,
+}
+
+/// Stage timings of Detect (ms); registration stages are in the registration.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DetectTimings {
+    /// Difference cloud.
+    pub difference_ms: f64,
+    /// Clustering and paths.
+    pub targets_ms: f64,
+    /// Everything.
+    pub total_ms: f64,
+}
+
+/// Result of [`detect`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectResult {
+    /// The registration (passed the gate).
+    pub registration: Registration,
+    /// Targets, largest first.
+    pub targets: Vec<MachiningTarget>,
+    /// Scan points classified as extra material.
+    pub difference_points: usize,
+    /// Scan points classified as missing material.
+    pub missing_points: usize,
+    /// Scan points outside the sample's support.
+    pub outside_points: usize,
+    /// Signed height of every scan point (mm; 0 outside the support).
+    pub height_mm: Vec<f32>,
+    /// Scales used.
+    pub scales: InspectScales,
+    /// Timings.
+    pub timings: DetectTimings,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs Detect: registers `model` to `scan` (scanner frame, full resolution), refuses when
+/// the gate fails, and returns the machining targets with their paths.
+///
+/// A defect-free scan gives zero targets.
+///
+/// # Errors
+/// [`DetectError::Registration`] for unusable input, [`DetectError::Unreliable`] when the
+/// registration fails the gate, [`DetectError::BadParameter`] for out-of-range overrides.
+pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> Result<DetectResult, DetectError> {
+    let t0 = Instant::now();
+    for (field, v) in [
+        ("difference_threshold_mm", params.difference_threshold_mm),
+        ("support_margin_mm", params.support_margin_mm),
+        ("cluster_distance_mm", params.cluster_distance_mm),
+        ("max_height_mm", Some(params.max_height_mm)),
+    ] {
+        if let Some(x) = v {
+            if !(x.is_finite() && x > 0.0) {
+                return Err(DetectError::BadParameter { field, reason: "must be a positive number of mm" });
+            }
+        }
+    }
+    let registration = register(model, scan, &params.registration)?;
+    if let Err(failure) = params.registration.gate.check(&registration.quality) {
+        return Err(DetectError::Unreliable { failure, registration: Box::new(registration) });
+    }
+    let spacing = registration.scan_spacing_mm.max(1e-3);
+    let scales = InspectScales {
+        difference_threshold_mm: params.difference_threshold_mm.unwrap_or((4.0 * registration.quality.inlier_rmse_mm).max(0.05)),
+        support_margin_mm: params.support_margin_mm.unwrap_or(3.0 * model.scales.fine_voxel_mm),
+        cluster_distance_mm: params.cluster_distance_mm.unwrap_or((3.0 * spacing).max(0.5)),
+        min_cluster_points: params.min_cluster_points.unwrap_or(((4.0 / (spacing * spacing)).ceil() as usize).max(10)),
+    };
+
+    let t = Instant::now();
+    let diff = difference(
+        model,
+        &scan.points,
+        &registration.scan_from_sample,
+        &DifferenceParams { threshold_mm: scales.difference_threshold_mm, support_margin_mm: scales.support_margin_mm, max_height_mm: params.max_height_mm },
+    );
+    let difference_ms = ms(t);
+
+    let t = Instant::now();
+    let extra_pts: Vec<[f32; 3]> = diff.extra.iter().map(|&i| scan.points[i]).collect();
+    let clusters = euclidean_clusters(&extra_pts, &ClusterParams { distance_mm: scales.cluster_distance_mm, min_points: scales.min_cluster_points });
+    let clutter = ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm);
+    let rot = registration.scan_from_sample.rotation;
+    let sample_from_scan: Iso3 = registration.scan_from_sample.inverse();
+    let vp = Vector3::from(params.registration.viewpoint);
+    let mut targets = Vec::new();
+    for cluster in clusters {
+        let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
+        // A difference region that runs into out-of-support geometry (a table or fixture
+        // meeting the part) is clutter, not material on the part.
+        let touching = indices.iter().filter(|&&i| clutter.touches(&scan.points[i])).count();
+        if touching * 10 >= indices.len() {
+            continue;
+        }
+        let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
+        let Some(obb) = min_volume_obb(&points) else { continue };
+        let length = 2.0 * obb.half_extents.x;
+        if length < params.min_cluster_extent_mm {
+            continue;
+        }
+        let excess: Vec<f64> = indices.iter().map(|&i| f64::from(diff.height_mm[i])).collect();
+        let normals: Vec<Vector3<f64>> = indices
+            .iter()
+            .map(|&i| {
+                let q = to_point(&scan.points[i]);
+                let p = sample_from_scan.transform_point(&q);
+                let n = model
+                    .fine
+                    .index
+                    .nearest(&to_f32(&p))
+                    .and_then(|nb| model.fine.normals().get(nb.index))
+                    .map_or_else(|| (vp - q.coords).normalize(), |n| rot * to_vec(n));
+                if n.dot(&(vp - q.coords)) < 0.0 {
+                    -n
+                } else {
+                    n
+                }
+            })
+            .collect();
+        let path = extract_path(&TargetPoints { points: &points, excess: &excess, normals: &normals }, params.path);
+        let max_excess = excess.iter().copied().fold(0.0, f64::max);
+        targets.push(MachiningTarget { path, points: indices.len(), max_excess_mm: max_excess, length_mm: length, indices });
+    }
+    let targets_ms = ms(t);
+    Ok(DetectResult {
+        registration,
+        targets,
+        difference_points: diff.extra.len(),
+        missing_points: diff.missing,
+        outside_points: diff.outside,
+        height_mm: diff.height_mm,
+        scales,
+        timings: DetectTimings { difference_ms, targets_ms, total_ms: ms(t0) },
+    })
+}
+
+/// Voxels (edge = cluster distance) holding at least 3 out-of-support scan points.
+struct ClutterGrid {
+    cells: HashMap<[i64; 3], u32>,
+    inv: f64,
+}
+
+impl ClutterGrid {
+    fn new(scan: &PointCloud, class: &[PointClass], cell_mm: f64) -> Self {
+        let inv = 1.0 / cell_mm.max(1e-6);
+        let mut cells: HashMap<[i64; 3], u32> = HashMap::new();
+        for (p, c) in scan.points.iter().zip(class) {
+            if *c == PointClass::Outside {
+                *cells.entry(Self::key(p, inv)).or_default() += 1;
+            }
+        }
+        cells.retain(|_, n| *n >= 3);
+        Self { cells, inv }
+    }
+
+    fn key(p: &[f32; 3], inv: f64) -> [i64; 3] {
+        [(f64::from(p[0]) * inv).floor() as i64, (f64::from(p[1]) * inv).floor() as i64, (f64::from(p[2]) * inv).floor() as i64]
+    }
+
+    fn touches(&self, p: &[f32; 3]) -> bool {
+        if self.cells.is_empty() {
+            return false;
+        }
+        let k = Self::key(p, self.inv);
+        (-1..=1).any(|dx| (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&[k[0] + dx, k[1] + dy, k[2] + dz]))))
+    }
+}

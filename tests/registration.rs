@@ -1,0 +1,135 @@
+//! Registration against ground truth on synthetic scenes (DESIGN.md "Data for tests"):
+//! curved parts sampled independently for sample and scan, a raised ridge, 0.03 mm noise,
+//! a partial view, ~1% outliers, the part in a random pose (rotation up to 180°).
+
+use grindvis::math::{rms_between, Iso3};
+use grindvis::registration::{register, CoarseMethod, IcpMethod, Registration, RegistrationParams, SampleModel};
+use grindvis::synth::{builtin_part, generate, read_stl, Scene, SceneParams, TriMesh};
+
+fn mesh(name: &str, longest_mm: f64) -> TriMesh {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name);
+    read_stl(&std::fs::read(path).unwrap()).unwrap().scaled_to_longest_side(longest_mm)
+}
+
+/// RMS (mm) between the sample points moved by the estimate and by the truth.
+fn pose_error(scene: &Scene, reg: &Registration) -> f64 {
+    rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample)
+}
+
+fn run(scene: &Scene, params: &RegistrationParams) -> (Registration, f64) {
+    let model = SampleModel::build(&scene.sample, params).unwrap();
+    let reg = register(&model, &scene.scan, params).unwrap();
+    let err = pose_error(scene, &reg);
+    (reg, err)
+}
+
+#[test]
+fn default_recovers_every_one_of_24_random_poses() {
+    let part = builtin_part();
+    let params = RegistrationParams::default();
+    let mut worst = 0.0f64;
+    for seed in 0..24 {
+        let scene = generate(&part, &SceneParams::with_seed(seed));
+        let (reg, err) = run(&scene, &params);
+        eprintln!(
+            "seed {seed:2}: angle {:6.1} deg, error {err:.4} mm, fitness {:.3}, rmse {:.4} mm, coarse {:.1} ms, icp {:.1} ms",
+            scene.scan_from_sample.rotation.angle().to_degrees(),
+            reg.quality.fitness,
+            reg.quality.inlier_rmse_mm,
+            reg.timings.coarse_ms,
+            reg.timings.icp_ms
+        );
+        assert!(err < 0.05, "seed {seed}: pose error {err} mm");
+        assert!(params.gate.check(&reg.quality).is_ok(), "seed {seed}: gate refused a correct registration");
+        worst = worst.max(err);
+    }
+    eprintln!("worst pose error {worst:.4} mm");
+}
+
+#[test]
+fn real_cad_parts_register_too() {
+    let params = RegistrationParams::default();
+    for (name, size, seed) in [("idler_riser.STL", 140.0, 100), ("featuretype.STL", 150.0, 101), ("idler_riser.STL", 140.0, 102)] {
+        let scene = generate(&mesh(name, size), &SceneParams::with_seed(seed));
+        let (reg, err) = run(&scene, &params);
+        eprintln!("{name} seed {seed}: error {err:.4} mm, fitness {:.3}", reg.quality.fitness);
+        assert!(err < 0.05, "{name}: pose error {err} mm");
+    }
+}
+
+#[test]
+fn sample_without_normals_a_single_scan_of_the_qualified_part() {
+    let part = builtin_part();
+    let params = RegistrationParams { sample_viewpoint: [0.0, 0.0, -400.0], ..RegistrationParams::default() };
+    for seed in 200..204 {
+        let sp = SceneParams { sample_normals: false, max_rotation_deg: 40.0, ..SceneParams::with_seed(seed) };
+        let scene = generate(&part, &sp);
+        assert!(scene.sample.normals.is_none());
+        let (reg, err) = run(&scene, &params);
+        eprintln!("seed {seed}: error {err:.4} mm, fitness {:.3}", reg.quality.fitness);
+        assert!(err < 0.05, "seed {seed}: pose error {err} mm");
+    }
+}
+
+#[test]
+fn paper_sac_ia_with_lm_then_icp() {
+    let part = builtin_part();
+    let params = RegistrationParams { coarse: CoarseMethod::SacIa, ..RegistrationParams::default() };
+    for seed in [300, 301, 302] {
+        let scene = generate(&part, &SceneParams::with_seed(seed));
+        let (reg, err) = run(&scene, &params);
+        eprintln!("SAC-IA seed {seed}: error {err:.4} mm, coarse fitness {:.3}", reg.coarse.fitness);
+        assert!(err < 0.05, "seed {seed}: pose error {err} mm");
+    }
+}
+
+#[test]
+fn point_to_point_icp_is_available() {
+    let part = builtin_part();
+    let params = RegistrationParams { icp: IcpMethod::PointToPoint, ..RegistrationParams::default() };
+    let scene = generate(&part, &SceneParams::with_seed(400));
+    let (_, err) = run(&scene, &params);
+    eprintln!("point-to-point: error {err:.4} mm");
+    // Point-to-point on resampled surfaces is limited by the sample spacing; it must still
+    // land in the right basin, well under the spacing.
+    assert!(err < 0.2, "pose error {err} mm");
+}
+
+#[test]
+fn same_seed_same_transform_at_one_and_two_threads() {
+    let part = builtin_part();
+    let scene = generate(&part, &SceneParams::with_seed(7));
+    for coarse in [CoarseMethod::Ransac, CoarseMethod::SacIa] {
+        let params = RegistrationParams { coarse, ..RegistrationParams::default() };
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let a: Iso3 = one.install(|| run(&scene, &params).0.scan_from_sample);
+        let b: Iso3 = two.install(|| run(&scene, &params).0.scan_from_sample);
+        assert_eq!(a, b, "{coarse:?}: thread count changed the result");
+    }
+}
+
+#[test]
+fn gate_refuses_a_scan_of_another_part() {
+    let params = RegistrationParams::default();
+    let scene_a = generate(&builtin_part(), &SceneParams::with_seed(500));
+    let scene_b = generate(&mesh("featuretype.STL", 150.0), &SceneParams::with_seed(501));
+    let model = SampleModel::build(&scene_a.sample, &params).unwrap();
+    let reg = register(&model, &scene_b.scan, &params).unwrap();
+    eprintln!("wrong part: fitness {:.3} rmse {:.3}", reg.quality.fitness, reg.quality.inlier_rmse_mm);
+    assert!(params.gate.check(&reg.quality).is_err(), "gate passed a registration to the wrong part: {:?}", reg.quality);
+}
+
+#[test]
+fn empty_and_tiny_inputs_are_errors_not_panics() {
+    let params = RegistrationParams::default();
+    let empty = grindvis::cloud::PointCloud::default();
+    assert!(SampleModel::build(&empty, &params).is_err());
+    let scene = generate(&builtin_part(), &SceneParams::with_seed(1));
+    let model = SampleModel::build(&scene.sample, &params).unwrap();
+    assert!(register(&model, &empty, &params).is_err());
+    let few = grindvis::cloud::PointCloud::from_points(scene.scan.points[..10].to_vec());
+    assert!(register(&model, &few, &params).is_err());
+    let bad = RegistrationParams { voxel_mm: Some(-1.0), ..RegistrationParams::default() };
+    assert!(SampleModel::build(&scene.sample, &bad).is_err());
+}
