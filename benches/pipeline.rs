@@ -10,7 +10,9 @@ use std::time::Instant;
 use grindvis::cloud::{estimate_normals, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams};
 use grindvis::features::{compute_fpfh, FpfhParams};
 use grindvis::io::{read_file, write_file};
-use grindvis::registration::{icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures};
+use grindvis::registration::{
+    icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures,
+};
 use grindvis::synth::{builtin_part, generate, SceneParams};
 
 fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
@@ -58,7 +60,10 @@ fn main() {
 
         let v = model.scales.voxel_mm;
         let (t_voxel, coarse) = best_ms(runs, || voxel_downsample_points(&scan.points, v));
-        let np = NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: model.scales.normal_radius_mm as f32, max_k: 30 }, viewpoint: [0.0; 3] };
+        let np = NormalParams {
+            neighbourhood: Neighbourhood::Radius { radius_mm: model.scales.normal_radius_mm as f32, max_k: 30 },
+            viewpoint: [0.0; 3],
+        };
         let (t_normals, with_normals) = best_ms(runs, || {
             let mut c = coarse.clone();
             let idx = KdIndex::new(&c.points);
@@ -66,7 +71,11 @@ fn main() {
             c
         });
         let idx = KdIndex::new(&with_normals.points);
-        let fp = FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
+        let fp = FpfhParams {
+            radius_mm: model.scales.feature_radius_mm as f32,
+            max_neighbours: 100,
+            ..FpfhParams::default()
+        };
         let normals = with_normals.normals.as_deref().unwrap_or(&[]);
         let (t_fpfh, _) = best_ms(runs, || compute_fpfh(&with_normals.points, normals, &idx, &fp));
 
@@ -78,14 +87,23 @@ fn main() {
         let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
         let _ = fine;
 
-        println!("\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})", scan.len(), coarse.len(), feats.fine.len(), feats.icp_source.len());
+        println!(
+            "\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})",
+            scan.len(),
+            coarse.len(),
+            feats.fine.len(),
+            feats.icp_source.len()
+        );
         println!("  {:<28} {:>9.1} ms", "load binary PLY", t_load);
         println!("  {:<28} {:>9.1} ms", "voxel grid (full scan)", t_voxel);
         println!("  {:<28} {:>9.1} ms", "normals (feature level)", t_normals);
         println!("  {:<28} {:>9.1} ms", "FPFH (feature level)", t_fpfh);
         println!("  {:<28} {:>9.1} ms", "coarse (RANSAC)", t_coarse);
         println!("  {:<28} {:>9.1} ms", "ICP (3 levels)", t_icp);
-        println!("  {:<28} {:>9.1} ms  (pose error {err:.4} mm, fitness {:.3}, rmse {:.4} mm)", "register() end to end", t_total, reg.quality.fitness, reg.quality.inlier_rmse_mm);
+        println!(
+            "  {:<28} {:>9.1} ms  (pose error {err:.4} mm, fitness {:.3}, rmse {:.4} mm)",
+            "register() end to end", t_total, reg.quality.fitness, reg.quality.inlier_rmse_mm
+        );
         json_scenes.push(serde_json::json!({
             "name": name, "scan_file": scan_file, "sample_file": sample_file, "points": scan.len(),
             "scales": {

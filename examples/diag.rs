@@ -5,7 +5,13 @@ use grindvis::synth::{builtin_part, generate, SceneParams};
 
 fn main() {
     let seed: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let scene = generate(&builtin_part(), &SceneParams::with_seed(seed));
+    let mesh = match std::env::var("MESH") {
+        Ok(m) => grindvis::synth::load_mesh(std::path::Path::new(&m))
+            .unwrap()
+            .scaled_to_longest_side(std::env::var("SIZE").ok().and_then(|s| s.parse().ok()).unwrap_or(140.0)),
+        Err(_) => builtin_part(),
+    };
+    let scene = generate(&mesh, &SceneParams::with_seed(seed));
     let fr: Option<f64> = std::env::var("FR").ok().and_then(|s| s.parse().ok());
     let vt: Option<f64> = std::env::var("VOX").ok().and_then(|s| s.parse().ok());
     let mut params = RegistrationParams { voxel_mm: vt, ..RegistrationParams::default() };
@@ -19,21 +25,37 @@ fn main() {
     println!("coarse {} fine {}", model.coarse.cloud.len(), model.fine.cloud.len());
     let mut tm = RegistrationTimings::default();
     let feats = ScanFeatures::build(&model, &scene.scan, &params, &mut tm).unwrap();
-    println!("scan {} pts spacing {:.3}; coarse {} fine {} icp_src {}; {:?}", scene.scan.len(), feats.spacing_mm, feats.coarse.cloud.len(), feats.fine.len(), feats.icp_source.len(), tm);
+    println!(
+        "scan {} pts spacing {:.3}; coarse {} fine {} icp_src {}; {:?}",
+        scene.scan.len(),
+        feats.spacing_mm,
+        feats.coarse.cloud.len(),
+        feats.fine.len(),
+        feats.icp_source.len(),
+        tm
+    );
     let t = std::time::Instant::now();
     let m = ransac::feature_matches(&model, &feats);
     println!("feature matching {:?}", t.elapsed());
     // true inlier ratio of matches
     let truth = scene.scan_from_sample;
-    let good = m.iter().filter(|&&(j, i)| {
-        let s = grindvis::math::to_point(&model.coarse.cloud.points[j]);
-        let q = grindvis::math::to_point(&feats.coarse.cloud.points[i]);
-        (truth * s - q).norm() < 1.5 * model.scales.voxel_mm
-    }).count();
+    let good = m
+        .iter()
+        .filter(|&&(j, i)| {
+            let s = grindvis::math::to_point(&model.coarse.cloud.points[j]);
+            let q = grindvis::math::to_point(&feats.coarse.cloud.points[i]);
+            (truth * s - q).norm() < 1.5 * model.scales.voxel_mm
+        })
+        .count();
     println!("matches {} truly good {}", m.len(), good);
     let t = std::time::Instant::now();
     let c = ransac::coarse_ransac(&model, &feats, &params);
-    println!("coarse {:?} in {:?}; err {:.3}", (c.fitness, c.inliers, c.iterations, c.rmse_mm), t.elapsed(), rms_between(&scene.sample.points, &c.scan_from_sample, &truth));
+    println!(
+        "coarse {:?} in {:?}; err {:.3}",
+        (c.fitness, c.inliers, c.iterations, c.rmse_mm),
+        t.elapsed(),
+        rms_between(&scene.sample.points, &c.scan_from_sample, &truth)
+    );
     feature_report(&model, &feats, &truth);
     normal_report(&model, &feats, &truth);
     self_match_report(&model);
@@ -52,7 +74,9 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
     for (i, q) in feats.coarse.cloud.points.iter().enumerate().step_by(25) {
         let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
         let Some(nb) = model.coarse.index.nearest(&p) else { continue };
-        if nb.distance > 1.0 { continue; }
+        if nb.distance > 1.0 {
+            continue;
+        }
         let f = &feats.features[i];
         let dist = |a: &[f32; 33], b: &[f32; 33]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
         let dt = dist(f, &model.features[nb.index]);
@@ -63,7 +87,15 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
         n += 1;
     }
     ranks.sort();
-    println!("feature: mean dist to true {:.2}, to nn {:.2}; rank median {} p10 {} p90 {} of {}", d_true / n as f32, d_nn / n as f32, ranks[ranks.len() / 2], ranks[ranks.len() / 10], ranks[ranks.len() * 9 / 10], model.features.len());
+    println!(
+        "feature: mean dist to true {:.2}, to nn {:.2}; rank median {} p10 {} p90 {} of {}",
+        d_true / n as f32,
+        d_nn / n as f32,
+        ranks[ranks.len() / 2],
+        ranks[ranks.len() / 10],
+        ranks[ranks.len() * 9 / 10],
+        model.features.len()
+    );
     let f0 = &feats.features[0];
     println!("example scan hist {:?}", &f0[..]);
 }
@@ -75,14 +107,22 @@ pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis
     for (i, q) in feats.coarse.cloud.points.iter().enumerate() {
         let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
         let Some(nb) = model.coarse.index.nearest(&p) else { continue };
-        if nb.distance > 1.0 { continue; }
+        if nb.distance > 1.0 {
+            continue;
+        }
         let ns = truth.rotation * grindvis::math::to_vec(&model.coarse.normals()[nb.index]);
         let nq = grindvis::math::to_vec(&feats.coarse.normals()[i]);
         dots.push(ns.dot(&nq));
     }
     dots.sort_by(f64::total_cmp);
     let neg = dots.iter().filter(|d| **d < 0.0).count();
-    println!("normals: {} pairs, {} opposite, median dot {:.4}, p10 {:.4}", dots.len(), neg, dots[dots.len() / 2], dots[dots.len() / 10]);
+    println!(
+        "normals: {} pairs, {} opposite, median dot {:.4}, p10 {:.4}",
+        dots.len(),
+        neg,
+        dots[dots.len() / 2],
+        dots[dots.len() / 10]
+    );
 }
 
 #[allow(dead_code)]
@@ -90,10 +130,12 @@ pub fn self_match_report(model: &SampleModel) {
     // FPFH of the sample against itself under a rigid motion: must match perfectly.
     use grindvis::cloud::KdIndex;
     use grindvis::features::{compute_fpfh, FpfhParams};
-    let iso = grindvis::math::Iso3::new(nalgebra::Vector3::new(5.0, 3.0, 400.0), nalgebra::Vector3::new(0.5, 1.0, -0.3));
+    let iso =
+        grindvis::math::Iso3::new(nalgebra::Vector3::new(5.0, 3.0, 400.0), nalgebra::Vector3::new(0.5, 1.0, -0.3));
     let moved = model.coarse.cloud.transformed(&iso);
     let idx = KdIndex::new(&moved.points);
-    let fp = FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
+    let fp =
+        FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
     let f = compute_fpfh(&moved.points, moved.normals.as_deref().unwrap(), &idx, &fp);
     let ok = f.iter().enumerate().filter(|(i, h)| model.feature_index.nearest(h).map(|n| n.index) == Some(*i)).count();
     println!("self-match {ok} of {}", f.len());
@@ -115,18 +157,25 @@ pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &gri
         partner.push((nb.index, nb.distance));
     }
     let idx = KdIndex::new(pts);
-    let fp = FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
+    let fp =
+        FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
     for (label, ns) in [("true normals", &normals[..]), ("pca normals", feats.coarse.normals())] {
         let f = compute_fpfh(pts, ns, &idx, &fp);
         let dist = |a: &[f32; 33], b: &[f32; 33]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
-        let mut dt = 0.0; let mut n = 0; let mut hit = 0;
+        let mut dt = 0.0;
+        let mut n = 0;
+        let mut hit = 0;
         for (i, (j, d)) in partner.iter().enumerate() {
-            if *d > 1.0 { continue; }
+            if *d > 1.0 {
+                continue;
+            }
             dt += dist(&f[i], &model.features[*j]);
             n += 1;
             let nn = model.feature_index.nearest(&f[i]).unwrap().index;
             let pn = grindvis::math::to_point(&model.coarse.cloud.points[nn]);
-            if (truth * pn - grindvis::math::to_point(&pts[i])).norm() < 3.0 { hit += 1; }
+            if (truth * pn - grindvis::math::to_point(&pts[i])).norm() < 3.0 {
+                hit += 1;
+            }
         }
         println!("{label}: mean feature dist to partner {:.2}; nn within 3 mm of truth: {hit} of {n}", dt / n as f32);
     }

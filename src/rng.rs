@@ -22,9 +22,7 @@ impl Rng {
     /// A generator seeded from `seed`.
     pub fn new(seed: u64) -> Self {
         let mut st = seed;
-        Self {
-            s: [splitmix(&mut st), splitmix(&mut st), splitmix(&mut st), splitmix(&mut st)],
-        }
+        Self { s: [splitmix(&mut st), splitmix(&mut st), splitmix(&mut st), splitmix(&mut st)] }
     }
 
     /// An independent generator for work item `index` of a run seeded with `seed`.

@@ -33,15 +33,8 @@ impl<const D: usize> KdIndex<D> {
     /// # Performance
     /// O(n log n); about 25 ms for 1.5M 3-D points on one core.
     pub fn new(points: &[[f32; D]]) -> Self {
-        let tree = if points.is_empty() {
-            None
-        } else {
-            Some(ImmutableKdTree::new_from_slice(points))
-        };
-        Self {
-            tree,
-            len: points.len(),
-        }
+        let tree = if points.is_empty() { None } else { Some(ImmutableKdTree::new_from_slice(points)) };
+        Self { tree, len: points.len() }
     }
 
     /// Number of indexed points.
@@ -59,10 +52,7 @@ impl<const D: usize> KdIndex<D> {
     pub fn nearest(&self, q: &[f32; D]) -> Option<Neighbour> {
         let tree = self.tree.as_ref()?;
         let nn = tree.nearest_one::<SquaredEuclidean>(q);
-        Some(Neighbour {
-            index: nn.item as usize,
-            distance: nn.distance.max(0.0).sqrt(),
-        })
+        Some(Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
     }
 
     /// The `k` nearest indexed points to `q`, nearest first (fewer if the index is smaller).
@@ -72,10 +62,7 @@ impl<const D: usize> KdIndex<D> {
         };
         tree.nearest_n::<SquaredEuclidean>(q, k)
             .into_iter()
-            .map(|nn| Neighbour {
-                index: nn.item as usize,
-                distance: nn.distance.max(0.0).sqrt(),
-            })
+            .map(|nn| Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
             .collect()
     }
 
@@ -87,10 +74,7 @@ impl<const D: usize> KdIndex<D> {
         // kiddo's radius queries take the *squared* radius.
         tree.within_unsorted::<SquaredEuclidean>(q, radius * radius)
             .into_iter()
-            .map(|nn| Neighbour {
-                index: nn.item as usize,
-                distance: nn.distance.max(0.0).sqrt(),
-            })
+            .map(|nn| Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
             .collect()
     }
 
@@ -111,13 +95,7 @@ mod tests {
     fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
         let mut rng = Rng::new(seed);
         (0..n)
-            .map(|_| {
-                [
-                    rng.range(-50.0, 50.0) as f32,
-                    rng.range(-50.0, 50.0) as f32,
-                    rng.range(-5.0, 5.0) as f32,
-                ]
-            })
+            .map(|_| [rng.range(-50.0, 50.0) as f32, rng.range(-50.0, 50.0) as f32, rng.range(-5.0, 5.0) as f32])
             .collect()
     }
 

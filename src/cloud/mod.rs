@@ -10,7 +10,7 @@ mod normals;
 mod voxel;
 
 pub use knn::{KdIndex, Neighbour};
-pub use normals::{estimate_normals, orient_toward, NormalParams, Neighbourhood};
+pub use normals::{estimate_normals, orient_toward, Neighbourhood, NormalParams};
 pub use voxel::{voxel_downsample, voxel_downsample_points};
 
 /// A point cloud in millimetres, stored as flat arrays of `f32` triples.
@@ -30,21 +30,13 @@ pub struct PointCloud {
 impl PointCloud {
     /// A cloud of positions only.
     pub fn from_points(points: Vec<[f32; 3]>) -> Self {
-        Self {
-            points,
-            normals: None,
-            curvature: None,
-        }
+        Self { points, normals: None, curvature: None }
     }
 
     /// A cloud with positions and normals (same length; checked in debug builds).
     pub fn with_normals(points: Vec<[f32; 3]>, normals: Vec<[f32; 3]>) -> Self {
         debug_assert_eq!(points.len(), normals.len());
-        Self {
-            points,
-            normals: Some(normals),
-            curvature: None,
-        }
+        Self { points, normals: Some(normals), curvature: None }
     }
 
     /// Number of points.
@@ -79,11 +71,8 @@ impl PointCloud {
 
     /// The cloud with every point (and normal) moved by `iso` (a `b_from_a` transform).
     pub fn transformed(&self, iso: &crate::math::Iso3) -> Self {
-        let points = self
-            .points
-            .iter()
-            .map(|p| crate::math::to_f32(&iso.transform_point(&crate::math::to_point(p))))
-            .collect();
+        let points =
+            self.points.iter().map(|p| crate::math::to_f32(&iso.transform_point(&crate::math::to_point(p)))).collect();
         let normals = self.normals.as_ref().map(|ns| {
             ns.iter()
                 .map(|n| {
@@ -92,25 +81,15 @@ impl PointCloud {
                 })
                 .collect()
         });
-        Self {
-            points,
-            normals,
-            curvature: self.curvature.clone(),
-        }
+        Self { points, normals, curvature: self.curvature.clone() }
     }
 
     /// The sub-cloud at `indices` (normals and curvature carried along).
     pub fn select(&self, indices: &[usize]) -> Self {
         Self {
             points: indices.iter().map(|&i| self.points[i]).collect(),
-            normals: self
-                .normals
-                .as_ref()
-                .map(|n| indices.iter().map(|&i| n[i]).collect()),
-            curvature: self
-                .curvature
-                .as_ref()
-                .map(|c| indices.iter().map(|&i| c[i]).collect()),
+            normals: self.normals.as_ref().map(|n| indices.iter().map(|&i| n[i]).collect()),
+            curvature: self.curvature.as_ref().map(|c| indices.iter().map(|&i| c[i]).collect()),
         }
     }
 }

@@ -36,10 +36,7 @@ pub struct NormalParams {
 
 impl Default for NormalParams {
     fn default() -> Self {
-        Self {
-            neighbourhood: Neighbourhood::Knn(20),
-            viewpoint: [0.0; 3],
-        }
+        Self { neighbourhood: Neighbourhood::Knn(20), viewpoint: [0.0; 3] }
     }
 }
 
@@ -154,10 +151,8 @@ mod tests {
             .collect();
         let mut cloud = PointCloud::from_points(pts);
         let idx = KdIndex::new(&cloud.points);
-        let params = NormalParams {
-            neighbourhood: Neighbourhood::Radius { radius_mm: 6.0, max_k: 64 },
-            viewpoint: [0.0; 3],
-        };
+        let params =
+            NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: 6.0, max_k: 64 }, viewpoint: [0.0; 3] };
         estimate_normals(&mut cloud, &idx, &params);
         for (p, n) in cloud.points.iter().zip(cloud.normals.unwrap()) {
             let radial = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])).normalize();

@@ -79,10 +79,7 @@ fn downsample(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, voxel_mm: f64) 
     }
     let inv = 1.0 / voxel_mm;
     let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
-    let cells = (0..3)
-        .map(|k| ((f64::from(hi[k]) - origin[k]) * inv).floor() as u64 + 1)
-        .max()
-        .unwrap_or(1);
+    let cells = (0..3).map(|k| ((f64::from(hi[k]) - origin[k]) * inv).floor() as u64 + 1).max().unwrap_or(1);
     let cell = move |p: &[f32; 3]| -> [u64; 3] {
         let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv).floor().max(0.0) as u64;
         [c(0), c(1), c(2)]
@@ -162,11 +159,7 @@ where
             })
             .collect()
     });
-    PointCloud {
-        points,
-        normals,
-        curvature: None,
-    }
+    PointCloud { points, normals, curvature: None }
 }
 
 #[cfg(test)]
@@ -187,7 +180,8 @@ mod tests {
     #[test]
     fn fine_voxels_over_a_large_part_do_not_overflow() {
         // 0.1 mm voxels over 2 m: 20 000 cells per axis; 0.0001 mm forces the 128-bit key.
-        let cloud = PointCloud::from_points(vec![[-1000.0, -1000.0, 0.0], [1000.0, 1000.0, 1.0], [1000.0, 1000.0, 1.0]]);
+        let cloud =
+            PointCloud::from_points(vec![[-1000.0, -1000.0, 0.0], [1000.0, 1000.0, 1.0], [1000.0, 1000.0, 1.0]]);
         assert_eq!(voxel_downsample(&cloud, 0.1).len(), 2);
         assert_eq!(voxel_downsample(&cloud, 1e-4).len(), 2);
     }
@@ -208,7 +202,8 @@ mod tests {
 
     #[test]
     fn normals_are_averaged() {
-        let cloud = PointCloud::with_normals(vec![[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]], vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+        let cloud =
+            PointCloud::with_normals(vec![[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]], vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
         let out = voxel_downsample(&cloud, 1.0);
         let n = out.normals.unwrap()[0];
         assert!((n[0] - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6 && n[2] == 0.0);

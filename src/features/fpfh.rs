@@ -44,11 +44,7 @@ pub struct FpfhParams {
 
 impl Default for FpfhParams {
     fn default() -> Self {
-        Self {
-            radius_mm: 5.0,
-            max_neighbours: 128,
-            weighting: FpfhWeighting::Pcl,
-        }
+        Self { radius_mm: 5.0, max_neighbours: 128, weighting: FpfhWeighting::Pcl }
     }
 }
 
@@ -220,7 +216,8 @@ mod tests {
                 let nb = nbrs(i);
                 let mut valid = 0.0;
                 for (j, _) in nb {
-                    let (mut ps, mut ns, mut pt, mut nt) = (v(&points[i]), v(&normals[i]), v(&points[j]), v(&normals[j]));
+                    let (mut ps, mut ns, mut pt, mut nt) =
+                        (v(&points[i]), v(&normals[i]), v(&points[j]), v(&normals[j]));
                     let d = (pt - ps).norm();
                     let a1 = ns.dot(&(pt - ps)) / d;
                     let a2 = nt.dot(&(pt - ps)) / d;
@@ -234,7 +231,8 @@ mod tests {
                     let alpha = vv.dot(&nt);
                     let phi = u.dot(&(pt - ps)) / d;
                     let theta = w.dot(&nt).atan2(u.dot(&nt));
-                    let b = |x: f64, lo: f64, hi: f64| ((11.0 * (x - lo) / (hi - lo)).floor().max(0.0) as usize).min(10);
+                    let b =
+                        |x: f64, lo: f64, hi: f64| ((11.0 * (x - lo) / (hi - lo)).floor().max(0.0) as usize).min(10);
                     h[b(theta, -std::f64::consts::PI, std::f64::consts::PI)] += 1.0;
                     h[11 + b(alpha, -1.0, 1.0)] += 1.0;
                     h[22 + b(phi, -1.0, 1.0)] += 1.0;
@@ -281,11 +279,7 @@ mod tests {
         let c = bumpy_surface(600, 11);
         let idx = KdIndex::new(&c.points);
         let normals = c.normals.as_ref().unwrap();
-        let params = FpfhParams {
-            radius_mm: 3.0,
-            max_neighbours: 10_000,
-            weighting: FpfhWeighting::Pcl,
-        };
+        let params = FpfhParams { radius_mm: 3.0, max_neighbours: 10_000, weighting: FpfhWeighting::Pcl };
         let fast = compute_fpfh(&c.points, normals, &idx, &params);
         let slow = naive(&c.points, normals, 3.0);
         let mut worst = 0.0f64;
@@ -304,13 +298,12 @@ mod tests {
         let c = bumpy_surface(1500, 5);
         let iso = crate::math::Iso3::new(Vector3::new(10.0, -20.0, 5.0).cast(), Vector3::new(0.3, -0.5, 1.1).cast());
         let moved = c.transformed(&iso);
-        let p = FpfhParams {
-            radius_mm: 3.0,
-            ..FpfhParams::default()
-        };
+        let p = FpfhParams { radius_mm: 3.0, ..FpfhParams::default() };
         let a = compute_fpfh(&c.points, c.normals.as_ref().unwrap(), &KdIndex::new(&c.points), &p);
         let b = compute_fpfh(&moved.points, moved.normals.as_ref().unwrap(), &KdIndex::new(&moved.points), &p);
-        let mean_l1: f32 = a.iter().zip(&b).map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()).sum::<f32>()).sum::<f32>() / a.len() as f32;
+        let mean_l1: f32 =
+            a.iter().zip(&b).map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()).sum::<f32>()).sum::<f32>()
+                / a.len() as f32;
         assert!(mean_l1 < 1.0, "mean L1 {mean_l1}");
     }
 
@@ -320,7 +313,12 @@ mod tests {
         c.points.push([500.0, 500.0, 500.0]);
         c.normals.as_mut().unwrap().push([0.0, 0.0, 1.0]);
         let idx = KdIndex::new(&c.points);
-        let f = compute_fpfh(&c.points, c.normals.as_ref().unwrap(), &idx, &FpfhParams { radius_mm: 3.0, ..FpfhParams::default() });
+        let f = compute_fpfh(
+            &c.points,
+            c.normals.as_ref().unwrap(),
+            &idx,
+            &FpfhParams { radius_mm: 3.0, ..FpfhParams::default() },
+        );
         for h in &f[..400] {
             for blk in h.chunks(11) {
                 assert!((blk.iter().sum::<f32>() - 100.0).abs() < 1e-2);

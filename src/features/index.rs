@@ -117,7 +117,9 @@ mod tests {
         let protos: Vec<Fpfh> = (0..6).map(|_| std::array::from_fn(|_| rng.range(0.0, 30.0) as f32)).collect();
         let make = |rng: &mut Rng| -> Fpfh {
             let w: Vec<f64> = (0..6).map(|_| rng.uniform()).collect();
-            std::array::from_fn(|k| (0..6).map(|p| w[p] as f32 * protos[p][k]).sum::<f32>() + rng.range(0.0, 0.5) as f32)
+            std::array::from_fn(|k| {
+                (0..6).map(|p| w[p] as f32 * protos[p][k]).sum::<f32>() + rng.range(0.0, 0.5) as f32
+            })
         };
         let data: Vec<Fpfh> = (0..3000).map(|_| make(&mut rng)).collect();
         let index = FeatureIndex::new(&data);

@@ -6,6 +6,8 @@
 
 mod fpfh;
 mod index;
+mod matching;
 
-pub use index::FeatureIndex;
 pub use fpfh::{compute_fpfh, pair_features, Fpfh, FpfhParams, FpfhWeighting, FPFH_BINS};
+pub use index::FeatureIndex;
+pub use matching::mutual_nearest;

@@ -9,7 +9,10 @@ use crate::cloud::PointCloud;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
 
-use super::{difference, euclidean_clusters, extract_path, min_volume_obb, ClusterParams, DifferenceParams, PathMode, PathPoint, PointClass, TargetPoints};
+use super::{
+    difference, euclidean_clusters, extract_path, min_volume_obb, ClusterParams, DifferenceParams, PathMode, PathPoint,
+    PointClass, TargetPoints,
+};
 
 /// Detect parameters. `None` values are derived from the data; [`DetectResult::scales`]
 /// reports what was used.
@@ -166,7 +169,9 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
     }
     let spacing = registration.scan_spacing_mm.max(1e-3);
     let scales = InspectScales {
-        difference_threshold_mm: params.difference_threshold_mm.unwrap_or((4.0 * registration.quality.inlier_rmse_mm).max(0.05)),
+        difference_threshold_mm: params
+            .difference_threshold_mm
+            .unwrap_or((4.0 * registration.quality.inlier_rmse_mm).max(0.05)),
         support_margin_mm: params.support_margin_mm.unwrap_or(3.0 * model.scales.fine_voxel_mm),
         cluster_distance_mm: params.cluster_distance_mm.unwrap_or((3.0 * spacing).max(0.5)),
         min_cluster_points: params.min_cluster_points.unwrap_or(((4.0 / (spacing * spacing)).ceil() as usize).max(10)),
@@ -177,13 +182,20 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
         model,
         &scan.points,
         &registration.scan_from_sample,
-        &DifferenceParams { threshold_mm: scales.difference_threshold_mm, support_margin_mm: scales.support_margin_mm, max_height_mm: params.max_height_mm },
+        &DifferenceParams {
+            threshold_mm: scales.difference_threshold_mm,
+            support_margin_mm: scales.support_margin_mm,
+            max_height_mm: params.max_height_mm,
+        },
     );
     let difference_ms = ms(t);
 
     let t = Instant::now();
     let extra_pts: Vec<[f32; 3]> = diff.extra.iter().map(|&i| scan.points[i]).collect();
-    let clusters = euclidean_clusters(&extra_pts, &ClusterParams { distance_mm: scales.cluster_distance_mm, min_points: scales.min_cluster_points });
+    let clusters = euclidean_clusters(
+        &extra_pts,
+        &ClusterParams { distance_mm: scales.cluster_distance_mm, min_points: scales.min_cluster_points },
+    );
     let clutter = ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm);
     let rot = registration.scan_from_sample.rotation;
     let sample_from_scan: Iso3 = registration.scan_from_sample.inverse();
@@ -224,7 +236,13 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
             .collect();
         let path = extract_path(&TargetPoints { points: &points, excess: &excess, normals: &normals }, params.path);
         let max_excess = excess.iter().copied().fold(0.0, f64::max);
-        targets.push(MachiningTarget { path, points: indices.len(), max_excess_mm: max_excess, length_mm: length, indices });
+        targets.push(MachiningTarget {
+            path,
+            points: indices.len(),
+            max_excess_mm: max_excess,
+            length_mm: length,
+            indices,
+        });
     }
     let targets_ms = ms(t);
     Ok(DetectResult {
@@ -259,7 +277,11 @@ impl ClutterGrid {
     }
 
     fn key(p: &[f32; 3], inv: f64) -> [i64; 3] {
-        [(f64::from(p[0]) * inv).floor() as i64, (f64::from(p[1]) * inv).floor() as i64, (f64::from(p[2]) * inv).floor() as i64]
+        [
+            (f64::from(p[0]) * inv).floor() as i64,
+            (f64::from(p[1]) * inv).floor() as i64,
+            (f64::from(p[2]) * inv).floor() as i64,
+        ]
     }
 
     fn touches(&self, p: &[f32; 3]) -> bool {
@@ -267,6 +289,7 @@ impl ClutterGrid {
             return false;
         }
         let k = Self::key(p, self.inv);
-        (-1..=1).any(|dx| (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&[k[0] + dx, k[1] + dy, k[2] + dz]))))
+        (-1..=1)
+            .any(|dx| (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&[k[0] + dx, k[1] + dy, k[2] + dz]))))
     }
 }

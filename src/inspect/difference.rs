@@ -62,7 +62,12 @@ pub struct Difference {
 ///
 /// # Performance
 /// One nearest-neighbour query per scan point, parallel; ~1.5M points in ~0.2 s on 2 cores.
-pub fn difference(model: &SampleModel, scan: &[[f32; 3]], scan_from_sample: &Iso3, params: &DifferenceParams) -> Difference {
+pub fn difference(
+    model: &SampleModel,
+    scan: &[[f32; 3]],
+    scan_from_sample: &Iso3,
+    params: &DifferenceParams,
+) -> Difference {
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let thr = params.threshold_mm;

@@ -61,7 +61,11 @@ pub fn pca_obb(points: &[Vector3<f64>]) -> Option<Obb> {
     let eig = SymmetricEigen::new(cov);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let mut axes = Matrix3::from_columns(&[eig.eigenvectors.column(order[0]).into_owned(), eig.eigenvectors.column(order[1]).into_owned(), eig.eigenvectors.column(order[2]).into_owned()]);
+    let mut axes = Matrix3::from_columns(&[
+        eig.eigenvectors.column(order[0]).into_owned(),
+        eig.eigenvectors.column(order[1]).into_owned(),
+        eig.eigenvectors.column(order[2]).into_owned(),
+    ]);
     if axes.determinant() < 0.0 {
         axes.set_column(2, &(-axes.column(2)));
     }
@@ -100,11 +104,19 @@ pub fn min_volume_obb(points: &[Vector3<f64>]) -> Option<Obb> {
 fn sorted(b: Obb) -> Obb {
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&x, &y| b.half_extents[y].total_cmp(&b.half_extents[x]));
-    let mut axes = Matrix3::from_columns(&[b.axes.column(idx[0]).into_owned(), b.axes.column(idx[1]).into_owned(), b.axes.column(idx[2]).into_owned()]);
+    let mut axes = Matrix3::from_columns(&[
+        b.axes.column(idx[0]).into_owned(),
+        b.axes.column(idx[1]).into_owned(),
+        b.axes.column(idx[2]).into_owned(),
+    ]);
     if axes.determinant() < 0.0 {
         axes.set_column(2, &(-axes.column(2)));
     }
-    Obb { centre: b.centre, axes, half_extents: Vector3::new(b.half_extents[idx[0]], b.half_extents[idx[1]], b.half_extents[idx[2]]) }
+    Obb {
+        centre: b.centre,
+        axes,
+        half_extents: Vector3::new(b.half_extents[idx[0]], b.half_extents[idx[1]], b.half_extents[idx[2]]),
+    }
 }
 
 #[cfg(test)]

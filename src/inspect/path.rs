@@ -94,7 +94,10 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 let Some(top) = window.iter().map(|&i| t.excess[i]).max_by(f64::total_cmp) else { continue };
                 let band: Vec<usize> = window.iter().copied().filter(|&i| t.excess[i] >= 0.8 * top).collect();
                 let c = band.iter().map(|&i| t.points[i]).sum::<Vector3<f64>>() / band.len().max(1) as f64;
-                let best = window.iter().copied().min_by(|&a, &b| (t.points[a] - c).norm_squared().total_cmp(&(t.points[b] - c).norm_squared()));
+                let best = window
+                    .iter()
+                    .copied()
+                    .min_by(|&a, &b| (t.points[a] - c).norm_squared().total_cmp(&(t.points[b] - c).norm_squared()));
                 if let Some(i) = best {
                     if picks.last() != Some(&i) {
                         picks.push(i);
@@ -109,11 +112,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         .map(|k| {
             let i = picks[k];
             let n = t.normals[i];
-            let raw = if pos.len() < 2 {
-                axis
-            } else {
-                pos[(k + 1).min(pos.len() - 1)] - pos[k.saturating_sub(1)]
-            };
+            let raw = if pos.len() < 2 { axis } else { pos[(k + 1).min(pos.len() - 1)] - pos[k.saturating_sub(1)] };
             let tangent = (raw - n * raw.dot(&n))
                 .try_normalize(1e-12)
                 .or_else(|| (axis - n * axis.dot(&n)).try_normalize(1e-12))

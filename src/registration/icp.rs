@@ -64,7 +64,9 @@ pub struct Target<'a> {
 /// from `scan_from_sample`.
 pub fn icp(source: &[[f32; 3]], target: &Target<'_>, scan_from_sample: Iso3, s: &IcpSettings) -> IcpResult {
     match s.method {
-        IcpMethod::PointToPlane if target.normals.len() == target.points.len() => point_to_plane(source, target, scan_from_sample, s),
+        IcpMethod::PointToPlane if target.normals.len() == target.points.len() => {
+            point_to_plane(source, target, scan_from_sample, s)
+        }
         _ => point_to_point(source, target, scan_from_sample, s),
     }
 }
@@ -73,7 +75,8 @@ pub fn icp(source: &[[f32; 3]], target: &Target<'_>, scan_from_sample: Iso3, s: 
 pub fn refine(model: &SampleModel, feats: &ScanFeatures, start: Iso3, params: &RegistrationParams) -> IcpResult {
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
-    let coarse = Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
+    let coarse =
+        Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
     let fine = Target { points: &model.fine.cloud.points, normals: model.fine.normals(), index: &model.fine.index };
     let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-5 };
     let levels: [(&[[f32; 3]], &Target<'_>, f64); 3] = [
@@ -152,7 +155,8 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
         let Some(chol) = h.cholesky() else { break };
         let x = chol.solve(&(-g));
         let omega = Vector3::new(x[0], x[1], x[2]);
-        let delta = Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
+        let delta =
+            Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
         sample_from_scan = delta * sample_from_scan;
         if omega.norm() * 100.0 + Vector3::new(x[3], x[4], x[5]).norm() < s.tolerance {
             converged = true;

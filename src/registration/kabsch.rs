@@ -63,7 +63,8 @@ mod tests {
     fn recovers_an_exact_transform() {
         let truth = Iso3::new(Vector3::new(12.0, -3.0, 400.0), Vector3::new(0.4, -1.2, 2.5));
         let mut rng = Rng::new(1);
-        let pts: Vec<Pt3> = (0..50).map(|_| Pt3::new(rng.range(-50.0, 50.0), rng.range(-50.0, 50.0), rng.range(-10.0, 10.0))).collect();
+        let pts: Vec<Pt3> =
+            (0..50).map(|_| Pt3::new(rng.range(-50.0, 50.0), rng.range(-50.0, 50.0), rng.range(-10.0, 10.0))).collect();
         let pairs: Vec<(Pt3, Pt3, f64)> = pts.iter().map(|p| (*p, truth * p, 1.0)).collect();
         let est = rigid_fit(pairs.iter().copied()).unwrap();
         assert!((est.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-9);
@@ -71,7 +72,8 @@ mod tests {
 
     #[test]
     fn refuses_degenerate_input() {
-        let line: Vec<(Pt3, Pt3, f64)> = (0..10).map(|i| (Pt3::new(f64::from(i), 0.0, 0.0), Pt3::new(f64::from(i), 0.0, 0.0), 1.0)).collect();
+        let line: Vec<(Pt3, Pt3, f64)> =
+            (0..10).map(|i| (Pt3::new(f64::from(i), 0.0, 0.0), Pt3::new(f64::from(i), 0.0, 0.0), 1.0)).collect();
         assert!(rigid_fit(line.iter().copied()).is_none());
         assert!(rigid_fit(line[..2].iter().copied()).is_none());
     }

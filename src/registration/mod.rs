@@ -11,9 +11,9 @@
 //! - [`icp`]: point-to-point (sec. 3.4) and point-to-plane with a robust kernel.
 //! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
 
+pub mod icp;
 mod kabsch;
 mod model;
-pub mod icp;
 pub mod quality;
 pub mod ransac;
 pub mod sac_ia;
@@ -26,8 +26,11 @@ pub use model::{ModelScales, SampleModel, ScanFeatures};
 pub use quality::{GateFailure, Quality, QualityGate};
 pub use scale::{feature_voxel, point_spacing};
 
+/// Distinct runner-up hypotheses refined and compared with the chosen one.
+const ALTERNATIVES: usize = 2;
+
 use crate::cloud::PointCloud;
-use crate::math::Iso3;
+use crate::math::{self, Iso3};
 
 /// Coarse (global) registration method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -148,7 +151,7 @@ pub struct RegistrationTimings {
     pub coarse_ms: f64,
     /// ICP, all levels.
     pub icp_ms: f64,
-    /// Fitness and RMSE.
+    /// Fitness and RMSE (the main pose; runner-ups are in `icp_ms`).
     pub quality_ms: f64,
     /// Everything.
     pub total_ms: f64,
@@ -169,6 +172,8 @@ pub struct CoarseResult {
     pub fitness: f64,
     /// Geometric inlier RMSE (mm) at the feature level.
     pub rmse_mm: f64,
+    /// Other distinct verified hypotheses with their feature-level fitness, best first.
+    pub alternatives: Vec<(Iso3, f64)>,
 }
 
 /// A registration and its quality (data, not a verdict: see [`QualityGate`]).
@@ -203,7 +208,11 @@ fn ms(t: Instant) -> f64 {
 ///
 /// # Errors
 /// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 finite points.
-pub fn register(model: &SampleModel, scan: &PointCloud, params: &RegistrationParams) -> Result<Registration, RegistrationError> {
+pub fn register(
+    model: &SampleModel,
+    scan: &PointCloud,
+    params: &RegistrationParams,
+) -> Result<Registration, RegistrationError> {
     let t0 = Instant::now();
     let mut timings = RegistrationTimings::default();
     let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
@@ -219,12 +228,50 @@ pub fn register(model: &SampleModel, scan: &PointCloud, params: &RegistrationPar
     timings.coarse_ms = ms(t);
 
     let t = Instant::now();
-    let fine = icp::refine(model, &feats, coarse.scan_from_sample, params);
+    let mut fine = icp::refine(model, &feats, coarse.scan_from_sample, params);
     timings.icp_ms = ms(t);
 
     let t = Instant::now();
-    let quality = quality::measure(model, &feats.fine, &fine.scan_from_sample, feats.inlier_distance_mm);
-    timings.quality_ms = ms(t);
+    let mut quality = quality::measure(model, &feats.fine, &fine.scan_from_sample, feats.inlier_distance_mm);
+    // Refine the strongest other hypotheses too: a better one replaces the choice, and one
+    // that explains the scan (nearly) as well from a clearly different pose makes the result
+    // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
+    let mut rival: Option<(f64, f64)> = None;
+    let coarse_target =
+        icp::Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
+    let screen = icp::IcpSettings {
+        method: params.icp,
+        max_distance_mm: model.scales.icp_max_distance_mm,
+        max_iterations: 15,
+        tolerance: 1e-4,
+    };
+    let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+    for (alt, alt_fitness) in coarse.alternatives.iter().take(ALTERNATIVES) {
+        if *alt_fitness < 0.8 * coarse.fitness {
+            break;
+        }
+        // Cheap screen first: one short ICP at the feature level, scored there.
+        let screened = icp::icp(&feats.coarse.cloud.points, &coarse_target, *alt, &screen).scan_from_sample;
+        if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.1 {
+            continue;
+        }
+        let r = icp::refine(model, &feats, screened, params);
+        let q = quality::measure(model, &feats.fine, &r.scan_from_sample, feats.inlier_distance_mm);
+        let offset = math::rms_between(&model.coarse.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
+        if offset <= feats.inlier_distance_mm {
+            continue; // the same pose, reached from elsewhere
+        }
+        if q.fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= quality.inlier_rmse_mm * 1.2 {
+            rival = Some((quality.fitness, offset));
+            fine = r;
+            quality = q;
+        } else if rival.is_none_or(|(f, _)| q.fitness > f) {
+            rival = Some((q.fitness, offset));
+        }
+    }
+    quality.runner_up_fitness = rival.map(|r| r.0);
+    quality.runner_up_offset_mm = rival.map(|r| r.1);
+    timings.icp_ms += ms(t);
     timings.total_ms = ms(t0);
 
     Ok(Registration {

@@ -2,7 +2,9 @@
 
 use std::time::Instant;
 
-use crate::cloud::{estimate_normals, voxel_downsample, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams, PointCloud};
+use crate::cloud::{
+    estimate_normals, voxel_downsample, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams, PointCloud,
+};
 use crate::features::{compute_fpfh, FeatureIndex, Fpfh, FpfhParams};
 
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
@@ -108,7 +110,8 @@ impl SampleModel {
         }
         let coarse = voxel_downsample(&fine, voxel);
         let coarse = Level::new(coarse);
-        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
+        let features =
+            compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
         let feature_index = FeatureIndex::new(&features);
         Ok(Self {
             scales,
@@ -124,13 +127,17 @@ impl SampleModel {
     /// Approximate heap size of the model (bytes), for cache budgets.
     pub fn heap_bytes(&self) -> usize {
         let cloud = |c: &PointCloud| c.len() * (12 + 12 + 4);
-        cloud(&self.coarse.cloud) * 3 + cloud(&self.fine.cloud) * 3 + self.features.len() * (std::mem::size_of::<Fpfh>() * 2 + 48)
+        cloud(&self.coarse.cloud) * 3
+            + cloud(&self.fine.cloud) * 3
+            + self.features.len() * (std::mem::size_of::<Fpfh>() * 2 + 48)
     }
 }
 
 fn check_scale(field: &'static str, v: Option<f64>) -> Result<(), RegistrationError> {
     match v {
-        Some(x) if !(x.is_finite() && x > 0.0) => Err(RegistrationError::BadParameter { field, value: x, reason: "must be a positive number of mm" }),
+        Some(x) if !(x.is_finite() && x > 0.0) => {
+            Err(RegistrationError::BadParameter { field, value: x, reason: "must be a positive number of mm" })
+        }
         _ => Ok(()),
     }
 }
@@ -166,7 +173,12 @@ impl ScanFeatures {
     ///
     /// # Errors
     /// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 points.
-    pub fn build(model: &SampleModel, scan: &PointCloud, params: &RegistrationParams, timings: &mut RegistrationTimings) -> Result<Self, RegistrationError> {
+    pub fn build(
+        model: &SampleModel,
+        scan: &PointCloud,
+        params: &RegistrationParams,
+        timings: &mut RegistrationTimings,
+    ) -> Result<Self, RegistrationError> {
         check_scale("inlier_distance_mm", params.inlier_distance_mm)?;
         if scan.len() < 30 {
             return Err(RegistrationError::TooFewPoints { which: "scan", got: scan.len(), need: 30 });
@@ -188,7 +200,8 @@ impl ScanFeatures {
         timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
+        let features =
+            compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
         let feature_index = FeatureIndex::new(&features);
         timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
 

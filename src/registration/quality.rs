@@ -25,10 +25,19 @@ pub struct Quality {
     pub points: usize,
     /// Inlier distance used (mm).
     pub inlier_distance_mm: f64,
+    /// Fitness of the best clearly different pose found (after its own ICP), if any.
+    pub runner_up_fitness: Option<f64>,
+    /// RMS offset (mm) of the sample between that pose and the chosen one.
+    pub runner_up_offset_mm: Option<f64>,
 }
 
 /// Measures `scan_from_sample` over the scan's fine level against the model's fine level.
-pub fn measure(model: &SampleModel, scan_fine: &PointCloud, scan_from_sample: &Iso3, inlier_distance_mm: f64) -> Quality {
+pub fn measure(
+    model: &SampleModel,
+    scan_fine: &PointCloud,
+    scan_from_sample: &Iso3,
+    inlier_distance_mm: f64,
+) -> Quality {
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let d_in = inlier_distance_mm as f32;
@@ -63,28 +72,32 @@ pub fn measure(model: &SampleModel, scan_fine: &PointCloud, scan_from_sample: &I
         inliers: n,
         points: total,
         inlier_distance_mm,
+        runner_up_fitness: None,
+        runner_up_offset_mm: None,
     }
 }
 
 /// Thresholds that mark a registration unreliable (Detect refuses it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QualityGate {
-    /// Minimum fitness. Default 0.5: at least half the scan must be explained (clutter such
-    /// as a fixture or table can make up the rest).
+    /// Minimum fitness. Default 0.6: most of the scan must be explained (clutter such as a
+    /// fixture or table can make up the rest).
     pub min_fitness: f64,
-    /// Maximum inlier RMSE (mm). Default: 0.35 × the inlier distance.
+    /// Maximum inlier RMSE (mm). Default: 0.15 × the inlier distance — about 0.17 mm at
+    /// 0.4 mm spacing, where right registrations measure 0.07–0.13 mm (noise of both clouds
+    /// plus weld-bead flanks inside the inlier distance) and the wrong-but-plausible poses
+    /// of symmetric CAD views 0.22 mm and more.
     pub max_rmse_mm: Option<f64>,
     /// Minimum inlier count. Default 200.
     pub min_inliers: usize,
+    /// Refuse when a clearly different pose explains the scan within this much fitness of the
+    /// chosen one (a symmetric view). Default 0.05.
+    pub ambiguity_margin: f64,
 }
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self {
-            min_fitness: 0.5,
-            max_rmse_mm: None,
-            min_inliers: 200,
-        }
+        Self { min_fitness: 0.6, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05 }
     }
 }
 
@@ -107,6 +120,16 @@ pub enum GateFailure {
         /// Allowed (mm).
         max_mm: f64,
     },
+    /// Another, clearly different pose explains the scan about as well.
+    #[error("registration ambiguous: a pose {offset_mm:.1} mm away explains the scan nearly as well (fitness {rival:.3} vs {fitness:.3}); the visible surface is too symmetric to tell them apart — scan from another angle")]
+    Ambiguous {
+        /// Chosen pose's fitness.
+        fitness: f64,
+        /// The rival's fitness.
+        rival: f64,
+        /// RMS offset between the two poses (mm).
+        offset_mm: f64,
+    },
     /// Too few inliers to trust anything.
     #[error("registration unreliable: only {inliers} inlier points (need {min})")]
     FewInliers {
@@ -120,7 +143,7 @@ pub enum GateFailure {
 impl QualityGate {
     /// The maximum RMSE (mm) in force for `q`.
     pub fn max_rmse_for(&self, q: &Quality) -> f64 {
-        self.max_rmse_mm.unwrap_or(0.35 * q.inlier_distance_mm)
+        self.max_rmse_mm.unwrap_or(0.15 * q.inlier_distance_mm)
     }
 
     /// Passes `q` or says why not.
@@ -133,6 +156,11 @@ impl QualityGate {
         }
         if q.fitness.is_nan() || q.fitness < self.min_fitness {
             return Err(GateFailure::LowFitness { fitness: q.fitness, min: self.min_fitness });
+        }
+        if let (Some(rival), Some(offset_mm)) = (q.runner_up_fitness, q.runner_up_offset_mm) {
+            if rival >= q.fitness - self.ambiguity_margin {
+                return Err(GateFailure::Ambiguous { fitness: q.fitness, rival, offset_mm });
+            }
         }
         let max = self.max_rmse_for(q);
         if q.inlier_rmse_mm.is_nan() || q.inlier_rmse_mm > max {

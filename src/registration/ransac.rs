@@ -17,6 +17,7 @@
 
 use rayon::prelude::*;
 
+use crate::features::mutual_nearest;
 use crate::math::{to_f32, to_point, to_vec, Iso3, Pt3, Vec3};
 use crate::rng::Rng;
 
@@ -30,29 +31,21 @@ pub type Match = (usize, usize);
 /// the one-way matches when fewer than 30 are mutual. Points with an empty histogram match
 /// nothing.
 pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> {
-    let one_way: Vec<Option<Match>> = feats
-        .features
-        .par_iter()
+    let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
+    let (scan_to_sample, sample_to_scan) = mutual_nearest(&feats.features, &model.features);
+    let one_way: Vec<Match> = scan_to_sample
+        .iter()
         .enumerate()
-        .map(|(i, f)| {
-            if f.iter().all(|&x| x == 0.0) {
-                return None;
-            }
-            model.feature_index.nearest(f).map(|nb| (nb.index, i))
-        })
+        .filter(|(i, _)| usable(&feats.features[*i]))
+        .filter_map(|(i, m)| m.map(|(j, _)| (j, i)))
+        .filter(|&(j, _)| usable(&model.features[j]))
         .collect();
-    let mutual: Vec<Match> = one_way
-        .par_iter()
-        .filter_map(|m| {
-            let (j, i) = (*m)?;
-            let back = feats.feature_index.nearest(&model.features[j])?;
-            (back.index == i).then_some((j, i))
-        })
-        .collect();
+    let mutual: Vec<Match> =
+        one_way.iter().copied().filter(|&(j, i)| sample_to_scan[j].is_some_and(|(back, _)| back == i)).collect();
     if mutual.len() >= 30 {
         mutual
     } else {
-        one_way.into_iter().flatten().collect()
+        one_way
     }
 }
 
@@ -150,7 +143,9 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                 .collect();
             drawn = end;
             best.extend(batch);
-            best.sort_by(|x, y| y.score.total_cmp(&x.score).then(y.inliers.cmp(&x.inliers)).then(x.iteration.cmp(&y.iteration)));
+            best.sort_by(|x, y| {
+                y.score.total_cmp(&x.score).then(y.inliers.cmp(&x.inliers)).then(x.iteration.cmp(&y.iteration))
+            });
             best.truncate(KEEP * 8);
             if let Some(top) = best.first() {
                 let w = top.inliers as f64 / pairs.len() as f64;
@@ -197,15 +192,13 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
             (res, h.iteration)
         })
         .collect();
-    let chosen = candidates.into_iter().max_by(|(a, ia), (b, ib)| {
-        a.fitness
-            .total_cmp(&b.fitness)
-            .then(a.inliers.cmp(&b.inliers))
-            .then(ib.cmp(ia))
-    });
-    match chosen {
+    let mut ranked = candidates;
+    ranked.sort_by(|(a, ia), (b, ib)| b.fitness.total_cmp(&a.fitness).then(b.inliers.cmp(&a.inliers)).then(ia.cmp(ib)));
+    let alternatives: Vec<(Iso3, f64)> = ranked.iter().skip(1).map(|(r, _)| (r.scan_from_sample, r.fitness)).collect();
+    match ranked.into_iter().next() {
         Some((mut r, _)) => {
             r.iterations = drawn;
+            r.alternatives = alternatives;
             r
         }
         None => {
@@ -248,5 +241,6 @@ pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso
         iterations: 0,
         fitness: if pts.is_empty() { 0.0 } else { n as f64 / pts.len() as f64 },
         rmse_mm: if n > 0 { (s / n as f64).sqrt() } else { f64::INFINITY },
+        alternatives: Vec::new(),
     }
 }

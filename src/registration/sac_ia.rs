@@ -45,8 +45,8 @@ impl Default for SacIaParams {
             min_sample_distance_mm: None,
             k_correspondences: 10,
             huber_mm: None,
-            iterations: 1000,
-            error_points: 1000,
+            iterations: 4000,
+            error_points: 500,
             lm_iterations: 30,
         }
     }
@@ -74,7 +74,14 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
     // Step 2's similarity lists, computed once for every scan point.
     let similar: Vec<Vec<usize>> = usable
         .par_iter()
-        .map(|&i| model.feature_index.knn(&feats.features[i], sp.k_correspondences.max(1)).into_iter().map(|n| n.index).collect())
+        .map(|&i| {
+            model
+                .feature_index
+                .knn(&feats.features[i], sp.k_correspondences.max(1))
+                .into_iter()
+                .map(|n| n.index)
+                .collect()
+        })
         .collect();
     let stride = scan.len().div_ceil(sp.error_points.max(1)).max(1);
     let error_set: Vec<Pt3> = scan.iter().step_by(stride).map(to_point).collect();
@@ -116,7 +123,11 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                 .iter()
                 .map(|q| {
                     let p = sample_from_scan * q;
-                    model.coarse.index.nearest(&to_f32(&p)).map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
+                    model
+                        .coarse
+                        .index
+                        .nearest(&to_f32(&p))
+                        .map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
                 })
                 .sum();
             Some((err, it, sample_from_scan))
@@ -167,7 +178,14 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
                     // d(p)/d(ω, t) = [−[p]×, I]
                     let px = p.coords.cross_matrix();
                     for k in 0..3 {
-                        let row = Vector6::new(-px[(k, 0)], -px[(k, 1)], -px[(k, 2)], f64::from(u8::from(k == 0)), f64::from(u8::from(k == 1)), f64::from(u8::from(k == 2)));
+                        let row = Vector6::new(
+                            -px[(k, 0)],
+                            -px[(k, 1)],
+                            -px[(k, 2)],
+                            f64::from(u8::from(k == 0)),
+                            f64::from(u8::from(k == 1)),
+                            f64::from(u8::from(k == 2)),
+                        );
                         h += row * row.transpose() * w;
                         g += row * (w * r[k]);
                     }
@@ -189,7 +207,8 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
             let Some(chol) = damped.cholesky() else { break };
             let x = chol.solve(&(-g));
             let omega = Vector3::new(x[0], x[1], x[2]);
-            let delta = Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
+            let delta =
+                Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
             let cand = delta * t;
             let c = cost(&cand);
             if c < current {
