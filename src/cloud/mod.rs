@@ -11,7 +11,7 @@ mod voxel;
 
 pub use knn::{KdIndex, Neighbour};
 pub use normals::{estimate_normals, orient_toward, Neighbourhood, NormalParams};
-pub use voxel::{voxel_downsample, voxel_downsample_points};
+pub use voxel::{voxel_downsample, voxel_downsample_dense, voxel_downsample_points};
 
 /// A point cloud in millimetres, stored as flat arrays of `f32` triples.
 ///

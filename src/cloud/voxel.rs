@@ -24,7 +24,7 @@ impl Hasher for KeyHasher {
     }
     fn write(&mut self, bytes: &[u8]) {
         for &b in bytes {
-            self.0 = (self.0.rotate_left(5) ^ u64::from(b)).wrapping_mul(0x51_7CC1_B727_220A_95);
+            self.0 = (self.0.rotate_left(5) ^ u64::from(b)).wrapping_mul(0x517C_C1B7_2722_0A95);
         }
     }
     fn write_u64(&mut self, v: u64) {
@@ -65,7 +65,24 @@ pub fn voxel_downsample_points(points: &[[f32; 3]], voxel_mm: f64) -> PointCloud
     downsample(points, None, voxel_mm).unwrap_or_else(|| PointCloud::from_points(points.to_vec()))
 }
 
+/// [`voxel_downsample_points`] that also drops sparse voxels: those holding fewer points than
+/// `min_fraction` × the median count of occupied voxels (isolated outliers and stray returns
+/// each occupy a voxel of their own; on a surface scanned densely a voxel holds many points).
+/// Use only where voxels are several point spacings wide.
+pub fn voxel_downsample_dense(points: &[[f32; 3]], voxel_mm: f64, min_fraction: f64) -> PointCloud {
+    downsample_with(points, None, voxel_mm, min_fraction).unwrap_or_else(|| PointCloud::from_points(points.to_vec()))
+}
+
 fn downsample(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, voxel_mm: f64) -> Option<PointCloud> {
+    downsample_with(points, normals, voxel_mm, 0.0)
+}
+
+fn downsample_with(
+    points: &[[f32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    voxel_mm: f64,
+    min_fraction: f64,
+) -> Option<PointCloud> {
     let first = *points.first()?;
     let (lo, hi) = points.iter().fold((first, first), |(mut lo, mut hi), p| {
         for k in 0..3 {
@@ -85,19 +102,19 @@ fn downsample(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, voxel_mm: f64) 
         [c(0), c(1), c(2)]
     };
     Some(if cells < (1 << 21) {
-        accumulate(points, normals, |p| {
+        accumulate(points, normals, min_fraction, |p| {
             let c = cell(p);
             (c[0] << 42) | (c[1] << 21) | c[2]
         })
     } else {
-        accumulate(points, normals, |p| {
+        accumulate(points, normals, min_fraction, |p| {
             let c = cell(p);
             (u128::from(c[0]) << 84) | (u128::from(c[1]) << 42) | u128::from(c[2])
         })
     })
 }
 
-fn accumulate<K, F>(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, key: F) -> PointCloud
+fn accumulate<K, F>(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, min_fraction: f64, key: F) -> PointCloud
 where
     K: Hash + Eq + Ord + Copy + Send + Sync,
     F: Fn(&[f32; 3]) -> K + Sync,
@@ -112,12 +129,12 @@ where
             for (i, p) in pts.iter().enumerate() {
                 let a = map.entry(key(p)).or_default();
                 a.count += 1;
-                for k in 0..3 {
-                    a.sum[k] += f64::from(p[k]);
+                for (acc, v) in a.sum.iter_mut().zip(p) {
+                    *acc += f64::from(*v);
                 }
                 if let Some(n) = normals.and_then(|ns| ns.get(c * CHUNK + i)) {
-                    for k in 0..3 {
-                        a.nsum[k] += f64::from(n[k]);
+                    for (acc, v) in a.nsum.iter_mut().zip(n) {
+                        *acc += f64::from(*v);
                     }
                 }
             }
@@ -138,6 +155,13 @@ where
         }
     }
     let mut cells: Vec<(K, Acc)> = total.into_iter().collect();
+    if min_fraction > 0.0 && !cells.is_empty() {
+        let mut counts: Vec<u32> = cells.iter().map(|c| c.1.count).collect();
+        let mid = counts.len() / 2;
+        let median = *counts.select_nth_unstable(mid).1;
+        let min = (min_fraction * f64::from(median)).ceil() as u32;
+        cells.retain(|c| c.1.count >= min);
+    }
     cells.par_sort_unstable_by_key(|c| c.0);
     let points = cells
         .iter()
@@ -198,6 +222,21 @@ mod tests {
         let b = pool.install(|| voxel_downsample(&cloud, 1.0));
         assert_eq!(a, b);
         assert_eq!(a.len(), 100 * 50);
+    }
+
+    #[test]
+    fn sparse_voxels_are_dropped() {
+        // a dense 10 × 10 patch (100 points per 1 mm voxel) and two isolated outliers
+        let mut pts = Vec::new();
+        for i in 0..100 {
+            for j in 0..100 {
+                pts.push([i as f32 * 0.1, j as f32 * 0.1, 0.0]);
+            }
+        }
+        pts.push([50.0, 50.0, 50.0]);
+        pts.push([-30.0, 5.0, 9.0]);
+        assert_eq!(voxel_downsample_points(&pts, 1.0).len(), 102);
+        assert_eq!(voxel_downsample_dense(&pts, 1.0, 0.1).len(), 100);
     }
 
     #[test]

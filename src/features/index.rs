@@ -52,8 +52,8 @@ impl FeatureIndex {
         order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
         let mut basis = [[0f32; FPFH_BINS]; DIMS];
         for (row, &c) in basis.iter_mut().zip(&order) {
-            for k in 0..FPFH_BINS {
-                row[k] = eig.eigenvectors[(k, c)] as f32;
+            for (k, x) in row.iter_mut().enumerate() {
+                *x = eig.eigenvectors[(k, c)] as f32;
             }
         }
         let mean = mean.map(|m| m as f32);

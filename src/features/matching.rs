@@ -11,10 +11,14 @@ use rayon::prelude::*;
 
 use super::{Fpfh, FPFH_BINS};
 
+/// The nearest descriptor on the other side: `(index, L2 distance)`, `None` if that side is
+/// empty.
+pub type Nearest = Option<(usize, f32)>;
+
 /// For each `a[i]` the index of and distance to its nearest `b[j]`, and for each `b[j]` its
 /// nearest `a[i]` (`None` when the other side is empty). Ties go to the lower index, so the
 /// result is deterministic.
-pub fn mutual_nearest(a: &[Fpfh], b: &[Fpfh]) -> (Vec<Option<(usize, f32)>>, Vec<Option<(usize, f32)>>) {
+pub fn mutual_nearest(a: &[Fpfh], b: &[Fpfh]) -> (Vec<Nearest>, Vec<Nearest>) {
     if a.is_empty() || b.is_empty() {
         return (vec![None; a.len()], vec![None; b.len()]);
     }
@@ -23,7 +27,8 @@ pub fn mutual_nearest(a: &[Fpfh], b: &[Fpfh]) -> (Vec<Option<(usize, f32)>>, Vec
     // one A descriptor's dot products with all of B are one contiguous column.
     let bm = DMatrix::<f32>::from_fn(b.len(), FPFH_BINS, |r, c| b[r][c]);
     let bn: Vec<f32> = b.iter().map(|f| f.iter().map(|x| x * x).sum()).collect();
-    let blocks: Vec<(Vec<Option<(usize, f32)>>, Vec<(f32, usize)>)> = a
+    type Block = (Vec<Nearest>, Vec<(f32, usize)>);
+    let blocks: Vec<Block> = a
         .par_chunks(BLOCK)
         .enumerate()
         .map(|(blk, chunk)| {

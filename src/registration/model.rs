@@ -3,7 +3,8 @@
 use std::time::Instant;
 
 use crate::cloud::{
-    estimate_normals, voxel_downsample, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams, PointCloud,
+    estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, KdIndex, Neighbourhood,
+    NormalParams, PointCloud,
 };
 use crate::features::{compute_fpfh, FeatureIndex, Fpfh, FpfhParams};
 
@@ -186,7 +187,14 @@ impl ScanFeatures {
         let s = model.scales;
         let t = Instant::now();
         let spacing = scale::point_spacing(scan);
-        let mut fine = voxel_downsample_points(&scan.points, s.fine_voxel_mm.max(spacing));
+        // Fine voxels are several scan spacings wide on a dense scan: a voxel with under a
+        // tenth of the median count is a stray return or outlier, not surface.
+        let fine_voxel = s.fine_voxel_mm.max(spacing);
+        let mut fine = if fine_voxel >= 2.0 * spacing {
+            voxel_downsample_dense(&scan.points, fine_voxel, 0.1)
+        } else {
+            voxel_downsample_points(&scan.points, fine_voxel)
+        };
         timings.downsample_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
