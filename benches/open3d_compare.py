@@ -3,7 +3,7 @@
 
 Usage:
     cargo bench --bench pipeline            # writes target/bench-data/*.ply and grindvis.json
-    pip install open3d                      # once
+    pip install open3d                      # once (its wheel needs libusb-1.0-0 from Debian)
     python3 benches/open3d_compare.py       # prints Open3D's times and the ratio to ours
 
 Same inputs, same scales (voxel, normal radius, FPFH radius, ICP distances are read from
