@@ -82,7 +82,7 @@ fn main() {
         let mut tm = RegistrationTimings::default();
         let feats = ScanFeatures::build(&model, scan, &params, &mut tm).expect("features");
         let (t_coarse, coarse_res) = best_ms(runs, || ransac::coarse_ransac(&model, &feats, &params));
-        let (t_icp, fine) = best_ms(runs, || icp::refine(&model, &feats, coarse_res.scan_from_sample, &params));
+        let (t_icp, fine) = best_ms(runs, || icp::refine(&model, &feats, coarse_res.scan_from_sample, &params, 50));
         let (t_total, reg) = best_ms(runs, || register(&model, scan, &params).expect("register"));
         let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
         let _ = fine;

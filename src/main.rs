@@ -19,6 +19,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run Detect on a built-in synthetic workpiece (no files needed) and print the targets.
+    Demo {
+        /// Scene seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+    },
     /// Register a sample cloud to a scan and print the registration as JSON.
     Register {
         /// Sample (qualified part) cloud: PLY, PCD or XYZ, in mm.
@@ -55,6 +61,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Demo { seed } => demo(seed),
         Command::Register { sample, scan, sac_ia, point_to_point, seed, voxel_mm } => {
             let sample = read_file(&sample).with_context(|| format!("reading sample {}", sample.display()))?;
             let scan = read_file(&scan).with_context(|| format!("reading scan {}", scan.display()))?;
@@ -92,4 +99,56 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn demo(seed: u64) -> anyhow::Result<ExitCode> {
+    use grindvis::inspect::{detect, DetectParams};
+    use grindvis::synth::{builtin_part, generate, SceneParams};
+    let scene = generate(&builtin_part(), &SceneParams::with_seed(seed));
+    println!(
+        "built-in part: sample {} points (with normals), scan {} points, {} ridge(s), true rotation {:.1} deg",
+        scene.sample.len(),
+        scene.scan.len(),
+        scene.ridges.len(),
+        scene.scan_from_sample.rotation.angle().to_degrees()
+    );
+    let params = DetectParams::default();
+    let model = SampleModel::build(&scene.sample, &params.registration)?;
+    let result = detect(&model, &scene.scan, &params)?;
+    let reg = &result.registration;
+    let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
+    println!(
+        "registration: fitness {:.3}, inlier RMSE {:.4} mm, pose error vs truth {err:.4} mm, {:.0} ms (coarse {:.0} ms, ICP {:.0} ms, {} ICP iterations)",
+        reg.quality.fitness, reg.quality.inlier_rmse_mm, reg.timings.total_ms, reg.timings.coarse_ms, reg.timings.icp_ms, reg.iterations
+    );
+    println!(
+        "difference: {} extra-material points (threshold {:.3} mm), {} targets, detect {:.0} ms",
+        result.difference_points,
+        result.scales.difference_threshold_mm,
+        result.targets.len(),
+        result.timings.total_ms
+    );
+    for (t, target) in result.targets.iter().enumerate() {
+        println!(
+            "target {t}: {} points, length {:.1} mm, max excess {:.2} mm",
+            target.points, target.length_mm, target.max_excess_mm
+        );
+        println!("  {:>3} {:>28} {:>24} {:>8} {:>10}", "#", "position (mm)", "normal", "excess", "to crest");
+        for (k, p) in target.path.iter().enumerate() {
+            let to_crest = scene
+                .ridges
+                .iter()
+                .flat_map(|r| r.crest.iter())
+                .map(|c| (nalgebra::Vector3::from(*c) - p.position).norm())
+                .fold(f64::INFINITY, f64::min);
+            println!(
+                "  {k:>3} {:>8.2} {:>8.2} {:>9.2}  {:>7.3} {:>7.3} {:>7.3} {:>8.3} {:>9.3}",
+                p.position.x, p.position.y, p.position.z, p.normal.x, p.normal.y, p.normal.z, p.excess_mm, to_crest
+            );
+        }
+    }
+    for r in &scene.ridges {
+        println!("truth: ridge {:.1} mm long, {:.2} mm high, {:.1} mm wide", r.length_mm, r.height_mm, r.width_mm);
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -55,6 +55,20 @@ impl<const D: usize> KdIndex<D> {
         Some(Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
     }
 
+    /// The nearest indexed point within `radius` of `q`, or `None`. Much cheaper than
+    /// [`KdIndex::nearest`] for queries far from the cloud (clutter, wrong poses), because
+    /// the search never leaves the radius.
+    #[inline]
+    pub fn nearest_within(&self, q: &[f32; D], radius: f32) -> Option<Neighbour> {
+        let tree = self.tree.as_ref()?;
+        let one = NonZero::new(1)?;
+        // kiddo takes the squared radius.
+        tree.nearest_n_within::<SquaredEuclidean>(q, radius * radius, one, false)
+            .into_iter()
+            .next()
+            .map(|nn| Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
+    }
+
     /// The `k` nearest indexed points to `q`, nearest first (fewer if the index is smaller).
     pub fn knn(&self, q: &[f32; D], k: usize) -> Vec<Neighbour> {
         let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZero::new(k)) else {
@@ -80,9 +94,22 @@ impl<const D: usize> KdIndex<D> {
 
     /// Like [`KdIndex::radius`] but sorted nearest first and truncated to `max` results.
     pub fn radius_sorted(&self, q: &[f32; D], radius: f32, max: usize) -> Vec<Neighbour> {
-        let mut v = self.radius(q, radius);
+        let mut v = self.radius_nearest(q, radius, max);
         v.sort_unstable_by(|a, b| a.distance.total_cmp(&b.distance).then(a.index.cmp(&b.index)));
-        v.truncate(max);
+        v
+    }
+
+    /// The (at most) `max` nearest points within `radius`, in no particular (but
+    /// deterministic) order: a linear-time selection instead of a sort.
+    pub fn radius_nearest(&self, q: &[f32; D], radius: f32, max: usize) -> Vec<Neighbour> {
+        let mut v = self.radius(q, radius);
+        if v.len() > max {
+            if max == 0 {
+                return Vec::new();
+            }
+            v.select_nth_unstable_by(max - 1, |a, b| a.distance.total_cmp(&b.distance).then(a.index.cmp(&b.index)));
+            v.truncate(max);
+        }
         v
     }
 }
@@ -121,6 +148,10 @@ mod tests {
             let truth = brute(&pts, q);
             let nn = idx.nearest(q).unwrap();
             assert!((nn.distance - truth[0].1).abs() < 1e-4);
+            match idx.nearest_within(q, 2.0) {
+                Some(w) => assert!((w.distance - truth[0].1).abs() < 1e-4 && truth[0].1 <= 2.0),
+                None => assert!(truth[0].1 > 2.0),
+            }
             let k = idx.knn(q, 10);
             assert_eq!(k.len(), 10);
             for (a, b) in k.iter().zip(&truth) {

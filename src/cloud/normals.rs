@@ -54,7 +54,7 @@ pub fn estimate_normals(cloud: &mut PointCloud, index: &KdIndex, params: &Normal
         .map(|p| {
             let nbrs = match params.neighbourhood {
                 Neighbourhood::Knn(k) => index.knn(p, k),
-                Neighbourhood::Radius { radius_mm, max_k } => index.radius_sorted(p, radius_mm, max_k),
+                Neighbourhood::Radius { radius_mm, max_k } => index.radius_nearest(p, radius_mm, max_k),
             };
             let fit = fit_plane(nbrs.iter().map(|n| &pts[n.index]));
             let here = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));

@@ -119,7 +119,7 @@ where
     K: Hash + Eq + Ord + Copy + Send + Sync,
     F: Fn(&[f32; 3]) -> K + Sync,
 {
-    const CHUNK: usize = 1 << 16;
+    const CHUNK: usize = 1 << 18;
     let maps: Vec<FastMap<K, Acc>> = points
         .par_chunks(CHUNK)
         .enumerate()

@@ -114,7 +114,7 @@ pub fn compute_fpfh(points: &[[f32; 3]], normals: &[[f32; 3]], index: &KdIndex, 
         .into_par_iter()
         .map(|i| {
             index
-                .radius_sorted(&points[i], params.radius_mm, params.max_neighbours + 1)
+                .radius_nearest(&points[i], params.radius_mm, params.max_neighbours + 1)
                 .into_iter()
                 .filter(|nb| nb.index != i && nb.index < n && facing(&normals[i], &normals[nb.index]))
                 .map(|nb| (nb.index as u32, nb.distance))

@@ -15,6 +15,75 @@ use crate::cloud::{KdIndex, Neighbour};
 const DIMS: usize = 12;
 const CANDIDATES: usize = 16;
 
+/// Projection of FPFH onto the leading principal components of a reference set (the
+/// sample's): distances between projections approximate the full 33-bin distances while
+/// costing half as much to compare.
+#[derive(Debug, Clone)]
+pub struct FeatureProjection {
+    mean: [f32; FPFH_BINS],
+    basis: [[f32; FPFH_BINS]; PROJECTED_DIMS],
+    /// Fraction of the reference set's variance the projection keeps.
+    pub kept_variance: f64,
+}
+
+/// Dimensions kept by [`FeatureProjection`].
+pub const PROJECTED_DIMS: usize = 16;
+
+impl FeatureProjection {
+    /// The principal axes of `features`.
+    pub fn fit(features: &[Fpfh]) -> Self {
+        let (mean, eig_values, eig_vectors) = principal_axes(features);
+        let mut basis = [[0f32; FPFH_BINS]; PROJECTED_DIMS];
+        for (row, v) in basis.iter_mut().zip(&eig_vectors) {
+            *row = *v;
+        }
+        let total: f64 = eig_values.iter().sum();
+        let kept: f64 = eig_values.iter().take(PROJECTED_DIMS).sum();
+        Self { mean, basis, kept_variance: if total > 0.0 { kept / total } else { 1.0 } }
+    }
+
+    /// `f` in the projected space.
+    pub fn project(&self, f: &Fpfh) -> [f32; PROJECTED_DIMS] {
+        let mut out = [0f32; PROJECTED_DIMS];
+        for (o, row) in out.iter_mut().zip(&self.basis) {
+            *o = row.iter().zip(f.iter().zip(&self.mean)).map(|(b, (x, m))| b * (x - m)).sum();
+        }
+        out
+    }
+}
+
+/// Mean, eigenvalues (descending) and the matching eigenvectors of the covariance of
+/// `features`.
+fn principal_axes(features: &[Fpfh]) -> ([f32; FPFH_BINS], Vec<f64>, Vec<[f32; FPFH_BINS]>) {
+    let n = features.len().max(1) as f64;
+    let mut mean = [0f64; FPFH_BINS];
+    for f in features {
+        for (m, x) in mean.iter_mut().zip(f) {
+            *m += f64::from(*x) / n;
+        }
+    }
+    let mut cov = DMatrix::<f64>::zeros(FPFH_BINS, FPFH_BINS);
+    for f in features {
+        let d: Vec<f64> = (0..FPFH_BINS).map(|k| f64::from(f[k]) - mean[k]).collect();
+        for a in 0..FPFH_BINS {
+            for b in a..FPFH_BINS {
+                cov[(a, b)] += d[a] * d[b];
+            }
+        }
+    }
+    for a in 0..FPFH_BINS {
+        for b in 0..a {
+            cov[(a, b)] = cov[(b, a)];
+        }
+    }
+    let eig = SymmetricEigen::new(cov);
+    let mut order: Vec<usize> = (0..FPFH_BINS).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let values = order.iter().map(|&c| eig.eigenvalues[c].max(0.0)).collect();
+    let vectors = order.iter().map(|&c| std::array::from_fn(|k| eig.eigenvectors[(k, c)] as f32)).collect();
+    (mean.map(|m| m as f32), values, vectors)
+}
+
 /// A search structure over a set of FPFH descriptors.
 pub struct FeatureIndex {
     features: Vec<Fpfh>,
@@ -26,37 +95,11 @@ pub struct FeatureIndex {
 impl FeatureIndex {
     /// Indexes `features` (copied).
     pub fn new(features: &[Fpfh]) -> Self {
-        let n = features.len().max(1) as f64;
-        let mut mean = [0f64; FPFH_BINS];
-        for f in features {
-            for k in 0..FPFH_BINS {
-                mean[k] += f64::from(f[k]) / n;
-            }
-        }
-        let mut cov = DMatrix::<f64>::zeros(FPFH_BINS, FPFH_BINS);
-        for f in features {
-            let d: Vec<f64> = (0..FPFH_BINS).map(|k| f64::from(f[k]) - mean[k]).collect();
-            for a in 0..FPFH_BINS {
-                for b in a..FPFH_BINS {
-                    cov[(a, b)] += d[a] * d[b];
-                }
-            }
-        }
-        for a in 0..FPFH_BINS {
-            for b in 0..a {
-                cov[(a, b)] = cov[(b, a)];
-            }
-        }
-        let eig = SymmetricEigen::new(cov);
-        let mut order: Vec<usize> = (0..FPFH_BINS).collect();
-        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let (mean, _, vectors) = principal_axes(features);
         let mut basis = [[0f32; FPFH_BINS]; DIMS];
-        for (row, &c) in basis.iter_mut().zip(&order) {
-            for (k, x) in row.iter_mut().enumerate() {
-                *x = eig.eigenvectors[(k, c)] as f32;
-            }
+        for (row, v) in basis.iter_mut().zip(&vectors) {
+            *row = *v;
         }
-        let mean = mean.map(|m| m as f32);
         let mut me = Self { features: features.to_vec(), mean, basis, tree: KdIndex::new(&[]) };
         let projected: Vec<[f32; DIMS]> = features.iter().map(|f| me.project(f)).collect();
         me.tree = KdIndex::new(&projected);

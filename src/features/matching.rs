@@ -9,30 +9,28 @@
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 
-use super::{Fpfh, FPFH_BINS};
-
 /// The nearest descriptor on the other side: `(index, L2 distance)`, `None` if that side is
 /// empty.
 pub type Nearest = Option<(usize, f32)>;
 
-/// For each `a[i]` the index of and distance to its nearest `b[j]`, and for each `b[j]` its
+/// Exact nearest neighbours (L2) between two sets of `D`-dimensional descriptors: for each `a[i]` the index of and distance to its nearest `b[j]`, and for each `b[j]` its
 /// nearest `a[i]` (`None` when the other side is empty). Ties go to the lower index, so the
 /// result is deterministic.
-pub fn mutual_nearest(a: &[Fpfh], b: &[Fpfh]) -> (Vec<Nearest>, Vec<Nearest>) {
+pub fn mutual_nearest<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> (Vec<Nearest>, Vec<Nearest>) {
     if a.is_empty() || b.is_empty() {
         return (vec![None; a.len()], vec![None; b.len()]);
     }
     const BLOCK: usize = 512;
-    // B as an m × 33 matrix and its squared norms; each block's product is m × block, so
+    // B as an m × D matrix and its squared norms; each block's product is m × block, so
     // one A descriptor's dot products with all of B are one contiguous column.
-    let bm = DMatrix::<f32>::from_fn(b.len(), FPFH_BINS, |r, c| b[r][c]);
+    let bm = DMatrix::<f32>::from_fn(b.len(), D, |r, c| b[r][c]);
     let bn: Vec<f32> = b.iter().map(|f| f.iter().map(|x| x * x).sum()).collect();
     type Block = (Vec<Nearest>, Vec<(f32, usize)>);
     let blocks: Vec<Block> = a
         .par_chunks(BLOCK)
         .enumerate()
         .map(|(blk, chunk)| {
-            let am = DMatrix::<f32>::from_fn(FPFH_BINS, chunk.len(), |r, c| chunk[c][r]);
+            let am = DMatrix::<f32>::from_fn(D, chunk.len(), |r, c| chunk[c][r]);
             let dots = &bm * &am; // m × chunk.len()
             let mut col_best = vec![(f32::INFINITY, usize::MAX); b.len()];
             let rows = chunk
@@ -74,6 +72,7 @@ pub fn mutual_nearest(a: &[Fpfh], b: &[Fpfh]) -> (Vec<Nearest>, Vec<Nearest>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::features::Fpfh;
     use crate::rng::Rng;
 
     #[test]

@@ -9,5 +9,5 @@ mod index;
 mod matching;
 
 pub use fpfh::{compute_fpfh, pair_features, Fpfh, FpfhParams, FpfhWeighting, FPFH_BINS};
-pub use index::FeatureIndex;
+pub use index::{FeatureIndex, FeatureProjection, PROJECTED_DIMS};
 pub use matching::mutual_nearest;

@@ -227,6 +227,7 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
                     .nearest(&to_f32(&p))
                     .and_then(|nb| model.fine.normals().get(nb.index))
                     .map_or_else(|| (vp - q.coords).normalize(), |n| rot * to_vec(n));
+                let n = n.try_normalize(1e-12).unwrap_or(Vector3::z());
                 if n.dot(&(vp - q.coords)) < 0.0 {
                     -n
                 } else {

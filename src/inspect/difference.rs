@@ -72,11 +72,13 @@ pub fn difference(
     let normals = model.fine.normals();
     let thr = params.threshold_mm;
     let margin2 = params.support_margin_mm * params.support_margin_mm;
+    let reach = (margin2 + params.max_height_mm * params.max_height_mm).sqrt() as f32;
     let (height_mm, class): (Vec<f32>, Vec<PointClass>) = scan
         .par_iter()
         .map(|q| {
             let p = sample_from_scan.transform_point(&to_point(q));
-            let Some(nb) = model.fine.index.nearest(&to_f32(&p)) else {
+            // Anything farther than this from every sample point is outside by definition.
+            let Some(nb) = model.fine.index.nearest_within(&to_f32(&p), reach) else {
                 return (0.0, PointClass::Outside);
             };
             let off = p - to_point(&model.fine.cloud.points[nb.index]);

@@ -71,14 +71,21 @@ pub fn icp(source: &[[f32; 3]], target: &Target<'_>, scan_from_sample: Iso3, s: 
     }
 }
 
-/// The coarse-to-fine schedule used by [`super::register`].
-pub fn refine(model: &SampleModel, feats: &ScanFeatures, start: Iso3, params: &RegistrationParams) -> IcpResult {
+/// The coarse-to-fine schedule used by [`super::register`], at most `max_iterations` per
+/// level.
+pub fn refine(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    start: Iso3,
+    params: &RegistrationParams,
+    max_iterations: usize,
+) -> IcpResult {
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
     let coarse =
         Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
     let fine = Target { points: &model.fine.cloud.points, normals: model.fine.normals(), index: &model.fine.index };
-    let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-5 };
+    let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
     let levels: [(&[[f32; 3]], &Target<'_>, f64); 3] = [
         (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm),
         (&feats.icp_source, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in)),
@@ -88,7 +95,7 @@ pub fn refine(model: &SampleModel, feats: &ScanFeatures, start: Iso3, params: &R
     let mut iterations = 0;
     let mut last = None;
     for (src, tgt, dmax) in levels {
-        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations: 50, tolerance: tol };
+        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance: tol };
         let r = icp(src, tgt, t, &settings);
         iterations += r.iterations;
         t = r.scan_from_sample;
@@ -121,10 +128,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                 let mut n = 0;
                 for q in chunk {
                     let p = sample_from_scan.transform_point(&to_point(q));
-                    let Some(nb) = target.index.nearest(&to_f32(&p)) else { continue };
-                    if nb.distance > dmax {
-                        continue;
-                    }
+                    let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else { continue };
                     let nrm = to_vec(&target.normals[nb.index]);
                     let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
                     // Tukey biweight, scale = the level's correspondence distance.
@@ -180,8 +184,8 @@ fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
             .par_iter()
             .filter_map(|q| {
                 let p = sample_from_scan.transform_point(&to_point(q));
-                let nb = target.index.nearest(&to_f32(&p))?;
-                (nb.distance <= dmax).then(|| (to_point(q), to_point(&target.points[nb.index]), 1.0))
+                let nb = target.index.nearest_within(&to_f32(&p), dmax)?;
+                Some((to_point(q), to_point(&target.points[nb.index]), 1.0))
             })
             .collect();
         used = pairs.len();

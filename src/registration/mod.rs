@@ -228,7 +228,7 @@ pub fn register(
     timings.coarse_ms = ms(t);
 
     let t = Instant::now();
-    let mut fine = icp::refine(model, &feats, coarse.scan_from_sample, params);
+    let mut fine = icp::refine(model, &feats, coarse.scan_from_sample, params, 50);
     timings.icp_ms = ms(t);
 
     let t = Instant::now();
@@ -252,10 +252,10 @@ pub fn register(
         }
         // Cheap screen first: one short ICP at the feature level, scored there.
         let screened = icp::icp(&feats.coarse.cloud.points, &coarse_target, *alt, &screen).scan_from_sample;
-        if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.1 {
+        if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
             continue;
         }
-        let r = icp::refine(model, &feats, screened, params);
+        let r = icp::refine(model, &feats, screened, params, 15);
         let q = quality::measure(model, &feats.fine, &r.scan_from_sample, feats.inlier_distance_mm);
         let offset = math::rms_between(&model.coarse.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
         if offset <= feats.inlier_distance_mm {

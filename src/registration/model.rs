@@ -6,7 +6,7 @@ use crate::cloud::{
     estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, KdIndex, Neighbourhood,
     NormalParams, PointCloud,
 };
-use crate::features::{compute_fpfh, FeatureIndex, Fpfh, FpfhParams};
+use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhParams, PROJECTED_DIMS};
 
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
 
@@ -59,6 +59,10 @@ pub struct SampleModel {
     pub features: Vec<Fpfh>,
     /// kd-tree over `features`.
     pub feature_index: FeatureIndex,
+    /// Principal-component projection fitted to `features`.
+    pub projection: FeatureProjection,
+    /// `features` projected.
+    pub projected: Vec<[f32; PROJECTED_DIMS]>,
     /// Fine level (ICP target, quality, difference cloud).
     pub fine: Level,
     /// Points in the full-resolution sample.
@@ -66,6 +70,9 @@ pub struct SampleModel {
     /// Did the sample carry its own normals?
     pub had_normals: bool,
 }
+
+/// Points of the scan's fine level used by ICP.
+const ICP_POINTS: usize = 10_000;
 
 /// Target voxel count of the feature level.
 const FEATURE_VOXELS: usize = 10_000;
@@ -114,7 +121,11 @@ impl SampleModel {
         let features =
             compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
         let feature_index = FeatureIndex::new(&features);
+        let projection = FeatureProjection::fit(&features);
+        let projected = features.iter().map(|f| projection.project(f)).collect();
         Ok(Self {
+            projection,
+            projected,
             scales,
             coarse,
             features,
@@ -159,11 +170,12 @@ pub struct ScanFeatures {
     pub coarse: Level,
     /// FPFH per coarse point.
     pub features: Vec<Fpfh>,
-    /// kd-tree over `features` (for mutual matching).
-    pub feature_index: FeatureIndex,
+    /// `features` in the model's projection (for matching).
+    pub projected: Vec<[f32; PROJECTED_DIMS]>,
     /// Fine level (voxel of the model's fine level, or the scan spacing if coarser).
     pub fine: PointCloud,
-    /// Evenly strided subset of `fine` used by the fine ICP levels (≤ 20 000 points).
+    /// Evenly strided subset of `fine` used by the fine ICP levels (≤ 10 000 points: the
+    /// pose from 10 000 point-to-plane residuals at 0.03 mm noise is good to well under a µm).
     pub icp_source: Vec<[f32; 3]>,
     /// Inlier distance (mm) for quality.
     pub inlier_distance_mm: f64,
@@ -210,13 +222,13 @@ impl ScanFeatures {
         let t = Instant::now();
         let features =
             compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
-        let feature_index = FeatureIndex::new(&features);
+        let projected = features.iter().map(|f| model.projection.project(f)).collect();
         timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let fine = PointCloud { normals: None, curvature: None, ..fine };
-        let stride = fine.len().div_ceil(20_000).max(1);
+        let stride = fine.len().div_ceil(ICP_POINTS).max(1);
         let icp_source = fine.points.iter().step_by(stride).copied().collect();
         let inlier = params.inlier_distance_mm.unwrap_or(2.5 * spacing.max(s.fine_voxel_mm));
-        Ok(Self { spacing_mm: spacing, coarse, features, feature_index, fine, icp_source, inlier_distance_mm: inlier })
+        Ok(Self { spacing_mm: spacing, coarse, features, projected, fine, icp_source, inlier_distance_mm: inlier })
     }
 }

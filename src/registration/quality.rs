@@ -50,8 +50,8 @@ pub fn measure(
             for q in chunk {
                 let p = sample_from_scan.transform_point(&to_point(q));
                 let pf = to_f32(&p);
-                if let Some(nb) = model.fine.index.nearest(&pf) {
-                    if nb.distance <= d_in {
+                if let Some(nb) = model.fine.index.nearest_within(&pf, d_in) {
+                    {
                         let s = to_point(&model.fine.cloud.points[nb.index]);
                         let r = normals.get(nb.index).map_or(f64::from(nb.distance), |nrm| to_vec(nrm).dot(&(p - s)));
                         n += 1;
@@ -80,8 +80,9 @@ pub fn measure(
 /// Thresholds that mark a registration unreliable (Detect refuses it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QualityGate {
-    /// Minimum fitness. Default 0.6: most of the scan must be explained (clutter such as a
-    /// fixture or table can make up the rest).
+    /// Minimum fitness. Default 0.4: clutter in view (a table, a fixture) legitimately
+    /// leaves part of the scan unexplained — a table under the part measured 0.54 with the
+    /// pose right — so wrong poses are caught chiefly by the RMSE and ambiguity tests.
     pub min_fitness: f64,
     /// Maximum inlier RMSE (mm). Default: 0.15 × the inlier distance — about 0.17 mm at
     /// 0.4 mm spacing, where right registrations measure 0.07–0.13 mm (noise of both clouds
@@ -97,7 +98,7 @@ pub struct QualityGate {
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self { min_fitness: 0.6, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05 }
+        Self { min_fitness: 0.4, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05 }
     }
 }
 

@@ -26,13 +26,14 @@ use super::{rigid_fit, CoarseResult, RegistrationParams, SampleModel, ScanFeatur
 /// A putative match: `(sample coarse index, scan coarse index)`.
 pub type Match = (usize, usize);
 
-/// Nearest-neighbour matches in FPFH space from every scan point to the sample, kept only
+/// Nearest-neighbour matches in FPFH space (the sample's 16 leading principal components,
+/// which hold nearly all of its variance) from every scan point to the sample, kept only
 /// when mutual (the sample point's nearest scan feature is the same point). Falls back to
 /// the one-way matches when fewer than 30 are mutual. Points with an empty histogram match
 /// nothing.
 pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> {
     let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
-    let (scan_to_sample, sample_to_scan) = mutual_nearest(&feats.features, &model.features);
+    let (scan_to_sample, sample_to_scan) = mutual_nearest(&feats.projected, &model.projected);
     let one_way: Vec<Match> = scan_to_sample
         .iter()
         .enumerate()
@@ -59,10 +60,7 @@ struct Hypothesis {
 
 fn quick_score(model: &SampleModel, probe: &[Pt3], scan_from_sample: &Iso3, eps: f32) -> f64 {
     let inv = scan_from_sample.inverse();
-    let hits = probe
-        .iter()
-        .filter(|q| model.coarse.index.nearest(&to_f32(&(inv * *q))).is_some_and(|nb| nb.distance <= eps))
-        .count();
+    let hits = probe.iter().filter(|q| model.coarse.index.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
     hits as f64 / probe.len().max(1) as f64
 }
 
@@ -223,8 +221,8 @@ pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso
             let mut s = 0.0;
             for q in c {
                 let p = to_f32(&inv.transform_point(&to_point(q)));
-                if let Some(nb) = model.coarse.index.nearest(&p) {
-                    if nb.distance <= d_max {
+                if let Some(nb) = model.coarse.index.nearest_within(&p, d_max) {
+                    {
                         n += 1;
                         s += f64::from(nb.distance).powi(2);
                     }
