@@ -14,6 +14,10 @@
 //! | [`registration`] | SAC-IA + LM (sec. 3.3), RANSAC default, ICP (sec. 3.4), quality gate, [`registration::register`] |
 //! | [`math`] | f64 transform aliases and f32 ↔ f64 conversions |
 //! | [`rng`] | the seeded PRNG every random stage draws from |
+//! | [`wire`] | proto <-> domain conversions with field-naming errors |
+//! | [`inspect`] | difference cloud, targets, OBB, grinding paths, [`inspect::detect`] |
+//! | [`io`] | PLY / PCD / XYZ readers and writers |
+//! | [`synth`] | deterministic synthetic scenes with ground truth |
 //! | [`proto`] | generated wire types of `proto/grindvis/v1/vision.proto` (with proto3 JSON) |
 //!
 //! Conventions (DESIGN.md): millimetres and degrees at interfaces, clouds `f32`,
@@ -29,6 +33,7 @@ pub mod math;
 pub mod registration;
 pub mod rng;
 pub mod synth;
+pub mod wire;
 
 /// Generated wire types (`grindvis.v1`), with serde impls for the proto3 JSON mapping.
 #[allow(missing_docs, clippy::all, clippy::pedantic)]

@@ -1,0 +1,4 @@
+//! Pieces of the command line that are presentation, not computation.
+
+pub mod font;
+pub mod report;
