@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use grindvis::cloud::{estimate_normals, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams};
 use grindvis::features::{compute_fpfh, FpfhParams};
+use grindvis::inspect::{detect, difference, DetectParams, DifferenceParams};
 use grindvis::io::{read_file, write_file};
 use grindvis::registration::{
     icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures,
@@ -86,6 +87,14 @@ fn main() {
         let (t_total, reg) = best_ms(runs, || register(&model, scan, &params).expect("register"));
         let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
         let _ = fine;
+        let dparams = DetectParams::default();
+        let (t_detect, det) = best_ms(runs, || detect(&model, scan, &dparams).expect("detect"));
+        let diff_params = DifferenceParams {
+            threshold_mm: det.scales.difference_threshold_mm,
+            support_margin_mm: det.scales.support_margin_mm,
+            max_height_mm: dparams.max_height_mm,
+        };
+        let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
 
         println!(
             "\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})",
@@ -104,13 +113,21 @@ fn main() {
             "  {:<28} {:>9.1} ms  (pose error {err:.4} mm, fitness {:.3}, rmse {:.4} mm)",
             "register() end to end", t_total, reg.quality.fitness, reg.quality.inlier_rmse_mm
         );
+        println!(
+            "  {:<28} {:>9.1} ms  ({} targets, {} difference points)",
+            "detect() end to end",
+            t_detect,
+            det.targets.len(),
+            det.difference_points
+        );
+        println!("  {:<28} {:>9.1} ms  (full resolution)", "difference cloud", t_diff);
         json_scenes.push(serde_json::json!({
             "name": name, "scan_file": scan_file, "sample_file": sample_file, "points": scan.len(),
             "scales": {
                 "voxel_mm": v, "normal_radius_mm": model.scales.normal_radius_mm, "feature_radius_mm": model.scales.feature_radius_mm,
                 "fine_voxel_mm": model.scales.fine_voxel_mm, "inlier_distance_mm": feats.inlier_distance_mm,
             },
-            "ms": {"load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total},
+            "ms": {"load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff},
         }));
     }
     let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });

@@ -1,0 +1,132 @@
+//! The offline CLI end to end: files in, proto3 JSON out, exit codes and reasons for bad
+//! input, a PNG report and PLY exports.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use grindvis::io::write_file;
+use grindvis::proto::DetectResponse;
+use grindvis::synth::{builtin_part, generate, SceneParams};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_grindvis"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("grindvis-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn scene_files(dir: &Path, seed: u64) -> (PathBuf, PathBuf, grindvis::synth::Scene) {
+    let scene = generate(&builtin_part(), &SceneParams::with_seed(seed));
+    let sample = dir.join("sample.ply");
+    let scan = dir.join("scan.pcd");
+    write_file(&sample, &scene.sample).unwrap();
+    write_file(&scan, &scene.scan).unwrap();
+    (sample, scan, scene)
+}
+
+#[test]
+fn detect_writes_a_detect_response_that_parses_back() {
+    let dir = tmp("ok");
+    let (sample, scan, scene) = scene_files(&dir, 7);
+    let out = dir.join("out.json");
+    let report = dir.join("report.png");
+    let export = dir.join("export");
+    let st = bin()
+        .args(["detect", "--sample"])
+        .arg(&sample)
+        .arg("--scan")
+        .arg(&scan)
+        .arg("--output")
+        .arg(&out)
+        .arg("--report")
+        .arg(&report)
+        .arg("--export-dir")
+        .arg(&export)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "stderr: {}", String::from_utf8_lossy(&st.stderr));
+    // not a terminal: nothing extra on stderr
+    assert!(st.stderr.is_empty(), "unexpected stderr: {}", String::from_utf8_lossy(&st.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(json["registration"]["sampleToScan"].as_array().unwrap().len(), 16);
+    assert!(json["targets"][0]["path"][0]["excessMm"].is_number());
+    assert!(json["targets"][0]["path"][0]["position"]["x"].is_number());
+    let resp: DetectResponse = serde_json::from_str(&text).unwrap();
+    assert_eq!(resp.targets.len(), 1);
+    let m = &resp.registration.as_ref().unwrap().sample_to_scan;
+    let truth = grindvis::math::iso_to_row_major(&scene.scan_from_sample);
+    for (a, b) in m.iter().zip(truth) {
+        assert!((a - b).abs() < 0.05, "sampleToScan {a} vs truth {b}");
+    }
+    assert!(resp.difference_points > 100);
+    assert!(resp.timings.as_ref().unwrap().total_ms > 0.0);
+    // crest check on the wire values
+    let crest = &scene.ridges[0].crest;
+    for p in &resp.targets[0].path {
+        let q = p.position.as_ref().unwrap();
+        let d = crest
+            .iter()
+            .map(|c| ((c[0] - q.x).powi(2) + (c[1] - q.y).powi(2) + (c[2] - q.z).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        assert!(d < 1.0, "path point {d} mm from the crest");
+    }
+    let png = std::fs::read(&report).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 20_000, "report is only {} bytes", png.len());
+    for f in ["registered_sample.ply", "difference.ply", "path.ply"] {
+        let loaded = grindvis::io::read_file(&export.join(f)).unwrap();
+        assert!(!loaded.cloud.is_empty(), "{f} empty");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_inputs_exit_non_zero_with_a_reason() {
+    let dir = tmp("bad");
+    let (sample, scan, _) = scene_files(&dir, 8);
+    let garbage = dir.join("garbage.ply");
+    std::fs::write(
+        &garbage,
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\nproperty flot x\nend_header\n",
+    )
+    .unwrap();
+    let missing = dir.join("nope.ply");
+    let bad_params = dir.join("params.json");
+    std::fs::write(&bad_params, r#"{"voxelMm": -2}"#).unwrap();
+    let not_json = dir.join("params2.json");
+    std::fs::write(&not_json, "voxel = 2").unwrap();
+    let cases: Vec<(Vec<&Path>, bool, &str)> = vec![
+        (vec![&garbage, &scan], false, "flot"),
+        (vec![&missing, &scan], false, "nope.ply"),
+        (vec![&sample, &scan, &bad_params], true, "params.voxelMm"),
+        (vec![&sample, &scan, &not_json], true, "DetectParams"),
+    ];
+    for (args, with_params, needle) in cases {
+        let mut c = bin();
+        c.args(["detect", "--sample"]).arg(args[0]).arg("--scan").arg(args[1]);
+        if with_params {
+            c.arg("--params").arg(args[2]);
+        }
+        let out = c.output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{needle}: succeeded");
+        assert_eq!(err.trim().lines().count(), 1, "reason is not one line: {err}");
+        assert!(err.contains(needle), "reason {err:?} does not mention {needle}");
+    }
+    // the wrong part: registration refused, exit 3
+    let other = generate(&grindvis::synth::cuboid([120.0, 80.0, 30.0]), &SceneParams::with_seed(9));
+    let other_scan = dir.join("other.ply");
+    write_file(&other_scan, &other.scan).unwrap();
+    let out = bin().args(["detect", "--sample"]).arg(&sample).arg("--scan").arg(&other_scan).output().unwrap();
+    assert_eq!(out.status.code(), Some(3), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("unreliable")
+            || String::from_utf8_lossy(&out.stderr).contains("ambiguous")
+    );
+    assert!(out.stdout.is_empty(), "a refused detect must print no response");
+    std::fs::remove_dir_all(&dir).ok();
+}
