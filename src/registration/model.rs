@@ -75,7 +75,7 @@ pub struct SampleModel {
 const ICP_POINTS: usize = 10_000;
 
 /// Target voxel count of the feature level.
-const FEATURE_VOXELS: usize = 10_000;
+const FEATURE_VOXELS: usize = 6_000;
 
 impl SampleModel {
     /// Builds the model of `sample` (sample frame; normals used as given when present,
@@ -93,7 +93,7 @@ impl SampleModel {
         }
         let spacing = scale::point_spacing(sample);
         let voxel = params.voxel_mm.unwrap_or_else(|| scale::feature_voxel(sample.len(), spacing, FEATURE_VOXELS));
-        let fine_voxel = spacing.max(voxel / 4.0);
+        let fine_voxel = spacing.max(voxel / 5.0);
         let normal_radius = params.normal_radius_mm.unwrap_or(3.0 * fine_voxel);
         let feature_radius = params.feature_radius_mm.unwrap_or(5.0 * voxel);
         let scales = ModelScales {
