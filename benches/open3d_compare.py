@@ -1,5 +1,8 @@
 #!/usr/bin/env python3
-"""Run the registration stages of grindvis's benchmark in Open3D on the same clouds.
+"""Run the stages of grindvis's benchmark in Open3D on the same clouds.
+
+The last row per scene compares grindvis's whole detect() (registration, difference,
+targets, paths) with the sum of Open3D's stages (registration + compute_point_cloud_distance).
 
 Usage:
     cargo bench --bench pipeline            # writes target/bench-data/*.ply and grindvis.json
@@ -81,10 +84,17 @@ def main():
                                         reg.TransformationEstimationPointToPlane(),
                                         reg.ICPConvergenceCriteria(max_iteration=30))
 
-        t_icp, _ = best_of(icp, runs=3)
-        o3d_t = {"voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp}
+        t_icp, fine_res = best_of(icp, runs=3)
+        # The difference stage: Open3D's per-point distance from the full-resolution scan to
+        # the registered sample (what the paper's FLANN search computes).
+        registered = o3d.geometry.PointCloud(sample)
+        registered.transform(np.linalg.inv(fine_res.transformation))
+        t_diff, _ = best_of(lambda: scan.compute_point_cloud_distance(registered), runs=1)
+        o3d_t = {"voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp,
+                 "difference": t_diff}
+        o3d_t["pipeline"] = sum(o3d_t.values())
         for stage, t in o3d_t.items():
-            g = scene["ms"][stage]
+            g = scene["ms"]["detect"] if stage == "pipeline" else scene["ms"][stage]
             rows.append((scene["name"], stage, g, t, t / g if g > 0 else float("nan")))
     print(f"{'scene':<12} {'stage':<8} {'grindvis ms':>12} {'open3d ms':>10} {'ratio':>7}")
     for r in rows:
