@@ -7,7 +7,9 @@
 
 use std::time::Instant;
 
-use grindvis::cloud::{estimate_normals, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams};
+use grindvis::cloud::{
+    estimate_normals, voxel_downsample_dense, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams,
+};
 use grindvis::features::{compute_fpfh, FpfhParams};
 use grindvis::inspect::{detect, difference, DetectParams, DifferenceParams};
 use grindvis::io::{read_file, write_file};
@@ -26,6 +28,11 @@ fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
         out = Some(r);
     }
     (best, out.expect("runs > 0"))
+}
+
+/// Voxels of the dense (outlier-free) grid at `v`.
+fn coarse_surface_points(points: &[[f32; 3]], v: f64) -> usize {
+    voxel_downsample_dense(points, v, 0.1).len()
 }
 
 fn main() {
@@ -79,7 +86,33 @@ fn main() {
         };
         let normals = with_normals.normals.as_deref().unwrap_or(&[]);
         let (t_fpfh, _) = best_ms(runs, || compute_fpfh(&with_normals.points, normals, &idx, &fp));
+        let (t_fpfh_search, _) = best_ms(runs, || {
+            use rayon::prelude::*;
+            with_normals
+                .points
+                .par_iter()
+                .map(|p| idx.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len())
+                .sum::<usize>()
+        });
 
+        // The reference size: ~15k *surface* points (the raw grid above also holds one
+        // voxel per outlier). Voxel chosen for ~15k dense voxels, outlier voxels dropped.
+        let v15 = v * (coarse_surface_points(&scan.points, v) as f64 / 15_000.0).sqrt();
+        let surf = voxel_downsample_dense(&scan.points, v15, 0.1);
+        let (t_n15, surf_n) = best_ms(runs, || {
+            let mut c = surf.clone();
+            let idx = KdIndex::new(&c.points);
+            let np = NormalParams {
+                neighbourhood: Neighbourhood::Radius { radius_mm: (2.0 * v15) as f32, max_k: 30 },
+                viewpoint: [0.0; 3],
+            };
+            estimate_normals(&mut c, &idx, &np);
+            c
+        });
+        let idx15 = KdIndex::new(&surf_n.points);
+        let fp15 = FpfhParams { radius_mm: (5.0 * v15) as f32, max_neighbours: 100, ..FpfhParams::default() };
+        let (t_f15, _) =
+            best_ms(runs, || compute_fpfh(&surf_n.points, surf_n.normals.as_deref().unwrap_or(&[]), &idx15, &fp15));
         let mut tm = RegistrationTimings::default();
         let feats = ScanFeatures::build(&model, scan, &params, &mut tm).expect("features");
         let (t_coarse, coarse_res) = best_ms(runs, || ransac::coarse_ransac(&model, &feats, &params));
@@ -106,7 +139,22 @@ fn main() {
         println!("  {:<28} {:>9.1} ms", "load binary PLY", t_load);
         println!("  {:<28} {:>9.1} ms", "voxel grid (full scan)", t_voxel);
         println!("  {:<28} {:>9.1} ms", "normals (feature level)", t_normals);
-        println!("  {:<28} {:>9.1} ms", "FPFH (feature level)", t_fpfh);
+        println!(
+            "  {:<28} {:>9.1} ms  (of which neighbour search {t_fpfh_search:.1} ms)",
+            "FPFH (feature level)", t_fpfh
+        );
+        println!(
+            "  {:<28} {:>9.1} ms  ({} surface points at voxel {v15:.3} mm)",
+            "normals @ ~15k surface pts",
+            t_n15,
+            surf.len()
+        );
+        println!(
+            "  {:<28} {:>9.1} ms  (radius {:.2} mm, ≤ 100 neighbours)",
+            "FPFH @ ~15k surface pts",
+            t_f15,
+            5.0 * v15
+        );
         println!("  {:<28} {:>9.1} ms", "coarse (RANSAC)", t_coarse);
         println!("  {:<28} {:>9.1} ms", "ICP (3 levels)", t_icp);
         println!(
@@ -127,7 +175,7 @@ fn main() {
                 "voxel_mm": v, "normal_radius_mm": model.scales.normal_radius_mm, "feature_radius_mm": model.scales.feature_radius_mm,
                 "fine_voxel_mm": model.scales.fine_voxel_mm, "inlier_distance_mm": feats.inlier_distance_mm,
             },
-            "ms": {"load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff},
+            "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff},
         }));
     }
     let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });

@@ -102,15 +102,14 @@ impl<const D: usize> KdIndex<D> {
     /// The (at most) `max` nearest points within `radius`, in no particular (but
     /// deterministic) order: a linear-time selection instead of a sort.
     pub fn radius_nearest(&self, q: &[f32; D], radius: f32, max: usize) -> Vec<Neighbour> {
-        let mut v = self.radius(q, radius);
-        if v.len() > max {
-            if max == 0 {
-                return Vec::new();
-            }
-            v.select_nth_unstable_by(max - 1, |a, b| a.distance.total_cmp(&b.distance).then(a.index.cmp(&b.index)));
-            v.truncate(max);
-        }
-        v
+        let (Some(tree), Some(max)) = (self.tree.as_ref(), NonZero::new(max)) else {
+            return Vec::new();
+        };
+        // kiddo takes the squared radius; a bounded heap keeps the `max` nearest.
+        tree.nearest_n_within::<SquaredEuclidean>(q, radius * radius, max, false)
+            .into_iter()
+            .map(|nn| Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
+            .collect()
     }
 }
 

@@ -66,7 +66,7 @@ pub fn voxel_downsample_points(points: &[[f32; 3]], voxel_mm: f64) -> PointCloud
 }
 
 /// [`voxel_downsample_points`] that also drops sparse voxels: those holding fewer points than
-/// `min_fraction` × the median count of occupied voxels (isolated outliers and stray returns
+/// `min_fraction` × the count of the voxel that holds the median point (isolated outliers and stray returns
 /// each occupy a voxel of their own; on a surface scanned densely a voxel holds many points).
 /// Use only where voxels are several point spacings wide.
 pub fn voxel_downsample_dense(points: &[[f32; 3]], voxel_mm: f64, min_fraction: f64) -> PointCloud {
@@ -156,9 +156,20 @@ where
     }
     let mut cells: Vec<(K, Acc)> = total.into_iter().collect();
     if min_fraction > 0.0 && !cells.is_empty() {
+        // The count of the voxel holding the median *point*: most points lie on the surface,
+        // even when isolated outliers occupy most of the voxels.
         let mut counts: Vec<u32> = cells.iter().map(|c| c.1.count).collect();
-        let mid = counts.len() / 2;
-        let median = *counts.select_nth_unstable(mid).1;
+        counts.sort_unstable();
+        let total: u64 = counts.iter().map(|&c| u64::from(c)).sum();
+        let mut acc = 0u64;
+        let median = counts
+            .iter()
+            .copied()
+            .find(|&c| {
+                acc += u64::from(c);
+                2 * acc >= total
+            })
+            .unwrap_or(1);
         let min = (min_fraction * f64::from(median)).ceil() as u32;
         cells.retain(|c| c.1.count >= min);
     }
