@@ -194,3 +194,71 @@ fn outliers_and_a_table_add_no_targets() {
     let clean = generate(&builtin_part(), &SceneParams { ridges: vec![], ..sp });
     assert!(run(&clean, &DetectParams::default()).targets.is_empty());
 }
+
+/// Other parts from ../shared/data (copied to tests/data with provenance): when the
+/// registration is accepted, the path must be right; a refusal is allowed, a wrong path not.
+#[test]
+fn other_meshes_give_right_paths_or_refuse() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let parts = [
+        (
+            "fandisk.obj",
+            grindvis::synth::read_obj(&std::fs::read(data.join("fandisk.obj")).unwrap())
+                .unwrap()
+                .scaled_to_longest_side(160.0),
+        ),
+        (
+            "featuretype.STL",
+            grindvis::synth::read_stl(&std::fs::read(data.join("featuretype.STL")).unwrap())
+                .unwrap()
+                .scaled_to_longest_side(150.0),
+        ),
+        (
+            "idler_riser.STL",
+            grindvis::synth::read_stl(&std::fs::read(data.join("idler_riser.STL")).unwrap())
+                .unwrap()
+                .scaled_to_longest_side(140.0),
+        ),
+    ];
+    let params = DetectParams::default();
+    let mut accepted = 0;
+    for (name, part) in &parts {
+        for seed in [801, 802, 803] {
+            let scene = generate(part, &SceneParams::with_seed(seed));
+            let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+            let r = match detect(&model, &scene.scan, &params) {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("{name} seed {seed}: refused ({e})");
+                    continue;
+                }
+            };
+            accepted += 1;
+            let on_ridge: Vec<bool> = r
+                .targets
+                .iter()
+                .map(|t| {
+                    scene.ridges.iter().any(|ridge| {
+                        let crest: Vec<Vector3<f64>> = ridge.crest.iter().map(v).collect();
+                        t.path.iter().all(|p| to_polyline(&p.position, &crest).0 <= 1.0)
+                    })
+                })
+                .collect();
+            eprintln!("{name} seed {seed}: {} targets, on a ridge: {on_ridge:?}", r.targets.len());
+            assert!(on_ridge.iter().all(|&b| b), "{name} seed {seed}: a target off every ridge");
+            assert_eq!(r.targets.len(), scene.ridges.len(), "{name} seed {seed}");
+            // (the generator may fail to place a ridge on a view: then no target is right)
+            if let (Some(ridge), Some(t)) = (scene.ridges.first(), r.targets.first()) {
+                let s = score(&scene, ridge, &t.path);
+                assert!(
+                    s.mean_mm <= 0.5 && s.max_mm <= 1.0 && s.coverage >= 0.9,
+                    "{name} seed {seed}: mean {} max {} coverage {}",
+                    s.mean_mm,
+                    s.max_mm,
+                    s.coverage
+                );
+            }
+        }
+    }
+    eprintln!("{accepted} of 9 scenes accepted");
+}

@@ -168,3 +168,30 @@ fn empty_and_tiny_inputs_are_errors_not_panics() {
     let bad = RegistrationParams { voxel_mm: Some(-1.0), ..RegistrationParams::default() };
     assert!(SampleModel::build(&scene.sample, &bad).is_err());
 }
+
+/// The fourth mesh of ../shared/data (trimesh's fandisk, 160 mm), with its provenance in
+/// tests/data/README.md: every view registers or is refused, never a wrong pose.
+#[test]
+fn fandisk_views_register_or_are_refused() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fandisk.obj");
+    let part = grindvis::synth::read_obj(&std::fs::read(path).unwrap()).unwrap().scaled_to_longest_side(160.0);
+    let params = RegistrationParams::default();
+    let mut right = 0;
+    for seed in 700..706 {
+        let scene = generate(&part, &SceneParams::with_seed(seed));
+        let (reg, err) = run(&scene, &params);
+        let passed = params.gate.check(&reg.quality).is_ok();
+        eprintln!(
+            "fandisk seed {seed}: error {err:.4} mm, fitness {:.3}, rmse {:.3} mm, gate {}",
+            reg.quality.fitness,
+            reg.quality.inlier_rmse_mm,
+            if passed { "pass" } else { "refuse" }
+        );
+        if err < 0.05 {
+            right += 1;
+        } else {
+            assert!(!passed || err < 1.0, "seed {seed}: a pose {err} mm off passed the gate");
+        }
+    }
+    eprintln!("fandisk: {right} of 6 registered");
+}
