@@ -69,6 +69,22 @@ impl<const D: usize> KdIndex<D> {
             .map(|nn| Neighbour { index: nn.item as usize, distance: nn.distance.max(0.0).sqrt() })
     }
 
+    /// [`KdIndex::nearest_within`] for clouds of about `spacing` between points: most queries
+    /// lie within a spacing or two of the cloud and are answered by a search of that small
+    /// ball (a bounded search visits every point inside its radius, so a wide radius is
+    /// slow); only the rest search the full `radius`.
+    #[inline]
+    pub fn nearest_within_hint(&self, q: &[f32; D], radius: f32, spacing: f32) -> Option<Neighbour> {
+        let small = 1.5 * spacing;
+        if small < radius {
+            if let Some(nb) = self.nearest_within(q, small) {
+                // The nearest within the small ball is the nearest overall.
+                return Some(nb);
+            }
+        }
+        self.nearest_within(q, radius)
+    }
+
     /// The `k` nearest indexed points to `q`, nearest first (fewer if the index is smaller).
     pub fn knn(&self, q: &[f32; D], k: usize) -> Vec<Neighbour> {
         let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZero::new(k)) else {

@@ -58,6 +58,8 @@ pub struct Target<'a> {
     pub normals: &'a [[f32; 3]],
     /// kd-tree over `points`.
     pub index: &'a KdIndex,
+    /// Typical distance between target points (mm): sizes the first, cheap search.
+    pub spacing_mm: f64,
 }
 
 /// Runs one ICP level aligning `source` (scan frame) to `target` (sample frame), starting
@@ -82,9 +84,18 @@ pub fn refine(
 ) -> IcpResult {
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
-    let coarse =
-        Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
-    let fine = Target { points: &model.fine.cloud.points, normals: model.fine.normals(), index: &model.fine.index };
+    let coarse = Target {
+        points: &model.coarse.cloud.points,
+        normals: model.coarse.normals(),
+        index: &model.coarse.index,
+        spacing_mm: sc.voxel_mm,
+    };
+    let fine = Target {
+        points: &model.fine.cloud.points,
+        normals: model.fine.normals(),
+        index: &model.fine.index,
+        spacing_mm: sc.fine_voxel_mm,
+    };
     let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
     let levels: [(&[[f32; 3]], &Target<'_>, f64); 3] = [
         (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm),
@@ -114,6 +125,7 @@ const CHUNK: usize = 2048;
 fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
+    let spacing = target.spacing_mm as f32;
     let c2 = s.max_distance_mm * s.max_distance_mm;
     let mut converged = false;
     let mut used = 0;
@@ -128,7 +140,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                 let mut n = 0;
                 for q in chunk {
                     let p = sample_from_scan.transform_point(&to_point(q));
-                    let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else { continue };
+                    let Some(nb) = target.index.nearest_within_hint(&to_f32(&p), dmax, spacing) else { continue };
                     let nrm = to_vec(&target.normals[nb.index]);
                     let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
                     // Tukey biweight, scale = the level's correspondence distance.
@@ -184,7 +196,7 @@ fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
             .par_iter()
             .filter_map(|q| {
                 let p = sample_from_scan.transform_point(&to_point(q));
-                let nb = target.index.nearest_within(&to_f32(&p), dmax)?;
+                let nb = target.index.nearest_within_hint(&to_f32(&p), dmax, target.spacing_mm as f32)?;
                 Some((to_point(q), to_point(&target.points[nb.index]), 1.0))
             })
             .collect();
@@ -231,7 +243,12 @@ mod tests {
         let truth = Iso3::new(Vector3::new(0.8, -0.5, 0.6), Vector3::new(0.02, -0.015, 0.03));
         // The scan is the sample seen through the truth: exact correspondences exist.
         let scan: Vec<[f32; 3]> = sample.points.iter().step_by(3).map(|p| to_f32(&(truth * to_point(p)))).collect();
-        let target = Target { points: &sample.points, normals: sample.normals.as_deref().unwrap(), index: &index };
+        let target = Target {
+            points: &sample.points,
+            normals: sample.normals.as_deref().unwrap(),
+            index: &index,
+            spacing_mm: 0.5,
+        };
         for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
             let s = IcpSettings { method, max_distance_mm: 3.0, max_iterations: 100, tolerance: 1e-9 };
             let r = icp(&scan, &target, Iso3::identity(), &s);

@@ -237,8 +237,12 @@ pub fn register(
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
     let mut rival: Option<(f64, f64)> = None;
-    let coarse_target =
-        icp::Target { points: &model.coarse.cloud.points, normals: model.coarse.normals(), index: &model.coarse.index };
+    let coarse_target = icp::Target {
+        points: &model.coarse.cloud.points,
+        normals: model.coarse.normals(),
+        index: &model.coarse.index,
+        spacing_mm: model.scales.voxel_mm,
+    };
     let screen = icp::IcpSettings {
         method: params.icp,
         max_distance_mm: model.scales.icp_max_distance_mm,
