@@ -97,16 +97,20 @@ pub fn refine(
         spacing_mm: sc.fine_voxel_mm,
     };
     let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
-    let levels: [(&[[f32; 3]], &Target<'_>, f64); 3] = [
-        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm),
-        (&feats.icp_source, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in)),
-        (&feats.icp_source, &fine, d_in),
+    // Earlier levels only need to hand the next one a good start: looser tolerances and, for
+    // the middle level, every other point. Tolerances are in µm-scale motion (see
+    // `IcpSettings::tolerance`); the last level is the one that sets the accuracy.
+    let half: Vec<[f32; 3]> = feats.icp_source.iter().step_by(2).copied().collect();
+    let levels: [(&[[f32; 3]], &Target<'_>, f64, f64); 3] = [
+        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm, 100.0 * tol),
+        (&half, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in), 10.0 * tol),
+        (&feats.icp_source, &fine, d_in, tol),
     ];
     let mut t = start;
     let mut iterations = 0;
     let mut last = None;
-    for (src, tgt, dmax) in levels {
-        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance: tol };
+    for (src, tgt, dmax, tolerance) in levels {
+        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance };
         let r = icp(src, tgt, t, &settings);
         iterations += r.iterations;
         t = r.scan_from_sample;
