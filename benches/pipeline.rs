@@ -110,7 +110,7 @@ fn main() {
             c
         });
         let idx15 = KdIndex::new(&surf_n.points);
-        let fp15 = FpfhParams { radius_mm: (5.0 * v15) as f32, max_neighbours: 100, ..FpfhParams::default() };
+        let fp15 = FpfhParams { radius_mm: (5.0 * v15) as f32, max_neighbours: 64, ..FpfhParams::default() };
         let (t_f15, _) =
             best_ms(runs, || compute_fpfh(&surf_n.points, surf_n.normals.as_deref().unwrap_or(&[]), &idx15, &fp15));
         let mut tm = RegistrationTimings::default();
@@ -150,7 +150,7 @@ fn main() {
             surf.len()
         );
         println!(
-            "  {:<28} {:>9.1} ms  (radius {:.2} mm, ≤ 100 neighbours)",
+            "  {:<28} {:>9.1} ms  (radius {:.2} mm, ≤ 64 neighbours)",
             "FPFH @ ~15k surface pts",
             t_f15,
             5.0 * v15

@@ -158,8 +158,11 @@ fn normal_params(radius: f64, viewpoint: [f64; 3]) -> NormalParams {
     NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: radius as f32, max_k: 30 }, viewpoint }
 }
 
+/// FPFH at the feature level: 5 voxels, the nearest 64 neighbours (on a voxel grid that is
+/// most of the disc; 64 instead of 100 costs no registration in the scene tests and saves a
+/// third of the time).
 fn fpfh_params(radius: f64) -> FpfhParams {
-    FpfhParams { radius_mm: radius as f32, max_neighbours: 100, ..FpfhParams::default() }
+    FpfhParams { radius_mm: radius as f32, max_neighbours: 64, ..FpfhParams::default() }
 }
 
 /// The scan's side of registration: feature level with FPFH, fine level, ICP subsample.
