@@ -95,28 +95,76 @@ pub(crate) fn fit_plane<'a>(points: impl Iterator<Item = &'a [f32; 3]> + Clone) 
         let d = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) - mean;
         cov += d * d.transpose();
     }
-    let eig = SymmetricEigen::new(cov);
-    let (mut i0, mut i2) = (0, 0);
-    for i in 1..3 {
-        if eig.eigenvalues[i] < eig.eigenvalues[i0] {
-            i0 = i;
+    let (l_min, l_max, normal) = smallest_eigen(&cov).or_else(|| {
+        let eig = SymmetricEigen::new(cov);
+        let (mut i0, mut i2) = (0, 0);
+        for i in 1..3 {
+            if eig.eigenvalues[i] < eig.eigenvalues[i0] {
+                i0 = i;
+            }
+            if eig.eigenvalues[i] > eig.eigenvalues[i2] {
+                i2 = i;
+            }
         }
-        if eig.eigenvalues[i] > eig.eigenvalues[i2] {
-            i2 = i;
-        }
-    }
-    let total: f64 = eig.eigenvalues.iter().map(|l| l.max(0.0)).sum();
-    if total <= 0.0 || eig.eigenvalues[i2] <= 1e-12 * total.max(1e-300) {
+        Some((eig.eigenvalues[i0], eig.eigenvalues[i2], eig.eigenvectors.column(i0).into_owned()))
+    })?;
+    let total = cov.trace();
+    if total <= 0.0 || l_max <= 1e-12 * total.max(1e-300) {
         return None;
     }
-    let normal = eig.eigenvectors.column(i0).into_owned().try_normalize(1e-12)?;
-    Some((normal, eig.eigenvalues[i0].max(0.0) / total))
+    let normal = normal.try_normalize(1e-12)?;
+    Some((normal, l_min.max(0.0) / total))
+}
+
+/// Closed-form smallest eigenpair of a symmetric 3 × 3 matrix (trigonometric solution of the
+/// characteristic cubic, Smith 1961; eigenvector from the best-conditioned cross product of
+/// two rows of `A − λI`): `(λ_min, λ_max, v_min)`. About ten times cheaper than an iterative
+/// solver; `None` when the smallest eigenvalue is (nearly) repeated or the matrix is
+/// isotropic, where the caller falls back to the iterative one.
+fn smallest_eigen(a: &Matrix3<f64>) -> Option<(f64, f64, Vector3<f64>)> {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p > 1e-12 * q.abs().max(1e-300)) {
+        return None;
+    }
+    let b = (a - Matrix3::identity() * q) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let l_max = q + 2.0 * p * phi.cos();
+    let l_min = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let l_mid = 3.0 * q - l_max - l_min;
+    // a (nearly) repeated smallest eigenvalue has no unique eigenvector
+    if l_mid - l_min < 1e-9 * (l_max - l_min).max(1e-300) {
+        return None;
+    }
+    let m = a - Matrix3::identity() * l_min;
+    let (r0, r1, r2) = (m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose());
+    let candidates = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let best = candidates.iter().max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))?;
+    (best.norm_squared() > 0.0).then_some((l_min, l_max, *best))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    #[test]
+    fn closed_form_eigenpair_matches_the_iterative_solver() {
+        let mut rng = Rng::new(8);
+        for _ in 0..2000 {
+            let m = Matrix3::from_fn(|_, _| rng.range(-3.0, 3.0));
+            let a = m * m.transpose() + Matrix3::from_diagonal(&Vector3::new(rng.uniform(), 0.0, 0.0));
+            let Some((l, _, v)) = smallest_eigen(&a) else { continue };
+            let eig = SymmetricEigen::new(a);
+            let lmin = eig.eigenvalues.min();
+            assert!((l - lmin).abs() < 1e-8 * a.norm().max(1.0), "{l} vs {lmin}");
+            let v = v.normalize();
+            assert!((a * v - v * l).norm() < 1e-6 * a.norm().max(1.0));
+        }
+    }
 
     #[test]
     fn plane_normal_is_exact_and_faces_the_viewpoint() {
