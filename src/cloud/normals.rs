@@ -126,7 +126,7 @@ fn smallest_eigen(a: &Matrix3<f64>) -> Option<(f64, f64, Vector3<f64>)> {
     let q = a.trace() / 3.0;
     let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
     let p = (p2 / 6.0).sqrt();
-    if !(p > 1e-12 * q.abs().max(1e-300)) {
+    if p.is_nan() || p <= 1e-12 * q.abs().max(1e-300) {
         return None;
     }
     let b = (a - Matrix3::identity() * q) / p;
