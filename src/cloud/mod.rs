@@ -13,6 +13,18 @@ pub use knn::{KdIndex, Neighbour};
 pub use normals::{estimate_normals, orient_toward, Neighbourhood, NormalParams};
 pub use voxel::{voxel_downsample, voxel_downsample_dense, voxel_downsample_points};
 
+/// Axis-aligned bounds `(min, max)` of `points`, or `None` when empty.
+pub fn bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
+    let first = *points.first()?;
+    Some(points.iter().fold((first, first), |(mut lo, mut hi), p| {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+        (lo, hi)
+    }))
+}
+
 /// A point cloud in millimetres, stored as flat arrays of `f32` triples.
 ///
 /// `normals` and `curvature`, when present, have exactly `points.len()` entries.
@@ -51,14 +63,7 @@ impl PointCloud {
 
     /// Axis-aligned bounds `(min, max)` in mm, or `None` for an empty cloud.
     pub fn bounds(&self) -> Option<([f32; 3], [f32; 3])> {
-        let first = *self.points.first()?;
-        Some(self.points.iter().fold((first, first), |(mut lo, mut hi), p| {
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-            (lo, hi)
-        }))
+        bounds_of(&self.points)
     }
 
     /// Length of the bounding-box diagonal (mm); 0 for an empty cloud.

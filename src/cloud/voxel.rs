@@ -83,14 +83,7 @@ fn downsample_with(
     voxel_mm: f64,
     min_fraction: f64,
 ) -> Option<PointCloud> {
-    let first = *points.first()?;
-    let (lo, hi) = points.iter().fold((first, first), |(mut lo, mut hi), p| {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-        (lo, hi)
-    });
+    let (lo, hi) = super::bounds_of(points)?;
     if !(voxel_mm.is_finite() && voxel_mm > 0.0) {
         return None;
     }

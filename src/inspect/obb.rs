@@ -58,18 +58,18 @@ pub fn pca_obb(points: &[Vector3<f64>]) -> Option<Obb> {
         let d = p - mean;
         cov += d * d.transpose();
     }
-    let eig = SymmetricEigen::new(cov);
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let mut axes = Matrix3::from_columns(&[
-        eig.eigenvectors.column(order[0]).into_owned(),
-        eig.eigenvectors.column(order[1]).into_owned(),
-        eig.eigenvectors.column(order[2]).into_owned(),
-    ]);
+    // `sorted` orders the axes by extent, so the eigenvectors can be taken as they come.
+    let axes = right_handed(SymmetricEigen::new(cov).eigenvectors, [0, 1, 2]);
+    Some(sorted(fit_in_frame(points, &axes)))
+}
+
+/// The columns of `m` in `order`, the last flipped if needed to make a right-handed frame.
+fn right_handed(m: Matrix3<f64>, order: [usize; 3]) -> Matrix3<f64> {
+    let mut axes = Matrix3::from_columns(&order.map(|i| m.column(i).into_owned()));
     if axes.determinant() < 0.0 {
         axes.set_column(2, &(-axes.column(2)));
     }
-    Some(sorted(fit_in_frame(points, &axes)))
+    axes
 }
 
 /// The minimum-volume box of `points`, refined from the PCA box (see module docs).
@@ -104,14 +104,7 @@ pub fn min_volume_obb(points: &[Vector3<f64>]) -> Option<Obb> {
 fn sorted(b: Obb) -> Obb {
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&x, &y| b.half_extents[y].total_cmp(&b.half_extents[x]));
-    let mut axes = Matrix3::from_columns(&[
-        b.axes.column(idx[0]).into_owned(),
-        b.axes.column(idx[1]).into_owned(),
-        b.axes.column(idx[2]).into_owned(),
-    ]);
-    if axes.determinant() < 0.0 {
-        axes.set_column(2, &(-axes.column(2)));
-    }
+    let axes = right_handed(b.axes, idx);
     Obb {
         centre: b.centre,
         axes,
