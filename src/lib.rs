@@ -13,6 +13,8 @@
 //! | [`features`] | FPFH descriptors (eq. 3–5) |
 //! | [`registration`] | SAC-IA + LM (sec. 3.3), RANSAC default, ICP (sec. 3.4), quality gate, [`registration::register`] |
 //! | [`math`] | f64 transform aliases and f32 ↔ f64 conversions |
+//! | [`robot`] | robot model file, MDH kinematics of the mount frame, analytic Jacobians |
+//! | [`calibration`] | sphere fit, coarse and accurate scanner-to-robot calibration, Transform |
 //! | [`rng`] | the seeded PRNG every random stage draws from |
 //! | [`wire`] | proto <-> domain conversions with field-naming errors |
 //! | [`inspect`] | difference cloud, targets, OBB, grinding paths, [`inspect::detect`] |
@@ -25,6 +27,7 @@
 //! the scan frame (`sample_to_scan` on the wire).
 #![deny(missing_docs)]
 
+pub mod calibration;
 pub mod cloud;
 pub mod features;
 pub mod inspect;
@@ -32,6 +35,7 @@ pub mod io;
 pub mod math;
 pub mod registration;
 pub mod rng;
+pub mod robot;
 pub mod synth;
 pub mod wire;
 

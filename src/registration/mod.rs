@@ -12,7 +12,7 @@
 //! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
 
 pub mod icp;
-mod kabsch;
+pub mod kabsch;
 mod model;
 pub mod quality;
 pub mod ransac;

@@ -21,6 +21,7 @@
 //! All lengths are mm, all angles degrees; geometry is f64, the output clouds f32. Every
 //! random choice draws from [`crate::rng::Rng`] streams derived from [`SceneParams::seed`].
 
+pub mod cell;
 mod generate;
 mod grid;
 mod mesh;

@@ -1,0 +1,538 @@
+//! Accurate calibration (paper sec. 3.7 step 1–2): identifiability analysis of the detection
+//! error model, the paper's single truncated-SVD step (eq. 18), and the default iterated
+//! Levenberg–Marquardt on the full nonlinear kinematics.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::params::{distances, evaluate, joints_rad, Layout, State};
+use super::{
+    coarse, Calibration, CalibrationError, FixedParameter, Identifiability, MdhDeviation, Observation,
+    ParameterEstimate, ResidualStats,
+};
+use crate::math::{Iso3, Pt3};
+use crate::robot::kinematics::{BETA, PER_JOINT};
+use crate::robot::{nominal_params, JointParams, RobotModel};
+
+/// Which solver turns the error model into parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Method {
+    /// The error model iterated to convergence on the full kinematics (LM over the
+    /// identifiable set). The default.
+    #[default]
+    Iterative,
+    /// The paper: one linear step of eq. 17 from the coarse start, solved by truncated SVD
+    /// (eq. 18) over all parameters.
+    PaperLinear,
+}
+
+/// Options of [`calibrate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateOptions {
+    /// The solver.
+    pub method: Method,
+    /// Three observations taken at one robot pose for the paper's three-point coarse
+    /// calibration (eq. 8); empty: least-squares fit of all observations.
+    pub coarse_indices: Vec<usize>,
+    /// Also fit a 6-parameter base-frame correction (see the module docs for when).
+    pub base_correction: bool,
+    /// Start from this `⁴ₛT` instead of a coarse calibration (e.g. the previous calibration).
+    pub initial_scanner_to_mount: Option<Iso3>,
+    /// Iteration cap of the iterative solver.
+    pub max_iterations: usize,
+    /// A parameter is estimated only if its unit-scaled Jacobian column keeps at least this
+    /// fraction of its norm after projecting out the columns kept before it.
+    pub rank_tolerance: f64,
+    /// Observations whose tracker centres lie within this distance (mm) are one sphere
+    /// position for leave-one-position-out cross-validation.
+    pub position_radius_mm: f64,
+    /// Run the leave-one-position-out cross-validation.
+    pub cross_validate: bool,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        Self {
+            method: Method::Iterative,
+            coarse_indices: Vec::new(),
+            base_correction: false,
+            initial_scanner_to_mount: None,
+            max_iterations: 100,
+            rank_tolerance: 1e-4,
+            position_radius_mm: 5.0,
+            cross_validate: true,
+        }
+    }
+}
+
+/// Everything [`calibrate`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationReport {
+    /// The calibration.
+    pub calibration: Calibration,
+    /// Residual distances after the coarse calibration (nominal kinematics), mm.
+    pub coarse: ResidualStats,
+    /// Residual distances after the fit, mm.
+    pub fit: ResidualStats,
+    /// Per-observation residual distance after the fit, mm, in request order.
+    pub residuals_mm: Vec<f64>,
+    /// Rank, conditioning and fixed parameters.
+    pub identifiability: Identifiability,
+    /// Leave-one-position-out prediction errors, mm (`None` with fewer than 3 positions).
+    pub cross_validation: Option<ResidualStats>,
+    /// Estimated parameters with standard deviations.
+    pub estimates: Vec<ParameterEstimate>,
+    /// Solver iterations (1 for the paper's method).
+    pub iterations: usize,
+}
+
+/// Calibrates the scanner against the robot from sphere observations (paper sec. 3.7).
+///
+/// Steps: validate; coarse `⁴ₛT` (three-point eq. 8 when `coarse_indices` are given, else the
+/// least-squares fit); the identifiable parameter set from the column-scaled Jacobian of
+/// eq. 16 at the coarse start; then the chosen solver; residual statistics, parameter
+/// standard deviations and leave-one-position-out cross-validation.
+pub fn calibrate(
+    model: &RobotModel,
+    obs: &[Observation],
+    opts: &CalibrateOptions,
+) -> Result<CalibrationReport, CalibrationError> {
+    validate(model, obs, opts)?;
+    let nominal = nominal_params(model);
+    let layout = Layout { joints: model.mount_joint, base: opts.base_correction };
+    let coarse_t = if opts.coarse_indices.is_empty() {
+        coarse::least_squares(&nominal, obs)?
+    } else {
+        coarse::three_point(&nominal, obs, &opts.coarse_indices)?
+    };
+    let start_t = opts.initial_scanner_to_mount.unwrap_or(coarse_t);
+    let start = State { scanner_to_mount: start_t, base: Iso3::identity(), mdh: nominal.clone() };
+    let q = joints_rad(obs);
+    let (r0, j0) = evaluate(&start, &layout, obs, &q, true);
+    let coarse_stats = ResidualStats::of(&distances(&r0));
+    let j0 = j0.ok_or_else(|| CalibrationError::Diverged("no Jacobian".into()))?;
+    let mut ident = identifiability(&j0, &layout, model, opts.rank_tolerance);
+    let kept = ident.kept.clone();
+    let equations = 3 * obs.len();
+    if equations < 2 * kept.len() {
+        return Err(CalibrationError::TooFewObservations {
+            have: obs.len(),
+            equations,
+            parameters: kept.len(),
+            need: (2 * kept.len()).div_ceil(3),
+        });
+    }
+    let (state, iterations) = solve(start.clone(), &layout, &kept, obs, &q, opts)?;
+    let (r, j) = evaluate(&state, &layout, obs, &q, true);
+    let residuals = distances(&r);
+    let j = j.ok_or_else(|| CalibrationError::Diverged("no Jacobian".into()))?;
+    ident.report.condition_number = condition_number(&j, &kept);
+    let estimates = estimates(&start, &state, &layout, &kept, &j, &r);
+    let cross_validation =
+        if opts.cross_validate { cross_validate(&start, &layout, &kept, obs, &q, opts) } else { None };
+    let calibration = Calibration {
+        scanner_to_mount: state.scanner_to_mount,
+        scanner_to_mount_coarse: coarse_t,
+        mdh_deltas: deltas(&state.mdh, &nominal),
+        base_correction: opts.base_correction.then_some(state.base),
+        robot_model: model.name.clone(),
+    };
+    Ok(CalibrationReport {
+        calibration,
+        coarse: coarse_stats,
+        fit: ResidualStats::of(&residuals),
+        residuals_mm: residuals,
+        identifiability: ident.report,
+        cross_validation,
+        estimates,
+        iterations,
+    })
+}
+
+fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) -> Result<(), CalibrationError> {
+    if obs.len() < 3 {
+        return Err(CalibrationError::field(
+            "observations",
+            format!("{} given; calibration needs sphere observations at several positions and orientations (the paper uses 54)", obs.len()),
+        ));
+    }
+    for (i, o) in obs.iter().enumerate() {
+        model
+            .check_joints(&o.joints_deg)
+            .map_err(|e| CalibrationError::field(format!("observations[{i}].joints.joints_deg"), e.to_string()))?;
+        let finite = |p: &Pt3| p.coords.iter().all(|v| v.is_finite());
+        if !finite(&o.center_scanner) {
+            return Err(CalibrationError::field(
+                format!("observations[{i}].center_scanner"),
+                "has a NaN or infinite coordinate",
+            ));
+        }
+        if !finite(&o.center_base) {
+            return Err(CalibrationError::field(
+                format!("observations[{i}].center_base"),
+                "has a NaN or infinite coordinate",
+            ));
+        }
+    }
+    if !(opts.rank_tolerance > 0.0 && opts.rank_tolerance < 1.0) {
+        return Err(CalibrationError::field("rank_tolerance", "must be in (0, 1)"));
+    }
+    if let Some(t) = opts.initial_scanner_to_mount {
+        if !t.to_homogeneous().iter().all(|v| v.is_finite()) {
+            return Err(CalibrationError::field("initial_scanner_to_mount", "is not finite"));
+        }
+    }
+    Ok(())
+}
+
+/// Identifiability analysis and the estimated set.
+struct Ident {
+    report: Identifiability,
+    kept: Vec<usize>,
+}
+
+/// Column priority: hand-eye, base correction, then per joint α, a, θ, d and β where the
+/// model frees it; β of the other joints last. Earlier columns are kept when two trade
+/// against each other, so redundancies resolve into the hand-eye (Δθ₄, Δd₄ of the mount
+/// joint), the first of two parallel axes (Δd₂ kept, Δd₃ fixed), and modelled β's.
+fn priority(layout: &Layout, model: &RobotModel) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..layout.mdh_offset()).collect();
+    let mut late = Vec::new();
+    for j in 1..=layout.joints {
+        for k in [0, 1, 3, 2] {
+            order.push(layout.mdh(j, k));
+        }
+        if model.joints[j - 1].beta_free {
+            order.push(layout.mdh(j, BETA));
+        } else {
+            late.push(layout.mdh(j, BETA));
+        }
+    }
+    order.extend(late);
+    order
+}
+
+/// Numerical identifiability of the error model (eq. 16) at a linearisation point: a
+/// Gram–Schmidt pass over the unit-scaled Jacobian columns in [`priority`] order keeps a
+/// column when it adds a direction (residual ≥ `tol`), and explains each fixed column by
+/// the kept columns it trades against.
+fn identifiability(jac: &DMatrix<f64>, layout: &Layout, model: &RobotModel, tol: f64) -> Ident {
+    let rows = jac.nrows();
+    let mut basis: Vec<DVector<f64>> = Vec::new();
+    let mut kept = Vec::new();
+    let mut dropped = Vec::new();
+    for col in priority(layout, model) {
+        let c = jac.column(col).into_owned();
+        let norm = c.norm();
+        if norm < 1e-12 {
+            dropped.push((col, None));
+            continue;
+        }
+        let mut v = c / norm;
+        for _ in 0..2 {
+            for b in &basis {
+                let dot = b.dot(&v);
+                v.axpy(-dot, b, 1.0);
+            }
+        }
+        let res = v.norm();
+        if res >= tol {
+            basis.push(v / res);
+            kept.push(col);
+        } else {
+            dropped.push((col, Some(res)));
+        }
+    }
+    kept.sort_unstable();
+    // Explain dropped columns as combinations of the kept ones (unit-scaled least squares).
+    let kn = unit_columns(jac, &kept);
+    let svd = (rows > 0 && !kept.is_empty()).then(|| kn.clone().svd(true, true));
+    let fixed = dropped
+        .into_iter()
+        .map(|(col, res)| {
+            let name = layout.name(col);
+            let reason = match (res, &svd) {
+                (None, _) => "has no effect on the sphere centres of these observations; held at nominal".to_string(),
+                (Some(res), Some(svd)) => {
+                    let c = jac.column(col).into_owned();
+                    let c = &c / c.norm();
+                    let coef = svd.solve(&c, 1e-12).unwrap_or_else(|_| DVector::zeros(kept.len()));
+                    let mut terms: Vec<(f64, usize)> =
+                        coef.iter().zip(&kept).filter(|(v, _)| v.abs() > 0.05).map(|(v, &k)| (*v, k)).collect();
+                    terms.sort_by(|a, b| b.0.abs().total_cmp(&a.0.abs()));
+                    let list: Vec<String> =
+                        terms.iter().take(4).map(|(v, k)| format!("{} ({:+.2})", layout.name(*k), v)).collect();
+                    let why = if is_unmodelled_beta(layout, model, col) {
+                        " (β of an axis not nominally parallel to the previous one, beta_free = false)"
+                    } else {
+                        ""
+                    };
+                    format!(
+                        "not identifiable from sphere centres{why}: its effect equals a combination of {} \
+                         (unexplained part {:.1e} of its norm, tolerance {tol:.0e}); held at nominal",
+                        if list.is_empty() { "the estimated parameters".to_string() } else { list.join(", ") },
+                        res
+                    )
+                }
+                (Some(_), None) => "not identifiable; held at nominal".to_string(),
+            };
+            FixedParameter { name, reason }
+        })
+        .collect();
+    Ident { report: Identifiability { rank: kept.len(), parameters: layout.len(), condition_number: 0.0, fixed }, kept }
+}
+
+fn is_unmodelled_beta(layout: &Layout, model: &RobotModel, col: usize) -> bool {
+    let off = layout.mdh_offset();
+    col >= off && (col - off) % PER_JOINT == BETA && !model.joints[(col - off) / PER_JOINT].beta_free
+}
+
+/// The selected columns of `jac`, each scaled to unit norm (zero columns left as they are).
+fn unit_columns(jac: &DMatrix<f64>, cols: &[usize]) -> DMatrix<f64> {
+    let mut m = DMatrix::zeros(jac.nrows(), cols.len());
+    for (i, &c) in cols.iter().enumerate() {
+        let col = jac.column(c);
+        let n = col.norm();
+        m.set_column(i, &(if n > 0.0 { col / n } else { col.into_owned() }));
+    }
+    m
+}
+
+fn column_scales(jac: &DMatrix<f64>, cols: &[usize]) -> Vec<f64> {
+    cols.iter()
+        .map(|&c| {
+            let n = jac.column(c).norm();
+            if n > 0.0 {
+                n
+            } else {
+                1.0
+            }
+        })
+        .collect()
+}
+
+fn condition_number(jac: &DMatrix<f64>, kept: &[usize]) -> f64 {
+    if kept.is_empty() {
+        return 0.0;
+    }
+    let sv = unit_columns(jac, kept).singular_values();
+    let (mx, mn) = sv.iter().fold((0.0f64, f64::INFINITY), |(a, b), &s| (a.max(s), b.min(s)));
+    if mn > 0.0 {
+        mx / mn
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Runs the chosen solver from `start` over the `kept` columns.
+fn solve(
+    start: State,
+    layout: &Layout,
+    kept: &[usize],
+    obs: &[Observation],
+    q: &[Vec<f64>],
+    opts: &CalibrateOptions,
+) -> Result<(State, usize), CalibrationError> {
+    let out = match opts.method {
+        Method::PaperLinear => (paper_linear(start, layout, obs, q), 1),
+        Method::Iterative => levenberg_marquardt(start, layout, kept, obs, q, opts.max_iterations),
+    };
+    let finite = out.0.scanner_to_mount.to_homogeneous().iter().all(|v| v.is_finite())
+        && out.0.mdh.iter().flatten().all(|v| v.is_finite());
+    if finite {
+        Ok(out)
+    } else {
+        Err(CalibrationError::Diverged("the solution is not finite".into()))
+    }
+}
+
+/// Relative singular-value cut of the paper's generalised inverse (eq. 18).
+const PAPER_SVD_TOLERANCE: f64 = 1e-6;
+
+/// Paper eq. 17–18: `ΔE = H⁺ G` with `H⁺` the truncated-SVD pseudo-inverse of the
+/// (column-scaled) Jacobian over every parameter, applied once.
+fn paper_linear(mut state: State, layout: &Layout, obs: &[Observation], q: &[Vec<f64>]) -> State {
+    let (r, j) = evaluate(&state, layout, obs, q, true);
+    let Some(j) = j else { return state };
+    let all: Vec<usize> = (0..layout.len()).collect();
+    let scale = column_scales(&j, &all);
+    let js = DMatrix::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)] / scale[c]);
+    let svd = js.svd(true, true);
+    let smax = svd.singular_values.max();
+    let Ok(ds) = svd.solve(&r, PAPER_SVD_TOLERANCE * smax) else { return state };
+    let delta: Vec<f64> = ds.iter().zip(&scale).map(|(d, s)| d / s).collect();
+    state.apply(layout, &delta);
+    state
+}
+
+/// Levenberg–Marquardt on the full nonlinear model over the identifiable columns, with
+/// unit-scaled columns and multiplicative updates of `⁴ₛT` and `C`.
+fn levenberg_marquardt(
+    mut state: State,
+    layout: &Layout,
+    kept: &[usize],
+    obs: &[Observation],
+    q: &[Vec<f64>],
+    max_iterations: usize,
+) -> (State, usize) {
+    let mut lambda = 1e-4;
+    let (mut r, mut j) = evaluate(&state, layout, obs, q, true);
+    let mut cost = r.norm_squared();
+    let mut it = 0;
+    while it < max_iterations {
+        it += 1;
+        let Some(jm) = j.as_ref() else { break };
+        let scale = column_scales(jm, kept);
+        let js = DMatrix::from_fn(jm.nrows(), kept.len(), |row, c| jm[(row, kept[c])] / scale[c]);
+        let a = js.tr_mul(&js);
+        let g = js.tr_mul(&r);
+        let mut accepted = false;
+        let mut step_norm = 0.0;
+        while lambda < 1e10 {
+            let mut damped = a.clone();
+            for d in 0..damped.nrows() {
+                damped[(d, d)] += lambda * (1.0 + a[(d, d)]);
+            }
+            let Some(chol) = damped.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let ds = chol.solve(&g);
+            let mut delta = vec![0.0; layout.len()];
+            for (c, &col) in kept.iter().enumerate() {
+                delta[col] = ds[c] / scale[c];
+            }
+            let mut cand = state.clone();
+            cand.apply(layout, &delta);
+            let (rn, _) = evaluate(&cand, layout, obs, q, false);
+            let cn = rn.norm_squared();
+            if cn.is_finite() && cn <= cost {
+                let gain = cost - cn;
+                state = cand;
+                lambda = (lambda / 3.0).max(1e-12);
+                step_norm = ds.norm();
+                accepted = true;
+                let done = gain <= 1e-14 * cost.max(1e-30) || step_norm < 1e-12;
+                cost = cn;
+                let (r2, j2) = evaluate(&state, layout, obs, q, true);
+                r = r2;
+                j = j2;
+                if done {
+                    return (state, it);
+                }
+                break;
+            }
+            lambda *= 4.0;
+        }
+        if !accepted || step_norm < 1e-12 {
+            break;
+        }
+    }
+    (state, it)
+}
+
+/// Parameter estimates and their 1σ from `σ̂² (JᵀJ)⁻¹` over the estimated columns.
+fn estimates(
+    start: &State,
+    state: &State,
+    layout: &Layout,
+    kept: &[usize],
+    j: &DMatrix<f64>,
+    r: &DVector<f64>,
+) -> Vec<ParameterEstimate> {
+    let mut values = vec![0.0; layout.len()];
+    let he = state.scanner_to_mount * start.scanner_to_mount.inverse();
+    rigid_values(&he, &mut values[0..6]);
+    if layout.base {
+        rigid_values(&state.base, &mut values[6..12]);
+    }
+    for (jn, (p, p0)) in state.mdh.iter().zip(&start.mdh).enumerate() {
+        for k in 0..PER_JOINT {
+            values[layout.mdh(jn + 1, k)] = p[k] - p0[k];
+        }
+    }
+    let dof = r.len().saturating_sub(kept.len()).max(1);
+    let sigma2 = r.norm_squared() / dof as f64;
+    let scale = column_scales(j, kept);
+    let js = DMatrix::from_fn(j.nrows(), kept.len(), |row, c| j[(row, kept[c])] / scale[c]);
+    let cov = js.tr_mul(&js).try_inverse();
+    kept.iter()
+        .enumerate()
+        .map(|(c, &col)| {
+            let var = cov.as_ref().map_or(f64::NAN, |m| m[(c, c)] * sigma2);
+            let mut std = var.max(0.0).sqrt() / scale[c];
+            let mut value = values[col];
+            if layout.is_angle(col) {
+                std = std.to_degrees();
+                value = value.to_degrees();
+            }
+            ParameterEstimate { name: layout.name(col), value, std }
+        })
+        .collect()
+}
+
+fn rigid_values(t: &Iso3, out: &mut [f64]) {
+    let v = t.translation.vector;
+    let w = t.rotation.scaled_axis();
+    out.copy_from_slice(&[v.x, v.y, v.z, w.x, w.y, w.z]);
+}
+
+fn deltas(mdh: &[JointParams], nominal: &[JointParams]) -> Vec<MdhDeviation> {
+    mdh.iter()
+        .zip(nominal)
+        .enumerate()
+        .map(|(j, (p, n))| {
+            let mut d = [0.0; PER_JOINT];
+            for k in 0..PER_JOINT {
+                d[k] = p[k] - n[k];
+            }
+            MdhDeviation::from_internal(j as u32 + 1, &d)
+        })
+        .collect()
+}
+
+/// Groups observations into sphere positions: greedy, by tracker centre within `radius` mm
+/// of the group's first member.
+pub fn positions(obs: &[Observation], radius: f64) -> Vec<usize> {
+    let mut heads: Vec<Pt3> = Vec::new();
+    obs.iter()
+        .map(|o| {
+            if let Some(g) = heads.iter().position(|h| (h - o.center_base).norm() <= radius) {
+                g
+            } else {
+                heads.push(o.center_base);
+                heads.len() - 1
+            }
+        })
+        .collect()
+}
+
+/// Leave-one-position-out: refit without each sphere position (same start and estimated
+/// set) and predict the held-out observations.
+fn cross_validate(
+    start: &State,
+    layout: &Layout,
+    kept: &[usize],
+    obs: &[Observation],
+    q: &[Vec<f64>],
+    opts: &CalibrateOptions,
+) -> Option<ResidualStats> {
+    let group = positions(obs, opts.position_radius_mm);
+    let groups = group.iter().max().map_or(0, |g| g + 1);
+    if groups < 3 {
+        return None;
+    }
+    let mut errors = Vec::with_capacity(obs.len());
+    for g in 0..groups {
+        let (train, test): (Vec<usize>, Vec<usize>) = (0..obs.len()).partition(|&i| group[i] != g);
+        if 3 * train.len() < 2 * kept.len() {
+            return None;
+        }
+        let tr_obs: Vec<Observation> = train.iter().map(|&i| obs[i].clone()).collect();
+        let tr_q: Vec<Vec<f64>> = train.iter().map(|&i| q[i].clone()).collect();
+        let (state, _) = solve(start.clone(), layout, kept, &tr_obs, &tr_q, opts).ok()?;
+        for &i in &test {
+            errors.push((obs[i].center_base - state.predict(&q[i], &obs[i].center_scanner)).norm());
+        }
+    }
+    Some(ResidualStats::of(&errors))
+}

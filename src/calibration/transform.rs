@@ -1,0 +1,87 @@
+//! Transform (paper eq. 1): scanner-frame points and normals into the robot base frame,
+//! `ᴮX = C · ᴮ₄T(q; nominal + Δ) · ⁴ₛT · ˢX`; normals are rotated, never translated.
+
+use super::Calibration;
+use crate::math::{Iso3, Pt3, Vec3};
+use crate::robot::kinematics::PER_JOINT;
+use crate::robot::{mount_to_base, nominal_params, JointError, RobotModel};
+
+/// A Transform that cannot be computed, naming what to fix.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TransformError {
+    /// Joint readings that do not fit the model.
+    #[error("joints.joints_deg: {0}")]
+    Joints(#[from] JointError),
+    /// The calibration belongs to another robot model or has the wrong shape.
+    #[error("calibration: {0}")]
+    Calibration(String),
+    /// Normals given but not one per point, or not unit-length-able.
+    #[error("normals: {0}")]
+    Normals(String),
+    /// A point is NaN or infinite.
+    #[error("points[{0}]: has a NaN or infinite coordinate")]
+    Point(usize),
+}
+
+/// `scanner_to_base` for joint readings `joints_deg` (degrees, one per model joint).
+pub fn scanner_to_base(model: &RobotModel, cal: &Calibration, joints_deg: &[f64]) -> Result<Iso3, TransformError> {
+    model.check_joints(joints_deg)?;
+    if cal.robot_model != model.name {
+        return Err(TransformError::Calibration(format!(
+            "was made for robot model `{}`, but the loaded model is `{}`",
+            cal.robot_model, model.name
+        )));
+    }
+    if cal.mdh_deltas.len() > model.mount_joint {
+        return Err(TransformError::Calibration(format!(
+            "has MDH deviations for {} joints, the model's scanner mount is joint {}",
+            cal.mdh_deltas.len(),
+            model.mount_joint
+        )));
+    }
+    let mut params = nominal_params(model);
+    for d in &cal.mdh_deltas {
+        let j = d.joint as usize;
+        if j == 0 || j > params.len() {
+            return Err(TransformError::Calibration(format!(
+                "MDH deviation for joint {j} outside 1..={}",
+                params.len()
+            )));
+        }
+        let v = d.to_internal();
+        for k in 0..PER_JOINT {
+            params[j - 1][k] += v[k];
+        }
+    }
+    let q: Vec<f64> = joints_deg.iter().map(|d| d.to_radians()).collect();
+    let base = cal.base_correction.unwrap_or_else(Iso3::identity);
+    Ok(base * mount_to_base(&params, &q) * cal.scanner_to_mount)
+}
+
+/// Transforms points (and normals, one per point or none) from the scanner frame into the
+/// base frame. Returns the points, the unit normals and `scanner_to_base`.
+pub fn transform_points(
+    model: &RobotModel,
+    cal: &Calibration,
+    joints_deg: &[f64],
+    points: &[Pt3],
+    normals: &[Vec3],
+) -> Result<(Vec<Pt3>, Vec<Vec3>, Iso3), TransformError> {
+    if !normals.is_empty() && normals.len() != points.len() {
+        return Err(TransformError::Normals(format!(
+            "{} normals for {} points; give one per point or none",
+            normals.len(),
+            points.len()
+        )));
+    }
+    if let Some(i) = points.iter().position(|p| !p.coords.iter().all(|v| v.is_finite())) {
+        return Err(TransformError::Point(i));
+    }
+    if let Some(i) = normals.iter().position(|n| !(n.iter().all(|v| v.is_finite()) && n.norm() > 1e-12)) {
+        return Err(TransformError::Normals(format!("normals[{i}] is zero, NaN or infinite")));
+    }
+    let t = scanner_to_base(model, cal, joints_deg)?;
+    let pts = points.iter().map(|p| t * p).collect();
+    let nrm = normals.iter().map(|n| (t.rotation * n).normalize()).collect();
+    Ok((pts, nrm, t))
+}

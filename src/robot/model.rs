@@ -1,0 +1,241 @@
+//! The robot model file (TOML): the nominal MDH table, the joint that carries the scanner,
+//! and where Hayati's β is modelled.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+/// Nominal MDH parameters of one joint `i` (DESIGN.md "Conventions"), degrees and mm.
+///
+/// `ⁱ⁻¹ᵢT = RotX(α_{i−1}) · TransX(a_{i−1}) · RotY(β_i) · RotZ(θ_i + q_i) · TransZ(d_i)`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointSpec {
+    /// Link twist `α_{i−1}` in degrees.
+    pub alpha_deg: f64,
+    /// Link length `a_{i−1}` in mm.
+    pub a_mm: f64,
+    /// Joint-angle offset `θ_i` in degrees, added to the joint reading `q_i`.
+    pub theta_deg: f64,
+    /// Link offset `d_i` in mm.
+    pub d_mm: f64,
+    /// Hayati's extra rotation `β_i` about the intermediate y axis, degrees (default 0).
+    #[serde(default)]
+    pub beta_deg: f64,
+    /// True where axis `i` is nominally parallel to axis `i−1`: there `β_i` replaces the
+    /// ill-conditioned `d_i`-like freedom and is the preferred calibration parameter.
+    #[serde(default)]
+    pub beta_free: bool,
+    /// Optional joint limits in degrees `[min, max]`, checked by [`RobotModel::check_joints`].
+    #[serde(default)]
+    pub limits_deg: Option<[f64; 2]>,
+}
+
+/// A robot model: name, MDH table (joint 1 first) and the joint that carries the scanner.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotModel {
+    /// Model name, recorded in every calibration made with it.
+    pub name: String,
+    /// The joint (1-based) whose frame carries the scanner (default 4).
+    #[serde(default = "default_mount")]
+    pub mount_joint: usize,
+    /// One entry per joint, in order.
+    pub joints: Vec<JointSpec>,
+}
+
+fn default_mount() -> usize {
+    4
+}
+
+/// A robot model file that cannot be used, naming the field.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotModelError {
+    /// The file could not be read.
+    #[error("cannot read robot model {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or has a wrong or unknown field.
+    #[error("robot model: {0}")]
+    Toml(String),
+    /// A field has a value that cannot be right.
+    #[error("robot model field `{field}`: {reason}")]
+    Field {
+        /// Path of the field, e.g. `joints[2].a_mm`.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+/// Joint readings that do not fit the model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum JointError {
+    /// Wrong number of readings.
+    #[error("expected {expected} joint angles (one per joint of robot model `{model}`), got {got}")]
+    Count {
+        /// Joints in the model.
+        expected: usize,
+        /// Readings given.
+        got: usize,
+        /// Model name.
+        model: String,
+    },
+    /// A reading is NaN or infinite.
+    #[error("joint {joint} angle is not a finite number")]
+    NotFinite {
+        /// 1-based joint.
+        joint: usize,
+    },
+    /// A reading outside the model's limits.
+    #[error("joint {joint} angle {value_deg}° is outside its limits [{min_deg}°, {max_deg}°]")]
+    OutOfLimits {
+        /// 1-based joint.
+        joint: usize,
+        /// The reading.
+        value_deg: f64,
+        /// Lower limit.
+        min_deg: f64,
+        /// Upper limit.
+        max_deg: f64,
+    },
+}
+
+/// The example model shipped in `deploy/robot/efort-er3a-c60.toml`, embedded so the binary
+/// runs with no files at all.
+pub const EXAMPLE_MODEL_TOML: &str = include_str!("../../deploy/robot/efort-er3a-c60.toml");
+
+impl RobotModel {
+    /// Parses and validates a model from TOML text.
+    pub fn from_toml_str(text: &str) -> Result<Self, RobotModelError> {
+        let model: RobotModel = toml::from_str(text).map_err(|e| RobotModelError::Toml(e.to_string()))?;
+        model.validate()?;
+        Ok(model)
+    }
+
+    /// Reads, parses and validates a model file.
+    pub fn load(path: &Path) -> Result<Self, RobotModelError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| RobotModelError::Io { path: path.display().to_string(), source })?;
+        Self::from_toml_str(&text)
+    }
+
+    /// The embedded example model ([`EXAMPLE_MODEL_TOML`]).
+    pub fn example() -> Self {
+        // The embedded file is part of the build and covered by a test; a failure here is a
+        // packaging bug, not a runtime condition.
+        Self::from_toml_str(EXAMPLE_MODEL_TOML).unwrap_or_else(|e| panic!("embedded robot model is invalid: {e}"))
+    }
+
+    /// Checks the table: at least one joint, a mount joint inside it, finite values,
+    /// angles within ±360°, lengths within ±10 m.
+    pub fn validate(&self) -> Result<(), RobotModelError> {
+        let field = |f: String, reason: &str| RobotModelError::Field { field: f, reason: reason.to_string() };
+        if self.name.trim().is_empty() {
+            return Err(field("name".into(), "must not be empty"));
+        }
+        if self.joints.is_empty() {
+            return Err(field("joints".into(), "needs at least one [[joints]] table"));
+        }
+        if self.mount_joint == 0 || self.mount_joint > self.joints.len() {
+            return Err(RobotModelError::Field {
+                field: "mount_joint".into(),
+                reason: format!(
+                    "is {}, must be between 1 and the number of joints ({})",
+                    self.mount_joint,
+                    self.joints.len()
+                ),
+            });
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            for (name, v, limit) in [
+                ("alpha_deg", j.alpha_deg, 360.0),
+                ("a_mm", j.a_mm, 10_000.0),
+                ("theta_deg", j.theta_deg, 360.0),
+                ("d_mm", j.d_mm, 10_000.0),
+                ("beta_deg", j.beta_deg, 360.0),
+            ] {
+                if !v.is_finite() || v.abs() > limit {
+                    return Err(RobotModelError::Field {
+                        field: format!("joints[{i}].{name}"),
+                        reason: format!("is {v}, must be a finite number within ±{limit}"),
+                    });
+                }
+            }
+            if let Some([lo, hi]) = j.limits_deg {
+                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    return Err(field(format!("joints[{i}].limits_deg"), "must be [min, max] with min < max"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of joints in the table.
+    pub fn joint_count(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Validates a joint reading (degrees): count, finiteness, limits.
+    pub fn check_joints(&self, joints_deg: &[f64]) -> Result<(), JointError> {
+        if joints_deg.len() != self.joints.len() {
+            return Err(JointError::Count {
+                expected: self.joints.len(),
+                got: joints_deg.len(),
+                model: self.name.clone(),
+            });
+        }
+        for (i, (&q, spec)) in joints_deg.iter().zip(&self.joints).enumerate() {
+            if !q.is_finite() {
+                return Err(JointError::NotFinite { joint: i + 1 });
+            }
+            if let Some([lo, hi]) = spec.limits_deg {
+                if q < lo || q > hi {
+                    return Err(JointError::OutOfLimits { joint: i + 1, value_deg: q, min_deg: lo, max_deg: hi });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn example_model_loads() {
+        let m = RobotModel::example();
+        assert_eq!(m.mount_joint, 4);
+        assert_eq!(m.joints.len(), 6);
+        assert!(m.joints[2].beta_free, "joint 3 is parallel to joint 2");
+    }
+
+    #[test]
+    fn bad_models_name_the_field() {
+        let err = |t: &str| RobotModel::from_toml_str(t).map(|_| ()).unwrap_err().to_string();
+        let e = err("name = \"x\"\nmount_joint = 3\n[[joints]]\nalpha_deg=0\na_mm=0\ntheta_deg=0\nd_mm=0\n");
+        assert!(e.contains("mount_joint"), "{e}");
+        let e = err("name = \"x\"\nmount_joint = 1\n[[joints]]\nalpha_deg=0\na_mm=0\ntheta_deg=0\n");
+        assert!(e.contains("d_mm"), "{e}");
+        let e = err("name = \"x\"\nmount_joint = 1\n[[joints]]\nalpha_deg=0\na_mm=1e9\ntheta_deg=0\nd_mm=0\n");
+        assert!(e.contains("joints[0].a_mm"), "{e}");
+        let e = err("name = \"x\"\nmount_joint = 1\n[[joints]]\nalpha_deg=0\na_mm=0\ntheta_deg=0\nd_mm=0\nbogus=1\n");
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn joint_readings_are_checked() {
+        let m = RobotModel::example();
+        assert!(matches!(m.check_joints(&[0.0; 5]), Err(JointError::Count { expected: 6, got: 5, .. })));
+        assert!(matches!(
+            m.check_joints(&[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
+            Err(JointError::NotFinite { joint: 2 })
+        ));
+        assert!(m.check_joints(&[0.0; 6]).is_ok());
+    }
+}
