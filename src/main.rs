@@ -1,4 +1,4 @@
-//! `grindvis` command line: offline jobs on files (the service comes in a later issue).
+//! `grindvis` command line: offline jobs on files (detect, calibrate, transform, fit-sphere).
 
 mod cli;
 
@@ -55,6 +55,47 @@ enum Command {
         #[arg(long)]
         export_dir: Option<PathBuf>,
     },
+    /// Calibrate the scanner against the robot from sphere observations: reads a
+    /// CalibrateRequest (proto3 JSON), writes a CalibrateResponse.
+    Calibrate {
+        /// Robot model (TOML); the embedded example when omitted.
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// CalibrateRequest JSON (sphere cloud paths are relative to its directory).
+        #[arg(long)]
+        request: PathBuf,
+        /// Write the CalibrateResponse here instead of stdout.
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Transform scanner-frame points and normals into the robot base frame: reads a
+    /// TransformRequest and a Calibration (or CalibrateResponse), writes a TransformResponse.
+    Transform {
+        /// Robot model (TOML); the embedded example when omitted.
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// Calibration JSON (a Calibration, or the CalibrateResponse that holds one).
+        #[arg(long)]
+        calibration: PathBuf,
+        /// TransformRequest JSON.
+        #[arg(long)]
+        request: PathBuf,
+        /// Write the TransformResponse here instead of stdout.
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Fit the target sphere in a cloud (PLY/PCD/XYZ, scanner frame) and print its centre.
+    FitSphere {
+        /// The cloud holding the sphere cap.
+        #[arg(long)]
+        cloud: PathBuf,
+        /// Known sphere radius in mm (fitted when omitted).
+        #[arg(long)]
+        radius: Option<f64>,
+        /// Seed of the RANSAC stage.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Register a sample cloud to a scan and print the registration as JSON.
     Register {
         /// Sample (qualified part) cloud: PLY, PCD or XYZ, in mm.
@@ -95,6 +136,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect { sample, scan, params, output, report, export_dir } => {
             detect_files(&sample, &scan, params.as_deref(), output.as_deref(), report.as_deref(), export_dir.as_deref())
         }
+        Command::Calibrate { robot, request, output } => {
+            cli::calib::calibrate_cmd(robot.as_deref(), &request, output.as_deref())
+        }
+        Command::Transform { robot, calibration, request, output } => {
+            cli::calib::transform_cmd(robot.as_deref(), &calibration, &request, output.as_deref())
+        }
+        Command::FitSphere { cloud, radius, seed } => cli::calib::fit_sphere_cmd(&cloud, radius, seed),
         Command::Register { sample, scan, sac_ia, point_to_point, seed, voxel_mm } => {
             let sample = read_file(&sample).with_context(|| format!("reading sample {}", sample.display()))?;
             let scan = read_file(&scan).with_context(|| format!("reading scan {}", scan.display()))?;

@@ -233,14 +233,14 @@ fn bad_input_is_refused_naming_the_field() {
     let mut o = good.clone();
     o[7].joints_deg.pop();
     let e = field_of(&o, &d);
-    assert!(e.starts_with("observations[7].joints.joints_deg") && e.contains("expected 6"), "{e}");
+    assert!(e.starts_with("observations[7].joints.jointsDeg") && e.contains("expected 6"), "{e}");
 
     let mut o = good.clone();
     o[3].center_scanner.x = f64::NAN;
-    assert!(field_of(&o, &d).starts_with("observations[3].center_scanner"));
+    assert!(field_of(&o, &d).starts_with("observations[3].centerScanner"));
     let mut o = good.clone();
     o[5].center_base.z = f64::INFINITY;
-    assert!(field_of(&o, &d).starts_with("observations[5].center_base"));
+    assert!(field_of(&o, &d).starts_with("observations[5].centerBase"));
     let mut o = good.clone();
     o[2].joints_deg[1] = f64::NAN;
     assert!(field_of(&o, &d).contains("joint 2 angle is not a finite number"));
@@ -255,7 +255,7 @@ fn bad_input_is_refused_naming_the_field() {
     }
     let opts = CalibrateOptions { coarse_indices: vec![54, 55, 56], ..CalibrateOptions::default() };
     let e = field_of(&o, &opts);
-    assert!(e.starts_with("coarse_indices") && e.contains("collinear"), "{e}");
+    assert!(e.starts_with("coarseIndices") && e.contains("collinear"), "{e}");
     let opts = CalibrateOptions { coarse_indices: vec![0, 1, 99], ..CalibrateOptions::default() };
     assert!(field_of(&good, &opts).contains("out of range"));
     let opts = CalibrateOptions { coarse_indices: vec![0, 1, 2], ..CalibrateOptions::default() };
@@ -312,4 +312,51 @@ fn transform_matches_an_independent_computation() {
     other.robot_model = "another-robot".into();
     let e = transform_points(model, &other, &joints, &pts, &nrm).unwrap_err().to_string();
     assert!(e.contains("another-robot"), "{e}");
+}
+
+#[test]
+fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
+    use grindvis::calibration::sphere::simulate_cap;
+    use grindvis::proto;
+    let cell = simulate_cell(&CellParams::default());
+    let v3 = |p: &Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
+    // Partial caps seen by the scanner, 0.03 mm ray noise, 0.5 % outliers, 19.05 mm ball.
+    let observations = cell
+        .train
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let cap = simulate_cap(s.true_center_scanner, 19.05, 5000, 0.03, 0.005, 100 + i as u64);
+            proto::SphereObservation {
+                joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
+                scanner: Some(proto::sphere_observation::Scanner::SphereCloud(proto::PointCloud {
+                    source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
+                        xyz: cap.iter().flatten().copied().collect(),
+                        normals: vec![],
+                    })),
+                })),
+                center_base: Some(v3(&s.observation.center_base)),
+                label: s.observation.label.clone(),
+            }
+        })
+        .collect();
+    let req = proto::CalibrateRequest { observations, sphere_radius_mm: 19.05, ..Default::default() };
+    let no_paths = |_: &str, f: &str| -> Result<grindvis::cloud::PointCloud, grindvis::wire::FieldError> {
+        Err(grindvis::wire::FieldError { field: f.into(), reason: "no paths here".into() })
+    };
+    let (o, fits) = grindvis::wire::calibration::observations(&req, &no_paths).unwrap();
+    assert_eq!(fits.len(), 54);
+    let errs: Vec<f64> =
+        o.iter().zip(&cell.train).map(|(a, s)| (a.center_scanner - s.true_center_scanner).norm()).collect();
+    let centre = ResidualStats::of(&errs);
+    eprintln!("sphere centres vs truth: mean {:.4} max {:.4} mm", centre.mean_mm, centre.max_mm);
+    assert!(centre.max_mm < 0.01, "{centre:?}");
+    let report = calibrate(&cell.model, &o, &CalibrateOptions::default()).unwrap();
+    let (floor, got) = held_out(&cell, &report.calibration);
+    eprintln!(
+        "sphere clouds: held-out floor {:.4}, got {:.4} (max {:.4} vs {:.4})",
+        floor.mean_mm, got.mean_mm, got.max_mm, floor.max_mm
+    );
+    assert!(got.mean_mm <= 1.3 * floor.mean_mm);
+    assert!(got.max_mm <= 1.3 * floor.max_mm);
 }

@@ -32,33 +32,33 @@ pub fn three_point_frame(o: &Pt3, a: &Pt3, b: &Pt3) -> Option<Iso3> {
 
 /// Paper eq. 8: `⁴ₛT = ᴮ₄T⁻¹ · P_B · P_S⁻¹` from three observations taken at one robot pose.
 ///
-/// `indices` are positions in `obs` (`coarse_indices` on the wire); the three must share
+/// `indices` are positions in `obs` (`coarseIndices` on the wire); the three must share
 /// their joint readings (within 0.001°) and their sphere centres must not be collinear.
 pub fn three_point(params: &[JointParams], obs: &[Observation], indices: &[usize]) -> Result<Iso3, CalibrationError> {
     let [i, j, k] = <[usize; 3]>::try_from(indices).map_err(|_| {
-        CalibrationError::field("coarse_indices", format!("needs exactly 3 indices, got {}", indices.len()))
+        CalibrationError::field("coarseIndices", format!("needs exactly 3 indices, got {}", indices.len()))
     })?;
     for &x in &[i, j, k] {
         if x >= obs.len() {
             return Err(CalibrationError::field(
-                "coarse_indices",
+                "coarseIndices",
                 format!("index {x} is out of range: there are {} observations", obs.len()),
             ));
         }
     }
     if i == j || j == k || i == k {
-        return Err(CalibrationError::field("coarse_indices", "the three indices must differ"));
+        return Err(CalibrationError::field("coarseIndices", "the three indices must differ"));
     }
     let same_pose = |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-3);
     if !same_pose(&obs[i].joints_deg, &obs[j].joints_deg) || !same_pose(&obs[i].joints_deg, &obs[k].joints_deg) {
         return Err(CalibrationError::field(
-            "coarse_indices",
+            "coarseIndices",
             "the three-point method needs three observations taken at one robot pose (equal joint readings)",
         ));
     }
     let collinear = |what: &str| {
         CalibrationError::field(
-            "coarse_indices",
+            "coarseIndices",
             format!(
                 "the three sphere positions are (nearly) collinear in the {what} frame; place the sphere at three \
                  positions spanning a triangle (angle ≥ {MIN_SPREAD_DEG}°, sides ≥ 1 mm)"

@@ -166,7 +166,7 @@ pub enum CalibrationError {
     /// A field has a bad value.
     #[error("{field}: {reason}")]
     Field {
-        /// Proto path of the field, e.g. `observations[3].joints.joints_deg`.
+        /// Proto path of the field, e.g. `observations[3].joints.jointsDeg`.
         field: String,
         /// What is wrong and what to do.
         reason: String,

@@ -210,7 +210,7 @@ mod tests {
             // residual = measured − predicted, so the prediction's derivative is −∂r.
             let fd = -(rp - rm) / (2.0 * h);
             let an = jac.column(col);
-            assert!((fd - an).norm() < 1e-4 * (1.0 + an.norm()), "{}: fd {fd} an {an}", layout.name(col));
+            assert!((&fd - an).norm() < 1e-4 * (1.0 + an.norm()), "{}: fd {fd} an {an}", layout.name(col));
         }
         assert_eq!(r0.len(), 3);
         assert_eq!(layout.name(layout.mdh(3, 4)), "joint3.d_beta_deg");

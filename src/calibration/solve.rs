@@ -87,7 +87,7 @@ pub struct CalibrationReport {
 
 /// Calibrates the scanner against the robot from sphere observations (paper sec. 3.7).
 ///
-/// Steps: validate; coarse `⁴ₛT` (three-point eq. 8 when `coarse_indices` are given, else the
+/// Steps: validate; coarse `⁴ₛT` (three-point eq. 8 when `coarseIndices` are given, else the
 /// least-squares fit); the identifiable parameter set from the column-scaled Jacobian of
 /// eq. 16 at the coarse start; then the chosen solver; residual statistics, parameter
 /// standard deviations and leave-one-position-out cross-validation.
@@ -158,17 +158,17 @@ fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) ->
     for (i, o) in obs.iter().enumerate() {
         model
             .check_joints(&o.joints_deg)
-            .map_err(|e| CalibrationError::field(format!("observations[{i}].joints.joints_deg"), e.to_string()))?;
+            .map_err(|e| CalibrationError::field(format!("observations[{i}].joints.jointsDeg"), e.to_string()))?;
         let finite = |p: &Pt3| p.coords.iter().all(|v| v.is_finite());
         if !finite(&o.center_scanner) {
             return Err(CalibrationError::field(
-                format!("observations[{i}].center_scanner"),
+                format!("observations[{i}].centerScanner"),
                 "has a NaN or infinite coordinate",
             ));
         }
         if !finite(&o.center_base) {
             return Err(CalibrationError::field(
-                format!("observations[{i}].center_base"),
+                format!("observations[{i}].centerBase"),
                 "has a NaN or infinite coordinate",
             ));
         }

@@ -10,7 +10,7 @@ use crate::robot::{mount_to_base, nominal_params, JointError, RobotModel};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TransformError {
     /// Joint readings that do not fit the model.
-    #[error("joints.joints_deg: {0}")]
+    #[error("joints.jointsDeg: {0}")]
     Joints(#[from] JointError),
     /// The calibration belongs to another robot model or has the wrong shape.
     #[error("calibration: {0}")]

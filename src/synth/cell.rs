@@ -232,7 +232,7 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
     };
     let tp = true_params(&model, &truth.mdh_deltas);
     let (train_pos, held_pos) = positions(params, &mut rng);
-    let mut observe = |positions: &[Pt3], stream: u64| -> Vec<SimulatedObservation> {
+    let observe = |positions: &[Pt3], stream: u64| -> Vec<SimulatedObservation> {
         let mut out = Vec::new();
         for (pi, p) in positions.iter().enumerate() {
             let mut rng = Rng::stream(params.seed ^ stream, pi as u64);

@@ -1,6 +1,8 @@
 //! Conversions between the wire types ([`crate::proto`]) and the domain types, shared by the
 //! CLI and (later) the service. Conversions *into* the domain validate and name the field
-//! that is wrong; conversions *out* cannot fail.
+//! that is wrong; conversions *out* cannot fail. Calibrate and Transform live in [`calibration`].
+
+pub mod calibration;
 
 use crate::inspect::{DetectParams, DetectResult, MachiningTarget, PathMode, PathPoint};
 use crate::math::iso_to_row_major;

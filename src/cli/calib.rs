@@ -1,0 +1,113 @@
+//! `grindvis calibrate | transform | fit-sphere`: the calibration jobs on files, speaking the
+//! proto3 JSON mapping of the wire messages.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use grindvis::calibration::sphere::{fit_sphere, SphereFitParams};
+use grindvis::calibration::{calibrate, transform_points};
+use grindvis::proto;
+use grindvis::robot::RobotModel;
+use grindvis::wire::calibration as wc;
+use grindvis::wire::FieldError;
+
+/// The robot model from `--robot`, or the embedded example.
+pub fn robot(path: Option<&Path>) -> anyhow::Result<RobotModel> {
+    match path {
+        Some(p) => RobotModel::load(p).map_err(Into::into),
+        None => Ok(RobotModel::example()),
+    }
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not {what} JSON (proto3 JSON mapping)", path.display()))
+}
+
+fn write_json<T: serde::Serialize>(value: &T, output: Option<&Path>) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(value)?;
+    match output {
+        Some(p) => std::fs::write(p, json + "\n").with_context(|| format!("writing {}", p.display())),
+        None => {
+            println!("{json}");
+            Ok(())
+        }
+    }
+}
+
+/// Seconds since the Unix epoch as a proto Timestamp.
+pub fn now() -> pbjson_types::Timestamp {
+    let d = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    pbjson_types::Timestamp { seconds: d.as_secs() as i64, nanos: d.subsec_nanos() as i32 }
+}
+
+/// `grindvis calibrate`: a `CalibrateRequest` file → a `CalibrateResponse`. Sphere cloud
+/// `path`s are read relative to the request file's directory.
+pub fn calibrate_cmd(robot_path: Option<&Path>, request: &Path, output: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let model = robot(robot_path)?;
+    let req: proto::CalibrateRequest = read_json(request, "CalibrateRequest")?;
+    let base = request.parent().map(Path::to_path_buf).unwrap_or_default();
+    let load = move |p: &str, name: &str| -> Result<grindvis::cloud::PointCloud, FieldError> {
+        let full: PathBuf = base.join(p);
+        grindvis::io::read_file(&full)
+            .map(|l| l.cloud)
+            .map_err(|e| FieldError { field: name.to_string(), reason: format!("{}: {e}", full.display()) })
+    };
+    let (obs, fits) = wc::observations(&req, &load).context("request")?;
+    let opts = wc::calibrate_options(&req).context("request")?;
+    let report = calibrate(&model, &obs, &opts)?;
+    let mut resp = wc::calibrate_response(&report, fits);
+    if let Some(c) = resp.calibration.as_mut() {
+        let ts = now();
+        c.id = format!("cal-{}", ts.seconds);
+        c.created = Some(ts);
+        c.note = req.note.clone();
+    }
+    write_json(&resp, output)?;
+    eprintln!(
+        "grindvis: calibrated from {} observations: coarse mean {:.3} mm, fit mean {:.4} mm (max {:.4}), rank {} of {}",
+        obs.len(),
+        report.coarse.mean_mm,
+        report.fit.mean_mm,
+        report.fit.max_mm,
+        report.identifiability.rank,
+        report.identifiability.parameters
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `grindvis transform`: a `TransformRequest` through a `Calibration` (or a whole
+/// `CalibrateResponse`) → a `TransformResponse`.
+pub fn transform_cmd(
+    robot_path: Option<&Path>,
+    calibration: &Path,
+    request: &Path,
+    output: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
+    let model = robot(robot_path)?;
+    let text = std::fs::read_to_string(calibration).with_context(|| format!("reading {}", calibration.display()))?;
+    let cal: proto::Calibration = match serde_json::from_str::<proto::Calibration>(&text) {
+        Ok(c) if !c.scanner_to_mount.is_empty() => c,
+        _ => serde_json::from_str::<proto::CalibrateResponse>(&text)
+            .ok()
+            .and_then(|r| r.calibration)
+            .with_context(|| format!("{} is neither Calibration nor CalibrateResponse JSON", calibration.display()))?,
+    };
+    let cal_domain = wc::calibration_from_proto(&cal, "calibration.")?;
+    let req: proto::TransformRequest = read_json(request, "TransformRequest")?;
+    let input = wc::transform_inputs(&req)?;
+    let (p, n, t) = transform_points(&model, &cal_domain, &input.joints_deg, &input.points, &input.normals)?;
+    write_json(&wc::transform_response(&p, &n, &t, &cal.id), output)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `grindvis fit-sphere`: the target sphere in a cloud file, as `SphereFitResult` JSON.
+pub fn fit_sphere_cmd(cloud: &Path, radius: Option<f64>, seed: u64) -> anyhow::Result<ExitCode> {
+    let loaded = grindvis::io::read_file(cloud).with_context(|| format!("reading {}", cloud.display()))?;
+    let params = SphereFitParams { radius_mm: radius, seed, ..SphereFitParams::default() };
+    let fit = fit_sphere(&loaded.cloud.points, &params)?;
+    write_json(&wc::sphere_fit_result(0, &fit), None)?;
+    Ok(ExitCode::SUCCESS)
+}
