@@ -23,6 +23,7 @@ pub mod sphere;
 pub mod transform;
 
 pub use solve::{calibrate, CalibrateOptions, CalibrationReport, Method};
+pub use sphere::{fit_sphere, SphereFit, SphereFitError, SphereFitParams};
 pub use transform::{scanner_to_base, transform_points, TransformError};
 
 use crate::math::{Iso3, Pt3};

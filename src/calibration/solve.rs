@@ -3,6 +3,7 @@
 //! Levenberg–Marquardt on the full nonlinear kinematics.
 
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 
 use super::params::{distances, evaluate, joints_rad, Layout, State};
 use super::{
@@ -127,8 +128,12 @@ pub fn calibrate(
     let j = j.ok_or_else(|| CalibrationError::Diverged("no Jacobian".into()))?;
     ident.report.condition_number = condition_number(&j, &kept);
     let estimates = estimates(&start, &state, &layout, &kept, &j, &r);
+    // The iterative solver converges to the training set's optimum from anywhere near it, so
+    // its refits start warm from the full solution; the paper's single step must start where
+    // it did.
+    let cv_start = if opts.method == Method::Iterative { &state } else { &start };
     let cross_validation =
-        if opts.cross_validate { cross_validate(&start, &layout, &kept, obs, &q, opts) } else { None };
+        if opts.cross_validate { cross_validate(cv_start, &layout, &kept, obs, &q, opts) } else { None };
     let calibration = Calibration {
         scanner_to_mount: state.scanner_to_mount,
         scanner_to_mount_coarse: coarse_t,
@@ -411,7 +416,7 @@ fn levenberg_marquardt(
                 lambda = (lambda / 3.0).max(1e-12);
                 step_norm = ds.norm();
                 accepted = true;
-                let done = gain <= 1e-14 * cost.max(1e-30) || step_norm < 1e-12;
+                let done = gain <= 1e-12 * cost.max(1e-30) || step_norm < 1e-10;
                 cost = cn;
                 let (r2, j2) = evaluate(&state, layout, obs, q, true);
                 r = r2;
@@ -506,8 +511,9 @@ pub fn positions(obs: &[Observation], radius: f64) -> Vec<usize> {
         .collect()
 }
 
-/// Leave-one-position-out: refit without each sphere position (same start and estimated
-/// set) and predict the held-out observations.
+/// Leave-one-position-out: refit without each sphere position (same estimated set) and
+/// predict the held-out observations. Positions run in parallel; the result does not depend
+/// on the thread count (each refit is sequential and the errors are concatenated in order).
 fn cross_validate(
     start: &State,
     layout: &Layout,
@@ -521,18 +527,27 @@ fn cross_validate(
     if groups < 3 {
         return None;
     }
-    let mut errors = Vec::with_capacity(obs.len());
-    for g in 0..groups {
-        let (train, test): (Vec<usize>, Vec<usize>) = (0..obs.len()).partition(|&i| group[i] != g);
-        if 3 * train.len() < 2 * kept.len() {
-            return None;
-        }
-        let tr_obs: Vec<Observation> = train.iter().map(|&i| obs[i].clone()).collect();
-        let tr_q: Vec<Vec<f64>> = train.iter().map(|&i| q[i].clone()).collect();
-        let (state, _) = solve(start.clone(), layout, kept, &tr_obs, &tr_q, opts).ok()?;
-        for &i in &test {
-            errors.push((obs[i].center_base - state.predict(&q[i], &obs[i].center_scanner)).norm());
-        }
-    }
-    Some(ResidualStats::of(&errors))
+    // Warm refits move a little from the full solution: a few steps reach the optimum.
+    let cv_opts = CalibrateOptions {
+        max_iterations: if opts.method == Method::Iterative { 5 } else { opts.max_iterations },
+        ..opts.clone()
+    };
+    let per_group: Option<Vec<Vec<f64>>> = (0..groups)
+        .into_par_iter()
+        .map(|g| {
+            let (train, test): (Vec<usize>, Vec<usize>) = (0..obs.len()).partition(|&i| group[i] != g);
+            if 3 * train.len() < 2 * kept.len() {
+                return None;
+            }
+            let tr_obs: Vec<Observation> = train.iter().map(|&i| obs[i].clone()).collect();
+            let tr_q: Vec<Vec<f64>> = train.iter().map(|&i| q[i].clone()).collect();
+            let (state, _) = solve(start.clone(), layout, kept, &tr_obs, &tr_q, &cv_opts).ok()?;
+            Some(
+                test.iter()
+                    .map(|&i| (obs[i].center_base - state.predict(&q[i], &obs[i].center_scanner)).norm())
+                    .collect(),
+            )
+        })
+        .collect();
+    Some(ResidualStats::of(&per_group?.concat()))
 }

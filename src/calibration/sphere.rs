@@ -68,6 +68,9 @@ pub struct SphereFitParams {
     /// radius it stays ≈ 0.5 µm, the lateral error being 3.5 µm at 30°.
     /// [`SphereFit::center_std_mm`] reports the figure for each fit.
     pub min_cap_angle_deg: f64,
+    /// Smallest acceptable cap angle (degrees) when the radius is fitted, not given.
+    /// Default 60 (≈ 11 µm along the view axis, see above); give the radius to go lower.
+    pub min_cap_angle_free_radius_deg: f64,
     /// Largest acceptable RMS geometric residual of the inliers (mm). Default 0.2.
     pub max_rms_mm: f64,
 }
@@ -81,6 +84,7 @@ impl Default for SphereFitParams {
             inlier_mm: None,
             min_points: 30,
             min_cap_angle_deg: 30.0,
+            min_cap_angle_free_radius_deg: 60.0,
             max_rms_mm: 0.2,
         }
     }
@@ -231,6 +235,9 @@ impl SphereFitParams {
         if !(0.0..=360.0).contains(&self.min_cap_angle_deg) {
             return bad("min_cap_angle_deg", self.min_cap_angle_deg, "must be within 0–360°");
         }
+        if !(0.0..=360.0).contains(&self.min_cap_angle_free_radius_deg) {
+            return bad("min_cap_angle_free_radius_deg", self.min_cap_angle_free_radius_deg, "must be within 0–360°");
+        }
         if self.max_rms_mm.is_nan() || self.max_rms_mm <= 0.0 {
             return bad("max_rms_mm", self.max_rms_mm, "must be > 0 mm");
         }
@@ -253,8 +260,8 @@ impl SphereFitParams {
 /// radius, a free fit more than 25 % away from it.
 ///
 /// # Performance
-/// O(iterations · 500 + n · LM iterations), no allocation per RANSAC sample: about 1–2 ms
-/// for 5 000 points in release.
+/// O(iterations · 500 + n · LM iterations), single-threaded, no allocation per RANSAC
+/// sample: about 2.5 ms for 5 000 points in release (1.1 ms for 1 000, 8 ms for 20 000).
 pub fn fit_sphere(points: &[[f32; 3]], params: &SphereFitParams) -> Result<SphereFit, SphereFitError> {
     params.validate()?;
     let need = params.min_points;
@@ -298,8 +305,13 @@ pub fn fit_sphere(points: &[[f32; 3]], params: &SphereFitParams) -> Result<Spher
         return Err(SphereFitError::BadRadius { radius_mm: ball.r });
     }
     let cap_angle_deg = cap_opening_deg(&inliers, &ball, &mut buf);
-    if cap_angle_deg.is_nan() || cap_angle_deg < params.min_cap_angle_deg {
-        return Err(SphereFitError::CapTooSmall { cap_angle_deg, min_deg: params.min_cap_angle_deg });
+    let min_cap = if params.radius_mm.is_some() {
+        params.min_cap_angle_deg
+    } else {
+        params.min_cap_angle_deg.max(params.min_cap_angle_free_radius_deg)
+    };
+    if cap_angle_deg.is_nan() || cap_angle_deg < min_cap {
+        return Err(SphereFitError::CapTooSmall { cap_angle_deg, min_deg: min_cap });
     }
     let rms = |b: &Ball| (inliers.iter().map(|p| b.residual(p).powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
     let rms_mm = rms(&ball);
@@ -521,10 +533,11 @@ fn normal_equations(pts: &[Vec3], ball: &Ball, fixed_r: bool) -> (Matrix4<f64>, 
         let u = if len > 0.0 { d / len } else { Vec3::zeros() };
         let j = Vector4::new(-u.x, -u.y, -u.z, jr);
         let e = len - ball.r;
-        jtj += j * j.transpose();
+        jtj.syger(1.0, &j, &j, 1.0); // lower triangle only
         jte += j * e;
         cost += e * e;
     }
+    jtj.fill_upper_triangle_with_lower_triangle();
     (jtj, jte, cost)
 }
 
@@ -572,7 +585,8 @@ fn refine(pts: &[Vec3], start: Ball, fixed_r: bool) -> Ball {
         ball = trial;
         (jtj, jte, current) = normal;
         lambda = (lambda * 0.1).max(1e-12);
-        if step_mm < 1e-8 || gain <= 1e-12 * current {
+        // 10 nm: far below the statistical error of a cap fit (≥ 0.3 µm).
+        if step_mm < 1e-5 || gain <= 1e-12 * current {
             break;
         }
     }

@@ -1,0 +1,65 @@
+//! Calibration and sphere-fit timings at 2 threads: `cargo bench --bench calibration`.
+//!
+//! The simulated cell of `grindvis::synth::cell` (the paper's design: 3 layers of sphere
+//! positions × 6 robot orientations): 54 observations (9 positions) and 540 (90 positions),
+//! iterative method with cross-validation and without; the paper's linear step; and a
+//! 5k-point sphere cap (19.05 mm ball, 0.03 mm ray noise, 0.5 % outliers).
+
+use std::time::Instant;
+
+use grindvis::calibration::sphere::{fit_sphere, simulate_cap, SphereFitParams};
+use grindvis::calibration::{calibrate, CalibrateOptions, Method, Observation};
+use grindvis::math::Pt3;
+use grindvis::synth::cell::{simulate_cell, CellParams};
+
+fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut best = f64::INFINITY;
+    let mut out = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        let r = f();
+        best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        out = Some(r);
+    }
+    (best, out.expect("runs > 0"))
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    rayon::ThreadPoolBuilder::new().num_threads(2).build_global().ok();
+    let runs = if quick { 3 } else { 15 };
+    for per_layer in [3usize, 30] {
+        let cell = simulate_cell(&CellParams { per_layer, ..CellParams::default() });
+        let obs: Vec<Observation> = cell.train.iter().map(|s| s.observation.clone()).collect();
+        for (name, opts) in [
+            ("iterative + CV", CalibrateOptions::default()),
+            ("iterative, no CV", CalibrateOptions { cross_validate: false, ..CalibrateOptions::default() }),
+            (
+                "paper linear, no CV",
+                CalibrateOptions { method: Method::PaperLinear, cross_validate: false, ..CalibrateOptions::default() },
+            ),
+        ] {
+            let (ms, r) = best_ms(runs, || calibrate(&cell.model, &obs, &opts).expect("calibrate"));
+            println!(
+                "calibrate {:>3} observations, {name:<20} {ms:8.2} ms  ({} iterations, fit mean {:.4} mm, rank {})",
+                obs.len(),
+                r.iterations,
+                r.fit.mean_mm,
+                r.identifiability.rank
+            );
+        }
+    }
+    let centre = Pt3::new(10.0, -20.0, 400.0);
+    let cap = simulate_cap(centre, 19.05, 5000, 0.03, 0.005, 7);
+    for (name, radius) in [("known radius", Some(19.05)), ("free radius", None)] {
+        let params = SphereFitParams { radius_mm: radius, ..SphereFitParams::default() };
+        let (ms, fit) = best_ms(runs * 4, || fit_sphere(&cap, &params).expect("fit"));
+        println!(
+            "sphere fit, 5k-point cap, {name:<13} {ms:8.3} ms  (centre error {:.4} mm, rms {:.4} mm, cap {:.0}°, {} outliers)",
+            (fit.center - centre).norm(),
+            fit.rms_mm,
+            fit.cap_angle_deg,
+            fit.outliers
+        );
+    }
+}
