@@ -15,6 +15,9 @@
 //! | [`math`] | f64 transform aliases and f32 ↔ f64 conversions |
 //! | [`robot`] | robot model file, MDH kinematics of the mount frame, analytic Jacobians |
 //! | [`calibration`] | sphere fit, coarse and accurate scanner-to-robot calibration, Transform |
+//! | [`store`] | calibration history and workpiece library (crash-safe files), model cache |
+//! | [`service`] | the tonic `VisionService`, health, reflection, metrics, compute queue |
+//! | [`config`] | service settings: file, `GRINDVIS_*` environment, flags |
 //! | [`rng`] | the seeded PRNG every random stage draws from |
 //! | [`wire`] | proto <-> domain conversions with field-naming errors |
 //! | [`inspect`] | difference cloud, targets, OBB, grinding paths, [`inspect::detect`] |
@@ -29,6 +32,7 @@
 
 pub mod calibration;
 pub mod cloud;
+pub mod config;
 pub mod features;
 pub mod inspect;
 pub mod io;
@@ -36,6 +40,8 @@ pub mod math;
 pub mod registration;
 pub mod rng;
 pub mod robot;
+pub mod service;
+pub mod store;
 pub mod synth;
 pub mod wire;
 

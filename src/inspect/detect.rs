@@ -67,6 +67,12 @@ pub enum DetectError {
         /// The registration that was refused (for diagnosis).
         registration: Box<Registration>,
     },
+    /// The caller asked to stop (deadline passed or client gone) after `stage`.
+    #[error("cancelled after the {stage} stage")]
+    Cancelled {
+        /// The last stage that completed.
+        stage: &'static str,
+    },
     /// A parameter is out of range.
     #[error("parameter {field}: {reason}")]
     BadParameter {
@@ -150,6 +156,18 @@ fn ms(t: Instant) -> f64 {
 /// [`DetectError::Registration`] for unusable input, [`DetectError::Unreliable`] when the
 /// registration fails the gate, [`DetectError::BadParameter`] for out-of-range overrides.
 pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> Result<DetectResult, DetectError> {
+    detect_cancellable(model, scan, params, &|| false)
+}
+
+/// [`detect`] that asks `stop` between stages (after registration, after the difference
+/// cloud) and returns [`DetectError::Cancelled`] when it says so — for a service whose client
+/// went away or whose deadline passed.
+pub fn detect_cancellable(
+    model: &SampleModel,
+    scan: &PointCloud,
+    params: &DetectParams,
+    stop: &(dyn Fn() -> bool + Sync),
+) -> Result<DetectResult, DetectError> {
     let t0 = Instant::now();
     for (field, v) in [
         ("difference_threshold_mm", params.difference_threshold_mm),
@@ -163,7 +181,13 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
             }
         }
     }
+    if stop() {
+        return Err(DetectError::Cancelled { stage: "start" });
+    }
     let registration = register(model, scan, &params.registration)?;
+    if stop() {
+        return Err(DetectError::Cancelled { stage: "registration" });
+    }
     if let Err(failure) = params.registration.gate.check(&registration.quality) {
         return Err(DetectError::Unreliable { failure, registration: Box::new(registration) });
     }
@@ -189,6 +213,9 @@ pub fn detect(model: &SampleModel, scan: &PointCloud, params: &DetectParams) -> 
         },
     );
     let difference_ms = ms(t);
+    if stop() {
+        return Err(DetectError::Cancelled { stage: "difference" });
+    }
 
     let t = Instant::now();
     let extra_pts: Vec<[f32; 3]> = diff.extra.iter().map(|&i| scan.points[i]).collect();

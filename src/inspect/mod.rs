@@ -13,7 +13,9 @@ mod obb;
 mod path;
 
 pub use cluster::{euclidean_clusters, ClusterParams};
-pub use detect::{detect, DetectError, DetectParams, DetectResult, DetectTimings, InspectScales, MachiningTarget};
+pub use detect::{
+    detect, detect_cancellable, DetectError, DetectParams, DetectResult, DetectTimings, InspectScales, MachiningTarget,
+};
 pub use difference::{difference, Difference, DifferenceParams, PointClass};
 pub use obb::{min_volume_obb, pca_obb, Obb};
 pub use path::{extract_path, PathMode, PathPoint, TargetPoints};

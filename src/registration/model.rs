@@ -78,6 +78,18 @@ const ICP_POINTS: usize = 10_000;
 const FEATURE_VOXELS: usize = 6_000;
 
 impl SampleModel {
+    /// Approximate heap size in bytes (clouds, normals, kd-trees, descriptors), for cache
+    /// budgets.
+    pub fn approx_bytes(&self) -> usize {
+        // Per point: position + normal (24 B) and a kd-tree slot (~16 B).
+        let level = |l: &Level| l.cloud.len() * 40;
+        level(&self.coarse)
+            + level(&self.fine)
+            + self.features.len() * std::mem::size_of::<Fpfh>()
+            + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
+            + 4096
+    }
+
     /// Builds the model of `sample` (sample frame; normals used as given when present,
     /// otherwise estimated toward `params.sample_viewpoint`).
     ///

@@ -1,0 +1,206 @@
+//! Heavy work off the async runtime: a rayon pool behind a bounded admission queue, with
+//! cancellation when the client goes away or its deadline passes.
+//!
+//! A job is admitted when fewer than `concurrency + queue_length` jobs are running or
+//! waiting, else refused at once with `RESOURCE_EXHAUSTED`. Admitted jobs wait for one of
+//! `concurrency` slots, then run on the pool; the tokio task only awaits a oneshot channel,
+//! so health checks and small RPCs are never blocked. The slot is released by the job itself
+//! when it finishes, so a cancelled job keeps its slot until it reaches its next stop check.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use tokio::sync::{oneshot, Semaphore};
+use tonic::Status;
+
+/// Set when the job should stop at its next check.
+#[derive(Debug, Clone, Default)]
+pub struct CancelFlag(Arc<AtomicBool>);
+
+impl CancelFlag {
+    /// Whether the job should stop.
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+
+    fn set(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Sets the flag when dropped: the request future was dropped (client cancelled, connection
+/// gone, server deadline) before the job finished.
+struct CancelOnDrop(CancelFlag, bool);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        if !self.1 {
+            self.0.set();
+        }
+    }
+}
+
+/// The compute pool and its queue.
+#[derive(Debug)]
+pub struct Compute {
+    pool: rayon::ThreadPool,
+    slots: Arc<Semaphore>,
+    admitted: Arc<AtomicUsize>,
+    limit: usize,
+    concurrency: usize,
+    queue_length: usize,
+}
+
+/// Decrements the admitted count when the job is over (or never started).
+struct Admission(Arc<AtomicUsize>);
+
+impl Drop for Admission {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+impl Compute {
+    /// A pool of `threads` threads (0: one per core) running `concurrency` jobs at once with
+    /// up to `queue_length` waiting.
+    pub fn new(threads: usize, concurrency: usize, queue_length: usize) -> Result<Self, rayon::ThreadPoolBuildError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("grindvis-compute-{i}"))
+            .build()?;
+        Ok(Self {
+            pool,
+            slots: Arc::new(Semaphore::new(concurrency)),
+            admitted: Arc::new(AtomicUsize::new(0)),
+            limit: concurrency + queue_length,
+            concurrency,
+            queue_length,
+        })
+    }
+
+    /// Runs `f` inside the pool without a slot (background work such as model warm-up).
+    pub fn install<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
+        self.pool.install(f)
+    }
+
+    /// Jobs running or waiting.
+    pub fn depth(&self) -> usize {
+        self.admitted.load(Ordering::Acquire)
+    }
+
+    /// Runs `job` on the pool and awaits its result. `deadline` (from the client's
+    /// `grpc-timeout`) stops waiting with `DEADLINE_EXCEEDED` and asks the job to stop.
+    pub async fn run<T, F>(&self, deadline: Option<Instant>, job: F) -> Result<T, Status>
+    where
+        T: Send + 'static,
+        F: FnOnce(&CancelFlag) -> T + Send + 'static,
+    {
+        let before = self.admitted.fetch_add(1, Ordering::AcqRel);
+        let admission = Admission(Arc::clone(&self.admitted));
+        if before >= self.limit {
+            return Err(Status::resource_exhausted(format!(
+                "busy: {} jobs running or queued (compute_concurrency {}, queue_length {}); retry later",
+                before, self.concurrency, self.queue_length
+            )));
+        }
+        let expired = || Status::deadline_exceeded("the deadline passed before the job could finish");
+        let wait = Arc::clone(&self.slots).acquire_owned();
+        let permit = match deadline {
+            Some(d) => tokio::time::timeout_at(d.into(), wait).await.map_err(|_| expired())?,
+            None => wait.await,
+        }
+        .map_err(|_| Status::unavailable("the server is shutting down"))?;
+        let flag = CancelFlag::default();
+        let mut guard = CancelOnDrop(flag.clone(), false);
+        let (tx, rx) = oneshot::channel();
+        let job_flag = flag.clone();
+        self.pool.spawn(move || {
+            let _permit = permit;
+            let _admission = admission;
+            let out = if job_flag.is_set() { None } else { Some(job(&job_flag)) };
+            let _ = tx.send(out);
+        });
+        let result = match deadline {
+            Some(d) => match tokio::time::timeout_at(d.into(), rx).await {
+                Ok(r) => r,
+                Err(_) => {
+                    flag.set();
+                    guard.1 = true;
+                    return Err(expired());
+                }
+            },
+            None => rx.await,
+        };
+        guard.1 = true;
+        match result {
+            Ok(Some(v)) => Ok(v),
+            Ok(None) => Err(Status::cancelled("cancelled before it started")),
+            Err(_) => Err(Status::internal("the compute job ended without a result")),
+        }
+    }
+}
+
+/// The deadline a client asked for in its `grpc-timeout` header (`<digits><H|M|S|m|u|n>`).
+pub fn deadline_of(meta: &tonic::metadata::MetadataMap) -> Option<Instant> {
+    let v = meta.get("grpc-timeout")?.to_str().ok()?;
+    let (num, unit) = v.split_at(v.len().checked_sub(1)?);
+    let n: u64 = num.parse().ok()?;
+    let d = match unit {
+        "H" => std::time::Duration::from_secs(n.saturating_mul(3600)),
+        "M" => std::time::Duration::from_secs(n.saturating_mul(60)),
+        "S" => std::time::Duration::from_secs(n),
+        "m" => std::time::Duration::from_millis(n),
+        "u" => std::time::Duration::from_micros(n),
+        "n" => std::time::Duration::from_nanos(n),
+        _ => return None,
+    };
+    Instant::now().checked_add(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn queue_overflow_deadlines_and_cancellation() {
+        let c = Arc::new(Compute::new(2, 1, 1).unwrap());
+        let stopped = Arc::new(AtomicBool::new(false));
+        // One running (loops until cancelled), one queued, the third refused.
+        let s2 = Arc::clone(&stopped);
+        let c1 = Arc::clone(&c);
+        let running = tokio::spawn(async move {
+            c1.run(Some(Instant::now() + Duration::from_millis(300)), move |flag| {
+                while !flag.is_set() {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                s2.store(true, Ordering::SeqCst);
+            })
+            .await
+        });
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let c2 = Arc::clone(&c);
+        let queued = tokio::spawn(async move { c2.run(None, |_| 42).await });
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let refused = c.run(None, |_| 0).await.unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::ResourceExhausted);
+        let r = running.await.unwrap().unwrap_err();
+        assert_eq!(r.code(), tonic::Code::DeadlineExceeded);
+        assert_eq!(queued.await.unwrap().unwrap(), 42);
+        assert!(stopped.load(Ordering::SeqCst), "the deadline asked the job to stop");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert_eq!(c.depth(), 0);
+    }
+
+    #[test]
+    fn grpc_timeout_header() {
+        let mut m = tonic::metadata::MetadataMap::new();
+        m.insert("grpc-timeout", "1500m".parse().unwrap());
+        let d = deadline_of(&m).unwrap();
+        let left = d.duration_since(Instant::now());
+        assert!(left <= Duration::from_millis(1500) && left > Duration::from_millis(1400));
+        m.insert("grpc-timeout", "x".parse().unwrap());
+        assert!(deadline_of(&m).is_none());
+    }
+}

@@ -1,0 +1,193 @@
+//! The workpiece library: each workpiece's sample cloud and default DetectParams on disk.
+//!
+//! Layout: `<id>/sample.ply` (binary PLY, normals kept) and `<id>/workpiece.json` (the proto3
+//! JSON `Workpiece`). The sample is written first and the metadata last, each with
+//! [`super::atomic_write`]: a workpiece exists exactly when its metadata does, so a crash
+//! mid-put leaves no half workpiece (the orphan directory is removed at the next start).
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::RwLock;
+
+use super::{atomic_write, io_err, remove_temporaries, sync_dir, valid_id, StoreError, StoreProblem};
+use crate::cloud::PointCloud;
+use crate::proto;
+
+const SAMPLE: &str = "sample.ply";
+const META: &str = "workpiece.json";
+
+/// A stored workpiece: its metadata (`Workpiece`) and where its sample lives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredWorkpiece {
+    /// The wire metadata.
+    pub meta: proto::Workpiece,
+    /// The sample cloud file.
+    pub sample_path: PathBuf,
+}
+
+/// Crash-safe workpiece library.
+#[derive(Debug)]
+pub struct WorkpieceStore {
+    dir: PathBuf,
+    items: RwLock<BTreeMap<String, StoredWorkpiece>>,
+}
+
+impl WorkpieceStore {
+    /// Opens (creating) the library in `dir`; returns it with the entries that were skipped.
+    pub fn open(dir: &Path) -> Result<(Self, Vec<StoreProblem>), StoreError> {
+        fs::create_dir_all(dir).map_err(io_err("creating", dir))?;
+        let mut problems = Vec::new();
+        let mut items = BTreeMap::new();
+        let entries = fs::read_dir(dir).map_err(io_err("listing", dir))?;
+        let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+        paths.sort();
+        for path in paths {
+            let id = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            remove_temporaries(&path);
+            let meta_path = path.join(META);
+            let sample_path = path.join(SAMPLE);
+            if !meta_path.exists() {
+                // An interrupted put (or delete): never acknowledged, so nothing is lost.
+                let _ = fs::remove_dir_all(&path);
+                continue;
+            }
+            let meta = fs::read(&meta_path).map_err(|e| e.to_string()).and_then(|b| {
+                serde_json::from_slice::<proto::Workpiece>(&b).map_err(|e| format!("corrupt metadata: {e}"))
+            });
+            match meta {
+                Ok(m) if m.id == id && sample_path.is_file() => {
+                    items.insert(id, StoredWorkpiece { meta: m, sample_path });
+                }
+                Ok(m) if m.id != id => {
+                    problems.push(StoreProblem { path: meta_path, reason: format!("names workpiece `{}`", m.id) })
+                }
+                Ok(_) => problems.push(StoreProblem { path: sample_path, reason: "sample cloud missing".into() }),
+                Err(reason) => problems.push(StoreProblem { path: meta_path, reason }),
+            }
+        }
+        Ok((Self { dir: dir.to_path_buf(), items: RwLock::new(items) }, problems))
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, BTreeMap<String, StoredWorkpiece>> {
+        self.items.read().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn write(&self) -> std::sync::RwLockWriteGuard<'_, BTreeMap<String, StoredWorkpiece>> {
+        self.items.write().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Stores (or replaces) a workpiece durably; `meta.id` must be a valid id.
+    pub fn put(&self, meta: proto::Workpiece, sample: &PointCloud) -> Result<StoredWorkpiece, StoreError> {
+        if !valid_id(&meta.id) {
+            return Err(StoreError::BadId(meta.id));
+        }
+        let dir = self.dir.join(&meta.id);
+        let mut items = self.write();
+        fs::create_dir_all(&dir).map_err(io_err("creating", &dir))?;
+        sync_dir(&self.dir)?;
+        let mut ply = Vec::new();
+        crate::io::write_ply(&mut ply, sample, None).map_err(|e| StoreError::Encode(e.to_string()))?;
+        let sample_path = dir.join(SAMPLE);
+        // Replacing: drop the old metadata first so a crash between the two writes cannot
+        // pair the old metadata with the new sample.
+        if items.contains_key(&meta.id) {
+            let old = dir.join(META);
+            fs::remove_file(&old).map_err(io_err("removing", &old))?;
+            sync_dir(&dir)?;
+            items.remove(&meta.id);
+        }
+        atomic_write(&sample_path, &ply)?;
+        let json = serde_json::to_vec_pretty(&meta).map_err(|e| StoreError::Encode(e.to_string()))?;
+        atomic_write(&dir.join(META), &json)?;
+        let stored = StoredWorkpiece { meta: meta.clone(), sample_path };
+        items.insert(meta.id.clone(), stored.clone());
+        Ok(stored)
+    }
+
+    /// One workpiece.
+    pub fn get(&self, id: &str) -> Result<StoredWorkpiece, StoreError> {
+        if !valid_id(id) {
+            return Err(StoreError::BadId(id.to_string()));
+        }
+        self.read().get(id).cloned().ok_or_else(|| StoreError::NotFound { kind: "workpiece", id: id.to_string() })
+    }
+
+    /// Loads a workpiece's sample cloud from disk.
+    pub fn load_sample(&self, w: &StoredWorkpiece) -> Result<PointCloud, StoreError> {
+        crate::io::read_file(&w.sample_path).map(|l| l.cloud).map_err(|e| StoreError::Io {
+            what: "reading sample",
+            path: w.sample_path.clone(),
+            source: std::io::Error::other(e.to_string()),
+        })
+    }
+
+    /// All workpieces, by id.
+    pub fn list(&self) -> Vec<proto::Workpiece> {
+        self.read().values().map(|w| w.meta.clone()).collect()
+    }
+
+    /// Deletes a workpiece: its metadata first (the commit point), then its files.
+    pub fn delete(&self, id: &str) -> Result<(), StoreError> {
+        if !valid_id(id) {
+            return Err(StoreError::BadId(id.to_string()));
+        }
+        let mut items = self.write();
+        if items.remove(id).is_none() {
+            return Err(StoreError::NotFound { kind: "workpiece", id: id.to_string() });
+        }
+        let dir = self.dir.join(id);
+        let meta = dir.join(META);
+        fs::remove_file(&meta).map_err(io_err("removing", &meta))?;
+        sync_dir(&dir)?;
+        fs::remove_dir_all(&dir).map_err(io_err("removing", &dir))?;
+        sync_dir(&self.dir)
+    }
+
+    /// Number of workpieces.
+    pub fn len(&self) -> usize {
+        self.read().len()
+    }
+
+    /// Whether the library is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn put_get_delete_restart_and_partial_puts() {
+        let dir = std::env::temp_dir().join(format!("grindvis-wpstore-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let (s, _) = WorkpieceStore::open(&dir).unwrap();
+        let cloud = PointCloud::with_normals(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], vec![[0.0, 0.0, 1.0]; 2]);
+        let meta = proto::Workpiece { id: "bracket-1".into(), sample_points: 2, ..Default::default() };
+        s.put(meta.clone(), &cloud).unwrap();
+        assert!(matches!(
+            s.put(proto::Workpiece { id: "../x".into(), ..Default::default() }, &cloud),
+            Err(StoreError::BadId(_))
+        ));
+        let w = s.get("bracket-1").unwrap();
+        assert_eq!(s.load_sample(&w).unwrap(), cloud);
+        // A put interrupted before its metadata: a directory with only a sample.
+        fs::create_dir_all(dir.join("half")).unwrap();
+        fs::write(dir.join("half").join(SAMPLE), b"ply").unwrap();
+        // Corrupt metadata: reported.
+        fs::create_dir_all(dir.join("broken")).unwrap();
+        fs::write(dir.join("broken").join(SAMPLE), b"ply").unwrap();
+        fs::write(dir.join("broken").join(META), b"{{{").unwrap();
+        drop(s);
+        let (s, problems) = WorkpieceStore::open(&dir).unwrap();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert_eq!(s.list().iter().map(|w| w.id.as_str()).collect::<Vec<_>>(), ["bracket-1"]);
+        assert!(!dir.join("half").exists(), "the half put is cleaned up");
+        s.delete("bracket-1").unwrap();
+        assert!(matches!(s.get("bracket-1"), Err(StoreError::NotFound { .. })));
+        assert!(matches!(s.delete("bracket-1"), Err(StoreError::NotFound { .. })));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}
