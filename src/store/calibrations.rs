@@ -227,7 +227,7 @@ mod tests {
         // The active record itself corrupt: reported, nothing active, the rest served.
         fs::write(dir.join(format!("{}.json", b.id)), b"garbage").unwrap();
         let (s, problems) = CalibrationStore::open(&dir).unwrap();
-        assert_eq!(problems.len(), 2);
+        assert_eq!(problems.len(), 3, "bogus, the corrupt active record, and the dangling ACTIVE pointer");
         assert_eq!(s.active_id(), None);
         assert_eq!(s.len(), 1);
         fs::remove_dir_all(&dir).unwrap();
