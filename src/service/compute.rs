@@ -141,8 +141,80 @@ impl Compute {
     }
 }
 
-/// The deadline a client asked for in its `grpc-timeout` header (`<digits><H|M|S|m|u|n>`).
-pub fn deadline_of(meta: &tonic::metadata::MetadataMap) -> Option<Instant> {
+/// When a request's headers arrived (set by [`ArrivalLayer`] before the body is decoded).
+#[derive(Debug, Clone, Copy)]
+pub struct ArrivedAt(pub Instant);
+
+/// Stamps every request with [`ArrivedAt`], so deadlines count from arrival as the
+/// transport's own timer does, not from when the decoded message reached the handler.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ArrivalLayer;
+
+impl<S> tower::Layer<S> for ArrivalLayer {
+    type Service = Arrival<S>;
+    fn layer(&self, inner: S) -> Arrival<S> {
+        Arrival(inner)
+    }
+}
+
+/// The service [`ArrivalLayer`] wraps. It also enforces the client's deadline from arrival,
+/// answering `DEADLINE_EXCEEDED` (the transport's own timer would answer `CANCELLED`), and
+/// dropping the handler, which asks any compute job to stop.
+#[derive(Debug, Clone)]
+pub struct Arrival<S>(S);
+
+type BoxFuture<T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send>>;
+
+impl<S, B> tonic::codegen::Service<tonic::codegen::http::Request<B>> for Arrival<S>
+where
+    S: tonic::codegen::Service<
+        tonic::codegen::http::Request<B>,
+        Response = tonic::codegen::http::Response<tonic::body::Body>,
+    >,
+    S::Future: Send + 'static,
+    S::Error: Send + 'static,
+{
+    type Response = S::Response;
+    type Error = S::Error;
+    type Future = BoxFuture<Result<S::Response, S::Error>>;
+
+    fn poll_ready(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Result<(), Self::Error>> {
+        self.0.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: tonic::codegen::http::Request<B>) -> Self::Future {
+        let now = Instant::now();
+        req.extensions_mut().insert(ArrivedAt(now));
+        let meta = tonic::metadata::MetadataMap::from_headers(req.headers().clone());
+        let deadline = timeout_of(&meta).and_then(|d| now.checked_add(d.saturating_sub(margin(d))));
+        let fut = self.0.call(req);
+        Box::pin(async move {
+            match deadline {
+                Some(d) => match tokio::time::timeout_at(d.into(), fut).await {
+                    Ok(r) => r,
+                    Err(_) => {
+                        Ok(Status::deadline_exceeded("the deadline passed before the answer was ready").into_http())
+                    }
+                },
+                None => fut.await,
+            }
+        })
+    }
+}
+
+/// How much earlier than the client's deadline the server gives up: 5 %, at most 5 ms.
+fn margin(d: std::time::Duration) -> std::time::Duration {
+    (d / 20).min(std::time::Duration::from_millis(5))
+}
+
+/// The deadline of a request: its `grpc-timeout` counted from arrival.
+pub fn deadline<T>(req: &tonic::Request<T>) -> Option<Instant> {
+    let arrived = req.extensions().get::<ArrivedAt>().map_or_else(Instant::now, |a| a.0);
+    timeout_of(req.metadata()).and_then(|d| arrived.checked_add(d.saturating_sub(margin(d))))
+}
+
+/// The timeout a client asked for in its `grpc-timeout` header (`<digits><H|M|S|m|u|n>`).
+pub fn timeout_of(meta: &tonic::metadata::MetadataMap) -> Option<std::time::Duration> {
     let v = meta.get("grpc-timeout")?.to_str().ok()?;
     let (num, unit) = v.split_at(v.len().checked_sub(1)?);
     let n: u64 = num.parse().ok()?;
@@ -155,7 +227,7 @@ pub fn deadline_of(meta: &tonic::metadata::MetadataMap) -> Option<Instant> {
         "n" => std::time::Duration::from_nanos(n),
         _ => return None,
     };
-    Instant::now().checked_add(d)
+    Some(d)
 }
 
 #[cfg(test)]
@@ -197,10 +269,12 @@ mod tests {
     fn grpc_timeout_header() {
         let mut m = tonic::metadata::MetadataMap::new();
         m.insert("grpc-timeout", "1500m".parse().unwrap());
-        let d = deadline_of(&m).unwrap();
-        let left = d.duration_since(Instant::now());
-        assert!(left <= Duration::from_millis(1500) && left > Duration::from_millis(1400));
+        assert_eq!(timeout_of(&m), Some(Duration::from_millis(1500)));
+        let mut req = tonic::Request::new(());
+        *req.metadata_mut() = m.clone();
+        let left = deadline(&req).unwrap().duration_since(Instant::now());
+        assert!(left <= Duration::from_millis(1500) && left > Duration::from_millis(1400), "{left:?}");
         m.insert("grpc-timeout", "x".parse().unwrap());
-        assert!(deadline_of(&m).is_none());
+        assert!(timeout_of(&m).is_none());
     }
 }

@@ -9,7 +9,7 @@ use prost::Message;
 use tonic::{Code, Request, Response, Status};
 use tracing::Instrument;
 
-use super::compute::deadline_of;
+use super::compute::deadline;
 use super::{status, State};
 use crate::calibration::{calibrate, scanner_to_base, Calibration};
 use crate::inspect::detect_cancellable;
@@ -32,15 +32,22 @@ impl Service {
         Self { state }
     }
 
-    /// Runs one RPC inside its span and records its outcome.
+    /// Runs one RPC inside its span, within the client's deadline, and records its outcome.
     async fn observe<T>(
         &self,
         method: &'static str,
+        deadline: Option<Instant>,
         fut: impl Future<Output = Result<T, Status>>,
     ) -> Result<Response<T>, Status> {
         let t = Instant::now();
         let span = tracing::info_span!("rpc", method);
-        let r = fut.instrument(span.clone()).await;
+        let fut = fut.instrument(span.clone());
+        let r = match deadline {
+            Some(d) => tokio::time::timeout_at(d.into(), fut)
+                .await
+                .unwrap_or_else(|_| Err(Status::deadline_exceeded("the deadline passed before the answer was ready"))),
+            None => fut.await,
+        };
         let secs = t.elapsed().as_secs_f64();
         let code = r.as_ref().map_or_else(Status::code, |_| Code::Ok);
         self.state.metrics.rpc(method, code, secs);
@@ -112,9 +119,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::PutWorkpieceRequest>,
     ) -> Result<Response<proto::Workpiece>, Status> {
-        let deadline = deadline_of(req.metadata());
+        let deadline = deadline(&req);
         let req = req.into_inner();
-        self.observe("PutWorkpiece", async move {
+        self.observe("PutWorkpiece", deadline, async move {
             if !valid_id(&req.id) {
                 return Err(Status::invalid_argument(format!(
                     "id: `{}` is not allowed: use 1–128 characters from A–Z a–z 0–9 . _ - , not starting with . or -",
@@ -158,8 +165,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::GetWorkpieceRequest>,
     ) -> Result<Response<proto::Workpiece>, Status> {
+        let deadline = deadline(&req);
         let id = req.into_inner().id;
-        self.observe("GetWorkpiece", async move {
+        self.observe("GetWorkpiece", deadline, async move {
             self.state.workpieces.get(&id).map(|w| w.meta).map_err(|e| status::store(e, "id"))
         })
         .await
@@ -167,9 +175,10 @@ impl VisionService for Service {
 
     async fn list_workpieces(
         &self,
-        _req: Request<proto::ListWorkpiecesRequest>,
+        req: Request<proto::ListWorkpiecesRequest>,
     ) -> Result<Response<proto::ListWorkpiecesResponse>, Status> {
-        self.observe("ListWorkpieces", async move {
+        let deadline = deadline(&req);
+        self.observe("ListWorkpieces", deadline, async move {
             Ok(proto::ListWorkpiecesResponse { workpieces: self.state.workpieces.list() })
         })
         .await
@@ -179,8 +188,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::DeleteWorkpieceRequest>,
     ) -> Result<Response<proto::DeleteWorkpieceResponse>, Status> {
+        let deadline = deadline(&req);
         let id = req.into_inner().id;
-        self.observe("DeleteWorkpiece", async move {
+        self.observe("DeleteWorkpiece", deadline, async move {
             self.state.workpieces.delete(&id).map_err(|e| status::store(e, "id"))?;
             self.state.cache.remove_workpiece(&id);
             tracing::info!(workpiece = %id, "workpiece deleted");
@@ -190,9 +200,9 @@ impl VisionService for Service {
     }
 
     async fn detect(&self, req: Request<proto::DetectRequest>) -> Result<Response<proto::DetectResponse>, Status> {
-        let deadline = deadline_of(req.metadata());
+        let deadline = deadline(&req);
         let req = req.into_inner();
-        self.observe("Detect", async move {
+        self.observe("Detect", deadline, async move {
             // Everything cheap is checked before any compute is spent.
             let source = match (req.workpiece.is_empty(), req.sample.clone()) {
                 (false, None) => SampleSource::Stored(
@@ -286,9 +296,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::CalibrateRequest>,
     ) -> Result<Response<proto::CalibrateResponse>, Status> {
-        let deadline = deadline_of(req.metadata());
+        let deadline = deadline(&req);
         let req = req.into_inner();
-        self.observe("Calibrate", async move {
+        self.observe("Calibrate", deadline, async move {
             let opts = wc::calibrate_options(&req).map_err(status::field)?;
             let st = Arc::clone(&self.state);
             let (note, activate) = (req.note.clone(), req.activate);
@@ -342,8 +352,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::TransformRequest>,
     ) -> Result<Response<proto::TransformResponse>, Status> {
+        let deadline = deadline(&req);
         let req = req.into_inner();
-        self.observe("Transform", async move {
+        self.observe("Transform", deadline, async move {
             if req.points.len() > self.state.config.max_points {
                 return Err(Status::resource_exhausted(format!(
                     "points: {} exceeds max_points = {}",
@@ -370,8 +381,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::GetCalibrationRequest>,
     ) -> Result<Response<proto::Calibration>, Status> {
+        let deadline = deadline(&req);
         let id = req.into_inner().id;
-        self.observe("GetCalibration", async move {
+        self.observe("GetCalibration", deadline, async move {
             match self.state.calibrations.get(&id) {
                 Ok(r) => Ok(r.calibration.unwrap_or_default()),
                 Err(crate::store::StoreError::NotFound { .. }) if id.is_empty() => {
@@ -385,9 +397,10 @@ impl VisionService for Service {
 
     async fn list_calibrations(
         &self,
-        _req: Request<proto::ListCalibrationsRequest>,
+        req: Request<proto::ListCalibrationsRequest>,
     ) -> Result<Response<proto::ListCalibrationsResponse>, Status> {
-        self.observe("ListCalibrations", async move {
+        let deadline = deadline(&req);
+        self.observe("ListCalibrations", deadline, async move {
             Ok(proto::ListCalibrationsResponse { calibrations: self.state.calibrations.list() })
         })
         .await
@@ -397,8 +410,9 @@ impl VisionService for Service {
         &self,
         req: Request<proto::ActivateCalibrationRequest>,
     ) -> Result<Response<proto::Calibration>, Status> {
+        let deadline = deadline(&req);
         let id = req.into_inner().id;
-        self.observe("ActivateCalibration", async move {
+        self.observe("ActivateCalibration", deadline, async move {
             if id.is_empty() {
                 return Err(Status::invalid_argument("id: is empty; name the calibration to activate"));
             }

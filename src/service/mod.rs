@@ -229,11 +229,14 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
     let (reporter, health) = tonic_health::server::health_reporter();
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServeError::Transport(e.to_string()))?;
+    // Reflection v1 and, for older grpcurl and grpcio-reflection, v1alpha.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1().map_err(|e| ServeError::Transport(e.to_string()))?;
+    let reflection_v1alpha = reflection().build_v1alpha().map_err(|e| ServeError::Transport(e.to_string()))?;
     let limit = state.config.max_message_mb.saturating_mul(1 << 20);
     let vision = VisionServiceServer::new(Service::new(Arc::clone(&state)))
         .max_decoding_message_size(limit)
@@ -250,8 +253,10 @@ pub async fn serve(
         tracing::info!("shutting down: draining in-flight RPCs");
     };
     tonic::transport::Server::builder()
+        .layer(compute::ArrivalLayer)
         .add_service(health)
-        .add_service(reflection)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(vision)
         .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), on_shutdown)
         .await

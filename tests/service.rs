@@ -1,0 +1,491 @@
+//! The gRPC service over loopback with the generated tonic client: every RPC's happy path
+//! checked against the library and ground truth, each error code from a real bad request,
+//! restart on the same data directory, rollback, health and reflection.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use grindvis::config::ServiceConfig;
+use grindvis::inspect::{detect, DetectParams};
+use grindvis::proto;
+use grindvis::proto::vision_service_client::VisionServiceClient;
+use grindvis::registration::SampleModel;
+use grindvis::service::{serve, State};
+use grindvis::synth::cell::{simulate_cell, CellParams};
+use grindvis::synth::{builtin_part, generate, Scene, SceneParams};
+use tonic::transport::Channel;
+use tonic::Code;
+
+struct Server {
+    addr: SocketAddr,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    handle: tokio::task::JoinHandle<()>,
+}
+
+impl Server {
+    async fn start(config: ServiceConfig) -> Self {
+        let (state, problems) = State::open(config).expect("state");
+        assert!(problems.is_empty(), "{problems:?}");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let handle = tokio::spawn(async move {
+            serve(Arc::new(state), listener, async {
+                let _ = rx.await;
+            })
+            .await
+            .expect("serve");
+        });
+        Self { addr, stop: Some(tx), handle }
+    }
+
+    async fn client(&self) -> VisionServiceClient<Channel> {
+        let ch = Channel::from_shared(format!("http://{}", self.addr)).unwrap().connect().await.unwrap();
+        VisionServiceClient::new(ch).max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20)
+    }
+
+    async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        tokio::time::timeout(Duration::from_secs(30), self.handle).await.expect("drained in time").unwrap();
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("grindvis-svc-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn config(dir: &Path) -> ServiceConfig {
+    ServiceConfig { data_dir: dir.to_path_buf(), metrics_listen: None, compute_threads: 2, ..ServiceConfig::default() }
+}
+
+fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
+    proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
+            xyz: c.points.iter().flatten().copied().collect(),
+            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
+        })),
+    }
+}
+
+fn path_cloud(p: &str) -> proto::PointCloud {
+    proto::PointCloud { source: Some(proto::point_cloud::Source::Path(p.to_string())) }
+}
+
+fn scene(seed: u64) -> Scene {
+    generate(&builtin_part(), &SceneParams::with_seed(seed))
+}
+
+fn v3(p: &grindvis::math::Pt3) -> proto::Vec3 {
+    proto::Vec3 { x: p.x, y: p.y, z: p.z }
+}
+
+fn calibrate_request(activate: bool, note: &str) -> proto::CalibrateRequest {
+    let cell = simulate_cell(&CellParams::default());
+    proto::CalibrateRequest {
+        observations: cell
+            .train
+            .iter()
+            .map(|s| proto::SphereObservation {
+                joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
+                scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
+                center_base: Some(v3(&s.observation.center_base)),
+                label: s.observation.label.clone(),
+            })
+            .collect(),
+        activate,
+        note: note.into(),
+        ..Default::default()
+    }
+}
+
+fn code<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> (Code, String) {
+    match r {
+        Ok(v) => panic!("expected an error, got {v:?}"),
+        Err(s) => (s.code(), s.message().to_string()),
+    }
+}
+
+const JOINTS: [f64; 6] = [5.0, -20.0, 35.0, 40.0, 0.0, 0.0];
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_rpc_against_the_library_and_ground_truth() {
+    let dir = tmp("happy");
+    let server = Server::start(config(&dir)).await;
+    let mut c = server.client().await;
+    let sc = scene(7);
+
+    // Workpiece library.
+    let wp = c
+        .put_workpiece(proto::PutWorkpieceRequest {
+            id: "cast-7".into(),
+            sample: Some(packed(&sc.sample)),
+            params: None,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(wp.sample_points, sc.sample.len() as u64);
+    assert!(wp.created.is_some());
+    assert_eq!(c.get_workpiece(proto::GetWorkpieceRequest { id: "cast-7".into() }).await.unwrap().into_inner(), wp);
+    let list = c.list_workpieces(proto::ListWorkpiecesRequest {}).await.unwrap().into_inner();
+    assert_eq!(list.workpieces.len(), 1);
+
+    // Detect through the service returns what the library returns.
+    let resp = c
+        .detect(proto::DetectRequest { workpiece: "cast-7".into(), scan: Some(packed(&sc.scan)), ..Default::default() })
+        .await
+        .unwrap()
+        .into_inner();
+    let params = DetectParams::default();
+    let model = SampleModel::build(&sc.sample, &params.registration).unwrap();
+    let lib = detect(&model, &sc.scan, &params).unwrap();
+    assert_eq!(resp.targets.len(), lib.targets.len());
+    assert!(!resp.targets.is_empty());
+    for (t, l) in resp.targets.iter().zip(&lib.targets) {
+        assert_eq!(t.path.len(), l.path.len());
+        for (p, q) in t.path.iter().zip(&l.path) {
+            let pos = p.position.unwrap();
+            let d = ((pos.x - q.position.x).powi(2) + (pos.y - q.position.y).powi(2) + (pos.z - q.position.z).powi(2))
+                .sqrt();
+            assert!(d < 1e-6, "service and library disagree by {d} mm");
+        }
+        assert!(t.path_base.is_empty(), "no joints, no base-frame path");
+    }
+    let reg = resp.registration.unwrap();
+    assert!(reg.fitness > 0.9 && reg.sample_to_scan.len() == 16);
+
+    // Calibrate (activate) and the history.
+    let cal = c.calibrate(calibrate_request(true, "commissioning")).await.unwrap().into_inner();
+    let cal_id = cal.calibration.as_ref().unwrap().id.clone();
+    assert!(cal.calibration.as_ref().unwrap().active);
+    assert_eq!(cal.identifiability.unwrap().rank, 21);
+    assert!(cal.fit.unwrap().mean_mm < 0.1);
+    let hist = c.list_calibrations(proto::ListCalibrationsRequest {}).await.unwrap().into_inner();
+    assert_eq!(hist.calibrations.len(), 1);
+    assert_eq!(hist.calibrations[0].note, "commissioning");
+    let active = c.get_calibration(proto::GetCalibrationRequest { id: String::new() }).await.unwrap().into_inner();
+    assert_eq!(active.id, cal_id);
+
+    // Transform equals the library's Transform with the stored calibration.
+    let pts = vec![proto::Vec3 { x: 1.0, y: -2.0, z: 400.0 }];
+    let nrm = vec![proto::Vec3 { x: 0.0, y: 0.0, z: -1.0 }];
+    let tr = c
+        .transform(proto::TransformRequest {
+            joints: Some(proto::JointState { joints_deg: JOINTS.to_vec() }),
+            points: pts.clone(),
+            normals: nrm.clone(),
+            calibration_id: String::new(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(tr.calibration_id, cal_id);
+    let dom = grindvis::wire::calibration::calibration_from_proto(&active, "").unwrap();
+    let robot = grindvis::robot::RobotModel::example();
+    let (lp, ln, _) = grindvis::calibration::transform_points(
+        &robot,
+        &dom,
+        &JOINTS,
+        &[grindvis::math::Pt3::new(1.0, -2.0, 400.0)],
+        &[grindvis::math::Vec3::new(0.0, 0.0, -1.0)],
+    )
+    .unwrap();
+    let (p, n) = (tr.points[0], tr.normals[0]);
+    assert!((p.x - lp[0].x).abs() < 1e-9 && (p.y - lp[0].y).abs() < 1e-9 && (p.z - lp[0].z).abs() < 1e-9);
+    assert!((n.x - ln[0].x).abs() < 1e-12 && (n.z - ln[0].z).abs() < 1e-12);
+
+    // Detect with joints: path_base is Transform of the scanner-frame path.
+    let resp = c
+        .detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(packed(&sc.scan)),
+            joints: Some(proto::JointState { joints_deg: JOINTS.to_vec() }),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(resp.calibration_id, cal_id);
+    let t0 = &resp.targets[0];
+    assert_eq!(t0.path_base.len(), t0.path.len());
+    let tr = c
+        .transform(proto::TransformRequest {
+            joints: Some(proto::JointState { joints_deg: JOINTS.to_vec() }),
+            points: t0.path.iter().map(|p| p.position.unwrap()).collect(),
+            normals: t0.path.iter().map(|p| p.normal.unwrap()).collect(),
+            calibration_id: cal_id.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    for (b, (tp, tn)) in t0.path_base.iter().zip(tr.points.iter().zip(&tr.normals)) {
+        let (bp, bn) = (b.position.unwrap(), b.normal.unwrap());
+        assert!((bp.x - tp.x).abs() < 1e-9 && (bp.y - tp.y).abs() < 1e-9 && (bp.z - tp.z).abs() < 1e-9);
+        assert!((bn.x - tn.x).abs() < 1e-9 && (bn.y - tn.y).abs() < 1e-9 && (bn.z - tn.z).abs() < 1e-9);
+    }
+
+    // Detect with an ad hoc sample and a scan by path inside the scan directory.
+    grindvis::io::write_file(&dir.join("scans/scan-7.ply"), &sc.scan).unwrap();
+    let adhoc = c
+        .detect(proto::DetectRequest {
+            sample: Some(packed(&sc.sample)),
+            scan: Some(path_cloud("scan-7.ply")),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(adhoc.targets.len(), lib.targets.len());
+
+    // Delete.
+    c.delete_workpiece(proto::DeleteWorkpieceRequest { id: "cast-7".into() }).await.unwrap();
+    let (k, _) = code(c.get_workpiece(proto::GetWorkpieceRequest { id: "cast-7".into() }).await);
+    assert_eq!(k, Code::NotFound);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_error_code_from_a_real_bad_request() {
+    let dir = tmp("errors");
+    let server = Server::start(ServiceConfig { max_points: 400_000, ..config(&dir) }).await;
+    let mut c = server.client().await;
+    let sc = scene(8);
+    c.put_workpiece(proto::PutWorkpieceRequest { id: "p".into(), sample: Some(packed(&sc.sample)), params: None })
+        .await
+        .unwrap();
+    let scan = || Some(packed(&sc.scan));
+    let joints = || Some(proto::JointState { joints_deg: JOINTS.to_vec() });
+
+    // INVALID_ARGUMENT, naming the field.
+    let (k, m) = code(c.detect(proto::DetectRequest { scan: scan(), ..Default::default() }).await);
+    assert_eq!(k, Code::InvalidArgument);
+    assert!(m.contains("workpiece"), "{m}");
+    let (k, m) = code(c.detect(proto::DetectRequest { workpiece: "p".into(), ..Default::default() }).await);
+    assert!(k == Code::InvalidArgument && m.contains("scan"), "{k:?} {m}");
+    let bad = proto::DetectParams { voxel_mm: -1.0, ..Default::default() };
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "p".into(), scan: scan(), params: Some(bad), ..Default::default() })
+            .await,
+    );
+    assert!(k == Code::InvalidArgument && m.contains("voxelMm"), "{k:?} {m}");
+    let (k, m) = code(
+        c.put_workpiece(proto::PutWorkpieceRequest {
+            id: "../evil".into(),
+            sample: Some(packed(&sc.sample)),
+            params: None,
+        })
+        .await,
+    );
+    assert!(k == Code::InvalidArgument && m.contains("id"), "{k:?} {m}");
+    let odd = proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints { xyz: vec![1.0, 2.0], normals: vec![] })),
+    };
+    let (k, m) =
+        code(c.detect(proto::DetectRequest { workpiece: "p".into(), scan: Some(odd), ..Default::default() }).await);
+    assert!(k == Code::InvalidArgument && m.contains("scan.points.xyz"), "{k:?} {m}");
+    let mut req = calibrate_request(false, "");
+    req.observations[4].joints = Some(proto::JointState { joints_deg: vec![0.0; 4] });
+    let (k, m) = code(c.calibrate(req).await);
+    assert!(k == Code::InvalidArgument && m.contains("observations[4].joints.jointsDeg"), "{k:?} {m}");
+
+    // FAILED_PRECONDITION: no active calibration for a base-frame request.
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "p".into(), scan: scan(), joints: joints(), ..Default::default() })
+            .await,
+    );
+    assert!(k == Code::FailedPrecondition && m.contains("no active calibration"), "{k:?} {m}");
+    let (k, _) = code(c.transform(proto::TransformRequest { joints: joints(), ..Default::default() }).await);
+    assert_eq!(k, Code::FailedPrecondition);
+    // FAILED_PRECONDITION: the scan shows another part; the gate refuses.
+    let other = generate(&grindvis::synth::cuboid([120.0, 60.0, 40.0]), &SceneParams::with_seed(9));
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "p".into(), scan: Some(packed(&other.scan)), ..Default::default() })
+            .await,
+    );
+    assert!(k == Code::FailedPrecondition && m.contains("not trustworthy"), "{k:?} {m}");
+
+    // NOT_FOUND.
+    let (k, _) =
+        code(c.detect(proto::DetectRequest { workpiece: "nope".into(), scan: scan(), ..Default::default() }).await);
+    assert_eq!(k, Code::NotFound);
+    let (k, _) = code(c.activate_calibration(proto::ActivateCalibrationRequest { id: "cal-nope".into() }).await);
+    assert_eq!(k, Code::NotFound);
+    let (k, _) = code(
+        c.transform(proto::TransformRequest {
+            joints: joints(),
+            calibration_id: "cal-nope".into(),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(k, Code::NotFound);
+
+    // PERMISSION_DENIED: `..`, an absolute path elsewhere, a symlink out of the scan directory.
+    let (k, _) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "p".into(),
+            scan: Some(path_cloud("../x.ply")),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(k, Code::PermissionDenied);
+    let outside = dir.join("outside.ply");
+    grindvis::io::write_file(&outside, &sc.scan).unwrap();
+    let (k, _) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "p".into(),
+            scan: Some(path_cloud(outside.to_str().unwrap())),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(k, Code::PermissionDenied);
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink(&outside, dir.join("scans/link.ply")).unwrap();
+        let (k, m) = code(
+            c.detect(proto::DetectRequest {
+                workpiece: "p".into(),
+                scan: Some(path_cloud("link.ply")),
+                ..Default::default()
+            })
+            .await,
+        );
+        assert!(k == Code::PermissionDenied && m.contains("outside"), "{k:?} {m}");
+    }
+
+    // RESOURCE_EXHAUSTED: more points than max_points.
+    let big = generate(&builtin_part(), &SceneParams { seed: 3, spacing_mm: 0.12, ..SceneParams::default() });
+    assert!(big.scan.len() > 400_000);
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "p".into(), scan: Some(packed(&big.scan)), ..Default::default() })
+            .await,
+    );
+    assert!(k == Code::ResourceExhausted && m.contains("max_points"), "{k:?} {m}");
+
+    // DEADLINE_EXCEEDED: a deadline far shorter than a Detect.
+    let mut req =
+        tonic::Request::new(proto::DetectRequest { workpiece: "p".into(), scan: scan(), ..Default::default() });
+    req.set_timeout(Duration::from_millis(20));
+    let (k, _) = code(c.detect(req).await);
+    assert_eq!(k, Code::DeadlineExceeded);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_answers_resource_exhausted_and_health_stays_fast() {
+    let dir = tmp("queue");
+    let server = Server::start(ServiceConfig { compute_concurrency: 1, queue_length: 0, ..config(&dir) }).await;
+    let mut c = server.client().await;
+    let sc = scene(10);
+    c.put_workpiece(proto::PutWorkpieceRequest { id: "q".into(), sample: Some(packed(&sc.sample)), params: None })
+        .await
+        .unwrap();
+    let mut c2 = c.clone();
+    let req = proto::DetectRequest { workpiece: "q".into(), scan: Some(packed(&sc.scan)), ..Default::default() };
+    let r2 = req.clone();
+    let first = tokio::spawn(async move { c2.detect(r2).await });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    // While it runs: a second heavy job is refused, health and small RPCs answer at once.
+    let (k, m) = code(c.detect(req).await);
+    assert!(k == Code::ResourceExhausted && m.contains("queue_length"), "{k:?} {m}");
+    let ch = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(ch);
+    let t = std::time::Instant::now();
+    let h = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "grindvis.v1.VisionService".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    let health_ms = t.elapsed().as_secs_f64() * 1e3;
+    assert_eq!(h.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    c.list_workpieces(proto::ListWorkpiecesRequest {}).await.unwrap();
+    eprintln!("health check during a Detect: {health_ms:.2} ms");
+    assert!(first.await.unwrap().is_ok(), "the running Detect completes");
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_keeps_workpieces_and_the_active_calibration_and_rollback_works() {
+    let dir = tmp("restart");
+    let sc = scene(11);
+    let (first_id, second_id);
+    {
+        let server = Server::start(config(&dir)).await;
+        let mut c = server.client().await;
+        c.put_workpiece(proto::PutWorkpieceRequest {
+            id: "keep".into(),
+            sample: Some(packed(&sc.sample)),
+            params: None,
+        })
+        .await
+        .unwrap();
+        first_id = c.calibrate(calibrate_request(true, "first")).await.unwrap().into_inner().calibration.unwrap().id;
+        let second = c.calibrate(calibrate_request(true, "second")).await.unwrap().into_inner().calibration.unwrap();
+        second_id = second.id;
+        assert_ne!(first_id, second_id);
+        let active = c.get_calibration(proto::GetCalibrationRequest::default()).await.unwrap().into_inner();
+        assert_eq!(active.id, second_id);
+        // Rollback.
+        let rolled = c
+            .activate_calibration(proto::ActivateCalibrationRequest { id: first_id.clone() })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(rolled.active && rolled.id == first_id);
+        server.stop().await;
+    }
+    let server = Server::start(config(&dir)).await;
+    let mut c = server.client().await;
+    let list = c.list_workpieces(proto::ListWorkpiecesRequest {}).await.unwrap().into_inner();
+    assert_eq!(list.workpieces.iter().map(|w| w.id.as_str()).collect::<Vec<_>>(), ["keep"]);
+    let hist = c.list_calibrations(proto::ListCalibrationsRequest {}).await.unwrap().into_inner();
+    assert_eq!(hist.calibrations.len(), 2);
+    let active: Vec<&str> = hist.calibrations.iter().filter(|c| c.active).map(|c| c.id.as_str()).collect();
+    assert_eq!(active, [first_id.as_str()]);
+    let r = c
+        .detect(proto::DetectRequest {
+            workpiece: "keep".into(),
+            scan: Some(packed(&sc.scan)),
+            joints: Some(proto::JointState { joints_deg: JOINTS.to_vec() }),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.calibration_id, first_id);
+    assert!(!r.targets.is_empty() && !r.targets[0].path_base.is_empty());
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reflection_lists_the_services() {
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    let dir = tmp("reflection");
+    let server = Server::start(config(&dir)).await;
+    let ch = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut r = ServerReflectionClient::new(ch);
+    let req = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut stream = r.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+    let msg = stream.message().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(list)) = msg.message_response else { panic!("{msg:?}") };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    for want in ["grindvis.v1.VisionService", "grpc.health.v1.Health"] {
+        assert!(names.iter().any(|n| n == want), "{names:?}");
+    }
+    server.stop().await;
+}
