@@ -146,6 +146,12 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_shipped_example_config_is_the_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/grindvis.toml");
+        assert_eq!(ServiceConfig::from_file(&p).unwrap(), ServiceConfig::default());
+    }
+
+    #[test]
     fn file_settings_and_errors_name_the_setting() {
         let dir = std::env::temp_dir().join(format!("grindvis-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -20,6 +20,7 @@ use tonic::Code;
 
 struct Server {
     addr: SocketAddr,
+    state: Arc<State>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     handle: tokio::task::JoinHandle<()>,
 }
@@ -31,14 +32,16 @@ impl Server {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let state = Arc::new(state);
+        let st = Arc::clone(&state);
         let handle = tokio::spawn(async move {
-            serve(Arc::new(state), listener, async {
+            serve(st, listener, async {
                 let _ = rx.await;
             })
             .await
             .expect("serve");
         });
-        Self { addr, stop: Some(tx), handle }
+        Self { addr, state, stop: Some(tx), handle }
     }
 
     async fn client(&self) -> VisionServiceClient<Channel> {
@@ -487,5 +490,38 @@ async fn reflection_lists_the_services() {
     for want in ["grindvis.v1.VisionService", "grpc.health.v1.Health"] {
         assert!(names.iter().any(|n| n == want), "{names:?}");
     }
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_count_rpcs_by_method_and_code() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let dir = tmp("metrics");
+    let server = Server::start(config(&dir)).await;
+    let mut c = server.client().await;
+    c.list_workpieces(proto::ListWorkpiecesRequest {}).await.unwrap();
+    let _ = c.get_workpiece(proto::GetWorkpieceRequest { id: "absent".into() }).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let m = Arc::clone(&server.state.metrics);
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let h = tokio::spawn(grindvis::service::metrics::serve_metrics(listener, m, async {
+        let _ = rx.await;
+    }));
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.unwrap();
+    let mut body = String::new();
+    s.read_to_string(&mut body).await.unwrap();
+    assert!(body.starts_with("HTTP/1.1 200"), "{body}");
+    for want in [
+        "grindvis_rpcs_total{method=\"ListWorkpieces\",code=\"Ok\"} 1",
+        "grindvis_rpcs_total{method=\"GetWorkpiece\",code=\"NotFound\"} 1",
+        "grindvis_rpc_latency_seconds_bucket",
+        "grindvis_queue_depth",
+    ] {
+        assert!(body.contains(want), "missing {want} in\n{body}");
+    }
+    let _ = tx.send(());
+    h.await.unwrap().unwrap();
     server.stop().await;
 }

@@ -252,7 +252,11 @@ pub async fn serve(
         reporter2.set_service_status("", tonic_health::ServingStatus::NotServing).await;
         tracing::info!("shutting down: draining in-flight RPCs");
     };
+    // Scans are tens of MB: HTTP/2's default 64 KiB windows would make the client wait for
+    // a window update every 64 KiB.
     tonic::transport::Server::builder()
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(16 << 20))
         .layer(compute::ArrivalLayer)
         .add_service(health)
         .add_service(reflection_v1)
