@@ -49,6 +49,14 @@ pub struct ServiceConfig {
     pub max_points: usize,
     /// Memory budget of the sample-model cache, MiB.
     pub model_cache_mb: usize,
+    /// Server certificate chain (PEM); with `tls_key`, serves TLS.
+    pub tls_cert: Option<PathBuf>,
+    /// Server private key (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// CA (PEM) client certificates must chain to: enables mutual TLS.
+    pub tls_client_ca: Option<PathBuf>,
+    /// Bearer tokens with roles (TOML, see [`crate::service::auth`]); none: no authentication.
+    pub tokens_file: Option<PathBuf>,
 }
 
 impl Default for ServiceConfig {
@@ -66,6 +74,10 @@ impl Default for ServiceConfig {
             max_message_mb: 256,
             max_points: 5_000_000,
             model_cache_mb: 1024,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
+            tokens_file: None,
         }
     }
 }
@@ -106,6 +118,11 @@ impl ServiceConfig {
         self.scan_dir.clone().unwrap_or_else(|| self.data_dir.join("scans"))
     }
 
+    /// Whether the gRPC port serves TLS.
+    pub fn tls(&self) -> bool {
+        self.tls_cert.is_some()
+    }
+
     /// The metrics address in effect (`None`: disabled).
     pub fn metrics_addr(&self) -> Result<Option<SocketAddr>, ConfigError> {
         match self.metrics_listen.as_deref().map(str::trim) {
@@ -132,6 +149,26 @@ impl ServiceConfig {
         if let Some(r) = &self.robot {
             if !r.is_file() {
                 return Err(bad("robot", format!("{} is not a file", r.display())));
+            }
+        }
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(_), None) => return Err(bad("tls_key", "is needed with tls_cert")),
+            (None, Some(_)) => return Err(bad("tls_cert", "is needed with tls_key")),
+            _ => {}
+        }
+        if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
+            return Err(bad("tls_client_ca", "mutual TLS needs tls_cert and tls_key too"));
+        }
+        for (name, p) in [
+            ("tls_cert", &self.tls_cert),
+            ("tls_key", &self.tls_key),
+            ("tls_client_ca", &self.tls_client_ca),
+            ("tokens_file", &self.tokens_file),
+        ] {
+            if let Some(p) = p {
+                if !p.is_file() {
+                    return Err(bad(name, format!("{} is not a readable file", p.display())));
+                }
             }
         }
         if self.data_dir.as_os_str().is_empty() {

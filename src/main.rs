@@ -28,6 +28,21 @@ enum Command {
     /// all it listens on 127.0.0.1:50051 with data in ./grindvis-data. Settings come from
     /// --config FILE (TOML), then GRINDVIS_* variables, then these flags.
     Serve(ServeArgs),
+    /// Call a running service with the same JSON files the offline commands use.
+    Client {
+        #[command(flatten)]
+        conn: cli::client::Connection,
+        #[command(subcommand)]
+        cmd: cli::client::ClientCommand,
+    },
+    /// Ask a running service's health service; exit 0 when SERVING, 1 otherwise.
+    Health {
+        #[command(flatten)]
+        conn: cli::client::Connection,
+        /// Service name to ask for ("" = the whole server).
+        #[arg(long, default_value = "")]
+        service: String,
+    },
     /// Run Detect on a built-in synthetic workpiece (no files needed) and print the targets.
     Demo {
         /// Scene seed.
@@ -166,6 +181,18 @@ struct ServeArgs {
     /// Model cache budget, MiB [default: 1024].
     #[arg(long, env = "GRINDVIS_MODEL_CACHE_MB")]
     model_cache_mb: Option<usize>,
+    /// Server certificate chain (PEM): serve TLS.
+    #[arg(long, env = "GRINDVIS_TLS_CERT")]
+    tls_cert: Option<PathBuf>,
+    /// Server private key (PEM).
+    #[arg(long, env = "GRINDVIS_TLS_KEY")]
+    tls_key: Option<PathBuf>,
+    /// CA (PEM) for client certificates: mutual TLS.
+    #[arg(long, env = "GRINDVIS_TLS_CLIENT_CA")]
+    tls_client_ca: Option<PathBuf>,
+    /// Bearer tokens with roles (TOML).
+    #[arg(long, env = "GRINDVIS_TOKENS_FILE")]
+    tokens_file: Option<PathBuf>,
 }
 
 impl ServeArgs {
@@ -197,6 +224,16 @@ impl ServeArgs {
         }
         if self.metrics_listen.is_some() {
             c.metrics_listen = self.metrics_listen;
+        }
+        for (dst, src) in [
+            (&mut c.tls_cert, self.tls_cert),
+            (&mut c.tls_key, self.tls_key),
+            (&mut c.tls_client_ca, self.tls_client_ca),
+            (&mut c.tokens_file, self.tokens_file),
+        ] {
+            if src.is_some() {
+                *dst = src;
+            }
         }
         if let Some(f) = self.log_format {
             c.log_format = match f.as_str() {
@@ -241,7 +278,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
         let state = Arc::new(state);
         let listener =
             tokio::net::TcpListener::bind(listen).await.with_context(|| format!("binding the gRPC address {listen}"))?;
-        if !listen.ip().is_loopback() {
+        if !listen.ip().is_loopback() && !state.config.tls() {
             tracing::warn!(%listen, "listening beyond loopback without TLS: anyone on the network can call the service");
         }
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -317,6 +354,8 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Serve(args) => serve(args),
+        Command::Client { conn, cmd } => cli::client::run(&conn, cmd),
+        Command::Health { conn, service } => cli::client::health(&conn, &service),
         Command::Demo { seed, report } => demo(seed, &report),
         Command::Detect { sample, scan, params, output, report, export_dir } => {
             detect_files(&sample, &scan, params.as_deref(), output.as_deref(), report.as_deref(), export_dir.as_deref())

@@ -13,8 +13,9 @@ set -euo pipefail
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$repo_root"
 
-server_bin="target/release/grindvis"
-venv="target/py-venv"
+target_dir="${CARGO_TARGET_DIR:-target}"
+server_bin="$target_dir/release/grindvis"
+venv="$target_dir/py-venv"
 tmp="$(mktemp -d -t grindvis-pycheck.XXXXXX)"
 scan_dir="$tmp/scans"
 server_log="$tmp/server.log"

@@ -83,6 +83,21 @@ impl Service {
     }
 }
 
+/// Who is calling, for the audit log: the token's name (or `anonymous`) and the peer address.
+fn who<T>(req: &Request<T>) -> String {
+    let name = req.extensions().get::<super::auth::Caller>().map_or("anonymous", |c| c.name.as_str());
+    match req.remote_addr() {
+        Some(a) => format!("{name}@{a}"),
+        None => name.to_string(),
+    }
+}
+
+/// One audit line per change to workpieces and calibrations (who, what, when — the log
+/// line's timestamp).
+fn audit(who: &str, action: &str, id: &str) {
+    tracing::info!(target: "grindvis::audit", who, action, id, "audit");
+}
+
 /// `base` applied to a scanner-frame path point (positions move, directions rotate).
 fn to_base(t: &Iso3, p: &proto::PathPoint) -> proto::PathPoint {
     let pt = |v: &Option<proto::Vec3>| v.map(|v| t * crate::math::Pt3::new(v.x, v.y, v.z));
@@ -120,6 +135,7 @@ impl VisionService for Service {
         req: Request<proto::PutWorkpieceRequest>,
     ) -> Result<Response<proto::Workpiece>, Status> {
         let deadline = deadline(&req);
+        let caller = who(&req);
         let req = req.into_inner();
         self.observe("PutWorkpiece", deadline, async move {
             if !valid_id(&req.id) {
@@ -153,6 +169,7 @@ impl VisionService for Service {
                     st.cache.insert(&State::model_key(&meta, &params.registration), &id, model);
                     st.metrics.cache_bytes.set(st.cache.usage().0 as i64);
                     tracing::info!(workpiece = %id, points = sample.len(), "workpiece stored");
+                    audit(&caller, "put_workpiece", &id);
                     Ok(meta)
                 })
                 .await??;
@@ -189,11 +206,12 @@ impl VisionService for Service {
         req: Request<proto::DeleteWorkpieceRequest>,
     ) -> Result<Response<proto::DeleteWorkpieceResponse>, Status> {
         let deadline = deadline(&req);
+        let caller = who(&req);
         let id = req.into_inner().id;
         self.observe("DeleteWorkpiece", deadline, async move {
             self.state.workpieces.delete(&id).map_err(|e| status::store(e, "id"))?;
             self.state.cache.remove_workpiece(&id);
-            tracing::info!(workpiece = %id, "workpiece deleted");
+            audit(&caller, "delete_workpiece", &id);
             Ok(proto::DeleteWorkpieceResponse {})
         })
         .await
@@ -297,6 +315,7 @@ impl VisionService for Service {
         req: Request<proto::CalibrateRequest>,
     ) -> Result<Response<proto::CalibrateResponse>, Status> {
         let deadline = deadline(&req);
+        let caller = who(&req);
         let req = req.into_inner();
         self.observe("Calibrate", deadline, async move {
             let opts = wc::calibrate_options(&req).map_err(status::field)?;
@@ -333,8 +352,10 @@ impl VisionService for Service {
                     st.metrics.stage_ms("calibrate", t.elapsed().as_secs_f64() * 1e3);
                     let rec = wc::calibrate_response(&report, fits);
                     let stored = st.calibrations.insert(rec, &note, activate).map_err(|e| status::store(e, "id"))?;
+                    let cal_id = stored.calibration.as_ref().map(|c| c.id.as_str()).unwrap_or("");
+                    audit(&caller, if activate { "calibrate_and_activate" } else { "calibrate" }, cal_id);
                     tracing::info!(
-                        calibration = %stored.calibration.as_ref().map(|c| c.id.as_str()).unwrap_or(""),
+                        calibration = %cal_id,
                         observations = obs.len(),
                         fit_mean_mm = report.fit.mean_mm,
                         activated = activate,
@@ -411,6 +432,7 @@ impl VisionService for Service {
         req: Request<proto::ActivateCalibrationRequest>,
     ) -> Result<Response<proto::Calibration>, Status> {
         let deadline = deadline(&req);
+        let caller = who(&req);
         let id = req.into_inner().id;
         self.observe("ActivateCalibration", deadline, async move {
             if id.is_empty() {
@@ -420,7 +442,7 @@ impl VisionService for Service {
             if cal.robot_model != self.state.robot.name {
                 tracing::warn!(calibration = %id, model = %cal.robot_model, "activated a calibration made for another robot model");
             }
-            tracing::info!(calibration = %id, "calibration activated");
+            audit(&caller, "activate_calibration", &id);
             Ok(cal)
         })
         .await

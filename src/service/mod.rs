@@ -7,6 +7,7 @@
 //! (cheap), run heavy work on [`compute::Compute`], and map every error to the code
 //! DESIGN.md names ([`status`]).
 
+pub mod auth;
 pub mod compute;
 mod handlers;
 pub mod metrics;
@@ -46,6 +47,14 @@ pub enum ServeError {
     /// The server failed.
     #[error("server: {0}")]
     Transport(String),
+    /// TLS or token settings could not be loaded.
+    #[error("setting `{setting}`: {reason}")]
+    Security {
+        /// The setting.
+        setting: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 /// Everything the handlers share.
@@ -252,12 +261,24 @@ pub async fn serve(
         reporter2.set_service_status("", tonic_health::ServingStatus::NotServing).await;
         tracing::info!("shutting down: draining in-flight RPCs");
     };
+    let tokens = match &state.config.tokens_file {
+        Some(p) => Some(Arc::new(
+            auth::Tokens::load(p).map_err(|reason| ServeError::Security { setting: "tokens_file", reason })?,
+        )),
+        None => None,
+    };
     // Scans are tens of MB: HTTP/2's default 64 KiB windows would make the client wait for
     // a window update every 64 KiB.
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(8 << 20))
-        .initial_connection_window_size(Some(16 << 20))
+        .initial_connection_window_size(Some(16 << 20));
+    if let Some(tls) = tls_config(&state.config)? {
+        builder =
+            builder.tls_config(tls).map_err(|e| ServeError::Security { setting: "tls_cert", reason: e.to_string() })?;
+    }
+    builder
         .layer(compute::ArrivalLayer)
+        .layer(auth::AuthLayer(tokens))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -265,6 +286,19 @@ pub async fn serve(
         .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), on_shutdown)
         .await
         .map_err(|e| ServeError::Transport(e.to_string()))
+}
+
+fn tls_config(c: &ServiceConfig) -> Result<Option<tonic::transport::ServerTlsConfig>, ServeError> {
+    let read = |setting: &'static str, p: &Path| {
+        std::fs::read(p).map_err(|e| ServeError::Security { setting, reason: format!("{}: {e}", p.display()) })
+    };
+    let (Some(cert), Some(key)) = (&c.tls_cert, &c.tls_key) else { return Ok(None) };
+    let identity = tonic::transport::Identity::from_pem(read("tls_cert", cert)?, read("tls_key", key)?);
+    let mut tls = tonic::transport::ServerTlsConfig::new().identity(identity);
+    if let Some(ca) = &c.tls_client_ca {
+        tls = tls.client_ca_root(tonic::transport::Certificate::from_pem(read("tls_client_ca", ca)?));
+    }
+    Ok(Some(tls))
 }
 
 /// Rebuilds the stored workpieces' models in the background after a start (measured faster
