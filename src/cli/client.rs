@@ -31,6 +31,9 @@ pub struct Connection {
     /// Client key (PEM) for mutual TLS.
     #[arg(long, requires = "cert")]
     pub key: Option<PathBuf>,
+    /// Server name to verify the certificate against (default: the host of --addr).
+    #[arg(long)]
+    pub domain: Option<String>,
     /// Per-call deadline in seconds.
     #[arg(long, default_value_t = 120.0)]
     pub timeout_s: f64,
@@ -118,6 +121,9 @@ async fn channel(c: &Connection) -> anyhow::Result<Channel> {
     let mut ep = Channel::from_shared(c.addr.clone()).with_context(|| format!("--addr {} is not a URL", c.addr))?;
     if c.addr.starts_with("https://") || c.ca.is_some() {
         let mut tls = ClientTlsConfig::new();
+        if let Some(d) = &c.domain {
+            tls = tls.domain_name(d.clone());
+        }
         if let Some(ca) = &c.ca {
             let pem = std::fs::read(ca).with_context(|| format!("reading --ca {}", ca.display()))?;
             tls = tls.ca_certificate(Certificate::from_pem(pem));
