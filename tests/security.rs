@@ -99,7 +99,10 @@ async fn mtls_and_roles() {
     let mut c = VisionServiceClient::new(ch.clone());
     let e = c.list_workpieces(with_token(proto::ListWorkpiecesRequest {}, None)).await.unwrap_err();
     assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
-    let e = c.list_workpieces(with_token(proto::ListWorkpiecesRequest {}, Some("not-a-valid-token-at-all"))).await.unwrap_err();
+    let e = c
+        .list_workpieces(with_token(proto::ListWorkpiecesRequest {}, Some("not-a-valid-token-at-all")))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::Unauthenticated);
     c.list_workpieces(with_token(proto::ListWorkpiecesRequest {}, Some(OPERATOR))).await.expect("operator may list");
     let e = c

@@ -1,9 +1,10 @@
 //! The workpiece library: each workpiece's sample cloud and default DetectParams on disk.
 //!
-//! Layout: `<id>/sample.ply` (binary PLY, normals kept) and `<id>/workpiece.json` (the proto3
-//! JSON `Workpiece`). The sample is written first and the metadata last, each with
-//! [`super::atomic_write`]: a workpiece exists exactly when its metadata does, so a crash
-//! mid-put leaves no half workpiece (the orphan directory is removed at the next start).
+//! Layout: `<id>/sample-<version>.ply` (binary PLY, normals kept) and `<id>/workpiece.json`
+//! (the proto3 JSON `Workpiece` and the name of its sample file). A put writes a *new* sample
+//! file, then the metadata (the commit point), then removes the old sample, each with
+//! [`super::atomic_write`]: a crash at any moment leaves either the old or the new version
+//! complete, never neither. Sample files no metadata names are removed at the next start.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -14,8 +15,26 @@ use super::{atomic_write, io_err, remove_temporaries, sync_dir, valid_id, StoreE
 use crate::cloud::PointCloud;
 use crate::proto;
 
-const SAMPLE: &str = "sample.ply";
 const META: &str = "workpiece.json";
+
+/// What `workpiece.json` holds.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct MetaFile {
+    workpiece: proto::Workpiece,
+    sample: String,
+}
+
+/// Removes sample files in `dir` other than `keep`.
+fn remove_other_samples(dir: &Path, keep: &str) {
+    if let Ok(entries) = fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("sample-") && name.ends_with(".ply") && name != keep {
+                let _ = fs::remove_file(e.path());
+            }
+        }
+    }
+}
 
 /// A stored workpiece: its metadata (`Workpiece`) and where its sample lives.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,23 +65,24 @@ impl WorkpieceStore {
             let id = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             remove_temporaries(&path);
             let meta_path = path.join(META);
-            let sample_path = path.join(SAMPLE);
             if !meta_path.exists() {
-                // An interrupted put (or delete): never acknowledged, so nothing is lost.
+                // An interrupted first put (or delete): never acknowledged, nothing is lost.
                 let _ = fs::remove_dir_all(&path);
                 continue;
             }
-            let meta = fs::read(&meta_path).map_err(|e| e.to_string()).and_then(|b| {
-                serde_json::from_slice::<proto::Workpiece>(&b).map_err(|e| format!("corrupt metadata: {e}"))
-            });
+            let meta = fs::read(&meta_path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| serde_json::from_slice::<MetaFile>(&b).map_err(|e| format!("corrupt metadata: {e}")));
             match meta {
-                Ok(m) if m.id == id && sample_path.is_file() => {
-                    items.insert(id, StoredWorkpiece { meta: m, sample_path });
+                Ok(m) if m.workpiece.id != id => problems
+                    .push(StoreProblem { path: meta_path, reason: format!("names workpiece `{}`", m.workpiece.id) }),
+                Ok(m) if !path.join(&m.sample).is_file() || m.sample.contains(['/', '\\']) => {
+                    problems.push(StoreProblem { path: path.join(&m.sample), reason: "sample cloud missing".into() })
                 }
-                Ok(m) if m.id != id => {
-                    problems.push(StoreProblem { path: meta_path, reason: format!("names workpiece `{}`", m.id) })
+                Ok(m) => {
+                    remove_other_samples(&path, &m.sample);
+                    items.insert(id, StoredWorkpiece { meta: m.workpiece, sample_path: path.join(&m.sample) });
                 }
-                Ok(_) => problems.push(StoreProblem { path: sample_path, reason: "sample cloud missing".into() }),
                 Err(reason) => problems.push(StoreProblem { path: meta_path, reason }),
             }
         }
@@ -88,18 +108,21 @@ impl WorkpieceStore {
         sync_dir(&self.dir)?;
         let mut ply = Vec::new();
         crate::io::write_ply(&mut ply, sample, None).map_err(|e| StoreError::Encode(e.to_string()))?;
-        let sample_path = dir.join(SAMPLE);
-        // Replacing: drop the old metadata first so a crash between the two writes cannot
-        // pair the old metadata with the new sample.
-        if items.contains_key(&meta.id) {
-            let old = dir.join(META);
-            fs::remove_file(&old).map_err(io_err("removing", &old))?;
-            sync_dir(&dir)?;
-            items.remove(&meta.id);
+        // A fresh file name per version: the previous version stays complete until the new
+        // metadata (the commit point) names the new file.
+        let created = meta.created.as_ref().map_or((0, 0), |t| (t.seconds, t.nanos));
+        let mut name = format!("sample-{}-{:09}.ply", created.0, created.1);
+        let mut k = 0;
+        while dir.join(&name).exists() {
+            k += 1;
+            name = format!("sample-{}-{:09}-{k}.ply", created.0, created.1);
         }
+        let sample_path = dir.join(&name);
         atomic_write(&sample_path, &ply)?;
-        let json = serde_json::to_vec_pretty(&meta).map_err(|e| StoreError::Encode(e.to_string()))?;
+        let file = MetaFile { workpiece: meta.clone(), sample: name.clone() };
+        let json = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Encode(e.to_string()))?;
         atomic_write(&dir.join(META), &json)?;
+        remove_other_samples(&dir, &name);
         let stored = StoredWorkpiece { meta: meta.clone(), sample_path };
         items.insert(meta.id.clone(), stored.clone());
         Ok(stored)
@@ -175,10 +198,10 @@ mod tests {
         assert_eq!(s.load_sample(&w).unwrap(), cloud);
         // A put interrupted before its metadata: a directory with only a sample.
         fs::create_dir_all(dir.join("half")).unwrap();
-        fs::write(dir.join("half").join(SAMPLE), b"ply").unwrap();
+        fs::write(dir.join("half").join("sample-1-000000000.ply"), b"ply").unwrap();
         // Corrupt metadata: reported.
         fs::create_dir_all(dir.join("broken")).unwrap();
-        fs::write(dir.join("broken").join(SAMPLE), b"ply").unwrap();
+        fs::write(dir.join("broken").join("sample-1-000000000.ply"), b"ply").unwrap();
         fs::write(dir.join("broken").join(META), b"{{{").unwrap();
         drop(s);
         let (s, problems) = WorkpieceStore::open(&dir).unwrap();
