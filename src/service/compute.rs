@@ -68,6 +68,7 @@ impl Compute {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("grindvis-compute-{i}"))
+            .start_handler(|_| lower_priority())
             .build()?;
         Ok(Self {
             pool,
@@ -205,6 +206,18 @@ where
 /// How much earlier than the client's deadline the server gives up: 5 %, at most 5 ms.
 fn margin(d: std::time::Duration) -> std::time::Duration {
     (d / 20).min(std::time::Duration::from_millis(5))
+}
+
+/// Compute threads run at a lower scheduling priority (nice +10) than the runtime threads,
+/// so health checks and small RPCs preempt a Detect instead of queueing behind it when the
+/// cores are busy. Linux applies `setpriority` to the calling thread.
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority has no memory-safety preconditions; failure only leaves the
+    // priority unchanged.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
+    }
 }
 
 /// The deadline of a request: its `grpc-timeout` counted from arrival.
