@@ -27,12 +27,7 @@ fn rss_mb() -> f64 {
 }
 
 fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
-            xyz: c.points.iter().flatten().copied().collect(),
-            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
-        })),
-    }
+    grindvis::wire::calibration::inline_cloud(c)
 }
 
 type Tally = Arc<Mutex<BTreeMap<String, usize>>>;
@@ -98,21 +93,7 @@ fn main() {
         })
         .await
         .expect("put");
-        let v3 = |p: &grindvis::math::Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
-        let cal = proto::CalibrateRequest {
-            observations: cell
-                .train
-                .iter()
-                .map(|s| proto::SphereObservation {
-                    joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
-                    scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
-                    center_base: Some(v3(&s.observation.center_base)),
-                    label: String::new(),
-                })
-                .collect(),
-            activate: true,
-            ..Default::default()
-        };
+        let cal = proto::CalibrateRequest { activate: true, ..grindvis::synth::cell::calibrate_request(&cell.train) };
         c.calibrate(cal).await.expect("calibrate");
 
         let stop = Arc::new(AtomicBool::new(false));

@@ -19,12 +19,7 @@ use grindvis::synth::{builtin_part, generate, SceneParams};
 use tonic::transport::Channel;
 
 fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
-            xyz: c.points.iter().flatten().copied().collect(),
-            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
-        })),
-    }
+    grindvis::wire::calibration::inline_cloud(c)
 }
 
 fn rss_mb() -> f64 {

@@ -19,21 +19,10 @@ fn main() -> anyhow::Result<()> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| ".".into()));
     std::fs::create_dir_all(&dir)?;
     let cell = simulate_cell(&CellParams::default());
-    let observations = cell
-        .train
-        .iter()
-        .map(|s| proto::SphereObservation {
-            joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
-            scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
-            center_base: Some(v3(&s.observation.center_base)),
-            label: s.observation.label.clone(),
-        })
-        .collect();
     let req = proto::CalibrateRequest {
-        observations,
         sphere_radius_mm: 19.05,
         note: "simulated cell: 9 positions x 6 orientations".into(),
-        ..Default::default()
+        ..grindvis::synth::cell::calibrate_request(&cell.train)
     };
     std::fs::write(dir.join("calibrate-request.json"), serde_json::to_string_pretty(&req)? + "\n")?;
     let h = &cell.held_out[0];

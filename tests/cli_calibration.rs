@@ -27,17 +27,8 @@ fn v3(p: &Pt3) -> proto::Vec3 {
 fn calibrate_then_transform_through_the_cli() {
     let dir = tmp("roundtrip");
     let cell = simulate_cell(&CellParams::default());
-    let observations = cell
-        .train
-        .iter()
-        .map(|s| proto::SphereObservation {
-            joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
-            scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
-            center_base: Some(v3(&s.observation.center_base)),
-            label: s.observation.label.clone(),
-        })
-        .collect();
-    let req = proto::CalibrateRequest { observations, note: "cli test".into(), ..Default::default() };
+    let req =
+        proto::CalibrateRequest { note: "cli test".into(), ..grindvis::synth::cell::calibrate_request(&cell.train) };
     let req_path = dir.join("calibrate.json");
     std::fs::write(&req_path, serde_json::to_string(&req).unwrap()).unwrap();
     let out_path = dir.join("calibration.json");

@@ -52,22 +52,7 @@ fn calibrate_request(
     activate: bool,
     note: String,
 ) -> proto::CalibrateRequest {
-    let v3 = |p: &grindvis::math::Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
-    proto::CalibrateRequest {
-        observations: cell
-            .train
-            .iter()
-            .map(|s| proto::SphereObservation {
-                joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
-                scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
-                center_base: Some(v3(&s.observation.center_base)),
-                label: s.observation.label.clone(),
-            })
-            .collect(),
-        activate,
-        note,
-        ..Default::default()
-    }
+    proto::CalibrateRequest { activate, note, ..grindvis::synth::cell::calibrate_request(&cell.train) }
 }
 
 /// A small sample cloud (a box surface on a 1.5 mm grid) that differs per `n`.

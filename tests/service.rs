@@ -69,12 +69,7 @@ fn config(dir: &Path) -> ServiceConfig {
 }
 
 fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
-            xyz: c.points.iter().flatten().copied().collect(),
-            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
-        })),
-    }
+    grindvis::wire::calibration::inline_cloud(c)
 }
 
 fn path_cloud(p: &str) -> proto::PointCloud {
@@ -85,27 +80,9 @@ fn scene(seed: u64) -> Scene {
     generate(&builtin_part(), &SceneParams::with_seed(seed))
 }
 
-fn v3(p: &grindvis::math::Pt3) -> proto::Vec3 {
-    proto::Vec3 { x: p.x, y: p.y, z: p.z }
-}
-
 fn calibrate_request(activate: bool, note: &str) -> proto::CalibrateRequest {
     let cell = simulate_cell(&CellParams::default());
-    proto::CalibrateRequest {
-        observations: cell
-            .train
-            .iter()
-            .map(|s| proto::SphereObservation {
-                joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
-                scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
-                center_base: Some(v3(&s.observation.center_base)),
-                label: s.observation.label.clone(),
-            })
-            .collect(),
-        activate,
-        note: note.into(),
-        ..Default::default()
-    }
+    proto::CalibrateRequest { activate, note: note.into(), ..grindvis::synth::cell::calibrate_request(&cell.train) }
 }
 
 fn code<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> (Code, String) {

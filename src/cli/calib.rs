@@ -21,12 +21,14 @@ pub fn robot(path: Option<&Path>) -> anyhow::Result<RobotModel> {
     }
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> anyhow::Result<T> {
+/// Reads a proto3-JSON message from a file, naming the file and the message on error.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> anyhow::Result<T> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not {what} JSON (proto3 JSON mapping)", path.display()))
 }
 
-fn write_json<T: serde::Serialize>(value: &T, output: Option<&Path>) -> anyhow::Result<()> {
+/// Writes a message as pretty JSON to `output` or stdout.
+pub fn write_json<T: serde::Serialize>(value: &T, output: Option<&Path>) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(value)?;
     match output {
         Some(p) => std::fs::write(p, json + "\n").with_context(|| format!("writing {}", p.display())),

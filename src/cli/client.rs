@@ -10,6 +10,7 @@ use anyhow::Context;
 use clap::Subcommand;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
+use super::calib::{read_json, write_json};
 use grindvis::proto;
 use grindvis::proto::vision_service_client::VisionServiceClient;
 
@@ -143,22 +144,6 @@ fn token(c: &Connection) -> anyhow::Result<Option<tonic::metadata::MetadataValue
     let t = std::fs::read_to_string(p).with_context(|| format!("reading --token-file {}", p.display()))?;
     let v = format!("Bearer {}", t.trim()).parse().context("the token has characters a header cannot carry")?;
     Ok(Some(v))
-}
-
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> anyhow::Result<T> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not {what} JSON (proto3 JSON mapping)", path.display()))
-}
-
-fn write_json<T: serde::Serialize>(value: &T, output: Option<&Path>) -> anyhow::Result<()> {
-    let json = serde_json::to_string_pretty(value)?;
-    match output {
-        Some(p) => std::fs::write(p, json + "\n").with_context(|| format!("writing {}", p.display())),
-        None => {
-            println!("{json}");
-            Ok(())
-        }
-    }
 }
 
 fn file_cloud(path: &Path) -> anyhow::Result<proto::PointCloud> {

@@ -293,3 +293,22 @@ pub fn prediction_errors(model: &RobotModel, cal: &Calibration, obs: &[Simulated
         })
         .collect()
 }
+
+/// The calibration observations of a simulated cell as a wire `CalibrateRequest` (sphere
+/// centres in the scanner frame, tracker centres, joint readings, labels).
+pub fn calibrate_request(obs: &[SimulatedObservation]) -> crate::proto::CalibrateRequest {
+    use crate::proto;
+    let v3 = |p: &Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
+    proto::CalibrateRequest {
+        observations: obs
+            .iter()
+            .map(|s| proto::SphereObservation {
+                joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
+                scanner: Some(proto::sphere_observation::Scanner::CenterScanner(v3(&s.observation.center_scanner))),
+                center_base: Some(v3(&s.observation.center_base)),
+                label: s.observation.label.clone(),
+            })
+            .collect(),
+        ..Default::default()
+    }
+}

@@ -39,6 +39,16 @@ pub fn packed_cloud(p: &proto::PackedPoints, name: &str) -> Result<PointCloud, F
     }
 }
 
+/// A cloud as an inline wire `PointCloud` (packed points, and normals when it has them).
+pub fn inline_cloud(c: &PointCloud) -> proto::PointCloud {
+    proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
+            xyz: c.points.iter().flatten().copied().collect(),
+            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
+        })),
+    }
+}
+
 /// A [`proto::PointCloud`] (inline points, file bytes, or a path through `load_path`).
 pub fn cloud(c: &proto::PointCloud, name: &str, load_path: PathLoader<'_>) -> Result<PointCloud, FieldError> {
     use proto::point_cloud::Source;
