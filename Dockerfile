@@ -23,7 +23,8 @@ COPY proto ./proto
 RUN mkdir -p src benches \
  && echo 'fn main() {}' > src/main.rs \
  && : > src/lib.rs \
- && for b in pipeline calibration service; do echo 'fn main() {}' > benches/$b.rs; done \
+ && for b in $(awk '/^\[\[bench\]\]/{f=1;next} f&&/^name/{gsub(/"/,"",$3);print $3;f=0}' Cargo.toml); do \
+        echo 'fn main() {}' > benches/$b.rs; done \
  && cargo build --release --locked --bin grindvis \
  && rm -rf src benches
 
