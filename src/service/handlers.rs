@@ -219,10 +219,10 @@ impl VisionService for Service {
 
     async fn detect(&self, req: Request<proto::DetectRequest>) -> Result<Response<proto::DetectResponse>, Status> {
         let deadline = deadline(&req);
-        let req = req.into_inner();
+        let mut req = req.into_inner();
         self.observe("Detect", deadline, async move {
             // Everything cheap is checked before any compute is spent.
-            let source = match (req.workpiece.is_empty(), req.sample.clone()) {
+            let source = match (req.workpiece.is_empty(), req.sample.take()) {
                 (false, None) => SampleSource::Stored(
                     self.state.workpieces.get(&req.workpiece).map_err(|e| status::store(e, "workpiece"))?,
                 ),
@@ -254,7 +254,8 @@ impl VisionService for Service {
                 None => None,
             };
             let st = Arc::clone(&self.state);
-            let scan_msg = req.scan.clone();
+            // Moved, not copied: an inline scan is tens of MB.
+            let scan_msg = req.scan;
             let job_params = params.clone();
             let (result, load_ms) = self
                 .state

@@ -27,14 +27,22 @@ pub fn packed_cloud(p: &proto::PackedPoints, name: &str) -> Result<PointCloud, F
             format!("has {} floats for {} points; give 3 per point or none", p.normals.len(), p.xyz.len() / 3),
         ));
     }
-    let triples = |v: &[f32]| v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<_>>();
-    let points = triples(&p.xyz);
+    let triple = |c: &[f32]| [c[0], c[1], c[2]];
     let finite = |t: &[f32; 3]| t.iter().all(|v| v.is_finite());
+    // One pass, one allocation per output array (scans are millions of points).
     if p.normals.is_empty() {
-        Ok(PointCloud::from_points(points.into_iter().filter(finite).collect()))
+        let mut pts = Vec::with_capacity(p.xyz.len() / 3);
+        pts.extend(p.xyz.chunks_exact(3).map(triple).filter(finite));
+        Ok(PointCloud::from_points(pts))
     } else {
-        let (pts, nrm): (Vec<_>, Vec<_>) =
-            points.into_iter().zip(triples(&p.normals)).filter(|(a, b)| finite(a) && finite(b)).unzip();
+        let n = p.xyz.len() / 3;
+        let (mut pts, mut nrm) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for (a, b) in p.xyz.chunks_exact(3).map(triple).zip(p.normals.chunks_exact(3).map(triple)) {
+            if finite(&a) && finite(&b) {
+                pts.push(a);
+                nrm.push(b);
+            }
+        }
         Ok(PointCloud::with_normals(pts, nrm))
     }
 }
