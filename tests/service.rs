@@ -351,12 +351,18 @@ async fn each_error_code_from_a_real_bad_request() {
     );
     assert!(k == Code::ResourceExhausted && m.contains("max_points"), "{k:?} {m}");
 
-    // DEADLINE_EXCEEDED: a deadline far shorter than a Detect.
-    let mut req =
-        tonic::Request::new(proto::DetectRequest { workpiece: "p".into(), scan: scan(), ..Default::default() });
-    req.set_timeout(Duration::from_millis(20));
-    let (k, _) = code(c.detect(req).await);
-    assert_eq!(k, Code::DeadlineExceeded);
+    // DEADLINE_EXCEEDED: a deadline far shorter than a Detect. The scan goes by path, so
+    // the request arrives at once and the server's answer (sent 5 ms before the deadline)
+    // beats the tonic client's own timer, which would report CANCELLED.
+    grindvis::io::write_file(&dir.join("scans/scan-8.ply"), &sc.scan).unwrap();
+    let mut req = tonic::Request::new(proto::DetectRequest {
+        workpiece: "p".into(),
+        scan: Some(path_cloud("scan-8.ply")),
+        ..Default::default()
+    });
+    req.set_timeout(Duration::from_millis(200));
+    let (k, m) = code(c.detect(req).await);
+    assert_eq!(k, Code::DeadlineExceeded, "{m}");
     server.stop().await;
 }
 
@@ -373,7 +379,13 @@ async fn a_full_queue_answers_resource_exhausted_and_health_stays_fast() {
     let req = proto::DetectRequest { workpiece: "q".into(), scan: Some(packed(&sc.scan)), ..Default::default() };
     let r2 = req.clone();
     let first = tokio::spawn(async move { c2.detect(r2).await });
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    // Wait until the first Detect holds the only slot (its upload can take a while on a
+    // loaded machine).
+    let t = std::time::Instant::now();
+    while server.state.compute.depth() == 0 {
+        assert!(t.elapsed() < Duration::from_secs(30), "the first Detect never started");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
     // While it runs: a second heavy job is refused, health and small RPCs answer at once.
     let (k, m) = code(c.detect(req).await);
     assert!(k == Code::ResourceExhausted && m.contains("queue_length"), "{k:?} {m}");
