@@ -10,9 +10,11 @@
 #[path = "../fuzz/fuzz_targets/bodies.rs"]
 mod bodies;
 
+use std::cell::{Cell, RefCell};
 use std::fs;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
+use std::sync::Once;
 
 use grindvis::io::{read_bytes, CloudFormat};
 
@@ -125,17 +127,42 @@ fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
+thread_local! {
+    /// Set while a body runs: its panic is recorded instead of printed.
+    static IN_BODY: Cell<bool> = const { Cell::new(false) };
+    static PANIC: RefCell<Option<String>> = const { RefCell::new(None) };
+}
+
+/// A panic hook that records a body's panic message and location (other panics print as usual).
+fn install_hook() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if IN_BODY.get() {
+                PANIC.set(Some(info.to_string().replace('\n', " ")));
+            } else {
+                previous(info);
+            }
+        }));
+    });
+}
+
 /// Runs `body` on `data`; on a panic, saves the input and describes it.
 fn run(target: &str, body: Body, what: &str, data: &[u8]) -> Result<(), String> {
-    if catch_unwind(AssertUnwindSafe(|| body(data))).is_ok() {
+    IN_BODY.set(true);
+    let result = catch_unwind(AssertUnwindSafe(|| body(data)));
+    IN_BODY.set(false);
+    if result.is_ok() {
         return Ok(());
     }
+    let message = PANIC.take().unwrap_or_else(|| "(no message)".into());
     let dir = root().join("target").join("fuzz-failures").join(target);
     let file = dir.join(what.replace(['/', ' ', '#'], "_"));
     let saved = fs::create_dir_all(&dir).and_then(|()| fs::write(&file, data));
     let shown = if data.len() <= 64 { format!(" (hex {})", hex(data)) } else { String::new() };
     Err(format!(
-        "{target}: {what} panicked, {} bytes{shown}; {}",
+        "{target}: {what}, {} bytes{shown}: {message}; {}",
         data.len(),
         match saved {
             Ok(()) => format!("saved to {}", file.display()),
@@ -146,6 +173,7 @@ fn run(target: &str, body: Body, what: &str, data: &[u8]) -> Result<(), String> 
 
 fn replay(target: &str) {
     let (_, body, mutations) = TARGETS.iter().find(|t| t.0 == target).copied().expect("known target");
+    install_hook();
     let files = inputs(target);
     assert!(!files.is_empty(), "fuzz/corpus/{target}/ is empty");
     let mut failures = Vec::new();
@@ -158,7 +186,14 @@ fn replay(target: &str) {
             failures.extend(run(target, body, &format!("{name}#mutation{i}"), &m).err());
         }
     }
-    assert!(failures.is_empty(), "{} panicking input(s):\n{}", failures.len(), failures.join("\n"));
+    let shown: Vec<&str> = failures.iter().take(20).map(String::as_str).collect();
+    assert!(
+        failures.is_empty(),
+        "{} panicking input(s), the first {}:\n{}",
+        failures.len(),
+        shown.len(),
+        shown.join("\n")
+    );
     eprintln!("{target}: {} input file(s) × {mutations} mutations, no panic", files.len());
 }
 
@@ -211,6 +246,18 @@ fn write_seed_corpus() {
             if let Some(f) = format {
                 let got = read_bytes(&bytes, Some(f)).unwrap_or_else(|e| panic!("{target}/{name}: {e}"));
                 eprintln!("{target}/{name}: {} points, normals {}", got.cloud.len(), got.cloud.normals.is_some());
+            }
+            if target == "calibrate_request" {
+                use prost::Message;
+                let req = grindvis::proto::CalibrateRequest::decode(&bytes[..]).unwrap();
+                let none =
+                    |_: &str, f: &str| Err(grindvis::wire::FieldError { field: f.into(), reason: "none".into() });
+                let opts = grindvis::wire::calibration::calibrate_options(&req).unwrap();
+                let outcome = grindvis::wire::calibration::observations(&req, &none).map(|(obs, _)| {
+                    let model = grindvis::robot::RobotModel::example();
+                    grindvis::calibration::calibrate(&model, &obs, &opts).map(|r| r.fit.mean_mm)
+                });
+                eprintln!("{target}/{name}: {outcome:?}");
             }
             total += bytes.len();
             fs::write(dir.join(name), bytes).unwrap();

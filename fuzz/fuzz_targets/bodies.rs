@@ -1,0 +1,112 @@
+//! The fuzz target bodies, one function per target. Compiled into each libFuzzer binary
+//! (`fuzz/fuzz_targets/<target>.rs`) and into the stable replay test
+//! (`tests/fuzz_regressions.rs`), so a corpus or regression input replays the exact calls
+//! the fuzzer made. A body must never panic on any input; errors are fine.
+#![allow(dead_code)]
+
+use grindvis::cloud::PointCloud;
+use grindvis::io::{read_bytes, write_ply, CloudFormat, LoadedCloud};
+use grindvis::proto;
+use grindvis::wire::calibration as wc;
+use grindvis::wire::FieldError;
+use prost::Message;
+
+/// Sphere clouds above this many points are not fitted (the fit is the expensive part).
+pub const MAX_SPHERE_POINTS: usize = 20_000;
+/// Requests with more observations than this are converted but not calibrated.
+pub const MAX_CALIBRATE_OBSERVATIONS: usize = 200;
+
+pub fn ply(data: &[u8]) {
+    cloud_file(data, CloudFormat::Ply);
+}
+
+pub fn pcd(data: &[u8]) {
+    cloud_file(data, CloudFormat::Pcd);
+}
+
+pub fn xyz(data: &[u8]) {
+    cloud_file(data, CloudFormat::Xyz);
+}
+
+/// Parses `data` as `format`; when it parses, the result satisfies the reader's contract
+/// and survives a binary PLY round trip unchanged.
+fn cloud_file(data: &[u8], format: CloudFormat) {
+    let Ok(loaded) = read_bytes(data, Some(format)) else { return };
+    let LoadedCloud { cloud, format: got, .. } = &loaded;
+    assert_eq!(*got, format, "LoadedCloud::format");
+    check_cloud(cloud);
+    assert!(cloud.curvature.is_none(), "a reader returned curvature");
+    if !cloud.is_empty() && cloud.len() <= 100_000 {
+        let mut bytes = Vec::new();
+        write_ply(&mut bytes, cloud, None).expect("write_ply of a cloud read_bytes returned");
+        let back = read_bytes(&bytes, Some(CloudFormat::Ply)).expect("re-reading write_ply output");
+        assert_eq!(back.dropped_non_finite, 0, "round trip dropped points");
+        assert!(back.cloud == *cloud, "binary PLY round trip changed the cloud");
+    }
+}
+
+/// Every position (and normal) finite, one normal per point, one curvature per point.
+fn check_cloud(c: &PointCloud) {
+    assert!(c.points.iter().flatten().all(|v| v.is_finite()), "non-finite coordinate kept");
+    if let Some(ns) = &c.normals {
+        assert_eq!(ns.len(), c.points.len(), "normals vs points");
+        assert!(ns.iter().flatten().all(|v| v.is_finite()), "non-finite normal kept");
+    }
+    if let Some(k) = &c.curvature {
+        assert_eq!(k.len(), c.points.len(), "curvature vs points");
+    }
+}
+
+/// The path loader of the request targets: never touches the file system.
+fn no_files(_path: &str, field: &str) -> Result<PointCloud, FieldError> {
+    Err(FieldError { field: field.to_string(), reason: "fuzzing: no file access".into() })
+}
+
+/// A `DetectRequest` as the service converts it: params, then the inline clouds.
+pub fn detect_request(data: &[u8]) {
+    let Ok(req) = proto::DetectRequest::decode(data) else { return };
+    let _ = grindvis::wire::detect_params(&req.params.unwrap_or_default(), "params.");
+    for (name, c) in [("scan", &req.scan), ("sample", &req.sample)] {
+        let Some(c) = c else { continue };
+        if let Some(proto::point_cloud::Source::Points(p)) = &c.source {
+            if let Ok(cloud) = wc::packed_cloud(p, &format!("{name}.points")) {
+                check_cloud(&cloud);
+            }
+        }
+        if let Ok(cloud) = wc::cloud(c, name, &no_files) {
+            check_cloud(&cloud);
+        }
+    }
+}
+
+/// Points in a sphere cloud, parsing file bytes as `wire::calibration::cloud` would.
+fn sphere_points(c: &proto::PointCloud) -> usize {
+    match &c.source {
+        Some(proto::point_cloud::Source::Points(p)) => p.xyz.len() / 3,
+        Some(proto::point_cloud::Source::File(b)) => read_bytes(b, None).map_or(0, |l| l.cloud.len()),
+        _ => 0,
+    }
+}
+
+/// A `CalibrateRequest` as the service handles it: options, observations (sphere fits),
+/// then the calibration and its wire response.
+pub fn calibrate_request(data: &[u8]) {
+    let Ok(req) = proto::CalibrateRequest::decode(data) else { return };
+    let too_big = req.observations.iter().any(|o| match &o.scanner {
+        Some(proto::sphere_observation::Scanner::SphereCloud(c)) => sphere_points(c) > MAX_SPHERE_POINTS,
+        _ => false,
+    });
+    if too_big {
+        return;
+    }
+    let opts = wc::calibrate_options(&req);
+    let Ok((obs, fits)) = wc::observations(&req, &no_files) else { return };
+    if obs.len() > MAX_CALIBRATE_OBSERVATIONS {
+        return;
+    }
+    let model = grindvis::robot::RobotModel::example();
+    let opts = opts.unwrap_or_default();
+    if let Ok(report) = grindvis::calibration::calibrate(&model, &obs, &opts) {
+        let _ = wc::calibrate_response(&report, fits);
+    }
+}
