@@ -102,6 +102,15 @@ pub struct LoadedCloud {
 /// Why a point-cloud file could not be read or written. Every variant says where.
 #[derive(Debug, thiserror::Error)]
 pub enum CloudIoError {
+    /// The file declares more points than the caller accepts (checked before decoding, so a
+    /// small compressed file cannot make the reader allocate gigabytes).
+    #[error("the file declares {declared} points, more than the limit of {max}")]
+    TooManyPoints {
+        /// Points the header declares.
+        declared: usize,
+        /// The limit.
+        max: usize,
+    },
     /// Opening, reading or writing the file at `path` failed.
     #[error("{}: {source}", path.display())]
     Io {
@@ -196,6 +205,11 @@ fn location(byte_offset: &Option<u64>, line: &Option<usize>) -> String {
 /// [`CloudIoError::Io`] when the file cannot be read (the path is in the error), otherwise
 /// whatever [`read_bytes`] reports.
 pub fn read_file(path: &Path) -> Result<LoadedCloud, CloudIoError> {
+    read_file_limited(path, None)
+}
+
+/// [`read_file`] with the point limit of [`read_bytes_limited`].
+pub fn read_file_limited(path: &Path, max_points: Option<usize>) -> Result<LoadedCloud, CloudIoError> {
     let bytes = fs::read(path).map_err(|source| CloudIoError::Io { path: path.to_path_buf(), source })?;
     let format = CloudFormat::from_path(path).or_else(|| CloudFormat::sniff(&bytes));
     if format.is_none() && !bytes.trim_ascii().is_empty() {
@@ -207,7 +221,7 @@ pub fn read_file(path: &Path) -> Result<LoadedCloud, CloudIoError> {
             ),
         });
     }
-    read_bytes(&bytes, format)
+    read_bytes_limited(&bytes, format, max_points)
 }
 
 /// Parses a point-cloud file held in memory. `format: None` sniffs PLY or PCD from the
@@ -221,6 +235,28 @@ pub fn read_file(path: &Path) -> Result<LoadedCloud, CloudIoError> {
 /// Binary data with a fixed record layout is decoded with precomputed offsets straight into
 /// the output arrays, in parallel chunks above 200,000 points.
 pub fn read_bytes(bytes: &[u8], format: Option<CloudFormat>) -> Result<LoadedCloud, CloudIoError> {
+    read_bytes_limited(bytes, format, None)
+}
+
+/// [`read_bytes`] refusing, before any decoding, a file that declares more than `max_points`
+/// points ([`CloudIoError::TooManyPoints`]). PLY and XYZ data cannot expand beyond their
+/// byte size; PCD `binary_compressed` can (LZF, up to 88×), so its header count is checked.
+pub fn read_bytes_limited(
+    bytes: &[u8],
+    format: Option<CloudFormat>,
+    max_points: Option<usize>,
+) -> Result<LoadedCloud, CloudIoError> {
+    if let (Some(max), Some(CloudFormat::Pcd)) = (max_points, format.or_else(|| CloudFormat::sniff(bytes))) {
+        if let Ok(declared) = pcd::declared_points(bytes) {
+            if declared > max {
+                return Err(CloudIoError::TooManyPoints { declared, max });
+            }
+        }
+    }
+    read_bytes_unlimited(bytes, format)
+}
+
+fn read_bytes_unlimited(bytes: &[u8], format: Option<CloudFormat>) -> Result<LoadedCloud, CloudIoError> {
     if bytes.trim_ascii().is_empty() {
         return Err(CloudIoError::Empty);
     }
@@ -635,6 +671,17 @@ pub(crate) fn checked_normals(cloud: &PointCloud) -> Result<Option<&[[f32; 3]]>,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_compressed_pcd_declaring_too_many_points_is_refused_before_decoding() {
+        // Found by fuzzing: 507 bytes of LZF back-references that expand to 10k points.
+        let bomb = include_bytes!("../../fuzz/regressions/pcd/binary_compressed_lzf_bomb_507B_to_10k_points.pcd");
+        assert!(read_bytes(bomb, None).is_ok());
+        match read_bytes_limited(bomb, None, Some(5_000)) {
+            Err(CloudIoError::TooManyPoints { declared: 10_000, max: 5_000 }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
     use crate::rng::Rng;
     use std::time::Instant;
 

@@ -202,6 +202,11 @@ fn wanted(fields: &[Field]) -> Result<([usize; 3], Option<[usize; 3]>), CloudIoE
     Ok((xyz, normals))
 }
 
+/// The point count a PCD header declares.
+pub(crate) fn declared_points(data: &[u8]) -> Result<usize, CloudIoError> {
+    parse_header(data).map(|h| h.points)
+}
+
 /// Reads the points of a PCD file.
 pub(crate) fn read(data: &[u8]) -> Result<Raw, CloudIoError> {
     let header = parse_header(data)?;

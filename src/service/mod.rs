@@ -161,14 +161,14 @@ impl State {
                 }
                 crate::wire::calibration::packed_cloud(p, &format!("{field}.points")).map_err(status::field)?
             }
-            Some(Source::File(bytes)) => crate::io::read_bytes(bytes, None)
+            Some(Source::File(bytes)) => crate::io::read_bytes_limited(bytes, None, Some(self.config.max_points))
                 .map(|l| l.cloud)
-                .map_err(|e| Status::invalid_argument(format!("{field}.file: {e}")))?,
+                .map_err(|e| self.io_status(&format!("{field}.file"), e))?,
             Some(Source::Path(rel)) => {
                 let path = self.resolve_scan_path(rel, &format!("{field}.path"))?;
-                crate::io::read_file(&path)
+                crate::io::read_file_limited(&path, Some(self.config.max_points))
                     .map(|l| l.cloud)
-                    .map_err(|e| Status::invalid_argument(format!("{field}.path: {e}")))?
+                    .map_err(|e| self.io_status(&format!("{field}.path"), e))?
             }
             None => return Err(Status::invalid_argument(format!("{field}: is empty; give points, path or file"))),
         };
@@ -179,6 +179,13 @@ impl State {
             return Err(Status::invalid_argument(format!("{field}: has no finite points")));
         }
         Ok(cloud)
+    }
+
+    fn io_status(&self, field: &str, e: crate::io::CloudIoError) -> Status {
+        match e {
+            crate::io::CloudIoError::TooManyPoints { declared, .. } => self.too_many(field, declared),
+            e => Status::invalid_argument(format!("{field}: {e}")),
+        }
     }
 
     fn too_many(&self, field: &str, n: usize) -> Status {
