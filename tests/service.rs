@@ -352,7 +352,7 @@ async fn each_error_code_from_a_real_bad_request() {
     assert!(k == Code::ResourceExhausted && m.contains("max_points"), "{k:?} {m}");
 
     // DEADLINE_EXCEEDED: a deadline far shorter than a Detect. The scan goes by path, so
-    // the request arrives at once and the server's answer (sent 5 ms before the deadline)
+    // the request arrives at once and the server's answer (sent 25 ms before the deadline)
     // beats the tonic client's own timer, which would report CANCELLED.
     grindvis::io::write_file(&dir.join("scans/scan-8.ply"), &sc.scan).unwrap();
     let mut req = tonic::Request::new(proto::DetectRequest {
@@ -360,7 +360,7 @@ async fn each_error_code_from_a_real_bad_request() {
         scan: Some(path_cloud("scan-8.ply")),
         ..Default::default()
     });
-    req.set_timeout(Duration::from_millis(200));
+    req.set_timeout(Duration::from_millis(300));
     let (k, m) = code(c.detect(req).await);
     assert_eq!(k, Code::DeadlineExceeded, "{m}");
     server.stop().await;

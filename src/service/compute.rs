@@ -203,9 +203,11 @@ where
     }
 }
 
-/// How much earlier than the client's deadline the server gives up: 5 %, at most 5 ms.
+/// How much earlier than the client's deadline the server gives up: 10 %, at most 25 ms —
+/// enough for the answer to beat the client's own timer on a loaded machine (tonic clients
+/// report their own expiry as CANCELLED).
 fn margin(d: std::time::Duration) -> std::time::Duration {
-    (d / 20).min(std::time::Duration::from_millis(5))
+    (d / 10).min(std::time::Duration::from_millis(25))
 }
 
 /// Compute threads run at a lower scheduling priority (nice +10) than the runtime threads,
