@@ -8,7 +8,7 @@
 use std::time::Instant;
 
 use grindvis::cloud::{
-    estimate_normals, voxel_downsample_dense, voxel_downsample_points, KdIndex, Neighbourhood, NormalParams,
+    estimate_normals, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex, Neighbourhood, NormalParams,
 };
 use grindvis::features::{compute_fpfh, FpfhParams};
 use grindvis::inspect::{detect, difference, DetectParams, DifferenceParams};
@@ -74,18 +74,22 @@ fn main() {
         };
         let (t_normals, with_normals) = best_ms(runs, || {
             let mut c = coarse.clone();
-            let idx = KdIndex::new(&c.points);
+            let idx = CellGrid::new(&c.points, model.scales.normal_radius_mm);
             estimate_normals(&mut c, &idx, &np);
             c
         });
-        let idx = KdIndex::new(&with_normals.points);
         let fp = FpfhParams {
             radius_mm: model.scales.feature_radius_mm as f32,
             max_neighbours: 100,
             ..FpfhParams::default()
         };
         let normals = with_normals.normals.as_deref().unwrap_or(&[]);
-        let (t_fpfh, _) = best_ms(runs, || compute_fpfh(&with_normals.points, normals, &idx, &fp));
+        // Grid build included: it is part of the stage in `register()`.
+        let (t_fpfh, _) = best_ms(runs, || {
+            let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
+            compute_fpfh(&with_normals.points, normals, &grid, &fp)
+        });
+        let idx = KdIndex::new(&with_normals.points);
         let (t_fpfh_search, _) = best_ms(runs, || {
             use rayon::prelude::*;
             with_normals
@@ -101,7 +105,7 @@ fn main() {
         let surf = voxel_downsample_dense(&scan.points, v15, 0.1);
         let (t_n15, surf_n) = best_ms(runs, || {
             let mut c = surf.clone();
-            let idx = KdIndex::new(&c.points);
+            let idx = CellGrid::new(&c.points, 2.0 * v15);
             let np = NormalParams {
                 neighbourhood: Neighbourhood::Radius { radius_mm: (2.0 * v15) as f32, max_k: 30 },
                 viewpoint: [0.0; 3],
@@ -109,10 +113,11 @@ fn main() {
             estimate_normals(&mut c, &idx, &np);
             c
         });
-        let idx15 = KdIndex::new(&surf_n.points);
         let fp15 = FpfhParams { radius_mm: (5.0 * v15) as f32, max_neighbours: 64, ..FpfhParams::default() };
-        let (t_f15, _) =
-            best_ms(runs, || compute_fpfh(&surf_n.points, surf_n.normals.as_deref().unwrap_or(&[]), &idx15, &fp15));
+        let (t_f15, _) = best_ms(runs, || {
+            let grid = CellGrid::new(&surf_n.points, 5.0 * v15);
+            compute_fpfh(&surf_n.points, surf_n.normals.as_deref().unwrap_or(&[]), &grid, &fp15)
+        });
         let mut tm = RegistrationTimings::default();
         let feats = ScanFeatures::build(&model, scan, &params, &mut tm).expect("features");
         let (t_coarse, coarse_res) = best_ms(runs, || ransac::coarse_ransac(&model, &feats, &params));

@@ -129,6 +129,34 @@ impl<const D: usize> KdIndex<D> {
     }
 }
 
+/// Neighbour queries over an indexed 3-D cloud: implemented by the kd-tree and by the cell
+/// grid ([`super::CellGrid`]), so a stage can take whichever suits its radius.
+pub trait NeighbourSearch: Sync {
+    /// The (at most) `max` nearest points within `radius` (mm) of `q`, in no particular but
+    /// deterministic order.
+    fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour>;
+    /// The `k` nearest points to `q`, nearest first.
+    fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour>;
+}
+
+impl NeighbourSearch for KdIndex<3> {
+    fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour> {
+        KdIndex::radius_nearest(self, q, radius, max)
+    }
+    fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour> {
+        KdIndex::knn(self, q, k)
+    }
+}
+
+impl NeighbourSearch for super::CellGrid {
+    fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour> {
+        super::CellGrid::radius_nearest(self, q, radius, max)
+    }
+    fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour> {
+        super::CellGrid::knn(self, q, k)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

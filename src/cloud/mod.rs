@@ -2,14 +2,19 @@
 //!
 //! - [`PointCloud`]: flat, cache-friendly `f32` storage (one `Vec<[f32; 3]>` per attribute).
 //! - [`KdIndex`]: the kd-tree (the only module that imports kiddo).
+//! - [`CellGrid`]: a hashed cell grid, for fixed-radius queries of a few point spacings.
 //! - [`voxel_downsample`]: voxel-grid centroids (paper eq. 2).
 //! - [`estimate_normals`]: PCA normals with curvature, oriented toward a viewpoint.
 
+mod grid;
+mod hash;
 mod knn;
 mod normals;
 mod voxel;
 
-pub use knn::{KdIndex, Neighbour};
+pub use grid::CellGrid;
+pub(crate) use hash::FastMap;
+pub use knn::{KdIndex, Neighbour, NeighbourSearch};
 pub use normals::{estimate_normals, orient_toward, Neighbourhood, NormalParams};
 pub use voxel::{voxel_downsample, voxel_downsample_dense, voxel_downsample_points};
 

@@ -9,7 +9,7 @@
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
-use super::{KdIndex, PointCloud};
+use super::{NeighbourSearch, PointCloud};
 
 /// Which neighbours a normal is fitted to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,12 +41,12 @@ impl Default for NormalParams {
 }
 
 /// Estimates a unit normal and curvature for every point of `cloud`, using `index` (a
-/// kd-tree over `cloud.points`), and stores them in the cloud.
+/// kd-tree or a cell grid over `cloud.points`), and stores them in the cloud.
 ///
 /// Points with fewer than 3 neighbours get the unit vector toward the viewpoint and
 /// curvature 1 (flat-unknown). Runs in parallel; the result does not depend on the thread
 /// count.
-pub fn estimate_normals(cloud: &mut PointCloud, index: &KdIndex, params: &NormalParams) {
+pub fn estimate_normals(cloud: &mut PointCloud, index: &impl NeighbourSearch, params: &NormalParams) {
     let vp = Vector3::from(params.viewpoint);
     let pts = &cloud.points;
     let (normals, curvature): (Vec<[f32; 3]>, Vec<f32>) = pts
@@ -149,6 +149,7 @@ fn smallest_eigen(a: &Matrix3<f64>) -> Option<(f64, f64, Vector3<f64>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cloud::{CellGrid, KdIndex};
     use crate::rng::Rng;
 
     #[test]
@@ -201,7 +202,14 @@ mod tests {
         let idx = KdIndex::new(&cloud.points);
         let params =
             NormalParams { neighbourhood: Neighbourhood::Radius { radius_mm: 6.0, max_k: 64 }, viewpoint: [0.0; 3] };
+        let mut by_grid = cloud.clone();
         estimate_normals(&mut cloud, &idx, &params);
+        // The cell grid finds the same neighbourhoods, so the same normals.
+        let grid = CellGrid::new(&by_grid.points, 6.0);
+        estimate_normals(&mut by_grid, &grid, &params);
+        for (a, b) in cloud.normals.as_ref().unwrap().iter().zip(by_grid.normals.as_ref().unwrap()) {
+            assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-5), "{a:?} vs {b:?}");
+        }
         for (p, n) in cloud.points.iter().zip(cloud.normals.unwrap()) {
             let radial = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])).normalize();
             let n = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));

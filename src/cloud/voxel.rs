@@ -7,36 +7,12 @@
 //! so nothing overflows. Points are accumulated in f64 per thread chunk, the chunk maps are
 //! merged, and the output is sorted by key, so the result is identical at any thread count.
 
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hash, Hasher};
+use std::hash::Hash;
 
 use rayon::prelude::*;
 
+use super::hash::FastMap;
 use super::PointCloud;
-
-/// A multiply-shift hasher for integer keys (keys are already well spread).
-#[derive(Default)]
-struct KeyHasher(u64);
-
-impl Hasher for KeyHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(5) ^ u64::from(b)).wrapping_mul(0x517C_C1B7_2722_0A95);
-        }
-    }
-    fn write_u64(&mut self, v: u64) {
-        self.0 = (self.0 ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(29);
-    }
-    fn write_u128(&mut self, v: u128) {
-        self.write_u64(v as u64);
-        self.write_u64((v >> 64) as u64);
-    }
-}
-
-type FastMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
 
 #[derive(Clone, Copy, Default)]
 struct Acc {
@@ -91,7 +67,9 @@ fn downsample_with(
     let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
     let cells = (0..3).map(|k| ((f64::from(hi[k]) - origin[k]) * inv).floor() as u64 + 1).max().unwrap_or(1);
     let cell = move |p: &[f32; 3]| -> [u64; 3] {
-        let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv).floor().max(0.0) as u64;
+        // Offsets from the lower corner are ≥ 0, so truncation is the floor (and `as`
+        // saturates a rounding-negative value to 0) without a libm call per axis.
+        let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv) as u64;
         [c(0), c(1), c(2)]
     };
     Some(if cells < (1 << 21) {
@@ -107,6 +85,15 @@ fn downsample_with(
     })
 }
 
+#[inline]
+fn merge_into(a: &mut Acc, v: &Acc) {
+    a.count += v.count;
+    for j in 0..3 {
+        a.sum[j] += v.sum[j];
+        a.nsum[j] += v.nsum[j];
+    }
+}
+
 fn accumulate<K, F>(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, min_fraction: f64, key: F) -> PointCloud
 where
     K: Hash + Eq + Ord + Copy + Send + Sync,
@@ -119,8 +106,19 @@ where
         .map(|(c, pts)| {
             let mut map: FastMap<K, Acc> = FastMap::default();
             map.reserve(pts.len() / 16);
+            // Scanners emit points in scan-line order, so consecutive points mostly share a
+            // voxel: sum a run locally and touch the map once per run, not once per point.
+            let mut run_key: Option<K> = None;
+            let mut a = Acc::default();
             for (i, p) in pts.iter().enumerate() {
-                let a = map.entry(key(p)).or_default();
+                let k = key(p);
+                if run_key != Some(k) {
+                    if let Some(rk) = run_key {
+                        merge_into(map.entry(rk).or_default(), &a);
+                    }
+                    run_key = Some(k);
+                    a = Acc::default();
+                }
                 a.count += 1;
                 for (acc, v) in a.sum.iter_mut().zip(p) {
                     *acc += f64::from(*v);
@@ -131,6 +129,9 @@ where
                     }
                 }
             }
+            if let Some(rk) = run_key {
+                merge_into(map.entry(rk).or_default(), &a);
+            }
             map
         })
         .collect();
@@ -139,12 +140,7 @@ where
     let mut total = iter.next().unwrap_or_default();
     for m in iter {
         for (k, v) in m {
-            let a = total.entry(k).or_default();
-            a.count += v.count;
-            for j in 0..3 {
-                a.sum[j] += v.sum[j];
-                a.nsum[j] += v.nsum[j];
-            }
+            merge_into(total.entry(k).or_default(), &v);
         }
     }
     let mut cells: Vec<(K, Acc)> = total.into_iter().collect();

@@ -13,6 +13,7 @@
 
 use rayon::prelude::*;
 
+use crate::cloud::FastMap;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::SampleModel;
 
@@ -61,8 +62,10 @@ pub struct Difference {
 /// `scan_from_sample`.
 ///
 /// # Performance
-/// Exact nearest sample point per scan point, but one kd-tree search per occupied voxel of
-/// the sample's fine spacing (see the body), parallel.
+/// Exact nearest sample point per scan point from the model's cell grid: points bucketed by
+/// a coarse cell (one counting sort per chunk, no global sort), each bucket's candidate
+/// blocks gathered once and kept in cache, a handful of distances per point, parallel (see
+/// BENCHMARKS.md for the 1.5M-point figure).
 pub fn difference(
     model: &SampleModel,
     scan: &[[f32; 3]],
@@ -72,52 +75,16 @@ pub fn difference(
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let sample = &model.fine.cloud.points;
+    let grid = &model.fine_grid;
+    let cell = grid.cell_mm();
     let thr = params.threshold_mm;
     let margin2 = params.support_margin_mm * params.support_margin_mm;
     let reach = (margin2 + params.max_height_mm * params.max_height_mm).sqrt();
-
-    // Points in the sample frame, grouped by a voxel of the sample's fine spacing: all points
-    // of one voxel share their candidate nearest neighbours, found with one kd-tree query
-    // per voxel instead of one per point (1.5M points → ~70k queries).
-    let in_sample: Vec<[f32; 3]> =
-        scan.par_iter().map(|q| to_f32(&sample_from_scan.transform_point(&to_point(q)))).collect();
-    let cell = model.scales.fine_voxel_mm.max(1e-3);
-    let inv = 1.0 / cell;
     // Only points inside the sample's bounds grown by `reach` can be inside its support; the
-    // rest are outside without a search. Keys pack 21 bits per axis relative to that box.
+    // rest are outside without a search.
     let (lo, hi) = model.fine.cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     let lo = [f64::from(lo[0]) - reach, f64::from(lo[1]) - reach, f64::from(lo[2]) - reach];
     let hi = [f64::from(hi[0]) + reach, f64::from(hi[1]) + reach, f64::from(hi[2]) + reach];
-    let cells_per_axis = (0..3).map(|k| ((hi[k] - lo[k]) * inv).ceil()).fold(0.0, f64::max);
-    let inv = if cells_per_axis >= f64::from(1u32 << 21) {
-        f64::from((1u32 << 21) - 1) / (cells_per_axis * cell)
-    } else {
-        inv
-    };
-    let cell = 1.0 / inv;
-    let key = |p: &[f32; 3]| -> Option<u64> {
-        let mut k = 0u64;
-        for a in 0..3 {
-            let v = f64::from(p[a]);
-            if !(v >= lo[a] && v <= hi[a]) {
-                return None;
-            }
-            k = (k << 21) | ((v - lo[a]) * inv) as u64;
-        }
-        Some(k)
-    };
-    // (key, index, point) sorted by key: each voxel's points are contiguous in memory.
-    let mut order: Vec<(u64, u32, [f32; 3])> =
-        in_sample.par_iter().enumerate().filter_map(|(i, p)| key(p).map(|k| (k, i as u32, *p))).collect();
-    order.par_sort_unstable_by_key(|e| e.0);
-    let mut starts: Vec<usize> = vec![0];
-    for i in 1..order.len() {
-        if order[i].0 != order[i - 1].0 {
-            starts.push(i);
-        }
-    }
-    starts.push(order.len());
-    let half_diagonal = 0.5 * cell * 3f64.sqrt();
     let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
         let off = to_point(q) - to_point(&sample[s_idx]);
         let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
@@ -132,46 +99,94 @@ pub fn difference(
             (d as f32, PointClass::Surface)
         }
     };
-    let per_voxel: Vec<Vec<(u32, f32, PointClass)>> = starts
-        .par_windows(2)
-        .map(|w| {
-            let members = &order[w[0]..w[1]];
-            let k = members[0].0;
-            let mask = (1u64 << 21) - 1;
-            let c = |shift: u32, a: usize| ((((k >> shift) & mask) as f64 + 0.5) * cell + lo[a]) as f32;
-            let centre = [c(42, 0), c(21, 1), c(0, 2)];
-            let outside = || members.iter().map(|&(_, i, _)| (i, 0.0, PointClass::Outside)).collect();
-            let Some(nn) = model.fine.index.nearest(&centre) else { return outside() };
-            if f64::from(nn.distance) > reach + half_diagonal {
-                return outside();
-            }
-            // Every point of the voxel has its true nearest sample point within this radius
-            // of the centre (triangle inequality), so the answer is exact.
-            let r = (f64::from(nn.distance) + 2.0 * half_diagonal) as f32;
-            let cands = model.fine.index.radius(&centre, r);
-            members
+    // Scan points come in any order (the synthetic ones shuffled), and a nearest search in
+    // random order misses the cache on every lookup. So the work is done bucket by bucket:
+    // pass 1 counting-sorts each chunk of the scan by a coarse cell (16 fine cells wide) of
+    // the sample frame; pass 2 takes one coarse cell at a time across all chunks, so the
+    // sample points, grid cells and candidate blocks it touches stay in cache.
+    let (nb, coarse_of) = coarse_buckets(&lo, &hi, 16.0 * cell);
+    let to_sample = |q: &[f32; 3]| to_f32(&sample_from_scan.transform_point(&to_point(q)));
+    const CHUNK: usize = 1 << 16;
+    let chunks: Vec<Bucketed> = scan
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, qs)| {
+            let tagged: Vec<(u32, u32, [f32; 3])> = qs
                 .iter()
-                .map(|&(_, i, ref q)| {
-                    let best = cands.iter().min_by(|a, b| {
-                        let da = dist2(q, &sample[a.index]);
-                        let db = dist2(q, &sample[b.index]);
-                        da.total_cmp(&db).then(a.index.cmp(&b.index))
-                    });
-                    match best {
-                        Some(nb) => {
-                            let (h, c) = classify(q, nb.index);
-                            (i, h, c)
-                        }
-                        None => (i, 0.0, PointClass::Outside),
-                    }
+                .enumerate()
+                .filter_map(|(j, q)| {
+                    let q = to_sample(q);
+                    coarse_of(&q).map(|b| (b, (c * CHUNK + j) as u32, q))
                 })
-                .collect()
+                .collect();
+            let mut offsets = vec![0u32; nb + 1];
+            for t in &tagged {
+                offsets[t.0 as usize + 1] += 1;
+            }
+            for b in 0..nb {
+                offsets[b + 1] += offsets[b];
+            }
+            let mut fill = offsets.clone();
+            let mut sorted = vec![(0u32, [0f32; 3]); tagged.len()];
+            for (b, i, q) in tagged {
+                let at = &mut fill[b as usize];
+                sorted[*at as usize] = (i, q);
+                *at += 1;
+            }
+            (offsets, sorted)
+        })
+        .collect();
+    // The nearest sample point of each point from the 27-cell block around its fine cell,
+    // which holds every sample point within one cell of it: a best candidate no farther than
+    // a cell is the exact nearest. Blocks are gathered once per fine cell and bucket; points
+    // farther from the surface (tall extra material, clutter) ask the kd-tree, unbounded
+    // (a bounded kiddo search would visit every point within the wide reach).
+    let per_bucket: Vec<Vec<(u32, f32, PointClass)>> = (0..nb)
+        .into_par_iter()
+        .map(|b| {
+            let mut out = Vec::new();
+            let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
+            let mut arena: Vec<u32> = Vec::new();
+            for (offsets, sorted) in &chunks {
+                for &(i, ref q) in &sorted[offsets[b] as usize..offsets[b + 1] as usize] {
+                    let cands = match grid.key_of(q) {
+                        Some(key) => {
+                            let (s, e) = *blocks.entry(key).or_insert_with(|| {
+                                let s = arena.len() as u32;
+                                grid.for_each_in_block(key, 1, |slot| arena.push(slot as u32));
+                                (s, arena.len() as u32)
+                            });
+                            &arena[s as usize..e as usize]
+                        }
+                        None => &[][..],
+                    };
+                    let mut best: Option<(f32, usize)> = None;
+                    for &slot in cands {
+                        let slot = slot as usize;
+                        let cand = (dist2(q, grid.point_at(slot)), grid.index_at(slot));
+                        if best.is_none_or(|b| cand.0 < b.0 || (cand.0 == b.0 && cand.1 < b.1)) {
+                            best = Some(cand);
+                        }
+                    }
+                    let found = match best {
+                        Some((d2, s)) if f64::from(d2.sqrt()) <= cell => Some(s),
+                        _ => {
+                            model.fine.index.nearest(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index)
+                        }
+                    };
+                    if let Some(s) = found {
+                        let (h, c) = classify(q, s);
+                        out.push((i, h, c));
+                    }
+                }
+            }
+            out
         })
         .collect();
     let mut height_mm = vec![0f32; scan.len()];
     let mut class = vec![PointClass::Outside; scan.len()];
-    for v in per_voxel {
-        for (i, h, c) in v {
+    for bucket in per_bucket {
+        for (i, h, c) in bucket {
             height_mm[i as usize] = h;
             class[i as usize] = c;
         }
@@ -180,6 +195,36 @@ pub fn difference(
     let missing = class.iter().filter(|c| **c == PointClass::Missing).count();
     let outside = class.iter().filter(|c| **c == PointClass::Outside).count();
     Difference { height_mm, class, extra, missing, outside, params: *params }
+}
+
+/// One chunk of the scan counting-sorted by coarse bucket: bucket offsets (one more than
+/// the bucket count) and `(scan index, sample-frame point)` in bucket order.
+type Bucketed = (Vec<u32>, Vec<(u32, [f32; 3])>);
+
+/// A dense grid of coarse buckets over the box `lo..hi` with cells of about `edge` mm (grown
+/// so that there are at most 2¹⁶ buckets): their count, and the bucket of a point (`None`
+/// outside the box).
+fn coarse_buckets(lo: &[f64; 3], hi: &[f64; 3], edge: f64) -> (usize, impl Fn(&[f32; 3]) -> Option<u32> + Sync) {
+    let span = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    let mut edge = edge.max(1e-3);
+    let count = |e: f64| span.map(|s| ((s / e).floor() as usize + 1).max(1));
+    while count(edge).iter().product::<usize>() > 1 << 16 {
+        edge *= 1.25;
+    }
+    let n = count(edge);
+    let (lo, inv) = (*lo, 1.0 / edge);
+    let bucket = move |q: &[f32; 3]| -> Option<u32> {
+        let mut b = 0usize;
+        for a in 0..3 {
+            let v = (f64::from(q[a]) - lo[a]) * inv;
+            if !(v >= 0.0 && v < n[a] as f64) {
+                return None;
+            }
+            b = b * n[a] + v as usize;
+        }
+        Some(b as u32)
+    };
+    (n.iter().product(), bucket)
 }
 
 #[inline]

@@ -3,8 +3,8 @@
 use std::time::Instant;
 
 use crate::cloud::{
-    estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, KdIndex, Neighbourhood,
-    NormalParams, PointCloud,
+    estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex,
+    Neighbourhood, NormalParams, PointCloud,
 };
 use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhParams, PROJECTED_DIMS};
 
@@ -65,6 +65,8 @@ pub struct SampleModel {
     pub projected: Vec<[f32; PROJECTED_DIMS]>,
     /// Fine level (ICP target, quality, difference cloud).
     pub fine: Level,
+    /// Cell grid over `fine` with cells of the fine voxel (difference-cloud queries).
+    pub fine_grid: CellGrid,
     /// Points in the full-resolution sample.
     pub full_points: usize,
     /// Did the sample carry its own normals?
@@ -83,8 +85,10 @@ impl SampleModel {
     pub fn approx_bytes(&self) -> usize {
         // Per point: position + normal (24 B) and a kd-tree slot (~16 B).
         let level = |l: &Level| l.cloud.len() * 40;
+        // The cell grid: a point copy and an index per point, ~1 map slot per point.
         level(&self.coarse)
             + level(&self.fine)
+            + self.fine_grid.len() * (12 + 4 + 24)
             + self.features.len() * std::mem::size_of::<Fpfh>()
             + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
             + 4096
@@ -125,13 +129,13 @@ impl SampleModel {
         // a full CAD sample and on a partial scan).
         let mut fine = voxel_downsample(sample, fine_voxel);
         if !had_normals {
-            let idx = KdIndex::new(&fine.points);
+            let idx = CellGrid::new(&fine.points, normal_radius);
             estimate_normals(&mut fine, &idx, &normal_params(normal_radius, params.sample_viewpoint));
         }
         let coarse = voxel_downsample(&fine, voxel);
         let coarse = Level::new(coarse);
-        let features =
-            compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(feature_radius));
+        let grid = CellGrid::new(&coarse.cloud.points, feature_radius);
+        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &grid, &fpfh_params(feature_radius));
         let feature_index = FeatureIndex::new(&features);
         let projection = FeatureProjection::fit(&features);
         let projected = features.iter().map(|f| projection.project(f)).collect();
@@ -142,18 +146,11 @@ impl SampleModel {
             coarse,
             features,
             feature_index,
+            fine_grid: CellGrid::new(&fine.points, fine_voxel),
             fine: Level::new(fine),
             full_points: sample.len(),
             had_normals,
         })
-    }
-
-    /// Approximate heap size of the model (bytes), for cache budgets.
-    pub fn heap_bytes(&self) -> usize {
-        let cloud = |c: &PointCloud| c.len() * (12 + 12 + 4);
-        cloud(&self.coarse.cloud) * 3
-            + cloud(&self.fine.cloud) * 3
-            + self.features.len() * (std::mem::size_of::<Fpfh>() * 2 + 48)
     }
 }
 
@@ -225,8 +222,10 @@ impl ScanFeatures {
         timings.downsample_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let fine_index = KdIndex::new(&fine.points);
-        estimate_normals(&mut fine, &fine_index, &normal_params(s.normal_radius_mm, params.viewpoint));
+        // A cell grid one normal radius wide answers these queries from 27 cells, several
+        // times faster than the kd-tree at this radius.
+        let fine_grid = CellGrid::new(&fine.points, s.normal_radius_mm);
+        estimate_normals(&mut fine, &fine_grid, &normal_params(s.normal_radius_mm, params.viewpoint));
         let coarse = voxel_downsample(&fine, s.voxel_mm);
         if coarse.len() < 10 {
             return Err(RegistrationError::TooFewPoints { which: "scan (feature level)", got: coarse.len(), need: 10 });
@@ -235,8 +234,8 @@ impl ScanFeatures {
         timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let features =
-            compute_fpfh(&coarse.cloud.points, coarse.normals(), &coarse.index, &fpfh_params(s.feature_radius_mm));
+        let grid = CellGrid::new(&coarse.cloud.points, s.feature_radius_mm);
+        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &grid, &fpfh_params(s.feature_radius_mm));
         let projected = features.iter().map(|f| model.projection.project(f)).collect();
         timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
 

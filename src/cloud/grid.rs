@@ -1,0 +1,383 @@
+//! A hashed cell grid (a "cell list"): exact fixed-radius and nearest-neighbour queries on
+//! surface clouds, faster than a kd-tree when the radius is a few point spacings.
+//!
+//! Points are bucketed into cubic cells of edge `h`, sorted by cell so each cell's points are
+//! contiguous (a copy in that order keeps a query's reads in a few cache lines), and only
+//! occupied cells are stored, in a hash map from the packed cell key to its slice. A query of
+//! radius `r` visits the `(2m + 1)³` cells with `m = ⌈r / h⌉`: the block of Chebyshev radius
+//! `m` around the query's cell holds every point within `m·h` of it, so the answer is exact.
+//! A kd-tree descends ~log n levels per query and visits leaves of 32 points; on a scanned
+//! surface with `h` near the radius the grid reads ~27 small buckets and nothing else.
+
+use rayon::prelude::*;
+
+use super::hash::FastMap;
+use super::Neighbour;
+
+/// Bits per axis of a packed cell key.
+const BITS: u32 = 21;
+const MASK: u64 = (1 << BITS) - 1;
+/// Widest block (in rings) searched cell by cell; wider queries scan every point.
+const MAX_RINGS: u32 = 24;
+
+/// A cell grid over a fixed set of `f32` points (mm), built once and shared read-only.
+///
+/// Indices returned are positions in the slice the grid was built from.
+pub struct CellGrid {
+    origin: [f64; 3],
+    inv: f64,
+    cell: f64,
+    cells: FastMap<u64, (u32, u32)>,
+    /// Points in cell order.
+    sorted: Vec<[f32; 3]>,
+    /// Original index of each entry of `sorted`.
+    index: Vec<u32>,
+}
+
+impl CellGrid {
+    /// Builds the grid over `points` with cells of `cell_mm` (grown if needed so that the
+    /// extent fits 2²¹ cells per axis). A non-positive or non-finite cell gives 1 mm.
+    ///
+    /// # Performance
+    /// One parallel key pass and one parallel sort: ~5 ms for 125k points on 2 cores.
+    pub fn new(points: &[[f32; 3]], cell_mm: f64) -> Self {
+        let mut cell = if cell_mm.is_finite() && cell_mm > 0.0 { cell_mm } else { 1.0 };
+        let (lo, hi) = super::bounds_of(points).unwrap_or(([0.0; 3], [0.0; 3]));
+        let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
+        let extent = (0..3).map(|k| f64::from(hi[k]) - origin[k]).fold(0.0, f64::max);
+        // Leave room for one ring of cells past the far side of the bounds.
+        let max_cells = f64::from((1u32 << BITS) - 4);
+        if extent / cell >= max_cells {
+            cell = extent / max_cells;
+        }
+        let inv = 1.0 / cell;
+        // Cell coordinates start one cell below the lowest point, so that the ring around
+        // every occupied cell has keys too.
+        let origin = [origin[0] - cell, origin[1] - cell, origin[2] - cell];
+        let mut keyed: Vec<(u64, u32)> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let c = cell_coords(&origin, inv, p).unwrap_or([0; 3]);
+                (pack(c[0] as u64, c[1] as u64, c[2] as u64), i as u32)
+            })
+            .collect();
+        keyed.par_sort_unstable();
+        let mut cells = FastMap::default();
+        cells.reserve(keyed.len() / 4);
+        let mut start = 0usize;
+        for i in 1..=keyed.len() {
+            if i == keyed.len() || keyed[i].0 != keyed[start].0 {
+                cells.insert(keyed[start].0, (start as u32, i as u32));
+                start = i;
+            }
+        }
+        let sorted = keyed.par_iter().map(|&(_, i)| points[i as usize]).collect();
+        let index = keyed.into_iter().map(|(_, i)| i).collect();
+        Self { origin, inv, cell, cells, sorted, index }
+    }
+
+    /// Cell edge (mm) in use.
+    pub fn cell_mm(&self) -> f64 {
+        self.cell
+    }
+
+    /// Number of indexed points.
+    pub fn len(&self) -> usize {
+        self.sorted.len()
+    }
+
+    /// True when nothing is indexed.
+    pub fn is_empty(&self) -> bool {
+        self.sorted.is_empty()
+    }
+
+    /// Integer cell coordinates of `q`, or `None` outside the keyable range.
+    #[inline]
+    fn coords(&self, q: &[f32; 3]) -> Option<[i64; 3]> {
+        cell_coords(&self.origin, self.inv, q)
+    }
+
+    /// The packed key of the cell holding `q`, or `None` when `q` is outside the keyable
+    /// range (far from every point). Points with the same key share a cell.
+    #[inline]
+    pub fn key_of(&self, q: &[f32; 3]) -> Option<u64> {
+        let c = self.coords(q)?;
+        c.iter().all(|v| (0..=MASK as i64).contains(v)).then(|| pack(c[0] as u64, c[1] as u64, c[2] as u64))
+    }
+
+    /// Centre (mm) of the cell with `key`.
+    pub fn cell_centre(&self, key: u64) -> [f32; 3] {
+        let c = |shift: u32, k: usize| (((key >> shift) & MASK) as f64 + 0.5) * self.cell + self.origin[k];
+        [c(2 * BITS, 0) as f32, c(BITS, 1) as f32, c(0, 2) as f32]
+    }
+
+    /// Calls `f(slot)` for every indexed point in the cells of Chebyshev radius `rings`
+    /// around the cell with `key` (slots index [`CellGrid::point_at`] / [`CellGrid::index_at`]).
+    /// For any query inside that cell, every point within `rings × cell_mm` of it is visited
+    /// (and some farther ones).
+    pub fn for_each_in_block(&self, key: u64, rings: u32, f: impl FnMut(usize)) {
+        let c = [(key >> (2 * BITS)) & MASK, (key >> BITS) & MASK, key & MASK];
+        self.visit_shells(c.map(|v| v as i64), 0, rings, f);
+    }
+
+    /// Point stored in `slot`.
+    #[inline]
+    pub fn point_at(&self, slot: usize) -> &[f32; 3] {
+        &self.sorted[slot]
+    }
+
+    /// Original index of the point in `slot`.
+    #[inline]
+    pub fn index_at(&self, slot: usize) -> usize {
+        self.index[slot] as usize
+    }
+
+    /// Visits the slots of every cell whose Chebyshev distance from `c` is in
+    /// `from..=to`.
+    ///
+    /// A block wider than [`MAX_RINGS`] visits every point instead, inner shells included
+    /// (exact for a nearest search, and bounded by the cloud size rather than by the cube of
+    /// the radius).
+    #[inline]
+    fn visit_shells(&self, c: [i64; 3], from: u32, to: u32, mut f: impl FnMut(usize)) {
+        if to > MAX_RINGS {
+            (0..self.sorted.len()).for_each(f);
+            return;
+        }
+        let to = i64::from(to);
+        let from = i64::from(from);
+        for dx in -to..=to {
+            let x = c[0] + dx;
+            if !(0..=MASK as i64).contains(&x) {
+                continue;
+            }
+            for dy in -to..=to {
+                let y = c[1] + dy;
+                if !(0..=MASK as i64).contains(&y) {
+                    continue;
+                }
+                let inner = dx.abs().max(dy.abs()) < from;
+                let mut dz = -to;
+                while dz <= to {
+                    // Inside the shells already visited: jump over the inner run.
+                    if inner && dz.abs() < from {
+                        dz = from;
+                        continue;
+                    }
+                    let z = c[2] + dz;
+                    dz += 1;
+                    if !(0..=MASK as i64).contains(&z) {
+                        continue;
+                    }
+                    if let Some(&(s, e)) = self.cells.get(&pack(x as u64, y as u64, z as u64)) {
+                        (s as usize..e as usize).for_each(&mut f);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every indexed point within `radius` (mm) of `q`, at most the `max` nearest, in no
+    /// particular (but deterministic) order. Same contract as [`super::KdIndex::radius_nearest`].
+    pub fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour> {
+        let mut out = Vec::new();
+        let Some(c) = self.coords(q) else { return out };
+        if max == 0 || radius.is_nan() || radius < 0.0 {
+            return out;
+        }
+        let r2 = radius * radius;
+        let rings = (f64::from(radius) * self.inv).ceil() as u32;
+        let mut found: Vec<(f32, u32)> = Vec::with_capacity(64);
+        self.visit_shells(c, 0, rings, |s| {
+            let d2 = dist2(q, &self.sorted[s]);
+            if d2 <= r2 {
+                found.push((d2, self.index[s]));
+            }
+        });
+        if found.len() > max {
+            found.select_nth_unstable_by(max - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            found.truncate(max);
+        }
+        out.extend(found.into_iter().map(|(d2, i)| Neighbour { index: i as usize, distance: d2.sqrt() }));
+        out
+    }
+
+    /// The `k` nearest indexed points to `q`, nearest first (ties to the lower index; fewer
+    /// if the grid holds fewer). Searches shell by shell until the `k`-th is provably final.
+    pub fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour> {
+        let Some(c) = self.coords(q) else { return Vec::new() };
+        if k == 0 {
+            return Vec::new();
+        }
+        let by = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let mut found: Vec<(f32, u32)> = Vec::with_capacity(2 * k);
+        let (mut from, mut to) = (0, 1);
+        loop {
+            if to > MAX_RINGS {
+                // One full scan instead of a huge block (it revisits the inner shells).
+                found.clear();
+                self.visit_shells(c, 0, to, |s| found.push((dist2(q, &self.sorted[s]), self.index[s])));
+                break;
+            }
+            self.visit_shells(c, from, to, |s| found.push((dist2(q, &self.sorted[s]), self.index[s])));
+            if found.len() >= k {
+                found.select_nth_unstable_by(k - 1, by);
+                found.truncate(k);
+                // Every point within `to × cell` has been seen: the k-th is final if inside.
+                if found[k - 1].0.sqrt() <= (f64::from(to) * self.cell) as f32 {
+                    break;
+                }
+            }
+            if found.len() == self.sorted.len() {
+                break;
+            }
+            from = to + 1;
+            to *= 2;
+        }
+        found.sort_unstable_by(by);
+        found.truncate(k);
+        found.into_iter().map(|(d2, i)| Neighbour { index: i as usize, distance: d2.sqrt() }).collect()
+    }
+
+    /// The nearest indexed point within `radius` (mm) of `q` (ties to the lower index), or
+    /// `None`. Searches shell by shell and stops as soon as the best point found is provably
+    /// the nearest, so a query near the surface costs one 27-cell block.
+    pub fn nearest_within(&self, q: &[f32; 3], radius: f32) -> Option<Neighbour> {
+        let c = self.coords(q)?;
+        if radius.is_nan() || radius < 0.0 {
+            return None;
+        }
+        let rings = (f64::from(radius) * self.inv).ceil() as u32;
+        let mut best: Option<(f32, u32)> = None;
+        let mut from = 0;
+        let mut to = 1.min(rings);
+        loop {
+            self.visit_shells(c, from, to, |s| {
+                let cand = (dist2(q, &self.sorted[s]), self.index[s]);
+                if best.is_none_or(|b| cand.0 < b.0 || (cand.0 == b.0 && cand.1 < b.1)) {
+                    best = Some(cand);
+                }
+            });
+            // Every point within `to × cell` of q lies in the block visited so far.
+            let covered = (f64::from(to) * self.cell) as f32;
+            if let Some((d2, _)) = best {
+                if d2.sqrt() <= covered {
+                    break;
+                }
+            }
+            if to >= rings {
+                break;
+            }
+            from = to + 1;
+            to = (to * 2).min(rings);
+        }
+        let (d2, i) = best?;
+        let d = d2.sqrt();
+        (d <= radius).then_some(Neighbour { index: i as usize, distance: d })
+    }
+}
+
+/// Cell coordinates of `q` for a grid at `origin` with `inv` cells per mm; the one function
+/// that buckets both the indexed points and the queries, so the two always agree.
+#[inline]
+fn cell_coords(origin: &[f64; 3], inv: f64, q: &[f32; 3]) -> Option<[i64; 3]> {
+    let mut c = [0i64; 3];
+    for k in 0..3 {
+        let v = ((f64::from(q[k]) - origin[k]) * inv).floor();
+        // Out-of-range coordinates are fine for queries (their blocks may reach into the
+        // grid); only non-finite or absurdly far ones are refused.
+        if v.is_nan() || v.abs() >= 1e15 {
+            return None;
+        }
+        c[k] = v as i64;
+    }
+    Some(c)
+}
+
+#[inline]
+fn pack(x: u64, y: u64, z: u64) -> u64 {
+    (x << (2 * BITS)) | (y << BITS) | z
+}
+
+#[inline]
+fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn surface(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut rng = Rng::new(seed);
+        (0..n)
+            .map(|_| {
+                let (x, y) = (rng.range(-30.0, 30.0), rng.range(-20.0, 20.0));
+                [x as f32, y as f32, (0.01 * x * x + rng.range(-0.2, 0.2)) as f32]
+            })
+            .collect()
+    }
+
+    fn brute(points: &[[f32; 3]], q: &[f32; 3], r: f32) -> Vec<(u32, f32)> {
+        let mut v: Vec<(u32, f32)> =
+            points.iter().enumerate().map(|(i, p)| (i as u32, dist2(q, p))).filter(|&(_, d2)| d2 <= r * r).collect();
+        v.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        v
+    }
+
+    #[test]
+    fn radius_and_nearest_match_brute_force() {
+        let pts = surface(20_000, 3);
+        let mut rng = Rng::new(4);
+        for cell in [0.3, 0.7, 2.5] {
+            let grid = CellGrid::new(&pts, cell);
+            for _ in 0..300 {
+                let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
+                // Mostly a few cells; one in ten wider than the cell-by-cell limit.
+                let r = if rng.range(0.0, 1.0) < 0.1 { rng.range(8.0, 20.0) } else { rng.range(0.1, 3.0) } as f32;
+                let want = brute(&pts, &q, r);
+                let mut got: Vec<u32> = grid.radius_nearest(&q, r, usize::MAX).iter().map(|n| n.index as u32).collect();
+                got.sort_unstable();
+                let mut w: Vec<u32> = want.iter().map(|x| x.0).collect();
+                w.sort_unstable();
+                assert_eq!(got, w, "radius {r} at {q:?}, cell {cell}");
+                // capped: exactly the nearest `max`
+                let capped = grid.radius_nearest(&q, r, 5);
+                assert_eq!(capped.len(), want.len().min(5));
+                for n in &capped {
+                    assert!(want.iter().take(5).any(|x| x.0 as usize == n.index));
+                }
+                let all = brute(&pts, &q, f32::INFINITY);
+                let k = 1 + (rng.range(0.0, 40.0) as usize);
+                let got: Vec<u32> = grid.knn(&q, k).iter().map(|n| n.index as u32).collect();
+                let w: Vec<u32> = all.iter().take(k).map(|x| x.0).collect();
+                assert_eq!(got, w, "knn {k} at {q:?}, cell {cell}");
+                let nn = grid.nearest_within(&q, r).map(|n| n.index as u32);
+                assert_eq!(nn, want.first().map(|x| x.0), "nearest within {r} at {q:?}, cell {cell}");
+            }
+        }
+    }
+
+    #[test]
+    fn far_queries_find_nothing_and_blocks_hold_their_cells() {
+        let pts = surface(5_000, 5);
+        let grid = CellGrid::new(&pts, 1.0);
+        assert!(grid.nearest_within(&[1e6, 0.0, 0.0], 5.0).is_none());
+        assert!(grid.radius_nearest(&[0.0, 0.0, 500.0], 3.0, 10).is_empty());
+        let q = pts[17];
+        let key = grid.key_of(&q).unwrap();
+        let c = grid.cell_centre(key);
+        assert!((0..3).all(|k| (c[k] - q[k]).abs() <= 0.5 + 1e-4));
+        let mut seen = Vec::new();
+        grid.for_each_in_block(key, 1, |s| seen.push(grid.index_at(s)));
+        for (i, p) in pts.iter().enumerate() {
+            if dist2(p, &q) <= 1.0 {
+                assert!(seen.contains(&i), "point {i} within one cell of the query not in its block");
+            }
+        }
+        let empty = CellGrid::new(&[], 1.0);
+        assert!(empty.is_empty() && empty.nearest_within(&[0.0; 3], 1.0).is_none());
+    }
+}
