@@ -20,6 +20,19 @@ const MASK: u64 = (1 << BITS) - 1;
 /// Widest block (in rings) searched cell by cell; wider queries scan every point.
 const MAX_RINGS: u32 = 24;
 
+/// Where each occupied cell's points are in the sorted arrays.
+enum Cells {
+    /// Compact boxes: `start[(x·ny + y)·nz + z]` is the first slot of cell (x, y, z), and
+    /// the cells of one z-run are one contiguous slice (one read per row of a block).
+    Dense { dims: [i64; 3], start: Vec<u32> },
+    /// Sparse boxes: occupied cells in a hash map from packed key to slot range.
+    Sparse(FastMap<u64, (u32, u32)>),
+}
+
+/// Dense indexing is used when the box holds at most this many cells per point (plus a
+/// floor), i.e. at most ~32 bytes of index per point.
+const DENSE_CELLS_PER_POINT: usize = 8;
+
 /// A cell grid over a fixed set of `f32` points (mm), built once and shared read-only.
 ///
 /// Indices returned are positions in the slice the grid was built from.
@@ -27,7 +40,7 @@ pub struct CellGrid {
     origin: [f64; 3],
     inv: f64,
     cell: f64,
-    cells: FastMap<u64, (u32, u32)>,
+    cells: Cells,
     /// Points in cell order.
     sorted: Vec<[f32; 3]>,
     /// Original index of each entry of `sorted`.
@@ -63,15 +76,40 @@ impl CellGrid {
             })
             .collect();
         keyed.par_sort_unstable();
-        let mut cells = FastMap::default();
-        cells.reserve(keyed.len() / 4);
-        let mut start = 0usize;
-        for i in 1..=keyed.len() {
-            if i == keyed.len() || keyed[i].0 != keyed[start].0 {
-                cells.insert(keyed[start].0, (start as u32, i as u32));
-                start = i;
+        // Packed keys order cells as (x, y, z) lexicographically, which is also the order of
+        // the dense linear index, so one sort serves both layouts.
+        // Every point's coordinates are at most those of the upper corner (one ring spare).
+        let top = cell_coords(&origin, inv, &hi).unwrap_or([0; 3]);
+        let dims = [top[0] + 2, top[1] + 2, top[2] + 2];
+        let total = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d as usize));
+        let cells = match total {
+            Some(t) if t <= DENSE_CELLS_PER_POINT * keyed.len() + (1 << 16) => {
+                let lin = |k: u64| {
+                    let (x, y, z) = ((k >> (2 * BITS)) & MASK, (k >> BITS) & MASK, k & MASK);
+                    ((x as usize * dims[1] as usize) + y as usize) * dims[2] as usize + z as usize
+                };
+                let mut start = vec![0u32; t + 1];
+                for &(k, _) in &keyed {
+                    start[lin(k) + 1] += 1;
+                }
+                for c in 0..t {
+                    start[c + 1] += start[c];
+                }
+                Cells::Dense { dims, start }
             }
-        }
+            _ => {
+                let mut map = FastMap::default();
+                map.reserve(keyed.len() / 4);
+                let mut first = 0usize;
+                for i in 1..=keyed.len() {
+                    if i == keyed.len() || keyed[i].0 != keyed[first].0 {
+                        map.insert(keyed[first].0, (first as u32, i as u32));
+                        first = i;
+                    }
+                }
+                Cells::Sparse(map)
+            }
+        };
         let sorted = keyed.par_iter().map(|&(_, i)| points[i as usize]).collect();
         let index = keyed.into_iter().map(|(_, i)| i).collect();
         Self { origin, inv, cell, cells, sorted, index }
@@ -134,7 +172,7 @@ impl CellGrid {
     }
 
     /// Visits the slots of every cell whose Chebyshev distance from `c` is in
-    /// `from..=to`.
+    /// `from..=to`, row by row: each (x, y) row of the block is one or two z-runs.
     ///
     /// A block wider than [`MAX_RINGS`] visits every point instead, inner shells included
     /// (exact for a nearest search, and bounded by the cloud size rather than by the cube of
@@ -145,33 +183,45 @@ impl CellGrid {
             (0..self.sorted.len()).for_each(f);
             return;
         }
-        let to = i64::from(to);
-        let from = i64::from(from);
+        let (to, from) = (i64::from(to), i64::from(from));
         for dx in -to..=to {
-            let x = c[0] + dx;
-            if !(0..=MASK as i64).contains(&x) {
-                continue;
-            }
             for dy in -to..=to {
-                let y = c[1] + dy;
-                if !(0..=MASK as i64).contains(&y) {
-                    continue;
+                let (x, y) = (c[0] + dx, c[1] + dy);
+                if dx.abs().max(dy.abs()) < from {
+                    // Inside the shells already visited: only the two ends of the row.
+                    self.visit_run(x, y, c[2] - to, c[2] - from, &mut f);
+                    self.visit_run(x, y, c[2] + from, c[2] + to, &mut f);
+                } else {
+                    self.visit_run(x, y, c[2] - to, c[2] + to, &mut f);
                 }
-                let inner = dx.abs().max(dy.abs()) < from;
-                let mut dz = -to;
-                while dz <= to {
-                    // Inside the shells already visited: jump over the inner run.
-                    if inner && dz.abs() < from {
-                        dz = from;
-                        continue;
-                    }
-                    let z = c[2] + dz;
-                    dz += 1;
-                    if !(0..=MASK as i64).contains(&z) {
-                        continue;
-                    }
-                    if let Some(&(s, e)) = self.cells.get(&pack(x as u64, y as u64, z as u64)) {
-                        (s as usize..e as usize).for_each(&mut f);
+            }
+        }
+    }
+
+    /// Visits the slots of cells (x, y, z0..=z1), clipped to the grid.
+    #[inline]
+    fn visit_run(&self, x: i64, y: i64, z0: i64, z1: i64, f: &mut impl FnMut(usize)) {
+        match &self.cells {
+            Cells::Dense { dims, start } => {
+                if x < 0 || y < 0 || x >= dims[0] || y >= dims[1] {
+                    return;
+                }
+                let (z0, z1) = (z0.max(0), z1.min(dims[2] - 1));
+                if z0 > z1 {
+                    return;
+                }
+                let row = ((x * dims[1] + y) * dims[2]) as usize;
+                let (s, e) = (start[row + z0 as usize], start[row + z1 as usize + 1]);
+                (s as usize..e as usize).for_each(f);
+            }
+            Cells::Sparse(map) => {
+                let range = 0..=MASK as i64;
+                if !range.contains(&x) || !range.contains(&y) {
+                    return;
+                }
+                for z in z0.max(0)..=z1.min(MASK as i64) {
+                    if let Some(&(s, e)) = map.get(&pack(x as u64, y as u64, z as u64)) {
+                        (s as usize..e as usize).for_each(&mut *f);
                     }
                 }
             }
@@ -181,25 +231,27 @@ impl CellGrid {
     /// Every indexed point within `radius` (mm) of `q`, at most the `max` nearest, in no
     /// particular (but deterministic) order. Same contract as [`super::KdIndex::radius_nearest`].
     pub fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour> {
-        let mut out = Vec::new();
+        let mut out = Vec::with_capacity(2 * max.min(128));
         let Some(c) = self.coords(q) else { return out };
         if max == 0 || radius.is_nan() || radius < 0.0 {
             return out;
         }
         let r2 = radius * radius;
         let rings = (f64::from(radius) * self.inv).ceil() as u32;
-        let mut found: Vec<(f32, u32)> = Vec::with_capacity(64);
+        // Squared distances while collecting; square roots only for the ones kept.
         self.visit_shells(c, 0, rings, |s| {
             let d2 = dist2(q, &self.sorted[s]);
             if d2 <= r2 {
-                found.push((d2, self.index[s]));
+                out.push(Neighbour { index: self.index[s] as usize, distance: d2 });
             }
         });
-        if found.len() > max {
-            found.select_nth_unstable_by(max - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            found.truncate(max);
+        if out.len() > max {
+            out.select_nth_unstable_by(max - 1, |a, b| a.distance.total_cmp(&b.distance).then(a.index.cmp(&b.index)));
+            out.truncate(max);
         }
-        out.extend(found.into_iter().map(|(d2, i)| Neighbour { index: i as usize, distance: d2.sqrt() }));
+        for n in &mut out {
+            n.distance = n.distance.sqrt();
+        }
         out
     }
 
@@ -284,13 +336,15 @@ impl CellGrid {
 fn cell_coords(origin: &[f64; 3], inv: f64, q: &[f32; 3]) -> Option<[i64; 3]> {
     let mut c = [0i64; 3];
     for k in 0..3 {
-        let v = ((f64::from(q[k]) - origin[k]) * inv).floor();
+        let v = (f64::from(q[k]) - origin[k]) * inv;
         // Out-of-range coordinates are fine for queries (their blocks may reach into the
         // grid); only non-finite or absurdly far ones are refused.
         if v.is_nan() || v.abs() >= 1e15 {
             return None;
         }
-        c[k] = v as i64;
+        // floor without a libm call: truncate, then step down for negative fractions.
+        let t = v as i64;
+        c[k] = if (t as f64) > v { t - 1 } else { t };
     }
     Some(c)
 }

@@ -30,6 +30,14 @@ pub fn bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
     }))
 }
 
+/// [`bounds_of`] computed in parallel (for large clouds).
+pub(crate) fn par_bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
+    use rayon::prelude::*;
+    points.par_chunks(1 << 16).filter_map(bounds_of).reduce_with(|(alo, ahi), (blo, bhi)| {
+        ([0, 1, 2].map(|k| alo[k].min(blo[k])), [0, 1, 2].map(|k| ahi[k].max(bhi[k])))
+    })
+}
+
 /// A point cloud in millimetres, stored as flat arrays of `f32` triples.
 ///
 /// `normals` and `curvature`, when present, have exactly `points.len()` entries.

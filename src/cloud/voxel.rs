@@ -4,8 +4,9 @@
 //! Occupied voxels live in a hash map keyed by packed integer voxel coordinates (no dense
 //! grid, so a 0.1 mm voxel over a 2 m part is ~20 000 cells per axis and costs nothing until
 //! occupied). Keys are 64-bit (21 bits per axis) when the extent allows, 128-bit otherwise,
-//! so nothing overflows. Points are accumulated in f64 per thread chunk, the chunk maps are
-//! merged, and the output is sorted by key, so the result is identical at any thread count.
+//! so nothing overflows. Points are first counting-sorted by coarse bucket (16³ voxels) in
+//! fixed chunks, then each bucket's voxels are summed in f64 in a small map of its own, in
+//! chunk order, so the result is identical at any thread count.
 
 use std::hash::Hash;
 
@@ -24,12 +25,13 @@ struct Acc {
 /// Downsamples `cloud` to one centroid per occupied voxel of edge `voxel_mm` (paper eq. 2).
 ///
 /// Normals, when present, are averaged per voxel and renormalised (a sample that carries
-/// normals keeps them); curvature is dropped. Output order is by voxel key (deterministic).
+/// normals keeps them); curvature is dropped. Output order is by coarse bucket (16³ voxels),
+/// then by voxel key: deterministic and independent of the thread count.
 /// A non-positive or non-finite `voxel_mm`, or an empty cloud, returns a copy of the input.
 ///
 /// # Performance
-/// One hash insert per point, parallel over fixed chunks: 1.5M points → ~15k voxels in
-/// ~10 ms on 2 cores (see BENCHMARKS.md).
+/// Two parallel passes: a counting sort of fixed chunks by coarse bucket, then one small
+/// (cache-resident) voxel map per bucket; see BENCHMARKS.md for the 1.5M-point figure.
 pub fn voxel_downsample(cloud: &PointCloud, voxel_mm: f64) -> PointCloud {
     downsample(&cloud.points, cloud.normals.as_deref(), voxel_mm).unwrap_or_else(|| cloud.clone())
 }
@@ -59,91 +61,174 @@ fn downsample_with(
     voxel_mm: f64,
     min_fraction: f64,
 ) -> Option<PointCloud> {
-    let (lo, hi) = super::bounds_of(points)?;
+    let (lo, hi) = super::par_bounds_of(points)?;
     if !(voxel_mm.is_finite() && voxel_mm > 0.0) {
         return None;
     }
     let inv = 1.0 / voxel_mm;
     let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
-    let cells = (0..3).map(|k| ((f64::from(hi[k]) - origin[k]) * inv).floor() as u64 + 1).max().unwrap_or(1);
+    let dims = [0, 1, 2].map(|k| ((f64::from(hi[k]) - origin[k]) * inv) as u64 + 1);
     let cell = move |p: &[f32; 3]| -> [u64; 3] {
         // Offsets from the lower corner are ≥ 0, so truncation is the floor (and `as`
         // saturates a rounding-negative value to 0) without a libm call per axis.
-        let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv) as u64;
+        let c = |k: usize| ((f64::from(p[k]) - origin[k]) * inv) as i64 as u64;
         [c(0), c(1), c(2)]
     };
-    Some(if cells < (1 << 21) {
-        accumulate(points, normals, min_fraction, |p| {
-            let c = cell(p);
-            (c[0] << 42) | (c[1] << 21) | c[2]
-        })
+    let grid = Buckets::new(dims);
+    Some(if dims.iter().all(|&d| d < (1 << 21)) {
+        accumulate(points, normals, min_fraction, &grid, cell, |c| (c[0] << 42) | (c[1] << 21) | c[2])
     } else {
-        accumulate(points, normals, min_fraction, |p| {
-            let c = cell(p);
+        accumulate(points, normals, min_fraction, &grid, cell, |c| {
             (u128::from(c[0]) << 84) | (u128::from(c[1]) << 42) | u128::from(c[2])
         })
     })
 }
 
-#[inline]
-fn merge_into(a: &mut Acc, v: &Acc) {
-    a.count += v.count;
-    for j in 0..3 {
-        a.sum[j] += v.sum[j];
-        a.nsum[j] += v.nsum[j];
+/// Coarse buckets of 2^`shift` voxels a side over the occupied box (at most 2¹⁶ of them):
+/// the unit of parallel work, small enough that its voxels fit a direct-indexed table.
+struct Buckets {
+    shift: u32,
+    dims: [u64; 3],
+}
+
+/// Widest bucket side (as a power of two) that gets a direct-indexed table (64³ slots).
+const MAX_TABLE_SHIFT: u32 = 6;
+
+impl Buckets {
+    fn new(voxels: [u64; 3]) -> Self {
+        let mut shift = 4;
+        let dims = |s: u32| voxels.map(|v| (v >> s) + 1);
+        while dims(shift).iter().try_fold(1u64, |a, &d| a.checked_mul(d)).is_none_or(|n| n > 1 << 16) {
+            shift += 1;
+        }
+        Self { shift, dims: dims(shift) }
+    }
+
+    fn count(&self) -> usize {
+        (self.dims[0] * self.dims[1] * self.dims[2]) as usize
+    }
+
+    #[inline]
+    fn of(&self, c: &[u64; 3]) -> usize {
+        let s = self.shift;
+        (((c[0] >> s) * self.dims[1] + (c[1] >> s)) * self.dims[2] + (c[2] >> s)) as usize
+    }
+
+    /// Index of voxel `c` inside its bucket's table.
+    #[inline]
+    fn local(&self, c: &[u64; 3]) -> usize {
+        let (s, m) = (self.shift, (1u64 << self.shift) - 1);
+        ((((c[0] & m) << (2 * s)) | ((c[1] & m) << s)) | (c[2] & m)) as usize
     }
 }
 
-fn accumulate<K, F>(points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, min_fraction: f64, key: F) -> PointCloud
+/// One chunk of the input counting-sorted by bucket: offsets (bucket count + 1), points and
+/// normals (empty without normals) in bucket order.
+struct Chunk {
+    offsets: Vec<u32>,
+    points: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+}
+
+fn accumulate<K, C, P>(
+    points: &[[f32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    min_fraction: f64,
+    buckets: &Buckets,
+    cell: C,
+    pack: P,
+) -> PointCloud
 where
     K: Hash + Eq + Ord + Copy + Send + Sync,
-    F: Fn(&[f32; 3]) -> K + Sync,
+    C: Fn(&[f32; 3]) -> [u64; 3] + Sync,
+    P: Fn([u64; 3]) -> K + Sync,
 {
-    const CHUNK: usize = 1 << 18;
-    let maps: Vec<FastMap<K, Acc>> = points
+    // Pass 1: each chunk counting-sorted by coarse bucket (a shuffled scan would otherwise
+    // hit one random entry of a large map per point).
+    const CHUNK: usize = 1 << 16;
+    let nb = buckets.count();
+    let chunks: Vec<Chunk> = points
         .par_chunks(CHUNK)
         .enumerate()
         .map(|(c, pts)| {
-            let mut map: FastMap<K, Acc> = FastMap::default();
-            map.reserve(pts.len() / 16);
-            // Scanners emit points in scan-line order, so consecutive points mostly share a
-            // voxel: sum a run locally and touch the map once per run, not once per point.
-            let mut run_key: Option<K> = None;
-            let mut a = Acc::default();
-            for (i, p) in pts.iter().enumerate() {
-                let k = key(p);
-                if run_key != Some(k) {
-                    if let Some(rk) = run_key {
-                        merge_into(map.entry(rk).or_default(), &a);
-                    }
-                    run_key = Some(k);
-                    a = Acc::default();
-                }
-                a.count += 1;
-                for (acc, v) in a.sum.iter_mut().zip(p) {
-                    *acc += f64::from(*v);
-                }
-                if let Some(n) = normals.and_then(|ns| ns.get(c * CHUNK + i)) {
-                    for (acc, v) in a.nsum.iter_mut().zip(n) {
-                        *acc += f64::from(*v);
-                    }
-                }
+            let of: Vec<u32> = pts.iter().map(|p| buckets.of(&cell(p)) as u32).collect();
+            let mut offsets = vec![0u32; nb + 1];
+            for &b in &of {
+                offsets[b as usize + 1] += 1;
             }
-            if let Some(rk) = run_key {
-                merge_into(map.entry(rk).or_default(), &a);
+            for b in 0..nb {
+                offsets[b + 1] += offsets[b];
             }
-            map
+            let mut fill = offsets.clone();
+            let mut sorted = vec![[0f32; 3]; pts.len()];
+            let src_normals = normals.and_then(|ns| ns.get(c * CHUNK..c * CHUNK + pts.len()));
+            let mut sorted_normals = vec![[0f32; 3]; src_normals.map_or(0, <[_]>::len)];
+            for (j, (&b, p)) in of.iter().zip(pts).enumerate() {
+                let at = fill[b as usize] as usize;
+                sorted[at] = *p;
+                if let Some(ns) = src_normals {
+                    sorted_normals[at] = ns[j];
+                }
+                fill[b as usize] += 1;
+            }
+            Chunk { offsets, points: sorted, normals: sorted_normals }
         })
         .collect();
-    // Merge in chunk order; f64 sums of a voxel are then added in a fixed order.
-    let mut iter = maps.into_iter();
-    let mut total = iter.next().unwrap_or_default();
-    for m in iter {
-        for (k, v) in m {
-            merge_into(total.entry(k).or_default(), &v);
-        }
-    }
-    let mut cells: Vec<(K, Acc)> = total.into_iter().collect();
+    // Pass 2: per bucket, its voxels summed over every chunk's share of it, in chunk order
+    // (so each voxel's f64 sums are added in a fixed order at any thread count). Voxels are
+    // found through a direct-indexed table of the bucket's 2^(3·shift) voxels, reused by the
+    // thread and reset entry by entry; a hash map only for huge sparse boxes.
+    let table_len = if buckets.shift <= MAX_TABLE_SHIFT { 1usize << (3 * buckets.shift) } else { 0 };
+    let per_bucket: Vec<Vec<(K, Acc)>> = (0..nb)
+        .into_par_iter()
+        .map_init(
+            || vec![u32::MAX; table_len],
+            |table, b| {
+                let mut cells: Vec<(K, Acc)> = Vec::new();
+                let mut map: FastMap<K, u32> = FastMap::default();
+                let mut touched: Vec<u32> = Vec::new();
+                for ch in &chunks {
+                    for j in ch.offsets[b] as usize..ch.offsets[b + 1] as usize {
+                        let p = &ch.points[j];
+                        let c = cell(p);
+                        let slot = if table_len > 0 {
+                            let l = buckets.local(&c);
+                            let t = &mut table[l];
+                            if *t == u32::MAX {
+                                *t = cells.len() as u32;
+                                touched.push(l as u32);
+                                cells.push((pack(c), Acc::default()));
+                            }
+                            *t as usize
+                        } else {
+                            let next = cells.len() as u32;
+                            let t = *map.entry(pack(c)).or_insert(next);
+                            if t == next {
+                                cells.push((pack(c), Acc::default()));
+                            }
+                            t as usize
+                        };
+                        let a = &mut cells[slot].1;
+                        a.count += 1;
+                        for (acc, v) in a.sum.iter_mut().zip(p) {
+                            *acc += f64::from(*v);
+                        }
+                        if let Some(n) = ch.normals.get(j) {
+                            for (acc, v) in a.nsum.iter_mut().zip(n) {
+                                *acc += f64::from(*v);
+                            }
+                        }
+                    }
+                }
+                for &l in &touched {
+                    table[l as usize] = u32::MAX;
+                }
+                cells.sort_unstable_by_key(|c| c.0);
+                cells
+            },
+        )
+        .collect();
+    let mut cells: Vec<(K, Acc)> = per_bucket.into_iter().flatten().collect();
     if min_fraction > 0.0 && !cells.is_empty() {
         // The count of the voxel holding the median *point*: most points lie on the surface,
         // even when isolated outliers occupy most of the voxels.
@@ -162,7 +247,6 @@ where
         let min = (min_fraction * f64::from(median)).ceil() as u32;
         cells.retain(|c| c.1.count >= min);
     }
-    cells.par_sort_unstable_by_key(|c| c.0);
     let points = cells
         .iter()
         .map(|(_, a)| {

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 
 use rayon::prelude::*;
 
-use crate::cloud::KdIndex;
+use crate::cloud::CellGrid;
 
 /// Settings of [`euclidean_clusters`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,10 +24,17 @@ pub fn euclidean_clusters(points: &[[f32; 3]], params: &ClusterParams) -> Vec<Ve
     if n == 0 {
         return Vec::new();
     }
-    let index = KdIndex::new(points);
+    // A cell grid one distance wide: each query reads 27 cells; only the neighbours after
+    // the point itself are kept (each edge once).
     let r = params.distance_mm as f32;
-    let neighbours: Vec<Vec<usize>> =
-        points.par_iter().map(|p| index.radius(p, r).into_iter().map(|nb| nb.index).collect()).collect();
+    let index = CellGrid::new(points, f64::from(r));
+    let neighbours: Vec<Vec<usize>> = points
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            index.radius_nearest(p, r, usize::MAX).into_iter().map(|nb| nb.index).filter(|&j| j > i).collect()
+        })
+        .collect();
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(parent: &mut [usize], mut x: usize) -> usize {
         while parent[x] != x {

@@ -1,11 +1,11 @@
 //! The Detect job: registration → gate → difference → targets → paths.
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
-use crate::cloud::PointCloud;
+use crate::cloud::{FastMap, PointCloud};
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
 
@@ -232,7 +232,7 @@ pub fn detect_cancellable(
         let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
         // A difference region that runs into out-of-support geometry (a table or fixture
         // meeting the part) is clutter, not material on the part.
-        let touching = indices.iter().filter(|&&i| clutter.touches(&scan.points[i])).count();
+        let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i])).count();
         if touching * 10 >= indices.len() {
             continue;
         }
@@ -244,7 +244,7 @@ pub fn detect_cancellable(
         }
         let excess: Vec<f64> = indices.iter().map(|&i| f64::from(diff.height_mm[i])).collect();
         let normals: Vec<Vector3<f64>> = indices
-            .iter()
+            .par_iter()
             .map(|&i| {
                 let q = to_point(&scan.points[i]);
                 let p = sample_from_scan.transform_point(&q);
@@ -287,37 +287,55 @@ pub fn detect_cancellable(
 
 /// Voxels (edge = cluster distance) holding at least 3 out-of-support scan points.
 struct ClutterGrid {
-    cells: HashMap<[i64; 3], u32>,
+    cells: FastMap<u64, u32>,
     inv: f64,
 }
 
 impl ClutterGrid {
     fn new(scan: &PointCloud, class: &[PointClass], cell_mm: f64) -> Self {
         let inv = 1.0 / cell_mm.max(1e-6);
-        let mut cells: HashMap<[i64; 3], u32> = HashMap::new();
-        for (p, c) in scan.points.iter().zip(class) {
-            if *c == PointClass::Outside {
-                *cells.entry(Self::key(p, inv)).or_default() += 1;
+        let maps: Vec<FastMap<u64, u32>> = scan
+            .points
+            .par_chunks(1 << 16)
+            .zip(class.par_chunks(1 << 16))
+            .map(|(ps, cs)| {
+                let mut m: FastMap<u64, u32> = FastMap::default();
+                for (p, c) in ps.iter().zip(cs) {
+                    if *c == PointClass::Outside {
+                        *m.entry(Self::key(Self::coords(p, inv))).or_default() += 1;
+                    }
+                }
+                m
+            })
+            .collect();
+        let mut cells: FastMap<u64, u32> = FastMap::default();
+        for m in maps {
+            for (k, n) in m {
+                *cells.entry(k).or_default() += n;
             }
         }
         cells.retain(|_, n| *n >= 3);
         Self { cells, inv }
     }
 
-    fn key(p: &[f32; 3], inv: f64) -> [i64; 3] {
-        [
-            (f64::from(p[0]) * inv).floor() as i64,
-            (f64::from(p[1]) * inv).floor() as i64,
-            (f64::from(p[2]) * inv).floor() as i64,
-        ]
+    fn coords(p: &[f32; 3], inv: f64) -> [i64; 3] {
+        [0, 1, 2].map(|k| (f64::from(p[k]) * inv).floor() as i64)
+    }
+
+    /// Packs cell coordinates (21 bits each around 0, clamped: ±1 M cells is ±500 m at the
+    /// smallest cluster distance).
+    fn key(c: [i64; 3]) -> u64 {
+        let f = |v: i64| (v.clamp(-(1 << 20), (1 << 20) - 1) + (1 << 20)) as u64;
+        (f(c[0]) << 42) | (f(c[1]) << 21) | f(c[2])
     }
 
     fn touches(&self, p: &[f32; 3]) -> bool {
         if self.cells.is_empty() {
             return false;
         }
-        let k = Self::key(p, self.inv);
-        (-1..=1)
-            .any(|dx| (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&[k[0] + dx, k[1] + dy, k[2] + dz]))))
+        let k = Self::coords(p, self.inv);
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&Self::key([k[0] + dx, k[1] + dy, k[2] + dz]))))
+        })
     }
 }

@@ -75,7 +75,7 @@ pub fn difference(
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let sample = &model.fine.cloud.points;
-    let grid = &model.fine_grid;
+    let grid = &model.fine.grid;
     let cell = grid.cell_mm();
     let thr = params.threshold_mm;
     let margin2 = params.support_margin_mm * params.support_margin_mm;

@@ -17,7 +17,7 @@
 use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
 
-use crate::cloud::KdIndex;
+use crate::cloud::CellGrid;
 use crate::math::{to_f32, to_point, to_vec, Iso3, Pt3};
 
 use super::{rigid_fit, IcpMethod, RegistrationParams, SampleModel, ScanFeatures};
@@ -57,7 +57,7 @@ pub struct Target<'a> {
     /// Normals (same length) — may be empty for point-to-point.
     pub normals: &'a [[f32; 3]],
     /// kd-tree over `points`.
-    pub index: &'a KdIndex,
+    pub index: &'a CellGrid,
     /// Typical distance between target points (mm): sizes the first, cheap search.
     pub spacing_mm: f64,
 }
@@ -87,13 +87,13 @@ pub fn refine(
     let coarse = Target {
         points: &model.coarse.cloud.points,
         normals: model.coarse.normals(),
-        index: &model.coarse.index,
+        index: &model.coarse.grid,
         spacing_mm: sc.voxel_mm,
     };
     let fine = Target {
         points: &model.fine.cloud.points,
         normals: model.fine.normals(),
-        index: &model.fine.index,
+        index: &model.fine.grid,
         spacing_mm: sc.fine_voxel_mm,
     };
     let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
@@ -129,7 +129,6 @@ const CHUNK: usize = 2048;
 fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
-    let spacing = target.spacing_mm as f32;
     let c2 = s.max_distance_mm * s.max_distance_mm;
     let mut converged = false;
     let mut used = 0;
@@ -144,7 +143,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                 let mut n = 0;
                 for q in chunk {
                     let p = sample_from_scan.transform_point(&to_point(q));
-                    let Some(nb) = target.index.nearest_within_hint(&to_f32(&p), dmax, spacing) else { continue };
+                    let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else { continue };
                     let nrm = to_vec(&target.normals[nb.index]);
                     let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
                     // Tukey biweight, scale = the level's correspondence distance.
@@ -200,7 +199,7 @@ fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
             .par_iter()
             .filter_map(|q| {
                 let p = sample_from_scan.transform_point(&to_point(q));
-                let nb = target.index.nearest_within_hint(&to_f32(&p), dmax, target.spacing_mm as f32)?;
+                let nb = target.index.nearest_within(&to_f32(&p), dmax)?;
                 Some((to_point(q), to_point(&target.points[nb.index]), 1.0))
             })
             .collect();
@@ -222,7 +221,7 @@ fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cloud::{estimate_normals, NormalParams, PointCloud};
+    use crate::cloud::{estimate_normals, KdIndex, NormalParams, PointCloud};
     use crate::rng::Rng;
 
     fn surface(n: usize, seed: u64) -> PointCloud {
@@ -243,7 +242,7 @@ mod tests {
     #[test]
     fn both_methods_recover_an_exactly_known_transform() {
         let sample = surface(20_000, 1);
-        let index = KdIndex::new(&sample.points);
+        let index = CellGrid::new(&sample.points, 0.5);
         let truth = Iso3::new(Vector3::new(0.8, -0.5, 0.6), Vector3::new(0.02, -0.015, 0.03));
         // The scan is the sample seen through the truth: exact correspondences exist.
         let scan: Vec<[f32; 3]> = sample.points.iter().step_by(3).map(|p| to_f32(&(truth * to_point(p)))).collect();

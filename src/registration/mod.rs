@@ -240,7 +240,7 @@ pub fn register(
     let coarse_target = icp::Target {
         points: &model.coarse.cloud.points,
         normals: model.coarse.normals(),
-        index: &model.coarse.index,
+        index: &model.coarse.grid,
         spacing_mm: model.scales.voxel_mm,
     };
     let screen = icp::IcpSettings {

@@ -27,18 +27,22 @@ pub struct ModelScales {
     pub icp_max_distance_mm: f64,
 }
 
-/// A cloud with normals and its kd-tree.
+/// A cloud with normals, its kd-tree and its cell grid.
 pub struct Level {
     /// Points and normals.
     pub cloud: PointCloud,
-    /// kd-tree over `cloud.points`.
+    /// kd-tree over `cloud.points` (unbounded nearest queries).
     pub index: KdIndex,
+    /// Cell grid over `cloud.points`, cells of the level's voxel (nearest-within queries of
+    /// a few voxels: ICP correspondences, quality, the difference cloud).
+    pub grid: CellGrid,
 }
 
 impl Level {
-    fn new(cloud: PointCloud) -> Self {
+    fn new(cloud: PointCloud, voxel_mm: f64) -> Self {
         let index = KdIndex::new(&cloud.points);
-        Self { cloud, index }
+        let grid = CellGrid::new(&cloud.points, voxel_mm);
+        Self { cloud, index, grid }
     }
 
     /// Normals of the level (always present on model levels).
@@ -65,8 +69,6 @@ pub struct SampleModel {
     pub projected: Vec<[f32; PROJECTED_DIMS]>,
     /// Fine level (ICP target, quality, difference cloud).
     pub fine: Level,
-    /// Cell grid over `fine` with cells of the fine voxel (difference-cloud queries).
-    pub fine_grid: CellGrid,
     /// Points in the full-resolution sample.
     pub full_points: usize,
     /// Did the sample carry its own normals?
@@ -83,12 +85,11 @@ impl SampleModel {
     /// Approximate heap size in bytes (clouds, normals, kd-trees, descriptors), for cache
     /// budgets.
     pub fn approx_bytes(&self) -> usize {
-        // Per point: position + normal (24 B) and a kd-tree slot (~16 B).
-        let level = |l: &Level| l.cloud.len() * 40;
-        // The cell grid: a point copy and an index per point, ~1 map slot per point.
+        // Per point: position + normal (24 B), a kd-tree slot (~16 B), and in the cell grid a
+        // point copy, an index and about one map slot (~40 B).
+        let level = |l: &Level| l.cloud.len() * 80;
         level(&self.coarse)
             + level(&self.fine)
-            + self.fine_grid.len() * (12 + 4 + 24)
             + self.features.len() * std::mem::size_of::<Fpfh>()
             + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
             + 4096
@@ -133,7 +134,7 @@ impl SampleModel {
             estimate_normals(&mut fine, &idx, &normal_params(normal_radius, params.sample_viewpoint));
         }
         let coarse = voxel_downsample(&fine, voxel);
-        let coarse = Level::new(coarse);
+        let coarse = Level::new(coarse, voxel);
         let grid = CellGrid::new(&coarse.cloud.points, feature_radius);
         let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &grid, &fpfh_params(feature_radius));
         let feature_index = FeatureIndex::new(&features);
@@ -146,8 +147,7 @@ impl SampleModel {
             coarse,
             features,
             feature_index,
-            fine_grid: CellGrid::new(&fine.points, fine_voxel),
-            fine: Level::new(fine),
+            fine: Level::new(fine, fine_voxel),
             full_points: sample.len(),
             had_normals,
         })
@@ -230,7 +230,7 @@ impl ScanFeatures {
         if coarse.len() < 10 {
             return Err(RegistrationError::TooFewPoints { which: "scan (feature level)", got: coarse.len(), need: 10 });
         }
-        let coarse = Level::new(coarse);
+        let coarse = Level::new(coarse, s.voxel_mm);
         timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();

@@ -41,7 +41,6 @@ pub fn measure(
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let d_in = inlier_distance_mm as f32;
-    let spacing = model.scales.fine_voxel_mm as f32;
     // Fixed chunks, summed in order: identical at any thread count.
     let parts: Vec<(usize, f64, f64)> = scan_fine
         .points
@@ -51,7 +50,7 @@ pub fn measure(
             for q in chunk {
                 let p = sample_from_scan.transform_point(&to_point(q));
                 let pf = to_f32(&p);
-                if let Some(nb) = model.fine.index.nearest_within_hint(&pf, d_in, spacing) {
+                if let Some(nb) = model.fine.grid.nearest_within(&pf, d_in) {
                     {
                         let s = to_point(&model.fine.cloud.points[nb.index]);
                         let r = normals.get(nb.index).map_or(f64::from(nb.distance), |nrm| to_vec(nrm).dot(&(p - s)));

@@ -60,7 +60,7 @@ struct Hypothesis {
 
 fn quick_score(model: &SampleModel, probe: &[Pt3], scan_from_sample: &Iso3, eps: f32) -> f64 {
     let inv = scan_from_sample.inverse();
-    let hits = probe.iter().filter(|q| model.coarse.index.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
+    let hits = probe.iter().filter(|q| model.coarse.grid.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
     hits as f64 / probe.len().max(1) as f64
 }
 
@@ -221,7 +221,7 @@ pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso
             let mut s = 0.0;
             for q in c {
                 let p = to_f32(&inv.transform_point(&to_point(q)));
-                if let Some(nb) = model.coarse.index.nearest_within(&p, d_max) {
+                if let Some(nb) = model.coarse.grid.nearest_within(&p, d_max) {
                     {
                         n += 1;
                         s += f64::from(nb.distance).powi(2);
