@@ -82,6 +82,29 @@ pub fn refine(
     params: &RegistrationParams,
     max_iterations: usize,
 ) -> IcpResult {
+    refine_levels(model, feats, start, params, max_iterations, 0)
+}
+
+/// [`refine`] without its first (feature-level) level, for a start that has already been
+/// through an ICP at the feature level.
+pub fn refine_fine(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    start: Iso3,
+    params: &RegistrationParams,
+    max_iterations: usize,
+) -> IcpResult {
+    refine_levels(model, feats, start, params, max_iterations, 1)
+}
+
+fn refine_levels(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    start: Iso3,
+    params: &RegistrationParams,
+    max_iterations: usize,
+    skip: usize,
+) -> IcpResult {
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
     let coarse = Target {
@@ -109,7 +132,7 @@ pub fn refine(
     let mut t = start;
     let mut iterations = 0;
     let mut last = None;
-    for (src, tgt, dmax, tolerance) in levels {
+    for (src, tgt, dmax, tolerance) in levels.into_iter().skip(skip) {
         let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance };
         let r = icp(src, tgt, t, &settings);
         iterations += r.iterations;

@@ -250,6 +250,11 @@ pub fn register(
         tolerance: 1e-4,
     };
     let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+    // Rivals are scored on the ICP subset (an even stride of the fine level, ~10k points),
+    // against the chosen pose scored the same way; only a rival that wins is measured in full.
+    let subset = PointCloud::from_points(feats.icp_source.clone());
+    let d_in = feats.inlier_distance_mm;
+    let mut chosen_sub = quality::measure(model, &subset, &fine.scan_from_sample, d_in);
     for (alt, alt_fitness) in coarse.alternatives.iter().take(ALTERNATIVES) {
         if *alt_fitness < 0.8 * coarse.fitness {
             break;
@@ -259,18 +264,26 @@ pub fn register(
         if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
             continue;
         }
-        let r = icp::refine(model, &feats, screened, params, 15);
-        let q = quality::measure(model, &feats.fine, &r.scan_from_sample, feats.inlier_distance_mm);
+        // Already in the chosen pose's basin (the feature-level ICP lands within a few
+        // hundredths of a mm of it): the fine refinement would only confirm that.
+        if math::rms_between(&model.coarse.cloud.points, &screened, &fine.scan_from_sample) <= d_in {
+            continue;
+        }
+        let r = icp::refine_fine(model, &feats, screened, params, 15);
         let offset = math::rms_between(&model.coarse.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
-        if offset <= feats.inlier_distance_mm {
+        if offset <= d_in {
             continue; // the same pose, reached from elsewhere
         }
-        if q.fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= quality.inlier_rmse_mm * 1.2 {
+        let q = quality::measure(model, &subset, &r.scan_from_sample, d_in);
+        // The rival's fitness on the chosen pose's full-level scale.
+        let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
+        if q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2 {
             rival = Some((quality.fitness, offset));
+            quality = quality::measure(model, &feats.fine, &r.scan_from_sample, d_in);
             fine = r;
-            quality = q;
-        } else if rival.is_none_or(|(f, _)| q.fitness > f) {
-            rival = Some((q.fitness, offset));
+            chosen_sub = q;
+        } else if rival.is_none_or(|(f, _)| q_fitness > f) {
+            rival = Some((q_fitness, offset));
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
