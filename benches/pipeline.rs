@@ -124,7 +124,6 @@ fn main() {
         let (t_icp, fine) = best_ms(runs, || icp::refine(&model, &feats, coarse_res.scan_from_sample, &params, 50));
         let (t_total, reg) = best_ms(runs, || register(&model, scan, &params).expect("register"));
         let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
-        let _ = fine;
         let dparams = DetectParams::default();
         let (t_detect, det) = best_ms(runs, || detect(&model, scan, &dparams).expect("detect"));
         let diff_params = DifferenceParams {
@@ -161,7 +160,7 @@ fn main() {
             5.0 * v15
         );
         println!("  {:<28} {:>9.1} ms", "coarse (RANSAC)", t_coarse);
-        println!("  {:<28} {:>9.1} ms", "ICP (3 levels)", t_icp);
+        println!("  {:<28} {:>9.1} ms  ({} iterations over the levels)", "ICP (3 levels)", t_icp, fine.iterations);
         println!(
             "  {:<28} {:>9.1} ms  (pose error {err:.4} mm, fitness {:.3}, rmse {:.4} mm)",
             "register() end to end", t_total, reg.quality.fitness, reg.quality.inlier_rmse_mm

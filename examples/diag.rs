@@ -73,7 +73,7 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
     let mut n = 0;
     for (i, q) in feats.coarse.cloud.points.iter().enumerate().step_by(25) {
         let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
-        let Some(nb) = model.coarse.index.nearest(&p) else { continue };
+        let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
         }
@@ -106,7 +106,7 @@ pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis
     let mut dots = Vec::new();
     for (i, q) in feats.coarse.cloud.points.iter().enumerate() {
         let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
-        let Some(nb) = model.coarse.index.nearest(&p) else { continue };
+        let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
         }
@@ -151,7 +151,7 @@ pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &gri
     let mut partner = Vec::new();
     for q in pts {
         let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
-        let nb = model.coarse.index.nearest(&p).unwrap();
+        let nb = model.coarse.grid.nearest(&p).unwrap();
         let n = truth.rotation * grindvis::math::to_vec(&model.coarse.normals()[nb.index]);
         normals.push([n.x as f32, n.y as f32, n.z as f32]);
         partner.push((nb.index, nb.distance));

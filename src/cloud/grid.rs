@@ -12,7 +12,7 @@
 use rayon::prelude::*;
 
 use super::hash::FastMap;
-use super::Neighbour;
+use super::{KdIndex, Neighbour};
 
 /// Bits per axis of a packed cell key.
 const BITS: u32 = 21;
@@ -30,8 +30,9 @@ enum Cells {
 }
 
 /// Dense indexing is used when the box holds at most this many cells per point (plus a
-/// floor), i.e. at most ~32 bytes of index per point.
-const DENSE_CELLS_PER_POINT: usize = 8;
+/// floor), i.e. at most ~192 bytes of index per point: a scanned part's fine level at its
+/// own voxel qualifies (~40 cells per point), a sparse or huge box does not.
+const DENSE_CELLS_PER_POINT: usize = 48;
 
 /// A cell grid over a fixed set of `f32` points (mm), built once and shared read-only.
 ///
@@ -45,6 +46,9 @@ pub struct CellGrid {
     sorted: Vec<[f32; 3]>,
     /// Original index of each entry of `sorted`.
     index: Vec<u32>,
+    /// kd-tree over the same points for searches past the 27-cell block (see
+    /// [`CellGrid::with_kd_fallback`]).
+    kd: Option<KdIndex>,
 }
 
 impl CellGrid {
@@ -112,7 +116,37 @@ impl CellGrid {
         };
         let sorted = keyed.par_iter().map(|&(_, i)| points[i as usize]).collect();
         let index = keyed.into_iter().map(|(_, i)| i).collect();
-        Self { origin, inv, cell, cells, sorted, index }
+        Self { origin, inv, cell, cells, sorted, index, kd: None }
+    }
+
+    /// [`CellGrid::new`] plus a kd-tree over the same points: nearest searches that the
+    /// 27-cell block does not settle (queries more than a cell from every point: outliers,
+    /// non-overlapping parts of a scan) go to the tree instead of a widening block, and
+    /// [`CellGrid::nearest`] has no radius at all.
+    pub fn with_kd_fallback(points: &[[f32; 3]], cell_mm: f64) -> Self {
+        Self { kd: Some(KdIndex::new(points)), ..Self::new(points, cell_mm) }
+    }
+
+    /// The nearest indexed point to `q`, however far (ties to the lower index in the block;
+    /// from the kd-tree when there is one and the block does not settle it).
+    pub fn nearest(&self, q: &[f32; 3]) -> Option<Neighbour> {
+        if let Some(nb) = self.nearest_within(q, self.cell as f32) {
+            return Some(nb);
+        }
+        match &self.kd {
+            Some(kd) => kd.nearest(q),
+            None => self.nearest_within(q, f32::INFINITY),
+        }
+    }
+
+    /// Heap bytes held (points, indices, cell index and the kd-tree if any), for cache
+    /// budgets.
+    pub fn heap_bytes(&self) -> usize {
+        let cells = match &self.cells {
+            Cells::Dense { start, .. } => start.len() * 4,
+            Cells::Sparse(map) => map.capacity() * 17,
+        };
+        self.sorted.len() * 16 + cells + self.kd.as_ref().map_or(0, |k| k.len() * 16)
     }
 
     /// Cell edge (mm) in use.
@@ -321,6 +355,10 @@ impl CellGrid {
             if to >= rings {
                 break;
             }
+            if let Some(kd) = &self.kd {
+                // Past the first block the tree is cheaper than a widening one.
+                return kd.nearest(q).filter(|nb| nb.distance <= radius);
+            }
             from = to + 1;
             to = (to * 2).min(rings);
         }
@@ -387,6 +425,7 @@ mod tests {
         let mut rng = Rng::new(4);
         for cell in [0.3, 0.7, 2.5] {
             let grid = CellGrid::new(&pts, cell);
+            let with_kd = CellGrid::with_kd_fallback(&pts, cell);
             for _ in 0..300 {
                 let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
                 // Mostly a few cells; one in ten wider than the cell-by-cell limit.
@@ -410,6 +449,11 @@ mod tests {
                 assert_eq!(got, w, "knn {k} at {q:?}, cell {cell}");
                 let nn = grid.nearest_within(&q, r).map(|n| n.index as u32);
                 assert_eq!(nn, want.first().map(|x| x.0), "nearest within {r} at {q:?}, cell {cell}");
+                // With the kd-tree behind the first block: the same answers.
+                let nn = with_kd.nearest_within(&q, r).map(|n| n.index as u32);
+                assert_eq!(nn, want.first().map(|x| x.0), "kd-backed nearest within {r} at {q:?}");
+                assert_eq!(with_kd.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
+                assert_eq!(grid.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
             }
         }
     }

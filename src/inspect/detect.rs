@@ -250,7 +250,7 @@ pub fn detect_cancellable(
                 let p = sample_from_scan.transform_point(&q);
                 let n = model
                     .fine
-                    .index
+                    .grid
                     .nearest(&to_f32(&p))
                     .and_then(|nb| model.fine.normals().get(nb.index))
                     .map_or_else(|| (vp - q.coords).normalize(), |n| rot * to_vec(n));

@@ -170,9 +170,7 @@ pub fn difference(
                     }
                     let found = match best {
                         Some((d2, s)) if f64::from(d2.sqrt()) <= cell => Some(s),
-                        _ => {
-                            model.fine.index.nearest(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index)
-                        }
+                        _ => model.fine.grid.nearest(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index),
                     };
                     if let Some(s) = found {
                         let (h, c) = classify(q, s);
@@ -273,7 +271,7 @@ mod tests {
         let inv = shift.inverse();
         for (i, q) in scan.iter().enumerate().step_by(97) {
             let p = inv.transform_point(&to_point(q));
-            let nb = model.fine.index.nearest(&to_f32(&p)).unwrap();
+            let nb = model.fine.grid.nearest(&to_f32(&p)).unwrap();
             let off = p - to_point(&model.fine.cloud.points[nb.index]);
             let h = to_vec(&model.fine.normals()[nb.index]).dot(&off);
             if d.class[i] != PointClass::Outside {

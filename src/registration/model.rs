@@ -3,8 +3,8 @@
 use std::time::Instant;
 
 use crate::cloud::{
-    estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex,
-    Neighbourhood, NormalParams, PointCloud,
+    estimate_normals, voxel_downsample, voxel_downsample_dense, voxel_downsample_points, CellGrid, Neighbourhood,
+    NormalParams, PointCloud,
 };
 use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhParams, PROJECTED_DIMS};
 
@@ -27,22 +27,19 @@ pub struct ModelScales {
     pub icp_max_distance_mm: f64,
 }
 
-/// A cloud with normals, its kd-tree and its cell grid.
+/// A cloud with normals and its cell grid (kd-tree inside).
 pub struct Level {
     /// Points and normals.
     pub cloud: PointCloud,
-    /// kd-tree over `cloud.points` (unbounded nearest queries).
-    pub index: KdIndex,
-    /// Cell grid over `cloud.points`, cells of the level's voxel (nearest-within queries of
-    /// a few voxels: ICP correspondences, quality, the difference cloud).
+    /// Cell grid over `cloud.points`, cells of the level's voxel, with a kd-tree for queries
+    /// it does not settle (ICP correspondences, quality, the difference cloud).
     pub grid: CellGrid,
 }
 
 impl Level {
     fn new(cloud: PointCloud, voxel_mm: f64) -> Self {
-        let index = KdIndex::new(&cloud.points);
-        let grid = CellGrid::new(&cloud.points, voxel_mm);
-        Self { cloud, index, grid }
+        let grid = CellGrid::with_kd_fallback(&cloud.points, voxel_mm);
+        Self { cloud, grid }
     }
 
     /// Normals of the level (always present on model levels).
@@ -85,9 +82,8 @@ impl SampleModel {
     /// Approximate heap size in bytes (clouds, normals, kd-trees, descriptors), for cache
     /// budgets.
     pub fn approx_bytes(&self) -> usize {
-        // Per point: position + normal (24 B), a kd-tree slot (~16 B), and in the cell grid a
-        // point copy, an index and about one map slot (~40 B).
-        let level = |l: &Level| l.cloud.len() * 80;
+        // Per point: position + normal (24 B), then the cell grid with its kd-tree.
+        let level = |l: &Level| l.cloud.len() * 24 + l.grid.heap_bytes();
         level(&self.coarse)
             + level(&self.fine)
             + self.features.len() * std::mem::size_of::<Fpfh>()

@@ -123,11 +123,7 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                 .iter()
                 .map(|q| {
                     let p = sample_from_scan * q;
-                    model
-                        .coarse
-                        .index
-                        .nearest(&to_f32(&p))
-                        .map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
+                    model.coarse.grid.nearest(&to_f32(&p)).map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
                 })
                 .sum();
             Some((err, it, sample_from_scan))
@@ -153,7 +149,7 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
                 c.iter()
                     .map(|q| {
                         let p = t * to_point(q);
-                        model.coarse.index.nearest(&to_f32(&p)).map_or(0.0, |nb| huber(f64::from(nb.distance), te))
+                        model.coarse.grid.nearest(&to_f32(&p)).map_or(0.0, |nb| huber(f64::from(nb.distance), te))
                     })
                     .sum::<f64>()
             })
@@ -171,7 +167,7 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
                 let mut g = Vector6::zeros();
                 for q in c {
                     let p = t * to_point(q);
-                    let Some(nb) = model.coarse.index.nearest(&to_f32(&p)) else { continue };
+                    let Some(nb) = model.coarse.grid.nearest(&to_f32(&p)) else { continue };
                     let r = p - to_point(&model.coarse.cloud.points[nb.index]);
                     let e = r.norm();
                     let w = if e <= te { 1.0 } else { te / e };
