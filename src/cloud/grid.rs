@@ -356,8 +356,12 @@ impl CellGrid {
                 break;
             }
             if let Some(kd) = &self.kd {
-                // Past the first block the tree is cheaper than a widening one.
-                return kd.nearest(q).filter(|nb| nb.distance <= radius);
+                // Past the first block (hash index) or the 9³ block (dense index, one slice per
+                // row) the tree is cheaper than a widening block.
+                let limit = if matches!(self.cells, Cells::Dense { .. }) { 4 } else { 1 };
+                if to >= limit {
+                    return kd.nearest(q).filter(|nb| nb.distance <= radius);
+                }
             }
             from = to + 1;
             to = (to * 2).min(rings);

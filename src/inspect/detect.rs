@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::cloud::{FastMap, PointCloud};
-use crate::math::{to_f32, to_point, to_vec, Iso3};
+use crate::math::{to_point, to_vec};
 use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
 
 use super::{
@@ -225,7 +225,6 @@ pub fn detect_cancellable(
     );
     let clutter = ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm);
     let rot = registration.scan_from_sample.rotation;
-    let sample_from_scan: Iso3 = registration.scan_from_sample.inverse();
     let vp = Vector3::from(params.registration.viewpoint);
     let mut targets = Vec::new();
     for cluster in clusters {
@@ -247,12 +246,11 @@ pub fn detect_cancellable(
             .par_iter()
             .map(|&i| {
                 let q = to_point(&scan.points[i]);
-                let p = sample_from_scan.transform_point(&q);
-                let n = model
-                    .fine
-                    .grid
-                    .nearest(&to_f32(&p))
-                    .and_then(|nb| model.fine.normals().get(nb.index))
+                // The difference stage already found the nearest sample point.
+                let n = diff
+                    .nearest
+                    .get(i)
+                    .and_then(|&s| model.fine.normals().get(s as usize))
                     .map_or_else(|| (vp - q.coords).normalize(), |n| rot * to_vec(n));
                 let n = n.try_normalize(1e-12).unwrap_or(Vector3::z());
                 if n.dot(&(vp - q.coords)) < 0.0 {

@@ -48,6 +48,9 @@ pub struct Difference {
     pub height_mm: Vec<f32>,
     /// Class of every scan point.
     pub class: Vec<PointClass>,
+    /// Index (in the model's fine level) of every scan point's nearest sample point, or
+    /// `u32::MAX` for points outside the support.
+    pub nearest: Vec<u32>,
     /// Indices of the extra-material points, ascending.
     pub extra: Vec<usize>,
     /// Count of missing-material points.
@@ -141,7 +144,7 @@ pub fn difference(
     // a cell is the exact nearest. Blocks are gathered once per fine cell and bucket; points
     // farther from the surface (tall extra material, clutter) ask the kd-tree, unbounded
     // (a bounded kiddo search would visit every point within the wide reach).
-    let per_bucket: Vec<Vec<(u32, f32, PointClass)>> = (0..nb)
+    let per_bucket: Vec<Vec<(u32, u32, f32, PointClass)>> = (0..nb)
         .into_par_iter()
         .map(|b| {
             let mut out = Vec::new();
@@ -174,7 +177,7 @@ pub fn difference(
                     };
                     if let Some(s) = found {
                         let (h, c) = classify(q, s);
-                        out.push((i, h, c));
+                        out.push((i, s as u32, h, c));
                     }
                 }
             }
@@ -183,16 +186,20 @@ pub fn difference(
         .collect();
     let mut height_mm = vec![0f32; scan.len()];
     let mut class = vec![PointClass::Outside; scan.len()];
+    let mut nearest = vec![u32::MAX; scan.len()];
     for bucket in per_bucket {
-        for (i, h, c) in bucket {
+        for (i, s, h, c) in bucket {
             height_mm[i as usize] = h;
+            if c != PointClass::Outside {
+                nearest[i as usize] = s;
+            }
             class[i as usize] = c;
         }
     }
     let extra = class.iter().enumerate().filter(|(_, c)| **c == PointClass::Extra).map(|(i, _)| i).collect();
     let missing = class.iter().filter(|c| **c == PointClass::Missing).count();
     let outside = class.iter().filter(|c| **c == PointClass::Outside).count();
-    Difference { height_mm, class, extra, missing, outside, params: *params }
+    Difference { height_mm, class, nearest, extra, missing, outside, params: *params }
 }
 
 /// One chunk of the scan counting-sorted by coarse bucket: bucket offsets (one more than
