@@ -132,7 +132,11 @@ fn refine_levels(
     let mut t = start;
     let mut iterations = 0;
     let mut last = None;
-    for (src, tgt, dmax, tolerance) in levels.into_iter().skip(skip) {
+    for (level, (src, tgt, dmax, tolerance)) in levels.into_iter().enumerate().skip(skip) {
+        // The feature level can dither between voxel correspondences without meeting its
+        // tolerance (50 iterations on one bench scene, after which the fine levels converged
+        // in 3-4); it only hands the next level a start, so it gets at most 20.
+        let max_iterations = if level == 0 { max_iterations.min(20) } else { max_iterations };
         let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance };
         let r = icp(src, tgt, t, &settings);
         iterations += r.iterations;
