@@ -125,8 +125,10 @@ fn facing(a: &[f32; 3], b: &[f32; 3]) -> bool {
 
 #[inline]
 fn bin(value: f32, lo: f32, hi: f32) -> usize {
-    let b = (BINS_PER_FEATURE as f32 * (value - lo) / (hi - lo)).floor();
-    (b.max(0.0) as usize).min(BINS_PER_FEATURE - 1)
+    // Truncation equals floor here: a value below `lo` truncates to 0 or below and is
+    // clamped to bin 0 either way (and NaN converts to 0); no libm call per feature.
+    let b = (BINS_PER_FEATURE as f32 * (value - lo) / (hi - lo)) as i32;
+    b.clamp(0, BINS_PER_FEATURE as i32 - 1) as usize
 }
 
 /// Computes one FPFH per point.
