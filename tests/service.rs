@@ -351,16 +351,17 @@ async fn each_error_code_from_a_real_bad_request() {
     );
     assert!(k == Code::ResourceExhausted && m.contains("max_points"), "{k:?} {m}");
 
-    // DEADLINE_EXCEEDED: a deadline far shorter than a Detect. The scan goes by path, so
-    // the request arrives at once and the server's answer (sent 25 ms before the deadline)
-    // beats the tonic client's own timer, which would report CANCELLED.
+    // DEADLINE_EXCEEDED: a deadline far shorter than a Detect (this 100k-point Detect takes
+    // ~230 ms here; registration alone is well over 100 ms on any 2-core machine). The scan
+    // goes by path, so the request arrives at once and the server's answer (sent 10 ms
+    // before the deadline) beats the tonic client's own timer, which would report CANCELLED.
     grindvis::io::write_file(&dir.join("scans/scan-8.ply"), &sc.scan).unwrap();
     let mut req = tonic::Request::new(proto::DetectRequest {
         workpiece: "p".into(),
         scan: Some(path_cloud("scan-8.ply")),
         ..Default::default()
     });
-    req.set_timeout(Duration::from_millis(300));
+    req.set_timeout(Duration::from_millis(100));
     let (k, m) = code(c.detect(req).await);
     assert_eq!(k, Code::DeadlineExceeded, "{m}");
     server.stop().await;
@@ -376,11 +377,15 @@ async fn a_full_queue_answers_resource_exhausted_and_health_stays_fast() {
         .await
         .unwrap();
     let mut c2 = c.clone();
-    let req = proto::DetectRequest { workpiece: "q".into(), scan: Some(packed(&sc.scan)), ..Default::default() };
+    // A dense scan (~450k points, several hundred ms of Detect) by path: both requests arrive
+    // at once, so the second finds the only slot taken however fast the machine is.
+    let dense = generate(&builtin_part(), &SceneParams { seed: 10, spacing_mm: 0.12, ..SceneParams::default() });
+    std::fs::create_dir_all(dir.join("scans")).unwrap();
+    grindvis::io::write_file(&dir.join("scans/queue.ply"), &dense.scan).unwrap();
+    let req = proto::DetectRequest { workpiece: "q".into(), scan: Some(path_cloud("queue.ply")), ..Default::default() };
     let r2 = req.clone();
     let first = tokio::spawn(async move { c2.detect(r2).await });
-    // Wait until the first Detect holds the only slot (its upload can take a while on a
-    // loaded machine).
+    // Wait until the first Detect holds the only slot.
     let t = std::time::Instant::now();
     while server.state.compute.depth() == 0 {
         assert!(t.elapsed() < Duration::from_secs(30), "the first Detect never started");
