@@ -89,15 +89,19 @@ fn main() {
             let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
             compute_fpfh(&with_normals.points, normals, &grid, &fp)
         });
-        let idx = KdIndex::new(&with_normals.points);
-        let (t_fpfh_search, _) = best_ms(runs, || {
+        // The neighbour search alone, as the stage does it (cell grid, build included) and
+        // with the kd-tree for comparison.
+        let search = |index: &(dyn Fn(&[f32; 3]) -> usize + Sync)| {
             use rayon::prelude::*;
-            with_normals
-                .points
-                .par_iter()
-                .map(|p| idx.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len())
-                .sum::<usize>()
+            with_normals.points.par_iter().map(|p| index(p)).sum::<usize>()
+        };
+        let (t_fpfh_search, _) = best_ms(runs, || {
+            let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
+            search(&|p| grid.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len())
         });
+        let idx = KdIndex::new(&with_normals.points);
+        let (t_fpfh_search_kd, _) =
+            best_ms(runs, || search(&|p| idx.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len()));
 
         // The reference size: ~15k *surface* points (the raw grid above also holds one
         // voxel per outlier). Voxel chosen for ~15k dense voxels, outlier voxels dropped.
@@ -144,7 +148,7 @@ fn main() {
         println!("  {:<28} {:>9.1} ms", "voxel grid (full scan)", t_voxel);
         println!("  {:<28} {:>9.1} ms", "normals (feature level)", t_normals);
         println!(
-            "  {:<28} {:>9.1} ms  (of which neighbour search {t_fpfh_search:.1} ms)",
+            "  {:<28} {:>9.1} ms  (of which neighbour search {t_fpfh_search:.1} ms; with the kd-tree {t_fpfh_search_kd:.1} ms)",
             "FPFH (feature level)", t_fpfh
         );
         println!(
