@@ -93,7 +93,7 @@ fn main() {
         // with the kd-tree for comparison.
         let search = |index: &(dyn Fn(&[f32; 3]) -> usize + Sync)| {
             use rayon::prelude::*;
-            with_normals.points.par_iter().map(|p| index(p)).sum::<usize>()
+            with_normals.points.par_iter().map(index).sum::<usize>()
         };
         let (t_fpfh_search, _) = best_ms(runs, || {
             let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
