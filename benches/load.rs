@@ -9,26 +9,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::rss_mb;
 use grindvis::config::ServiceConfig;
 use grindvis::proto;
 use grindvis::proto::vision_service_client::VisionServiceClient;
 use grindvis::service::{serve, State};
 use grindvis::synth::cell::{simulate_cell, CellParams};
 use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis::wire::calibration::inline_cloud;
 use tonic::transport::Channel;
-
-fn rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
-fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    grindvis::wire::calibration::inline_cloud(c)
-}
 
 type Tally = Arc<Mutex<BTreeMap<String, usize>>>;
 
@@ -88,7 +79,7 @@ fn main() {
         let mut c = VisionServiceClient::new(ch.clone()).max_encoding_message_size(64 << 20);
         c.put_workpiece(proto::PutWorkpieceRequest {
             id: "load".into(),
-            sample: Some(packed(&sample.sample)),
+            sample: Some(inline_cloud(&sample.sample)),
             params: None,
         })
         .await
@@ -100,7 +91,7 @@ fn main() {
         let tally: Tally = Arc::default();
         let detect_req = proto::DetectRequest {
             workpiece: "load".into(),
-            scan: Some(packed(&scan.scan)),
+            scan: Some(inline_cloud(&scan.scan)),
             joints: Some(proto::JointState { joints_deg: vec![5.0, -20.0, 35.0, 40.0, 0.0, 0.0] }),
             ..Default::default()
         };

@@ -9,6 +9,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::rss_mb;
 use grindvis::config::ServiceConfig;
 use grindvis::inspect::{detect, DetectParams};
 use grindvis::proto;
@@ -16,20 +19,8 @@ use grindvis::proto::vision_service_client::VisionServiceClient;
 use grindvis::registration::SampleModel;
 use grindvis::service::{serve, State};
 use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis::wire::calibration::inline_cloud;
 use tonic::transport::Channel;
-
-fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    grindvis::wire::calibration::inline_cloud(c)
-}
-
-fn rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 fn best(v: &[f64]) -> f64 {
     v.iter().copied().fold(f64::INFINITY, f64::min)
@@ -82,13 +73,16 @@ fn main() {
             .max_encoding_message_size(512 << 20);
         c.put_workpiece(proto::PutWorkpieceRequest {
             id: "bench".into(),
-            sample: Some(packed(&sample.sample)),
+            sample: Some(inline_cloud(&sample.sample)),
             params: None,
         })
         .await
         .expect("put");
-        let inline =
-            proto::DetectRequest { workpiece: "bench".into(), scan: Some(packed(&big.scan)), ..Default::default() };
+        let inline = proto::DetectRequest {
+            workpiece: "bench".into(),
+            scan: Some(inline_cloud(&big.scan)),
+            ..Default::default()
+        };
         let by_path = proto::DetectRequest {
             workpiece: "bench".into(),
             scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("big.ply".into())) }),
@@ -166,8 +160,11 @@ fn main() {
         );
 
         // Memory over repeated Detects of a 100k scan.
-        let small_req =
-            proto::DetectRequest { workpiece: "bench".into(), scan: Some(packed(&small.scan)), ..Default::default() };
+        let small_req = proto::DetectRequest {
+            workpiece: "bench".into(),
+            scan: Some(inline_cloud(&small.scan)),
+            ..Default::default()
+        };
         let total = if quick { 20 } else { 100 };
         let mut marks = Vec::new();
         for i in 1..=total {

@@ -130,9 +130,13 @@ impl CellGrid {
     /// The nearest indexed point to `q`, however far (ties to the lower index in the block;
     /// from the kd-tree when there is one and the block does not settle it).
     pub fn nearest(&self, q: &[f32; 3]) -> Option<Neighbour> {
-        if let Some(nb) = self.nearest_within(q, self.cell as f32) {
-            return Some(nb);
-        }
+        self.nearest_within(q, self.cell as f32).or_else(|| self.nearest_beyond_block(q))
+    }
+
+    /// The nearest indexed point to `q` for a caller whose own search of the 27-cell block
+    /// around `q` found nothing within a cell: the kd-tree when there is one (no second look
+    /// at the block), else a widening search.
+    pub fn nearest_beyond_block(&self, q: &[f32; 3]) -> Option<Neighbour> {
         match &self.kd {
             Some(kd) => kd.nearest(q),
             None => self.nearest_within(q, f32::INFINITY),

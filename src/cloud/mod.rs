@@ -30,6 +30,45 @@ pub fn bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
     }))
 }
 
+/// Items counting-sorted by bucket, stable: bucket `b` holds `items[offsets[b]..offsets[b + 1]]`
+/// in their original order. The voxel grid and the difference cloud sort each fixed chunk of
+/// a (possibly shuffled) scan this way, so a later pass can work one spatial bucket at a time
+/// with everything it touches in cache.
+pub(crate) struct Bucketed<T> {
+    offsets: Vec<u32>,
+    items: Vec<T>,
+}
+
+impl<T: Copy> Bucketed<T> {
+    /// Sorts `(bucket, item)` pairs into `buckets` buckets (every bucket below `buckets`).
+    pub(crate) fn new(tagged: &[(u32, T)], buckets: usize) -> Self {
+        let mut offsets = vec![0u32; buckets + 1];
+        for t in tagged {
+            offsets[t.0 as usize + 1] += 1;
+        }
+        for b in 0..buckets {
+            offsets[b + 1] += offsets[b];
+        }
+        let mut fill = offsets.clone();
+        let mut items = Vec::with_capacity(tagged.len());
+        // Every slot is written exactly once below; start from copies of the first item.
+        if let Some(&(_, first)) = tagged.first() {
+            items.resize(tagged.len(), first);
+        }
+        for &(b, item) in tagged {
+            let at = &mut fill[b as usize];
+            items[*at as usize] = item;
+            *at += 1;
+        }
+        Self { offsets, items }
+    }
+
+    /// The items of bucket `b`.
+    pub(crate) fn bucket(&self, b: usize) -> &[T] {
+        &self.items[self.offsets[b] as usize..self.offsets[b + 1] as usize]
+    }
+}
+
 /// [`bounds_of`] computed in parallel (for large clouds).
 pub(crate) fn par_bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
     use rayon::prelude::*;

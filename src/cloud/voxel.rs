@@ -13,7 +13,7 @@ use std::hash::Hash;
 use rayon::prelude::*;
 
 use super::hash::FastMap;
-use super::PointCloud;
+use super::{Bucketed, PointCloud};
 
 #[derive(Clone, Copy, Default)]
 struct Acc {
@@ -122,12 +122,28 @@ impl Buckets {
     }
 }
 
-/// One chunk of the input counting-sorted by bucket: offsets (bucket count + 1), points and
-/// normals (empty without normals) in bucket order.
-struct Chunk {
-    offsets: Vec<u32>,
-    points: Vec<[f32; 3]>,
-    normals: Vec<[f32; 3]>,
+/// A point to be summed into its voxel: the position, and the normal when the cloud has them.
+trait VoxelItem: Copy + Send + Sync {
+    fn point(&self) -> &[f32; 3];
+    fn normal(&self) -> Option<&[f32; 3]>;
+}
+
+impl VoxelItem for [f32; 3] {
+    fn point(&self) -> &[f32; 3] {
+        self
+    }
+    fn normal(&self) -> Option<&[f32; 3]> {
+        None
+    }
+}
+
+impl VoxelItem for ([f32; 3], [f32; 3]) {
+    fn point(&self) -> &[f32; 3] {
+        &self.0
+    }
+    fn normal(&self) -> Option<&[f32; 3]> {
+        Some(&self.1)
+    }
 }
 
 fn accumulate<K, C, P>(
@@ -144,36 +160,56 @@ where
     P: Fn([u64; 3]) -> K + Sync,
 {
     // Pass 1: each chunk counting-sorted by coarse bucket (a shuffled scan would otherwise
-    // hit one random entry of a large map per point).
-    const CHUNK: usize = 1 << 16;
+    // hit one random entry of a large map per point). Items carry their normal only when
+    // there are normals, so a bare scan sorts 12-byte items.
+    fn sort_chunks<I: VoxelItem>(
+        n: usize,
+        item: impl Fn(usize) -> I + Sync,
+        bucket: impl Fn(&[f32; 3]) -> u32 + Sync,
+        nb: usize,
+    ) -> Vec<Bucketed<I>> {
+        const CHUNK: usize = 1 << 16;
+        (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let tagged: Vec<(u32, I)> = (c * CHUNK..((c + 1) * CHUNK).min(n))
+                    .map(|j| {
+                        let it = item(j);
+                        (bucket(it.point()), it)
+                    })
+                    .collect();
+                Bucketed::new(&tagged, nb)
+            })
+            .collect()
+    }
     let nb = buckets.count();
-    let chunks: Vec<Chunk> = points
-        .par_chunks(CHUNK)
-        .enumerate()
-        .map(|(c, pts)| {
-            let of: Vec<u32> = pts.iter().map(|p| buckets.of(&cell(p)) as u32).collect();
-            let mut offsets = vec![0u32; nb + 1];
-            for &b in &of {
-                offsets[b as usize + 1] += 1;
-            }
-            for b in 0..nb {
-                offsets[b + 1] += offsets[b];
-            }
-            let mut fill = offsets.clone();
-            let mut sorted = vec![[0f32; 3]; pts.len()];
-            let src_normals = normals.and_then(|ns| ns.get(c * CHUNK..c * CHUNK + pts.len()));
-            let mut sorted_normals = vec![[0f32; 3]; src_normals.map_or(0, <[_]>::len)];
-            for (j, (&b, p)) in of.iter().zip(pts).enumerate() {
-                let at = fill[b as usize] as usize;
-                sorted[at] = *p;
-                if let Some(ns) = src_normals {
-                    sorted_normals[at] = ns[j];
-                }
-                fill[b as usize] += 1;
-            }
-            Chunk { offsets, points: sorted, normals: sorted_normals }
-        })
-        .collect();
+    let bucket = |p: &[f32; 3]| buckets.of(&cell(p)) as u32;
+    match normals {
+        Some(ns) if ns.len() == points.len() => {
+            let chunks = sort_chunks(points.len(), |j| (points[j], ns[j]), bucket, nb);
+            sum_buckets(&chunks, min_fraction, buckets, &cell, &pack, true)
+        }
+        _ => {
+            let chunks = sort_chunks(points.len(), |j| points[j], bucket, nb);
+            sum_buckets(&chunks, min_fraction, buckets, &cell, &pack, false)
+        }
+    }
+}
+
+fn sum_buckets<K, C, P, I: VoxelItem>(
+    chunks: &[Bucketed<I>],
+    min_fraction: f64,
+    buckets: &Buckets,
+    cell: &C,
+    pack: &P,
+    with_normals: bool,
+) -> PointCloud
+where
+    K: Hash + Eq + Ord + Copy + Send + Sync,
+    C: Fn(&[f32; 3]) -> [u64; 3] + Sync,
+    P: Fn([u64; 3]) -> K + Sync,
+{
+    let nb = buckets.count();
     // Pass 2: per bucket, its voxels summed over every chunk's share of it, in chunk order
     // (so each voxel's f64 sums are added in a fixed order at any thread count). Voxels are
     // found through a direct-indexed table of the bucket's 2^(3·shift) voxels, reused by the
@@ -187,9 +223,9 @@ where
                 let mut cells: Vec<(K, Acc)> = Vec::new();
                 let mut map: FastMap<K, u32> = FastMap::default();
                 let mut touched: Vec<u32> = Vec::new();
-                for ch in &chunks {
-                    for j in ch.offsets[b] as usize..ch.offsets[b + 1] as usize {
-                        let p = &ch.points[j];
+                for ch in chunks {
+                    for it in ch.bucket(b) {
+                        let p = it.point();
                         let c = cell(p);
                         let slot = if table_len > 0 {
                             let l = buckets.local(&c);
@@ -213,7 +249,7 @@ where
                         for (acc, v) in a.sum.iter_mut().zip(p) {
                             *acc += f64::from(*v);
                         }
-                        if let Some(n) = ch.normals.get(j) {
+                        if let Some(n) = it.normal() {
                             for (acc, v) in a.nsum.iter_mut().zip(n) {
                                 *acc += f64::from(*v);
                             }
@@ -254,7 +290,7 @@ where
             [(a.sum[0] / n) as f32, (a.sum[1] / n) as f32, (a.sum[2] / n) as f32]
         })
         .collect();
-    let normals = normals.map(|_| {
+    let normals = with_normals.then(|| {
         cells
             .iter()
             .map(|(_, a)| {

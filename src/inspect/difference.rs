@@ -13,7 +13,7 @@
 
 use rayon::prelude::*;
 
-use crate::cloud::FastMap;
+use crate::cloud::{Bucketed, FastMap};
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::SampleModel;
 
@@ -110,33 +110,20 @@ pub fn difference(
     let (nb, coarse_of) = coarse_buckets(&lo, &hi, 16.0 * cell);
     let to_sample = |q: &[f32; 3]| to_f32(&sample_from_scan.transform_point(&to_point(q)));
     const CHUNK: usize = 1 << 16;
-    let chunks: Vec<Bucketed> = scan
+    // Each item: the scan index and the point in the sample frame.
+    let chunks: Vec<Bucketed<(u32, [f32; 3])>> = scan
         .par_chunks(CHUNK)
         .enumerate()
         .map(|(c, qs)| {
-            let tagged: Vec<(u32, u32, [f32; 3])> = qs
+            let tagged: Vec<(u32, (u32, [f32; 3]))> = qs
                 .iter()
                 .enumerate()
                 .filter_map(|(j, q)| {
                     let q = to_sample(q);
-                    coarse_of(&q).map(|b| (b, (c * CHUNK + j) as u32, q))
+                    coarse_of(&q).map(|b| (b, ((c * CHUNK + j) as u32, q)))
                 })
                 .collect();
-            let mut offsets = vec![0u32; nb + 1];
-            for t in &tagged {
-                offsets[t.0 as usize + 1] += 1;
-            }
-            for b in 0..nb {
-                offsets[b + 1] += offsets[b];
-            }
-            let mut fill = offsets.clone();
-            let mut sorted = vec![(0u32, [0f32; 3]); tagged.len()];
-            for (b, i, q) in tagged {
-                let at = &mut fill[b as usize];
-                sorted[*at as usize] = (i, q);
-                *at += 1;
-            }
-            (offsets, sorted)
+            Bucketed::new(&tagged, nb)
         })
         .collect();
     // The nearest sample point of each point from the 27-cell block around its fine cell,
@@ -150,8 +137,8 @@ pub fn difference(
             let mut out = Vec::new();
             let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
             let mut arena: Vec<u32> = Vec::new();
-            for (offsets, sorted) in &chunks {
-                for &(i, ref q) in &sorted[offsets[b] as usize..offsets[b + 1] as usize] {
+            for ch in &chunks {
+                for &(i, ref q) in ch.bucket(b) {
                     let cands = match grid.key_of(q) {
                         Some(key) => {
                             let (s, e) = *blocks.entry(key).or_insert_with(|| {
@@ -173,7 +160,10 @@ pub fn difference(
                     }
                     let found = match best {
                         Some((d2, s)) if f64::from(d2.sqrt()) <= cell => Some(s),
-                        _ => model.fine.grid.nearest(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index),
+                        // The block already failed: straight to the search beyond it.
+                        _ => {
+                            grid.nearest_beyond_block(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index)
+                        }
                     };
                     if let Some(s) = found {
                         let (h, c) = classify(q, s);
@@ -201,10 +191,6 @@ pub fn difference(
     let outside = class.iter().filter(|c| **c == PointClass::Outside).count();
     Difference { height_mm, class, nearest, extra, missing, outside, params: *params }
 }
-
-/// One chunk of the scan counting-sorted by coarse bucket: bucket offsets (one more than
-/// the bucket count) and `(scan index, sample-frame point)` in bucket order.
-type Bucketed = (Vec<u32>, Vec<(u32, [f32; 3])>);
 
 /// A dense grid of coarse buckets over the box `lo..hi` with cells of about `edge` mm (grown
 /// so that there are at most 2¹⁶ buckets): their count, and the bucket of a point (`None`

@@ -232,7 +232,7 @@ pub fn register(
     timings.icp_ms = ms(t);
 
     let t = Instant::now();
-    let mut quality = quality::measure(model, &feats.fine, &fine.scan_from_sample, feats.inlier_distance_mm);
+    let mut quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, feats.inlier_distance_mm);
     // Refine the strongest other hypotheses too: a better one replaces the choice, and one
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
@@ -252,9 +252,9 @@ pub fn register(
     let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
     // Rivals are scored on the ICP subset (an even stride of the fine level, ~10k points),
     // against the chosen pose scored the same way; only a rival that wins is measured in full.
-    let subset = PointCloud::from_points(feats.icp_source.clone());
+    let subset = &feats.icp_source;
     let d_in = feats.inlier_distance_mm;
-    let mut chosen_sub = quality::measure(model, &subset, &fine.scan_from_sample, d_in);
+    let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
     for (alt, alt_fitness) in coarse.alternatives.iter().take(ALTERNATIVES) {
         if *alt_fitness < 0.8 * coarse.fitness {
             break;
@@ -274,12 +274,12 @@ pub fn register(
         if offset <= d_in {
             continue; // the same pose, reached from elsewhere
         }
-        let q = quality::measure(model, &subset, &r.scan_from_sample, d_in);
+        let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
         // The rival's fitness on the chosen pose's full-level scale.
         let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
         if q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2 {
             rival = Some((quality.fitness, offset));
-            quality = quality::measure(model, &feats.fine, &r.scan_from_sample, d_in);
+            quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
             chosen_sub = q;
         } else if rival.is_none_or(|(f, _)| q_fitness > f) {

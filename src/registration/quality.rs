@@ -2,7 +2,6 @@
 
 use rayon::prelude::*;
 
-use crate::cloud::PointCloud;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 
 use super::SampleModel;
@@ -31,10 +30,11 @@ pub struct Quality {
     pub runner_up_offset_mm: Option<f64>,
 }
 
-/// Measures `scan_from_sample` over the scan's fine level against the model's fine level.
+/// Measures `scan_from_sample` over scan points (the fine level, or an even subset of it)
+/// against the model's fine level.
 pub fn measure(
     model: &SampleModel,
-    scan_fine: &PointCloud,
+    scan_fine: &[[f32; 3]],
     scan_from_sample: &Iso3,
     inlier_distance_mm: f64,
 ) -> Quality {
@@ -43,7 +43,6 @@ pub fn measure(
     let d_in = inlier_distance_mm as f32;
     // Fixed chunks, summed in order: identical at any thread count.
     let parts: Vec<(usize, f64, f64)> = scan_fine
-        .points
         .par_chunks(4096)
         .map(|chunk| {
             let (mut n, mut s_plane, mut s_point) = (0usize, 0.0f64, 0.0f64);
