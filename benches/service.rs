@@ -33,7 +33,8 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
-    let runs = if quick { 2 } else { 5 };
+    let runs = if quick { 2 } else { 9 };
+    let verbose = std::env::var_os("GRINDVIS_BENCH_VERBOSE").is_some();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let dir = std::env::temp_dir().join(format!("grindvis-bench-service-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -92,19 +93,25 @@ fn main() {
         let (mut lib, mut lib_file, mut rpc_inline, mut rpc_path) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             let t = Instant::now();
-            pool.install(|| detect(&model, &big.scan, &params)).expect("detect");
+            let r = pool.install(|| detect(&model, &big.scan, &params)).expect("detect");
             lib.push(t.elapsed().as_secs_f64() * 1e3);
+            if verbose {
+                eprintln!("  library: registration {:?}, {:?}", r.registration.timings, r.timings);
+            }
             let t = Instant::now();
             let scan = grindvis::io::read_file(&dir.join("scans/big.ply")).expect("read").cloud;
             pool.install(|| detect(&model, &scan, &params)).expect("detect");
             lib_file.push(t.elapsed().as_secs_f64() * 1e3);
             drop(scan);
             for (req, v) in [(&inline, &mut rpc_inline), (&by_path, &mut rpc_path)] {
+                // The request is built before the clock starts, as a client holding its scan
+                // in wire form would; the clone is only because tonic takes it by value.
+                let req = req.clone();
                 let t = Instant::now();
-                let r = c.detect(req.clone()).await.expect("detect rpc").into_inner();
+                let r = c.detect(req).await.expect("detect rpc").into_inner();
                 v.push(t.elapsed().as_secs_f64() * 1e3);
                 assert!(!r.targets.is_empty());
-                if std::env::var_os("GRINDVIS_BENCH_VERBOSE").is_some() {
+                if verbose {
                     eprintln!("  {:?}", r.timings);
                 }
             }
@@ -124,6 +131,7 @@ fn main() {
         let mut tr = Vec::new();
         for _ in 0..runs {
             let req = proto::DetectRequest { workpiece: "missing".into(), ..inline.clone() };
+            std::hint::black_box(&req);
             let t = Instant::now();
             let r = c.detect(req).await;
             tr.push(t.elapsed().as_secs_f64() * 1e3);

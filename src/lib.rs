@@ -49,5 +49,6 @@ pub mod wire;
 #[allow(missing_docs, clippy::all, clippy::pedantic)]
 pub mod proto {
     tonic::include_proto!("grindvis.v1");
+    pub use crate::wire::packed::PackedPoints;
     include!(concat!(env!("OUT_DIR"), "/grindvis.v1.serde.rs"));
 }

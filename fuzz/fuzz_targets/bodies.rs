@@ -69,7 +69,7 @@ pub fn detect_request(data: &[u8]) {
     for (name, c) in [("scan", &req.scan), ("sample", &req.sample)] {
         let Some(c) = c else { continue };
         if let Some(proto::point_cloud::Source::Points(p)) = &c.source {
-            if let Ok(cloud) = wc::packed_cloud(p, &format!("{name}.points")) {
+            if let Ok(cloud) = p.clone().into_cloud(&format!("{name}.points")) {
                 check_cloud(&cloud);
             }
         }

@@ -152,7 +152,7 @@ impl VisionService for Service {
                 .state
                 .compute
                 .run(deadline, move |_| -> Result<proto::Workpiece, Status> {
-                    let sample = st.load_cloud(req.sample.as_ref(), "sample")?;
+                    let sample = st.load_cloud(req.sample, "sample")?;
                     let t = Instant::now();
                     let model =
                         Arc::new(SampleModel::build(&sample, &params.registration).map_err(status::registration)?);
@@ -262,10 +262,10 @@ impl VisionService for Service {
                 .compute
                 .run(deadline, move |flag| {
                     let t = Instant::now();
-                    let scan = st.load_cloud(scan_msg.as_ref(), "scan")?;
+                    let scan = st.load_cloud(scan_msg, "scan")?;
                     let params = job_params;
-                    let model = match &source {
-                        SampleSource::Stored(w) => st.workpiece_model(w, &params.registration)?,
+                    let model = match source {
+                        SampleSource::Stored(w) => st.workpiece_model(&w, &params.registration)?,
                         SampleSource::AdHoc(s) => {
                             let sample = st.load_cloud(Some(s), "sample")?;
                             Arc::new(SampleModel::build(&sample, &params.registration).map_err(status::registration)?)

@@ -150,22 +150,23 @@ impl State {
     }
 
     /// A cloud from a wire `PointCloud` (inline, file bytes, or a path in the scan
-    /// directory), within the configured point limit.
-    pub fn load_cloud(&self, c: Option<&proto::PointCloud>, field: &str) -> Result<PointCloud, Status> {
+    /// directory), within the configured point limit. Taken by value: inline points become
+    /// the cloud without a copy.
+    pub fn load_cloud(&self, c: Option<proto::PointCloud>, field: &str) -> Result<PointCloud, Status> {
         use proto::point_cloud::Source;
         let c = c.ok_or_else(|| Status::invalid_argument(format!("{field}: is missing")))?;
-        let cloud = match &c.source {
+        let cloud = match c.source {
             Some(Source::Points(p)) => {
                 if p.xyz.len() / 3 > self.config.max_points {
                     return Err(self.too_many(field, p.xyz.len() / 3));
                 }
-                crate::wire::calibration::packed_cloud(p, &format!("{field}.points")).map_err(status::field)?
+                p.into_cloud(&format!("{field}.points")).map_err(status::field)?
             }
-            Some(Source::File(bytes)) => crate::io::read_bytes_limited(bytes, None, Some(self.config.max_points))
+            Some(Source::File(bytes)) => crate::io::read_bytes_limited(&bytes, None, Some(self.config.max_points))
                 .map(|l| l.cloud)
                 .map_err(|e| self.io_status(&format!("{field}.file"), e))?,
             Some(Source::Path(rel)) => {
-                let path = self.resolve_scan_path(rel, &format!("{field}.path"))?;
+                let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
                 crate::io::read_file_limited(&path, Some(self.config.max_points))
                     .map(|l| l.cloud)
                     .map_err(|e| self.io_status(&format!("{field}.path"), e))?

@@ -13,55 +13,16 @@ use crate::proto;
 /// relative to a base directory, the service: strictly inside its scan directory).
 pub type PathLoader<'a> = &'a dyn Fn(&str, &str) -> Result<PointCloud, FieldError>;
 
-/// Packed `xyz` (and optional `normals`) floats → a cloud; `name` is the field path.
-pub fn packed_cloud(p: &proto::PackedPoints, name: &str) -> Result<PointCloud, FieldError> {
-    if p.xyz.len() % 3 != 0 {
-        return Err(field(
-            &format!("{name}.xyz"),
-            format!("has {} floats, not a multiple of 3 (x y z per point)", p.xyz.len()),
-        ));
-    }
-    if !p.normals.is_empty() && p.normals.len() != p.xyz.len() {
-        return Err(field(
-            &format!("{name}.normals"),
-            format!("has {} floats for {} points; give 3 per point or none", p.normals.len(), p.xyz.len() / 3),
-        ));
-    }
-    let triple = |c: &[f32]| [c[0], c[1], c[2]];
-    let finite = |t: &[f32; 3]| t.iter().all(|v| v.is_finite());
-    // One pass, one allocation per output array (scans are millions of points).
-    if p.normals.is_empty() {
-        let mut pts = Vec::with_capacity(p.xyz.len() / 3);
-        pts.extend(p.xyz.chunks_exact(3).map(triple).filter(finite));
-        Ok(PointCloud::from_points(pts))
-    } else {
-        let n = p.xyz.len() / 3;
-        let (mut pts, mut nrm) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        for (a, b) in p.xyz.chunks_exact(3).map(triple).zip(p.normals.chunks_exact(3).map(triple)) {
-            if finite(&a) && finite(&b) {
-                pts.push(a);
-                nrm.push(b);
-            }
-        }
-        Ok(PointCloud::with_normals(pts, nrm))
-    }
-}
-
 /// A cloud as an inline wire `PointCloud` (packed points, and normals when it has them).
 pub fn inline_cloud(c: &PointCloud) -> proto::PointCloud {
-    proto::PointCloud {
-        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
-            xyz: c.points.iter().flatten().copied().collect(),
-            normals: c.normals.as_ref().map(|n| n.iter().flatten().copied().collect()).unwrap_or_default(),
-        })),
-    }
+    proto::PointCloud { source: Some(proto::point_cloud::Source::Points(proto::PackedPoints::from_cloud(c))) }
 }
 
 /// A [`proto::PointCloud`] (inline points, file bytes, or a path through `load_path`).
 pub fn cloud(c: &proto::PointCloud, name: &str, load_path: PathLoader<'_>) -> Result<PointCloud, FieldError> {
     use proto::point_cloud::Source;
     match &c.source {
-        Some(Source::Points(p)) => packed_cloud(p, &format!("{name}.points")),
+        Some(Source::Points(p)) => p.clone().into_cloud(&format!("{name}.points")),
         Some(Source::File(bytes)) => crate::io::read_bytes(bytes, None)
             .map(|l| l.cloud)
             .map_err(|e| field(&format!("{name}.file"), e.to_string())),

@@ -3,6 +3,7 @@
 //! that is wrong; conversions *out* cannot fail. Calibrate and Transform live in [`calibration`].
 
 pub mod calibration;
+pub mod packed;
 
 use crate::inspect::{DetectParams, DetectResult, MachiningTarget, PathMode, PathPoint};
 use crate::math::iso_to_row_major;
