@@ -89,15 +89,15 @@ fn main() {
             let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
             compute_fpfh(&with_normals.points, normals, &grid, &fp)
         });
-        // The neighbour search alone, as the stage does it (cell grid, build included) and
-        // with the kd-tree for comparison.
+        // The neighbour search alone, as the stage does it (cell grid, all queries a cell at
+        // a time, build included) and with the kd-tree (one query per point) for comparison.
         let search = |index: &(dyn Fn(&[f32; 3]) -> usize + Sync)| {
             use rayon::prelude::*;
             with_normals.points.par_iter().map(index).sum::<usize>()
         };
         let (t_fpfh_search, _) = best_ms(runs, || {
             let grid = CellGrid::new(&with_normals.points, f64::from(fp.radius_mm));
-            search(&|p| grid.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len())
+            grid.radius_lists(fp.radius_mm, fp.max_neighbours + 1).len()
         });
         let idx = KdIndex::new(&with_normals.points);
         let (t_fpfh_search_kd, _) =

@@ -129,6 +129,10 @@ impl<const D: usize> KdIndex<D> {
     }
 }
 
+/// One point's neighbours as `(index, distance mm)` pairs, from
+/// [`NeighbourSearch::radius_lists`].
+pub type NeighbourList = Vec<(u32, f32)>;
+
 /// Neighbour queries over an indexed 3-D cloud: implemented by the kd-tree and by the cell
 /// grid ([`super::CellGrid`]), so a stage can take whichever suits its radius.
 pub trait NeighbourSearch: Sync {
@@ -137,6 +141,26 @@ pub trait NeighbourSearch: Sync {
     fn radius_nearest(&self, q: &[f32; 3], radius: f32, max: usize) -> Vec<Neighbour>;
     /// The `k` nearest points to `q`, nearest first.
     fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour>;
+    /// The radius neighbourhood of every point of `points`: entry `i` holds
+    /// `radius_nearest(points[i], radius, max)` as `(index, distance mm)` pairs. Indexes
+    /// built over `points` itself may answer all the queries at once, faster.
+    fn radius_lists(&self, points: &[[f32; 3]], radius: f32, max: usize) -> Vec<NeighbourList> {
+        per_point_lists(self, points, radius, max)
+    }
+}
+
+/// [`NeighbourSearch::radius_lists`] one query at a time, in parallel.
+fn per_point_lists(
+    index: &(impl NeighbourSearch + ?Sized),
+    points: &[[f32; 3]],
+    radius: f32,
+    max: usize,
+) -> Vec<NeighbourList> {
+    use rayon::prelude::*;
+    points
+        .par_iter()
+        .map(|p| index.radius_nearest(p, radius, max).iter().map(|nb| (nb.index as u32, nb.distance)).collect())
+        .collect()
 }
 
 impl NeighbourSearch for KdIndex<3> {
@@ -154,6 +178,14 @@ impl NeighbourSearch for super::CellGrid {
     }
     fn knn(&self, q: &[f32; 3], k: usize) -> Vec<Neighbour> {
         super::CellGrid::knn(self, q, k)
+    }
+    fn radius_lists(&self, points: &[[f32; 3]], radius: f32, max: usize) -> Vec<NeighbourList> {
+        // The cell-at-a-time join needs the queries to be the indexed points themselves.
+        if self.is_built_over(points) {
+            super::CellGrid::radius_lists(self, radius, max)
+        } else {
+            per_point_lists(self, points, radius, max)
+        }
     }
 }
 

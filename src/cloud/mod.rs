@@ -14,7 +14,7 @@ mod voxel;
 
 pub use grid::CellGrid;
 pub(crate) use hash::FastMap;
-pub use knn::{KdIndex, Neighbour, NeighbourSearch};
+pub use knn::{KdIndex, Neighbour, NeighbourList, NeighbourSearch};
 pub use normals::{estimate_normals, orient_toward, Neighbourhood, NormalParams};
 pub use voxel::{voxel_downsample, voxel_downsample_dense, voxel_downsample_points};
 

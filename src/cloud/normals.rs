@@ -49,20 +49,24 @@ impl Default for NormalParams {
 pub fn estimate_normals(cloud: &mut PointCloud, index: &impl NeighbourSearch, params: &NormalParams) {
     let vp = Vector3::from(params.viewpoint);
     let pts = &cloud.points;
-    let (normals, curvature): (Vec<[f32; 3]>, Vec<f32>) = pts
-        .par_iter()
-        .map(|p| {
-            let nbrs = match params.neighbourhood {
-                Neighbourhood::Knn(k) => index.knn(p, k),
-                Neighbourhood::Radius { radius_mm, max_k } => index.radius_nearest(p, radius_mm, max_k),
-            };
-            let fit = fit_plane(nbrs.iter().map(|n| &pts[n.index]));
-            let here = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            let (n, c) = fit.unwrap_or_else(|| ((vp - here).try_normalize(1e-12).unwrap_or(Vector3::z()), 1.0));
-            let n = orient_toward(n, here, vp);
-            ([n.x as f32, n.y as f32, n.z as f32], c as f32)
-        })
-        .unzip();
+    let normal_of = |p: &[f32; 3], fit: Option<(Vector3<f64>, f64)>| {
+        let here = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let (n, c) = fit.unwrap_or_else(|| ((vp - here).try_normalize(1e-12).unwrap_or(Vector3::z()), 1.0));
+        let n = orient_toward(n, here, vp);
+        ([n.x as f32, n.y as f32, n.z as f32], c as f32)
+    };
+    let (normals, curvature): (Vec<[f32; 3]>, Vec<f32>) = match params.neighbourhood {
+        Neighbourhood::Knn(k) => {
+            pts.par_iter().map(|p| normal_of(p, fit_plane(index.knn(p, k).iter().map(|n| &pts[n.index])))).unzip()
+        }
+        // All the radius queries at once (the index may batch them by cell).
+        Neighbourhood::Radius { radius_mm, max_k } => index
+            .radius_lists(pts, radius_mm, max_k)
+            .par_iter()
+            .zip(pts)
+            .map(|(list, p)| normal_of(p, fit_plane(list.iter().map(|&(j, _)| &pts[j as usize]))))
+            .unzip(),
+    };
     cloud.normals = Some(normals);
     cloud.curvature = Some(curvature);
 }
