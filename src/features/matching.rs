@@ -25,48 +25,92 @@ pub fn mutual_nearest<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> (Vec<Ne
     // one A descriptor's dot products with all of B are one contiguous column.
     let bm = DMatrix::<f32>::from_fn(b.len(), D, |r, c| b[r][c]);
     let bn: Vec<f32> = b.iter().map(|f| f.iter().map(|x| x * x).sum()).collect();
-    type Block = (Vec<Nearest>, Vec<(f32, usize)>);
+    // Per block: each A row's nearest B, and each B column's nearest A row in the block as
+    // (squared distance, A index) arrays.
+    type Block = (Vec<Nearest>, Vec<f32>, Vec<u32>);
     let blocks: Vec<Block> = a
         .par_chunks(BLOCK)
         .enumerate()
         .map(|(blk, chunk)| {
             let am = DMatrix::<f32>::from_fn(D, chunk.len(), |r, c| chunk[c][r]);
-            let dots = &bm * &am; // m × chunk.len()
-            let mut col_best = vec![(f32::INFINITY, usize::MAX); b.len()];
+            let dots = &bm * &am; // m × chunk.len(), column-major
+            let dots = dots.as_slice();
+            let m = b.len();
+            let mut col_d2 = vec![f32::INFINITY; m];
+            let mut col_at = vec![u32::MAX; b.len()];
             let rows = chunk
                 .iter()
                 .enumerate()
                 .map(|(r, f)| {
                     let an: f32 = f.iter().map(|x| x * x).sum();
-                    let mut best = (f32::INFINITY, 0usize);
-                    for ((c, bnc), dot) in bn.iter().enumerate().zip(dots.column(r).iter()) {
-                        let d2 = (an + bnc - 2.0 * dot).max(0.0);
-                        if d2 < best.0 {
-                            best = (d2, c);
-                        }
-                        if d2 < col_best[c].0 {
-                            col_best[c] = (d2, blk * BLOCK + r);
-                        }
-                    }
-                    Some((best.1, best.0.sqrt()))
+                    let at = (blk * BLOCK + r) as u32;
+                    Some(scan_row(an, at, &bn, &dots[r * m..(r + 1) * m], &mut col_d2, &mut col_at))
                 })
                 .collect();
-            (rows, col_best)
+            (rows, col_d2, col_at)
         })
         .collect();
     let mut a_to_b = Vec::with_capacity(a.len());
     let mut b_best = vec![(f32::INFINITY, usize::MAX); b.len()];
-    for (rows, cols) in blocks {
+    for (rows, col_d2, col_at) in blocks {
         a_to_b.extend(rows);
-        for (acc, c) in b_best.iter_mut().zip(cols) {
+        for (acc, (&d, &i)) in b_best.iter_mut().zip(col_d2.iter().zip(&col_at)) {
             // blocks arrive in order, so strict < keeps the lowest index on ties
-            if c.0 < acc.0 {
-                *acc = c;
+            if d < acc.0 {
+                *acc = (d, i as usize);
             }
         }
     }
     let b_to_a = b_best.into_iter().map(|(d2, i)| (i != usize::MAX).then(|| (i, d2.sqrt()))).collect();
     (a_to_b, b_to_a)
+}
+
+const LANES: usize = 8;
+
+/// One A row (squared norm `an`, index `at`) against every B column: updates the columns'
+/// running minima `col_d2` / `col_at` (strict <, so with rows taken in ascending order ties
+/// keep the lower A index) and returns the row's nearest column (lowest on ties) and its L2
+/// distance.
+///
+/// Written as eight independent lanes with selects and no early exit: a plain running
+/// minimum is one long dependency chain (floating-point min cannot be reordered), eight
+/// lanes vectorise.
+#[inline]
+fn scan_row(an: f32, at: u32, bn: &[f32], dots: &[f32], col_d2: &mut [f32], col_at: &mut [u32]) -> (usize, f32) {
+    let m = bn.len().min(dots.len()).min(col_d2.len()).min(col_at.len());
+    let mut lane_d2 = [f32::INFINITY; LANES];
+    let mut lane_at = [0u32; LANES];
+    let full = m / LANES * LANES;
+    for base in (0..full).step_by(LANES) {
+        let (bn, dots) = (&bn[base..base + LANES], &dots[base..base + LANES]);
+        let (cd, ca) = (&mut col_d2[base..base + LANES], &mut col_at[base..base + LANES]);
+        for l in 0..LANES {
+            let v = (an + bn[l] - 2.0 * dots[l]).max(0.0);
+            let col_better = v < cd[l];
+            cd[l] = if col_better { v } else { cd[l] };
+            ca[l] = if col_better { at } else { ca[l] };
+            let row_better = v < lane_d2[l];
+            lane_d2[l] = if row_better { v } else { lane_d2[l] };
+            lane_at[l] = if row_better { (base + l) as u32 } else { lane_at[l] };
+        }
+    }
+    let mut best = (f32::INFINITY, 0u32);
+    for l in 0..LANES {
+        if lane_d2[l] < best.0 || (lane_d2[l] == best.0 && lane_at[l] < best.1) {
+            best = (lane_d2[l], lane_at[l]);
+        }
+    }
+    for c in full..m {
+        let v = (an + bn[c] - 2.0 * dots[c]).max(0.0);
+        if v < col_d2[c] {
+            col_d2[c] = v;
+            col_at[c] = at;
+        }
+        if v < best.0 {
+            best = (v, c as u32);
+        }
+    }
+    (best.1 as usize, best.0.sqrt())
 }
 
 #[cfg(test)]
