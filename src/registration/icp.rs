@@ -119,13 +119,22 @@ fn refine_levels(
         index: &model.fine.grid,
         spacing_mm: sc.fine_voxel_mm,
     };
-    let tol = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
+    let tol: f64 = if params.icp == IcpMethod::PointToPoint { 1e-6 } else { 1e-4 };
     // Earlier levels only need to hand the next one a good start: looser tolerances and, for
     // the middle level, every other point. Tolerances are in µm-scale motion (see
     // `IcpSettings::tolerance`); the last level is the one that sets the accuracy.
     let half: Vec<[f32; 3]> = feats.icp_source.iter().step_by(2).copied().collect();
+    // Voxel centroids pin the pose down to a few hundredths of their spacing, no better:
+    // asked for 0.01 mm at a 2.3 mm voxel, the feature level cycled through the same three
+    // steps of 0.013-0.031 from its 9th iteration to its cap of 20 (24 ms of a 37 ms ICP on
+    // the 100k bench scene), and the next level's first step was 0.18 either way. Its motion
+    // tolerance is therefore at least 2 % of its voxel.
+    let coarse_tol = match params.icp {
+        IcpMethod::PointToPlane => (100.0 * tol).max(0.02 * sc.voxel_mm),
+        IcpMethod::PointToPoint => 100.0 * tol,
+    };
     let levels: [(&[[f32; 3]], &Target<'_>, f64, f64); 3] = [
-        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm, 100.0 * tol),
+        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm, coarse_tol),
         (&half, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in), 10.0 * tol),
         (&feats.icp_source, &fine, d_in, tol),
     ];
