@@ -6,7 +6,9 @@
 //! occupied). Keys are 64-bit (21 bits per axis) when the extent allows, 128-bit otherwise,
 //! so nothing overflows. Points are first counting-sorted by coarse bucket (16³ voxels) in
 //! fixed chunks, then each bucket's voxels are summed in f64 in a small map of its own, in
-//! chunk order, so the result is identical at any thread count.
+//! chunk order, so the result is identical at any thread count. A box of at most 2²⁰ voxels
+//! (a feature-level voxel over a whole scan) skips the sort: each fixed chunk sums straight
+//! into a slot table over the box, and the chunks' sums are added in chunk order.
 
 use std::hash::Hash;
 
@@ -22,6 +24,29 @@ struct Acc {
     count: u32,
 }
 
+impl Acc {
+    #[inline]
+    fn add(&mut self, p: &[f32; 3], n: Option<&[f32; 3]>) {
+        self.count += 1;
+        for (acc, v) in self.sum.iter_mut().zip(p) {
+            *acc += f64::from(*v);
+        }
+        if let Some(n) = n {
+            for (acc, v) in self.nsum.iter_mut().zip(n) {
+                *acc += f64::from(*v);
+            }
+        }
+    }
+
+    fn merge(&mut self, o: &Acc) {
+        self.count += o.count;
+        for k in 0..3 {
+            self.sum[k] += o.sum[k];
+            self.nsum[k] += o.nsum[k];
+        }
+    }
+}
+
 /// Downsamples `cloud` to one centroid per occupied voxel of edge `voxel_mm` (paper eq. 2).
 ///
 /// Normals, when present, are averaged per voxel and renormalised (a sample that carries
@@ -31,7 +56,8 @@ struct Acc {
 ///
 /// # Performance
 /// Two parallel passes: a counting sort of fixed chunks by coarse bucket, then one small
-/// (cache-resident) voxel map per bucket; see BENCHMARKS.md for the 1.5M-point figure.
+/// (cache-resident) voxel map per bucket; or, for a box of at most 2²⁰ voxels, one pass
+/// into a slot table. 1.5M points → 15.9k voxels in ~11 ms on 2 cores (BENCHMARKS.md).
 pub fn voxel_downsample(cloud: &PointCloud, voxel_mm: f64) -> PointCloud {
     downsample(&cloud.points, cloud.normals.as_deref(), voxel_mm).unwrap_or_else(|| cloud.clone())
 }
@@ -61,6 +87,17 @@ fn downsample_with(
     voxel_mm: f64,
     min_fraction: f64,
 ) -> Option<PointCloud> {
+    downsample_paths(points, normals, voxel_mm, min_fraction, true)
+}
+
+/// `direct`: whether a small box may take the direct path (tests compare both paths).
+fn downsample_paths(
+    points: &[[f32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    voxel_mm: f64,
+    min_fraction: f64,
+    direct: bool,
+) -> Option<PointCloud> {
     let (lo, hi) = super::par_bounds_of(points)?;
     if !(voxel_mm.is_finite() && voxel_mm > 0.0) {
         return None;
@@ -75,6 +112,14 @@ fn downsample_with(
         [c(0), c(1), c(2)]
     };
     let grid = Buckets::new(dims);
+    let total = dims.iter().try_fold(1u64, |a, &d| a.checked_mul(d));
+    if direct && total.is_some_and(|t| t <= DIRECT_VOXELS) {
+        let cells = match normals {
+            Some(ns) if ns.len() == points.len() => sum_direct(points.len(), |j| (points[j], ns[j]), dims, &grid, cell),
+            _ => sum_direct(points.len(), |j| points[j], dims, &grid, cell),
+        };
+        return Some(finish(cells, min_fraction, normals.is_some_and(|ns| ns.len() == points.len())));
+    }
     Some(if dims.iter().all(|&d| d < (1 << 21)) {
         accumulate(points, normals, min_fraction, &grid, cell, |c| (c[0] << 42) | (c[1] << 21) | c[2])
     } else {
@@ -82,6 +127,79 @@ fn downsample_with(
             (u128::from(c[0]) << 84) | (u128::from(c[1]) << 42) | u128::from(c[2])
         })
     })
+}
+
+/// Boxes of at most this many voxels (4 MiB of slot table) are summed directly, without
+/// the bucket sort: a feature-level voxel over a whole scan (1.5M points → 16k voxels in a
+/// box of ~10⁵) touches few enough table entries to stay in cache.
+const DIRECT_VOXELS: u64 = 1 << 20;
+
+/// Points per fixed chunk of the direct path (the unit of parallel work; fixed, so sums are
+/// added in the same order at any thread count).
+const DIRECT_CHUNK: usize = 1 << 18;
+
+/// Per fixed chunk, every voxel's sums through a direct-indexed slot table over the whole
+/// box; the chunks' sums are then added in chunk order. Returns `(key, sums)` in the order
+/// of the bucketed path (bucket, then key).
+fn sum_direct<I: VoxelItem>(
+    n: usize,
+    item: impl Fn(usize) -> I + Sync,
+    dims: [u64; 3],
+    buckets: &Buckets,
+    cell: impl Fn(&[f32; 3]) -> [u64; 3] + Sync,
+) -> Vec<(u64, Acc)> {
+    let total = (dims[0] * dims[1] * dims[2]) as usize;
+    let lin = |c: &[u64; 3]| ((c[0] * dims[1] + c[1]) * dims[2] + c[2]) as usize;
+    // Slot tables hold slot + 1 (0 = empty), so a fresh one is a zeroed allocation.
+    let parts: Vec<Vec<(u32, Acc)>> = (0..n.div_ceil(DIRECT_CHUNK))
+        .into_par_iter()
+        .map_init(
+            || vec![0u32; total],
+            |table, ch| {
+                let mut cells: Vec<(u32, Acc)> = Vec::new();
+                for j in ch * DIRECT_CHUNK..((ch + 1) * DIRECT_CHUNK).min(n) {
+                    let it = item(j);
+                    let p = it.point();
+                    let l = lin(&cell(p));
+                    let t = &mut table[l];
+                    if *t == 0 {
+                        cells.push((l as u32, Acc::default()));
+                        *t = cells.len() as u32;
+                    }
+                    cells[*t as usize - 1].1.add(p, it.normal());
+                }
+                for (l, _) in &cells {
+                    table[*l as usize] = 0;
+                }
+                cells
+            },
+        )
+        .collect();
+    let mut table = vec![0u32; total];
+    let mut cells: Vec<(u32, Acc)> = Vec::new();
+    for part in parts {
+        for (l, a) in part {
+            let t = &mut table[l as usize];
+            if *t == 0 {
+                cells.push((l, Acc::default()));
+                *t = cells.len() as u32;
+            }
+            cells[*t as usize - 1].1.merge(&a);
+        }
+    }
+    let coords = |l: u32| {
+        let l = u64::from(l);
+        [l / (dims[1] * dims[2]), (l / dims[2]) % dims[1], l % dims[2]]
+    };
+    let mut keyed: Vec<(usize, u64, Acc)> = cells
+        .into_iter()
+        .map(|(l, a)| {
+            let c = coords(l);
+            (buckets.of(&c), (c[0] << 42) | (c[1] << 21) | c[2], a)
+        })
+        .collect();
+    keyed.sort_unstable_by_key(|&(b, k, _)| (b, k));
+    keyed.into_iter().map(|(_, k, a)| (k, a)).collect()
 }
 
 /// Coarse buckets of 2^`shift` voxels a side over the occupied box (at most 2¹⁶ of them):
@@ -244,16 +362,7 @@ where
                             }
                             t as usize
                         };
-                        let a = &mut cells[slot].1;
-                        a.count += 1;
-                        for (acc, v) in a.sum.iter_mut().zip(p) {
-                            *acc += f64::from(*v);
-                        }
-                        if let Some(n) = it.normal() {
-                            for (acc, v) in a.nsum.iter_mut().zip(n) {
-                                *acc += f64::from(*v);
-                            }
-                        }
+                        cells[slot].1.add(p, it.normal());
                     }
                 }
                 for &l in &touched {
@@ -264,7 +373,12 @@ where
             },
         )
         .collect();
-    let mut cells: Vec<(K, Acc)> = per_bucket.into_iter().flatten().collect();
+    finish(per_bucket.into_iter().flatten().collect(), min_fraction, with_normals)
+}
+
+/// Centroids (and renormalised mean normals) of the summed voxels, in their given order,
+/// without the sparse ones when `min_fraction` > 0.
+fn finish<K>(mut cells: Vec<(K, Acc)>, min_fraction: f64, with_normals: bool) -> PointCloud {
     if min_fraction > 0.0 && !cells.is_empty() {
         // The count of the voxel holding the median *point*: most points lie on the surface,
         // even when isolated outliers occupy most of the voxels.
@@ -342,6 +456,30 @@ mod tests {
         let b = pool.install(|| voxel_downsample(&cloud, 1.0));
         assert_eq!(a, b);
         assert_eq!(a.len(), 100 * 50);
+    }
+
+    #[test]
+    fn direct_and_bucketed_paths_agree() {
+        // More points than one direct chunk, a box small enough for the direct path.
+        let mut rng = crate::rng::Rng::new(21);
+        let n = 3 * DIRECT_CHUNK + 1234;
+        let pts: Vec<[f32; 3]> =
+            (0..n).map(|_| [0, 1, 2].map(|k| rng.range(-20.0, 30.0 + 5.0 * f64::from(k)) as f32)).collect();
+        let nrm: Vec<[f32; 3]> = (0..n).map(|_| rng.unit_vector().map(|x| x as f32)).collect();
+        for normals in [None, Some(&nrm[..])] {
+            let direct = downsample_paths(&pts, normals, 1.3, 0.0, true).unwrap();
+            let bucketed = downsample_paths(&pts, normals, 1.3, 0.0, false).unwrap();
+            assert_eq!(direct.len(), bucketed.len());
+            for (a, b) in direct.points.iter().zip(&bucketed.points) {
+                assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-5), "{a:?} vs {b:?}");
+            }
+            if let (Some(a), Some(b)) = (&direct.normals, &bucketed.normals) {
+                assert!(a.iter().zip(b).all(|(x, y)| (0..3).all(|k| (x[k] - y[k]).abs() < 1e-5)));
+            }
+            assert_eq!(direct.normals.is_some(), normals.is_some());
+        }
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(one.install(|| voxel_downsample_points(&pts, 1.3)), voxel_downsample_points(&pts, 1.3));
     }
 
     #[test]
