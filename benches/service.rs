@@ -116,13 +116,20 @@ fn main() {
                 }
             }
         }
-        println!("library detect()                      best {:8.1} ms", best(&lib));
-        println!("library read PLY + detect()           best {:8.1} ms", best(&lib_file));
-        for (name, v, base) in [("inline packed", &rpc_inline, best(&lib)), ("path", &rpc_path, best(&lib_file))] {
-            let b = best(v);
+        // Best and median of the interleaved runs: the best is the machine at its fastest,
+        // the median is steadier when its speed drifts between runs.
+        println!("library detect()                      best {:8.1} ms, median {:8.1} ms", best(&lib), pct(&mut lib, 0.5));
+        println!(
+            "library read PLY + detect()           best {:8.1} ms, median {:8.1} ms",
+            best(&lib_file),
+            pct(&mut lib_file, 0.5)
+        );
+        for (name, v, base) in [("inline packed", &mut rpc_inline, &mut lib), ("path", &mut rpc_path, &mut lib_file)] {
+            let (b, m) = (best(v), pct(v, 0.5));
             println!(
-                "Detect RPC, {name:<14}         best {b:8.1} ms  (overhead {:+.1} % vs library)",
-                100.0 * (b / base - 1.0)
+                "Detect RPC, {name:<14}         best {b:8.1} ms, median {m:8.1} ms  (overhead {:+.1} % best to best, {:+.1} % median to median)",
+                100.0 * (b / best(base) - 1.0),
+                100.0 * (m / pct(base, 0.5) - 1.0)
             );
         }
 
