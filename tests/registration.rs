@@ -49,9 +49,9 @@ fn default_recovers_every_one_of_24_random_poses() {
 /// CAD parts with large flat faces (trimesh's machined block and riser plate) are much harder
 /// for FPFH than the cast built-in part: many points look alike, and some views are nearly
 /// symmetric. Measured, not hidden: the test asserts the success rate we reach and prints
-/// every result, including any wrong pose that the gate let through (see the closing note of
-/// issue 2: a symmetric view whose true pose never appears among the hypotheses cannot be
-/// recognised as ambiguous).
+/// every result, including any wrong pose that the gate let through. A nearly symmetric view
+/// whose other pose never appears among the RANSAC hypotheses is found by the search for a
+/// congruent copy of the scanned region on the sample (`congruent_alternatives`).
 #[test]
 fn real_cad_parts_success_rate() {
     let params = RegistrationParams::default();
@@ -80,11 +80,12 @@ fn real_cad_parts_success_rate() {
         }
     }
     eprintln!("CAD parts: {right} of {total} registered, {wrong_passed} wrong poses passed the gate");
-    // Measured on this generator: 7 of 12 within 0.05 mm, 1 more in the right basin at
-    // 0.053 mm, 1 wrong pose (a symmetric riser view, 60 mm off) through the gate, 3 refused.
-    // These bounds keep the figures from getting worse unnoticed.
-    assert!(right >= 7, "only {right} of {total} CAD scenes registered");
-    assert!(wrong_passed <= 1, "{wrong_passed} wrong poses passed the gate");
+    // Measured on this generator: 10 of 12 within 0.05 mm; the nearly symmetric riser view
+    // (seed 104, whose other pose is 58 mm away) is refused as ambiguous since the congruent-
+    // copy search found that pose; one view (riser 100) is refused for zero fitness. Before
+    // that search: 8 of 12, and the symmetric view passed the gate 60 mm off.
+    assert!(right >= 9, "only {right} of {total} CAD scenes registered");
+    assert_eq!(wrong_passed, 0, "{wrong_passed} wrong poses passed the gate");
 }
 
 #[test]

@@ -65,6 +65,81 @@ pub fn mutual_nearest<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> (Vec<Ne
     (a_to_b, b_to_a)
 }
 
+/// For each `a[i]` (at `a_pts[i]`), its nearest `b[j]` (L2) among those whose point `b_pts[j]`
+/// lies more than `apart_mm` from `a_pts[i]`; `None` when there is none. Ties go to the lower
+/// index.
+///
+/// Used to look for a region's congruent copy elsewhere on the same part (the nearest
+/// descriptor of a point of a set is itself; this asks for the nearest one elsewhere).
+/// Same blocked distance matrix as [`mutual_nearest`], one direction.
+pub fn nearest_apart<const D: usize>(
+    a: &[[f32; D]],
+    a_pts: &[[f32; 3]],
+    b: &[[f32; D]],
+    b_pts: &[[f32; 3]],
+    apart_mm: f32,
+) -> Vec<Nearest> {
+    let n = a.len().min(a_pts.len());
+    let m = b.len().min(b_pts.len());
+    if n == 0 || m == 0 {
+        return vec![None; n];
+    }
+    const BLOCK: usize = 512;
+    let bm = DMatrix::<f32>::from_fn(m, D, |r, c| b[r][c]);
+    let bn: Vec<f32> = b[..m].iter().map(|f| f.iter().map(|x| x * x).sum()).collect();
+    let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+        b_pts[..m].iter().map(|p| p[0]).collect(),
+        b_pts[..m].iter().map(|p| p[1]).collect(),
+        b_pts[..m].iter().map(|p| p[2]).collect(),
+    );
+    let apart2 = apart_mm * apart_mm;
+    a[..n]
+        .par_chunks(BLOCK)
+        .enumerate()
+        .flat_map_iter(|(blk, chunk)| {
+            let am = DMatrix::<f32>::from_fn(D, chunk.len(), |r, c| chunk[c][r]);
+            let dots = &bm * &am;
+            let (bn, bx, by, bz) = (&bn, &bx, &by, &bz);
+            (0..chunk.len())
+                .map(move |r| {
+                    let (f, p) = (&chunk[r], &a_pts[blk * BLOCK + r]);
+                    let an: f32 = f.iter().map(|x| x * x).sum();
+                    let col = &dots.as_slice()[r * m..(r + 1) * m];
+                    // Eight lanes of (minimum, index) with selects, as in `scan_row`.
+                    let mut lane_d2 = [f32::INFINITY; LANES];
+                    let mut lane_at = [u32::MAX; LANES];
+                    let full = m / LANES * LANES;
+                    for base in (0..full).step_by(LANES) {
+                        let (x, y, z) = (&bx[base..base + LANES], &by[base..base + LANES], &bz[base..base + LANES]);
+                        let (nb, dot) = (&bn[base..base + LANES], &col[base..base + LANES]);
+                        for l in 0..LANES {
+                            let s2 = (x[l] - p[0]).powi(2) + (y[l] - p[1]).powi(2) + (z[l] - p[2]).powi(2);
+                            let v = (an + nb[l] - 2.0 * dot[l]).max(0.0);
+                            let better = (s2 > apart2) & (v < lane_d2[l]);
+                            lane_d2[l] = if better { v } else { lane_d2[l] };
+                            lane_at[l] = if better { (base + l) as u32 } else { lane_at[l] };
+                        }
+                    }
+                    let mut best = (f32::INFINITY, u32::MAX);
+                    for l in 0..LANES {
+                        if lane_d2[l] < best.0 || (lane_d2[l] == best.0 && lane_at[l] < best.1) {
+                            best = (lane_d2[l], lane_at[l]);
+                        }
+                    }
+                    for j in full..m {
+                        let s2 = (bx[j] - p[0]).powi(2) + (by[j] - p[1]).powi(2) + (bz[j] - p[2]).powi(2);
+                        let v = (an + bn[j] - 2.0 * col[j]).max(0.0);
+                        if s2 > apart2 && v < best.0 {
+                            best = (v, j as u32);
+                        }
+                    }
+                    (best.1 != u32::MAX).then(|| (best.1 as usize, best.0.sqrt()))
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 const LANES: usize = 8;
 
 /// One A row (squared norm `an`, index `at`) against every B column: updates the columns'

@@ -10,4 +10,4 @@ mod matching;
 
 pub use fpfh::{compute_fpfh, pair_features, Fpfh, FpfhParams, FpfhWeighting, FPFH_BINS};
 pub use index::{FeatureIndex, FeatureProjection, PROJECTED_DIMS};
-pub use matching::mutual_nearest;
+pub use matching::{mutual_nearest, nearest_apart};

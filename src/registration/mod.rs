@@ -29,6 +29,9 @@ pub use scale::{feature_voxel, point_spacing};
 /// Distinct runner-up hypotheses refined and compared with the chosen one.
 const ALTERNATIVES: usize = 2;
 
+/// Distinct congruent-copy poses (see `congruent_alternatives`) screened as runners-up.
+const CONGRUENT: usize = 3;
+
 use crate::cloud::PointCloud;
 use crate::math::{self, Iso3};
 
@@ -201,6 +204,84 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Poses that would put a *congruent copy* of the scanned part of the sample onto the scan:
+/// the other answers a symmetric view allows, for the runner-up check to score on the scan.
+///
+/// The RANSAC hypotheses of a nearly symmetric view can all sit around one of its poses,
+/// leaving the other unseen (a riser-plate view passed the gate 60 mm off that way). So the
+/// sample is asked directly: the feature-level sample points the scan covers under `pose`
+/// (region R) are matched, by FPFH, to sample points more than a feature radius away, and
+/// RANSAC looks for a motion M of the sample that carries another region onto R. Each
+/// distinct M that explains at least 80 % of R and moves it by more than two feature radii
+/// (at most [`CONGRUENT`] of them) gives the candidate `pose · M`, which the caller scores
+/// on the scan like any runner-up. Costs ~15 ms of matching and ~25 ms of RANSAC on the
+/// bench scenes, plus the screening of the candidates.
+fn congruent_alternatives(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    pose: &Iso3,
+    params: &RegistrationParams,
+) -> Vec<Iso3> {
+    use rayon::prelude::*;
+    let voxel = model.scales.voxel_mm;
+    let eps = (1.5 * voxel) as f32;
+    let pts = &model.coarse.cloud.points;
+    let normals = model.coarse.normals();
+    let covered: Vec<usize> = (0..pts.len().min(normals.len()))
+        .into_par_iter()
+        .filter(|&j| {
+            let q = math::to_f32(&pose.transform_point(&math::to_point(&pts[j])));
+            feats.coarse.grid.nearest_within(&q, eps).is_some()
+        })
+        .collect();
+    if covered.len() < 30 {
+        return Vec::new();
+    }
+    let region = PointCloud::with_normals(
+        covered.iter().map(|&j| pts[j]).collect(),
+        covered.iter().map(|&j| normals[j]).collect(),
+    );
+    let region = ScanFeatures {
+        spacing_mm: feats.spacing_mm,
+        coarse: model::Level::new(region, voxel),
+        features: covered.iter().map(|&j| model.features[j]).collect(),
+        projected: covered.iter().map(|&j| model.projected[j]).collect(),
+        fine: PointCloud::default(),
+        icp_source: Vec::new(),
+        inlier_distance_mm: feats.inlier_distance_mm,
+    };
+    let apart = model.scales.feature_radius_mm as f32;
+    // Every QUERY_STRIDE-th region point asks for its match: a few hundred matches are plenty
+    // for RANSAC, and the distance matrix shrinks by the stride.
+    const QUERY_STRIDE: usize = 4;
+    let q_feats: Vec<_> = region.projected.iter().step_by(QUERY_STRIDE).copied().collect();
+    let q_pts: Vec<[f32; 3]> = region.coarse.cloud.points.iter().step_by(QUERY_STRIDE).copied().collect();
+    let near = crate::features::nearest_apart(&q_feats, &q_pts, &model.projected, pts, apart);
+    let matches: Vec<ransac::Match> =
+        near.iter().enumerate().filter_map(|(i, m)| m.map(|(j, _)| (j, i * QUERY_STRIDE))).collect();
+    if matches.len() < 3 {
+        return Vec::new();
+    }
+    let found = ransac::ransac_over(model, &region, &matches, params);
+    let r_pts = &region.coarse.cloud.points;
+    let mut motions: Vec<Iso3> = Vec::new();
+    for (m, f) in std::iter::once((found.scan_from_sample, found.fitness)).chain(found.alternatives) {
+        // A copy lies clearly elsewhere: a motion that moves R by less than two feature radii
+        // slides it over itself (on smooth or flat faces that always fits a little), and
+        // two motions that differ by less than a feature radius are one copy.
+        if f >= 0.8
+            && math::rms_between(r_pts, &m, &Iso3::identity()) > 2.0 * f64::from(apart)
+            && motions.iter().all(|o| math::rms_between(r_pts, &m, o) > f64::from(apart))
+        {
+            motions.push(m);
+        }
+        if motions.len() == CONGRUENT {
+            break;
+        }
+    }
+    motions.into_iter().map(|m| pose * m).collect()
+}
+
 /// Registers `model` (built once per workpiece) to `scan` (scanner frame, full resolution).
 ///
 /// Returns the transform and its quality; whether it is trustworthy is for
@@ -255,11 +336,22 @@ pub fn register(
     let subset = &feats.icp_source;
     let d_in = feats.inlier_distance_mm;
     let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
-    for (alt, alt_fitness) in coarse.alternatives.iter().take(ALTERNATIVES) {
-        if *alt_fitness < 0.8 * coarse.fitness {
-            break;
+    let mut candidates: Vec<Iso3> = coarse
+        .alternatives
+        .iter()
+        .take(ALTERNATIVES)
+        .take_while(|(_, f)| *f >= 0.8 * coarse.fitness)
+        .map(|(t, _)| *t)
+        .collect();
+    if params.initial.is_none() {
+        candidates.extend(congruent_alternatives(model, &feats, &fine.scan_from_sample, params));
+    }
+    for alt in &candidates {
+        // Cheap screens first: the pose as it is, then after one short ICP at the feature
+        // level, scored there.
+        if ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
+            continue;
         }
-        // Cheap screen first: one short ICP at the feature level, scored there.
         let screened = icp::icp(&feats.coarse.cloud.points, &coarse_target, *alt, &screen).scan_from_sample;
         if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
             continue;

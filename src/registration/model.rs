@@ -37,7 +37,7 @@ pub struct Level {
 }
 
 impl Level {
-    fn new(cloud: PointCloud, voxel_mm: f64) -> Self {
+    pub(crate) fn new(cloud: PointCloud, voxel_mm: f64) -> Self {
         let grid = CellGrid::with_kd_fallback(&cloud.points, voxel_mm);
         Self { cloud, grid }
     }

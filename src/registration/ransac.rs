@@ -71,7 +71,17 @@ fn count_inliers(t: &Iso3, pairs: &[(Pt3, Pt3)], eps2: f64) -> usize {
 /// Runs the default coarse registration. Never fails: with no usable matches it returns the
 /// identity with zero fitness, which the quality gate then refuses.
 pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &RegistrationParams) -> CoarseResult {
-    let matches = feature_matches(model, feats);
+    ransac_over(model, feats, &feature_matches(model, feats), params)
+}
+
+/// [`coarse_ransac`] over given matches `(sample index, scan index)` into the two feature
+/// levels.
+pub fn ransac_over(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    matches: &[Match],
+    params: &RegistrationParams,
+) -> CoarseResult {
     let pairs: Vec<(Pt3, Pt3)> = matches
         .iter()
         .map(|&(j, i)| (to_point(&model.coarse.cloud.points[j]), to_point(&feats.coarse.cloud.points[i])))
