@@ -195,6 +195,38 @@ mod tests {
     use crate::rng::Rng;
 
     #[test]
+    fn nearest_apart_skips_the_near_ones() {
+        let mut rng = Rng::new(8);
+        let mut make = |n: usize| -> (Vec<[f32; 16]>, Vec<[f32; 3]>) {
+            let f = (0..n).map(|_| std::array::from_fn(|_| rng.range(0.0, 5.0) as f32)).collect();
+            let p = (0..n).map(|_| std::array::from_fn(|_| rng.range(0.0, 30.0) as f32)).collect();
+            (f, p)
+        };
+        let (a, ap) = make(300);
+        let (b, bp) = make(1001);
+        let apart = 12.0f32;
+        let got = nearest_apart(&a, &ap, &b, &bp, apart);
+        let d = |x: &[f32; 16], y: &[f32; 16]| x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum::<f32>();
+        let s = |x: &[f32; 3], y: &[f32; 3]| x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum::<f32>();
+        for i in 0..a.len() {
+            let want = (0..b.len())
+                .filter(|&j| s(&ap[i], &bp[j]) > apart * apart)
+                .min_by(|&p, &q| d(&a[i], &b[p]).total_cmp(&d(&a[i], &b[q])));
+            match (got[i], want) {
+                (Some((j, dist)), Some(w)) => {
+                    assert!(s(&ap[i], &bp[j]) > apart * apart, "row {i}: match too close");
+                    assert!(j == w || (d(&a[i], &b[j]) - d(&a[i], &b[w])).abs() < 1e-2, "row {i}");
+                    assert!((dist * dist - d(&a[i], &b[j])).abs() < 1e-2);
+                }
+                (None, None) => {}
+                other => panic!("row {i}: {other:?}"),
+            }
+        }
+        // Nothing far enough: no match.
+        assert!(nearest_apart(&a, &ap, &b, &bp, 1e4).iter().all(Option::is_none));
+    }
+
+    #[test]
     fn agrees_with_a_direct_scan() {
         let mut rng = Rng::new(4);
         let mut make =
