@@ -331,6 +331,11 @@ pub fn register(
         tolerance: 1e-4,
     };
     let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+    // The screen's ICP runs on at most SCREEN_POINTS of the feature level (a dense scan's raw
+    // feature grid holds ~16k voxels, most of them outliers); its result is scored on all.
+    const SCREEN_POINTS: usize = 4000;
+    let stride = feats.coarse.cloud.len().div_ceil(SCREEN_POINTS).max(1);
+    let screen_source: Vec<[f32; 3]> = feats.coarse.cloud.points.iter().step_by(stride).copied().collect();
     // Rivals are scored on the ICP subset (an even stride of the fine level, ~10k points),
     // against the chosen pose scored the same way; only a rival that wins is measured in full.
     let subset = &feats.icp_source;
@@ -352,7 +357,7 @@ pub fn register(
         if ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
             continue;
         }
-        let screened = icp::icp(&feats.coarse.cloud.points, &coarse_target, *alt, &screen).scan_from_sample;
+        let screened = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
         if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
             continue;
         }
