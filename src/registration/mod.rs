@@ -30,7 +30,10 @@ pub use scale::{feature_voxel, point_spacing};
 const ALTERNATIVES: usize = 2;
 
 /// Distinct congruent-copy poses (see `congruent_alternatives`) screened as runners-up.
-const CONGRUENT: usize = 3;
+const CONGRUENT: usize = 2;
+
+/// RANSAC draws of the congruent-copy search.
+const CONGRUENT_DRAWS: usize = 4096;
 
 use crate::cloud::PointCloud;
 use crate::math::{self, Iso3};
@@ -214,8 +217,8 @@ fn ms(t: Instant) -> f64 {
 /// RANSAC looks for a motion M of the sample that carries another region onto R. Each
 /// distinct M that explains at least 80 % of R and moves it by more than two feature radii
 /// (at most [`CONGRUENT`] of them) gives the candidate `pose · M`, which the caller scores
-/// on the scan like any runner-up. Costs ~15 ms of matching and ~25 ms of RANSAC on the
-/// bench scenes, plus the screening of the candidates.
+/// on the scan like any runner-up. Costs 33–38 ms on the bench scenes (matching and
+/// [`CONGRUENT_DRAWS`] RANSAC draws), plus the screening of the candidates.
 fn congruent_alternatives(
     model: &SampleModel,
     feats: &ScanFeatures,
@@ -262,7 +265,10 @@ fn congruent_alternatives(
     if matches.len() < 3 {
         return Vec::new();
     }
-    let found = ransac::ransac_over(model, &region, &matches, params);
+    // Half the main search's minimum of draws: the copy, when there is one, is the dominant
+    // structure among these matches.
+    let search = RegistrationParams { max_iterations: params.max_iterations.min(CONGRUENT_DRAWS), ..params.clone() };
+    let found = ransac::ransac_over(model, &region, &matches, &search);
     let r_pts = &region.coarse.cloud.points;
     let mut motions: Vec<Iso3> = Vec::new();
     for (m, f) in std::iter::once((found.scan_from_sample, found.fitness)).chain(found.alternatives) {
