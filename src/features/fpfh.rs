@@ -340,12 +340,11 @@ mod tests {
         nb.push(([ps[0] + 1.0, ps[1], ps[2]], [0.0, 1.0, 0.0]));
         let mut b = PairBatch::default();
         b.gather(nb.iter().map(|(p, n)| (p, n)));
-        let ns_fixed = ns;
-        b.features(&ps, &ns_fixed);
+        b.features(&ps, &ns);
         // NaN θ (left to the caller's libm fallback) only where both atan2 arguments vanish.
         assert!(b.f1.iter().filter(|v| v.is_nan()).count() <= 1);
         for (k, (p, n)) in nb.iter().enumerate() {
-            match pair_features(&ps, &ns_fixed, p, n) {
+            match pair_features(&ps, &ns, p, n) {
                 None => assert!(!b.ok[k], "pair {k} should be degenerate"),
                 Some([f1, f2, f3, _]) => {
                     assert!(b.ok[k], "pair {k}");

@@ -120,12 +120,7 @@ pub fn nearest_apart<const D: usize>(
                             lane_at[l] = if better { (base + l) as u32 } else { lane_at[l] };
                         }
                     }
-                    let mut best = (f32::INFINITY, u32::MAX);
-                    for l in 0..LANES {
-                        if lane_d2[l] < best.0 || (lane_d2[l] == best.0 && lane_at[l] < best.1) {
-                            best = (lane_d2[l], lane_at[l]);
-                        }
-                    }
+                    let mut best = lanes_min(&lane_d2, &lane_at, u32::MAX);
                     for j in full..m {
                         let s2 = (bx[j] - p[0]).powi(2) + (by[j] - p[1]).powi(2) + (bz[j] - p[2]).powi(2);
                         let v = (an + bn[j] - 2.0 * col[j]).max(0.0);
@@ -141,6 +136,19 @@ pub fn nearest_apart<const D: usize>(
 }
 
 const LANES: usize = 8;
+
+/// The smallest of the lanes' minima and its index (the lower index on ties); `(∞, none)`
+/// when every lane is still empty.
+#[inline]
+fn lanes_min(d2: &[f32; LANES], at: &[u32; LANES], none: u32) -> (f32, u32) {
+    let mut best = (f32::INFINITY, none);
+    for (&d, &i) in d2.iter().zip(at) {
+        if d < best.0 || (d == best.0 && i < best.1) {
+            best = (d, i);
+        }
+    }
+    best
+}
 
 /// One A row (squared norm `an`, index `at`) against every B column: updates the columns'
 /// running minima `col_d2` / `col_at` (strict <, so with rows taken in ascending order ties
@@ -169,12 +177,7 @@ fn scan_row(an: f32, at: u32, bn: &[f32], dots: &[f32], col_d2: &mut [f32], col_
             lane_at[l] = if row_better { (base + l) as u32 } else { lane_at[l] };
         }
     }
-    let mut best = (f32::INFINITY, 0u32);
-    for l in 0..LANES {
-        if lane_d2[l] < best.0 || (lane_d2[l] == best.0 && lane_at[l] < best.1) {
-            best = (lane_d2[l], lane_at[l]);
-        }
-    }
+    let mut best = lanes_min(&lane_d2, &lane_at, 0);
     for c in full..m {
         let v = (an + bn[c] - 2.0 * dots[c]).max(0.0);
         if v < col_d2[c] {
