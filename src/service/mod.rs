@@ -276,10 +276,12 @@ pub async fn serve(
         None => None,
     };
     // Scans are tens of MB: HTTP/2's default 64 KiB windows would make the client wait for
-    // a window update every 64 KiB.
+    // a window update every 64 KiB, and its default 16 KiB frames cost a header and a copy
+    // each (1 MiB frames: 18.8 MB scan transfer + decode 13.7 -> 9.8 ms, BENCHMARKS.md).
     let mut builder = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(8 << 20))
-        .initial_connection_window_size(Some(16 << 20));
+        .initial_connection_window_size(Some(16 << 20))
+        .max_frame_size(Some(1 << 20));
     if let Some(tls) = tls_config(&state.config)? {
         builder =
             builder.tls_config(tls).map_err(|e| ServeError::Security { setting: "tls_cert", reason: e.to_string() })?;
@@ -291,9 +293,21 @@ pub async fn serve(
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(vision)
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), on_shutdown)
+        .serve_with_incoming_shutdown(incoming(listener), on_shutdown)
         .await
         .map_err(|e| ServeError::Transport(e.to_string()))
+}
+
+/// The accepted connections of `listener`, with `TCP_NODELAY` and TCP keep-alive set.
+///
+/// Without `TCP_NODELAY` a response written as several segments (headers, message,
+/// trailers) waits for the client's delayed ACK, 40 ms on Linux: that was most of a Detect
+/// RPC's overhead over the library (BENCHMARKS.md). Keep-alive probes find a cell
+/// controller that vanished without closing its connection.
+fn incoming(listener: tokio::net::TcpListener) -> tonic::transport::server::TcpIncoming {
+    tonic::transport::server::TcpIncoming::from(listener)
+        .with_nodelay(Some(true))
+        .with_keepalive(Some(std::time::Duration::from_secs(60)))
 }
 
 fn tls_config(c: &ServiceConfig) -> Result<Option<tonic::transport::ServerTlsConfig>, ServeError> {
@@ -341,5 +355,40 @@ impl State {
     /// Runs `f` inside the compute pool (so its parallel stages use the pool's threads).
     pub fn compute_pool_install<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
         self.compute.install(f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use tokio_stream::StreamExt;
+
+    /// Accepted connections have Nagle's algorithm off: with it on, a response written as
+    /// several segments waited ~40 ms for the client's delayed ACK.
+    #[tokio::test]
+    async fn accepted_connections_have_nodelay() {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let mut inc = super::incoming(listener);
+        let _client = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let accepted = inc.next().await.unwrap().unwrap();
+        assert!(accepted.nodelay().unwrap(), "TCP_NODELAY is not set on an accepted connection");
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let (mut on, mut len) = (0 as libc::c_int, std::mem::size_of::<libc::c_int>() as libc::socklen_t);
+            // SAFETY: the fd is open for the duration of the call and `on`/`len` are valid
+            // out-pointers of the sizes given.
+            let rc = unsafe {
+                libc::getsockopt(
+                    accepted.as_raw_fd(),
+                    libc::SOL_SOCKET,
+                    libc::SO_KEEPALIVE,
+                    (&mut on as *mut libc::c_int).cast(),
+                    &mut len,
+                )
+            };
+            assert_eq!(rc, 0);
+            assert_ne!(on, 0, "SO_KEEPALIVE is not set on an accepted connection");
+        }
     }
 }
