@@ -91,6 +91,9 @@ fn main() {
         };
         // Interleaved, so drift of this shared machine hits every variant alike.
         let (mut lib, mut lib_file, mut rpc_inline, mut rpc_path) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // Per RPC: wall time minus the server's job total (its load + detect()): transfer,
+        // decode, queueing and the response, the part the service adds around the compute.
+        let (mut outside_inline, mut outside_path) = (Vec::new(), Vec::new());
         for _ in 0..runs {
             let t = Instant::now();
             let r = pool.install(|| detect(&model, &big.scan, &params)).expect("detect");
@@ -103,34 +106,46 @@ fn main() {
             pool.install(|| detect(&model, &scan, &params)).expect("detect");
             lib_file.push(t.elapsed().as_secs_f64() * 1e3);
             drop(scan);
-            for (req, v) in [(&inline, &mut rpc_inline), (&by_path, &mut rpc_path)] {
+            for (req, v, out) in
+                [(&inline, &mut rpc_inline, &mut outside_inline), (&by_path, &mut rpc_path, &mut outside_path)]
+            {
                 // The request is built before the clock starts, as a client holding its scan
                 // in wire form would; the clone is only because tonic takes it by value.
                 let req = req.clone();
                 let t = Instant::now();
                 let r = c.detect(req).await.expect("detect rpc").into_inner();
-                v.push(t.elapsed().as_secs_f64() * 1e3);
+                let wall = t.elapsed().as_secs_f64() * 1e3;
+                v.push(wall);
                 assert!(!r.targets.is_empty());
+                let served = r.timings.as_ref().map_or(f64::NAN, |s| s.total_ms);
+                out.push(wall - served);
                 if verbose {
-                    eprintln!("  {:?}", r.timings);
+                    eprintln!("  RPC {wall:.1} ms, of which outside the job {:.1} ms: {:?}", wall - served, r.timings);
                 }
             }
         }
-        // Best and median of the interleaved runs: the best is the machine at its fastest,
-        // the median is steadier when its speed drifts between runs.
-        println!("library detect()                      best {:8.1} ms, median {:8.1} ms", best(&lib), pct(&mut lib, 0.5));
+        // Three views of the same runs: best to best (the machine at its fastest), median to
+        // median, and the median of each run's ratio to the library run just before it
+        // (paired, so drift between runs cancels).
+        println!("library detect()                      best {:8.1} ms, median {:8.1} ms", best(&lib), pct(&mut lib.clone(), 0.5));
         println!(
             "library read PLY + detect()           best {:8.1} ms, median {:8.1} ms",
             best(&lib_file),
-            pct(&mut lib_file, 0.5)
+            pct(&mut lib_file.clone(), 0.5)
         );
-        for (name, v, base) in [("inline packed", &mut rpc_inline, &mut lib), ("path", &mut rpc_path, &mut lib_file)] {
-            let (b, m) = (best(v), pct(v, 0.5));
+        for (name, v, base, out) in [
+            ("inline packed", &rpc_inline, &lib, &mut outside_inline),
+            ("path", &rpc_path, &lib_file, &mut outside_path),
+        ] {
+            let (b, m) = (best(v), pct(&mut v.clone(), 0.5));
+            let mut paired: Vec<f64> = v.iter().zip(base.iter()).map(|(r, l)| 100.0 * (r / l - 1.0)).collect();
             println!(
-                "Detect RPC, {name:<14}         best {b:8.1} ms, median {m:8.1} ms  (overhead {:+.1} % best to best, {:+.1} % median to median)",
+                "Detect RPC, {name:<14}         best {b:8.1} ms, median {m:8.1} ms  (overhead {:+.1} % best to best, {:+.1} % median to median, {:+.1} % paired median)",
                 100.0 * (b / best(base) - 1.0),
-                100.0 * (m / pct(base, 0.5) - 1.0)
+                100.0 * (m / pct(&mut base.clone(), 0.5) - 1.0),
+                pct(&mut paired, 0.5)
             );
+            println!("  time outside the compute job        median {:8.1} ms, max {:8.1} ms", pct(out, 0.5), out.iter().copied().fold(0.0, f64::max));
         }
 
         // Transport alone: the same inline scan to a workpiece that does not exist (answered
