@@ -20,7 +20,7 @@
 
 mod lzf;
 mod pcd;
-mod ply;
+pub(crate) mod ply;
 mod xyz;
 
 pub use pcd::write_pcd;

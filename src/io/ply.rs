@@ -202,32 +202,181 @@ fn roles(el: &Element) -> Result<(Vec<Role>, bool), CloudIoError> {
 
 /// Reads the points of a PLY file.
 pub(crate) fn read(data: &[u8]) -> Result<Raw, CloudIoError> {
+    read_elements(data, false).map(|(raw, _)| raw)
+}
+
+/// Reads a PLY mesh: every vertex in file order (non-finite ones kept, so the faces' indices
+/// stay valid) and the faces of its `face` element, polygons split into triangle fans.
+/// Indices are as written; the caller checks them against the vertex count.
+pub(crate) fn read_mesh(data: &[u8]) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), CloudIoError> {
+    let (raw, faces) = read_elements(data, true)?;
+    Ok((raw.points, faces))
+}
+
+/// The vertices and, when `faces` is set, the triangles of the `face` element (empty when the
+/// file has none).
+fn read_elements(data: &[u8], faces: bool) -> Result<(Raw, Vec<[u32; 3]>), CloudIoError> {
     let header = parse_header(data)?;
     let Some(vi) = header.elements.iter().position(|e| e.name == "vertex") else {
         return Err(CloudIoError::MissingField { format: FMT, field: "element vertex" });
     };
     let (before, rest) = header.elements.split_at(vi);
-    let Some(vertex) = rest.first() else {
+    let Some((vertex, after)) = rest.split_first() else {
         return Err(CloudIoError::MissingField { format: FMT, field: "element vertex" });
     };
     let (roles, has_normals) = roles(vertex)?;
+    let face_element = |els: &[Element]| -> Option<usize> {
+        if faces {
+            els.iter().position(|e| e.name == "face")
+        } else {
+            None
+        }
+    };
+    let mut triangles = Vec::new();
     match header.encoding {
         Encoding::Ascii => {
             let mut tokens = Tokens { data, pos: header.data_start, line: header.lines + 1 };
-            for el in before {
-                skip_ascii(&mut tokens, el)?;
+            let fb = face_element(before);
+            for (i, el) in before.iter().enumerate() {
+                if Some(i) == fb {
+                    read_ascii_faces(&mut tokens, el, &mut triangles)?;
+                } else {
+                    skip_ascii(&mut tokens, el)?;
+                }
             }
-            read_ascii_vertices(&mut tokens, vertex, &roles, has_normals)
+            let raw = read_ascii_vertices(&mut tokens, vertex, &roles, has_normals)?;
+            if fb.is_none() {
+                if let Some(fi) = face_element(after) {
+                    for el in &after[..fi] {
+                        skip_ascii(&mut tokens, el)?;
+                    }
+                    read_ascii_faces(&mut tokens, &after[fi], &mut triangles)?;
+                }
+            }
+            Ok((raw, triangles))
         }
         Encoding::Le | Encoding::Be => {
             let be = header.encoding == Encoding::Be;
             let mut pos = header.data_start;
-            for el in before {
-                pos = skip_binary(data, header.data_start, pos, el, be)?;
+            let fb = face_element(before);
+            for (i, el) in before.iter().enumerate() {
+                pos = if Some(i) == fb {
+                    read_binary_faces(data, header.data_start, pos, el, be, &mut triangles)?
+                } else {
+                    skip_binary(data, header.data_start, pos, el, be)?
+                };
             }
-            read_binary_vertices(data, header.data_start, pos, vertex, &roles, has_normals, be)
+            let (raw, mut pos) = read_binary_vertices(data, header.data_start, pos, vertex, &roles, has_normals, be)?;
+            if fb.is_none() {
+                if let Some(fi) = face_element(after) {
+                    for el in &after[..fi] {
+                        pos = skip_binary(data, header.data_start, pos, el, be)?;
+                    }
+                    read_binary_faces(data, header.data_start, pos, &after[fi], be, &mut triangles)?;
+                }
+            }
+            Ok((raw, triangles))
         }
     }
+}
+
+/// Which property of a `face` element holds the corner indices.
+fn index_property(el: &Element) -> Result<usize, CloudIoError> {
+    el.props
+        .iter()
+        .position(|p| matches!(p.kind, Kind::List { .. }) && (p.name == "vertex_indices" || p.name == "vertex_index"))
+        .ok_or(CloudIoError::MissingField { format: FMT, field: "face property list vertex_indices" })
+}
+
+/// Appends the triangle fan of polygon `poly` (fewer than three corners: nothing).
+fn push_fan(poly: &[u32], out: &mut Vec<[u32; 3]>) {
+    if let Some((&first, rest)) = poly.split_first() {
+        out.extend(rest.windows(2).map(|w| [first, w[0], w[1]]));
+    }
+}
+
+fn face_index(v: f64, what: impl FnOnce() -> (Option<u64>, Option<usize>)) -> Result<u32, CloudIoError> {
+    if v.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&v) {
+        return Ok(v as u32);
+    }
+    let (byte_offset, line) = what();
+    Err(CloudIoError::Data {
+        format: FMT,
+        byte_offset,
+        line,
+        message: format!("face corner index {v} is not a vertex index"),
+    })
+}
+
+fn read_ascii_faces(tokens: &mut Tokens<'_>, el: &Element, out: &mut Vec<[u32; 3]>) -> Result<(), CloudIoError> {
+    let k = index_property(el)?;
+    let mut poly = Vec::new();
+    for index in 0..el.count {
+        poly.clear();
+        for (i, p) in el.props.iter().enumerate() {
+            let (tok, line) =
+                tokens.next().ok_or_else(|| tokens.ended(&format!("element '{}'", el.name), index, el.count))?;
+            if let Kind::List { .. } = p.kind {
+                let n = list_len(tok, line, &p.name)?;
+                for _ in 0..n {
+                    let (tok, line) = tokens.next().ok_or_else(|| {
+                        tokens.ended(&format!("list '{}' of element '{}'", p.name, el.name), index, el.count)
+                    })?;
+                    if i == k {
+                        let v = parse_f64(tok).unwrap_or(f64::NAN);
+                        poly.push(face_index(v, || (None, Some(line)))?);
+                    }
+                }
+            }
+        }
+        push_fan(&poly, out);
+    }
+    Ok(())
+}
+
+fn read_binary_faces(
+    data: &[u8],
+    data_start: usize,
+    mut pos: usize,
+    el: &Element,
+    be: bool,
+    out: &mut Vec<[u32; 3]>,
+) -> Result<usize, CloudIoError> {
+    let k = index_property(el)?;
+    let mut poly = Vec::new();
+    for _ in 0..el.count {
+        poly.clear();
+        for (i, p) in el.props.iter().enumerate() {
+            match p.kind {
+                Kind::Scalar(t) => {
+                    if pos + t.size() > data.len() {
+                        return Err(truncated(data, data_start, (pos + t.size()) as u64));
+                    }
+                    pos += t.size();
+                }
+                Kind::List { count, item } => {
+                    let n = read_scalar(data, pos, count, be)
+                        .ok_or_else(|| truncated(data, data_start, (pos + count.size()) as u64))?;
+                    let n = face_index(n, || (Some(pos as u64), None))? as usize;
+                    pos += count.size();
+                    let end = (n as u64).saturating_mul(item.size() as u64).saturating_add(pos as u64);
+                    if end > data.len() as u64 {
+                        return Err(truncated(data, data_start, end));
+                    }
+                    if i == k {
+                        for j in 0..n {
+                            let at = pos + j * item.size();
+                            let v = read_scalar(data, at, item, be).unwrap_or(f64::NAN);
+                            poly.push(face_index(v, || (Some(at as u64), None))?);
+                        }
+                    }
+                    pos = end as usize;
+                }
+            }
+        }
+        push_fan(&poly, out);
+    }
+    Ok(pos)
 }
 
 fn truncated(data: &[u8], data_start: usize, needed_end: u64) -> CloudIoError {
@@ -321,7 +470,7 @@ fn read_binary_vertices(
     roles: &[Role],
     has_normals: bool,
     be: bool,
-) -> Result<Raw, CloudIoError> {
+) -> Result<(Raw, usize), CloudIoError> {
     if let Some(stride) = fixed_stride(el) {
         // Fixed-stride fast path: precomputed column offsets.
         let mut cols: [Option<Column>; 6] = [None; 6];
@@ -349,7 +498,7 @@ fn read_binary_vertices(
             _ => None,
         };
         let layout = Layout { xyz: [x, y, z], normals, big_endian: be };
-        return decode_columns(FMT, data, data_start, n, &layout);
+        return Ok((decode_columns(FMT, data, data_start, n, &layout)?, needed as usize));
     }
     // Variable-length records (a list property in the vertex element): walk each one.
     let min_record = el
@@ -374,7 +523,7 @@ fn read_binary_vertices(
             ns.push([a, b, c]);
         }
     }
-    Ok(Raw { points, normals })
+    Ok((Raw { points, normals }, pos))
 }
 
 /// Whitespace-separated tokens of ascii data, with line numbers.

@@ -49,6 +49,9 @@ pub enum MeshError {
     /// The file holds no non-degenerate triangle.
     #[error("mesh has no triangles")]
     Empty,
+    /// A PLY file's header or data is malformed.
+    #[error("PLY mesh: {0}")]
+    Ply(#[from] crate::io::CloudIoError),
     /// The file format is not recognised (by extension for [`load_mesh`]).
     #[error("unsupported mesh format: {0}")]
     Unsupported(String),
@@ -267,12 +270,41 @@ pub fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
     Ok(mesh)
 }
 
-/// Reads a mesh file, choosing the reader by extension (`.stl` or `.obj`, any case).
+/// Reads a PLY mesh's bytes (ascii or binary, either byte order): the `vertex` element's
+/// `x y z` and the `face` element's `vertex_indices` (or `vertex_index`) lists, polygons
+/// split into triangle fans. Vertices are merged and degenerate triangles dropped as for
+/// [`read_stl`]; units are the file's own.
+pub fn read_ply(bytes: &[u8]) -> Result<TriMesh, MeshError> {
+    let (vertices, faces) = crate::io::ply::read_mesh(bytes)?;
+    let mut soup = Vec::with_capacity(faces.len());
+    for (t, f) in faces.iter().enumerate() {
+        let mut tri = [[0.0; 3]; 3];
+        for (corner, &i) in tri.iter_mut().zip(f) {
+            let v = vertices.get(i as usize).ok_or_else(|| crate::io::CloudIoError::Data {
+                format: "PLY",
+                byte_offset: None,
+                line: None,
+                message: format!("face {t} refers to vertex {i}, but there are {} vertices", vertices.len()),
+            })?;
+            if !v.iter().all(|c| c.is_finite()) {
+                return Err(MeshError::NonFinite(t));
+            }
+            *corner = v.map(f64::from);
+        }
+        soup.push(tri);
+    }
+    let mut mesh = merge_soup(&soup)?;
+    mesh.orient_outward();
+    Ok(mesh)
+}
+
+/// Reads a mesh file, choosing the reader by extension (`.stl`, `.obj` or `.ply`, any case).
 pub fn load_mesh(path: &Path) -> Result<TriMesh, MeshError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
     match ext.as_str() {
         "stl" => read_stl(&std::fs::read(path)?),
         "obj" => read_obj(&std::fs::read(path)?),
+        "ply" => read_ply(&std::fs::read(path)?),
         _ => Err(MeshError::Unsupported(path.display().to_string())),
     }
 }
@@ -324,5 +356,105 @@ mod tests {
         assert!(matches!(read_obj(b"v 0 0 0\nf 0 1 1\n"), Err(MeshError::IndexOutOfRange { .. })));
         assert!(matches!(read_obj(b"v 0 x 0\n"), Err(MeshError::Parse { line: 1, .. })));
         assert!(matches!(read_obj(b"v 0 0 0\n"), Err(MeshError::Empty)));
+    }
+
+    /// A unit cube as six quads, in the three PLY encodings, with an extra vertex property and
+    /// a face property before the index list; optionally with the faces before the vertices.
+    fn cube_ply(encoding: &str, faces_first: bool) -> Vec<u8> {
+        let v: [[f32; 3]; 8] = [
+            [0., 0., 0.],
+            [1., 0., 0.],
+            [1., 1., 0.],
+            [0., 1., 0.],
+            [0., 0., 1.],
+            [1., 0., 1.],
+            [1., 1., 1.],
+            [0., 1., 1.],
+        ];
+        // Outward (counter-clockwise seen from outside) quads.
+        let f: [[i32; 4]; 6] = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [0, 4, 7, 3]];
+        let vh = "element vertex 8\nproperty float x\nproperty float y\nproperty float z\nproperty uchar confidence\n";
+        let fh = "element face 6\nproperty ushort flags\nproperty list uchar int vertex_indices\n";
+        let (a, b) = if faces_first { (fh, vh) } else { (vh, fh) };
+        let mut out = format!("ply\nformat {encoding} 1.0\ncomment cube\n{a}{b}end_header\n").into_bytes();
+        let be = encoding == "binary_big_endian";
+        let mut verts = Vec::new();
+        let mut faces = Vec::new();
+        for p in &v {
+            if encoding == "ascii" {
+                verts.extend(format!("{} {} {} 7\n", p[0], p[1], p[2]).bytes());
+            } else {
+                for c in p {
+                    verts.extend(if be { c.to_be_bytes() } else { c.to_le_bytes() });
+                }
+                verts.push(7);
+            }
+        }
+        for q in &f {
+            if encoding == "ascii" {
+                faces.extend(format!("3 4 {} {} {} {}\n", q[0], q[1], q[2], q[3]).bytes());
+            } else {
+                faces.extend(if be { 3u16.to_be_bytes() } else { 3u16.to_le_bytes() });
+                faces.push(4);
+                for i in q {
+                    faces.extend(if be { i.to_be_bytes() } else { i.to_le_bytes() });
+                }
+            }
+        }
+        if faces_first {
+            out.extend(faces);
+            out.extend(verts);
+        } else {
+            out.extend(verts);
+            out.extend(faces);
+        }
+        out
+    }
+
+    #[test]
+    fn ply_meshes_in_every_encoding_and_order() {
+        for enc in ["ascii", "binary_little_endian", "binary_big_endian"] {
+            for faces_first in [false, true] {
+                let m = read_ply(&cube_ply(enc, faces_first)).unwrap_or_else(|e| panic!("{enc} {faces_first}: {e}"));
+                assert_eq!((m.vertices.len(), m.triangles.len()), (8, 12), "{enc} {faces_first}");
+                assert!(m.is_closed_and_consistent(), "{enc} {faces_first}");
+                assert!((m.signed_volume() - 1.0).abs() < 1e-9, "{enc} {faces_first}: {}", m.signed_volume());
+            }
+        }
+    }
+
+    #[test]
+    fn ply_mesh_errors() {
+        let bad_index = String::from_utf8(cube_ply("ascii", false)).unwrap().replace("3 4 0 3 2 1", "3 4 0 3 2 9");
+        let e = read_ply(bad_index.as_bytes()).unwrap_err();
+        assert!(e.to_string().contains("refers to vertex 9, but there are 8 vertices"), "{e}");
+        let no_list = String::from_utf8(cube_ply("ascii", false)).unwrap().replace("vertex_indices", "corners");
+        assert!(read_ply(no_list.as_bytes()).unwrap_err().to_string().contains("vertex_indices"));
+        let mut short = cube_ply("binary_little_endian", false);
+        short.truncate(short.len() - 3);
+        assert!(matches!(read_ply(&short), Err(MeshError::Ply(crate::io::CloudIoError::Truncated { .. }))));
+        let points_only = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n";
+        assert!(matches!(read_ply(points_only), Err(MeshError::Empty)));
+    }
+
+    /// trimesh's Stanford bunny (tests/data/README.md): 8 171 vertices, 8 146 after merging
+    /// duplicates; not watertight (holes in the base), but consistently oriented outward.
+    #[test]
+    fn reads_the_trimesh_bunny() {
+        let m = read_ply(&data("bunny.ply")).unwrap();
+        assert_eq!(m.vertices.len(), 8146);
+        assert!(m.triangles.len() > 16_000, "{}", m.triangles.len());
+        assert!(!m.is_closed_and_consistent());
+        assert!(m.signed_volume() > 0.0);
+        let longest = (0..3)
+            .map(|d| {
+                let (lo, hi) = m
+                    .vertices
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v[d]), hi.max(v[d])));
+                hi - lo
+            })
+            .fold(0.0, f64::max);
+        assert!((longest - 0.155).abs() < 0.005, "longest side {longest} m");
     }
 }
