@@ -6,7 +6,9 @@
 //! depends on the sample's spacing). Here each scan point `q` is taken into the sample frame,
 //! its nearest fine-level sample point `s` (normal `n`, outward) is found, and
 //! `d = n · (q − s)` is its height above the tangent plane there: `d > 0` extra material,
-//! `d < 0` missing material. A point whose foot on that plane lies farther than the support
+//! `d < 0` missing material. A difference must not be explained by the plane of any other
+//! sample point in the 5×5×5 fine cells around the point (at a sharp edge the nearest point
+//! may sit on the other face). A point whose foot on that plane lies farther than the support
 //! margin from `s` (beyond the sample's edge: fixtures, table, background), or whose height
 //! exceeds `max_height_mm` (a clamp, not a bead), is outside the sample's support and
 //! ignored.
@@ -16,6 +18,11 @@ use rayon::prelude::*;
 use crate::cloud::{Bucketed, FastMap};
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::SampleModel;
+
+/// Chebyshev radius (fine cells) of the block searched for a sample point whose own tangent
+/// plane explains an apparent difference: two cells reach the first voxels wholly on the
+/// other face of a 60° edge (one cell holds only voxels straddling it).
+const EXPLAIN_RINGS: u32 = 2;
 
 /// Classification of one scan point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -159,14 +166,36 @@ pub fn difference(
                         }
                     }
                     let found = match best {
-                        Some((d2, s)) if f64::from(d2.sqrt()) <= cell => Some(s),
+                        Some((d2, s)) if f64::from(d2.sqrt()) <= cell => Some((s, f64::from(d2.sqrt()))),
                         // The block already failed: straight to the search beyond it.
-                        _ => {
-                            grid.nearest_beyond_block(q).filter(|nb| f64::from(nb.distance) <= reach).map(|nb| nb.index)
-                        }
+                        _ => grid
+                            .nearest_beyond_block(q)
+                            .filter(|nb| f64::from(nb.distance) <= reach)
+                            .map(|nb| (nb.index, f64::from(nb.distance))),
                     };
-                    if let Some(s) = found {
-                        let (h, c) = classify(q, s);
+                    if let Some((s, dist)) = found {
+                        let (mut h, mut c) = classify(q, s);
+                        // Near a sharp edge the nearest sample point can lie on the other
+                        // face, whose tangent plane puts a point of this face up to
+                        // ~spacing · sin(dihedral) above or below it (and a voxel straddling
+                        // the edge averages both faces). A difference that close to the
+                        // sample counts only if no sample point within EXPLAIN_RINGS cells
+                        // explains it by its own plane (on a smooth face they all give about
+                        // the same height; a tall bead stands too far off to be checked).
+                        if matches!(c, PointClass::Extra | PointClass::Missing)
+                            && dist <= f64::from(EXPLAIN_RINGS) * cell
+                        {
+                            if let Some(key) = grid.key_of(q) {
+                                grid.for_each_in_block(key, EXPLAIN_RINGS, |slot| {
+                                    if c != PointClass::Surface {
+                                        let hc = classify(q, grid.index_at(slot));
+                                        if hc.1 == PointClass::Surface {
+                                            (h, c) = hc;
+                                        }
+                                    }
+                                });
+                            }
+                        }
                         out.push((i, s as u32, h, c));
                     }
                 }
@@ -277,5 +306,58 @@ mod tests {
             let p = inv.transform_point(&to_point(&scan[i]));
             assert!((p.x - 10.0).hypot(p.y) < 4.5, "extra point outside the bump");
         }
+    }
+    /// A roof (two faces meeting at a 60° convex edge): a clean scan of it has no extra or
+    /// missing material along the edge, where the nearest sample point may lie on the other
+    /// face; a bump beside the edge is still found.
+    #[test]
+    fn a_sharp_edge_is_not_a_difference_but_a_bump_beside_it_is() {
+        let mut rng = Rng::new(5);
+        let slope = 60f64.to_radians().tan();
+        let surf = |x: f64| if x < 0.0 { 0.0 } else { -slope * x };
+        let n_of = |x: f64| {
+            if x < 0.0 {
+                nalgebra::Vector3::new(0.0, 0.0, 1.0)
+            } else {
+                nalgebra::Vector3::new(slope, 0.0, 1.0).normalize()
+            }
+        };
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        for _ in 0..40_000 {
+            // Uniform over the faces' area (the sloped face is 1 / cos longer per unit x).
+            let (x, y) = (rng.range(-30.0, 15.0), rng.range(-30.0, 30.0));
+            pts.push([x as f32, y as f32, surf(x) as f32]);
+            let n = n_of(x);
+            nrm.push([n.x as f32, n.y as f32, n.z as f32]);
+        }
+        let model = SampleModel::build(&PointCloud::with_normals(pts, nrm), &RegistrationParams::default()).unwrap();
+        let bump = |x: f64, y: f64| if (x + 3.0).hypot(y) < 1.5 { 1.0 } else { 0.0 };
+        let scan: Vec<[f32; 3]> = (0..30_000)
+            .map(|_| {
+                let (x, y) = (rng.range(-25.0, 10.0), rng.range(-25.0, 25.0));
+                [x as f32, y as f32, (surf(x) + bump(x, y)) as f32]
+            })
+            .collect();
+        let params = DifferenceParams { threshold_mm: 0.1, support_margin_mm: 1.5, max_height_mm: 10.0 };
+        let d = difference(&model, &scan, &Iso3::identity(), &params);
+        let near_edge_wrong = scan
+            .iter()
+            .zip(&d.class)
+            .filter(|(q, c)| {
+                bump(f64::from(q[0]), f64::from(q[1])) == 0.0 && matches!(c, PointClass::Extra | PointClass::Missing)
+            })
+            .count();
+        let bad: Vec<_> = scan
+            .iter()
+            .zip(&d.class)
+            .zip(&d.height_mm)
+            .filter(|((q, c), _)| {
+                bump(f64::from(q[0]), f64::from(q[1])) == 0.0 && matches!(c, PointClass::Extra | PointClass::Missing)
+            })
+            .take(8)
+            .collect();
+        assert_eq!(near_edge_wrong, 0, "clean points along the edge classified as a difference: {bad:?}");
+        let on_bump = scan.iter().filter(|q| bump(f64::from(q[0]), f64::from(q[1])) > 0.0).count();
+        assert!(d.extra.len() as f64 >= 0.9 * on_bump as f64, "bump: {} of {on_bump} points extra", d.extra.len());
     }
 }
