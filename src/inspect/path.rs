@@ -7,7 +7,7 @@
 //! - [`PathMode::Refined`] (default): stations every `spacing` mm from one end of the box to
 //!   the other *including both ends* (inset by 1 mm) (so the path covers the whole bead, not 5/6 of it); at
 //!   each station the window of points within half a spacing, of which those in the top band
-//!   (≥ 80% of the window's highest excess) are averaged — the crest line, not the bead's
+//!   (≥ 80% of the window's highest excess, spikes more than 20 % above its third highest left out) are averaged — the crest line, not the bead's
 //!   hollow centroid — and that mean snapped along the surface normal to the window point
 //!   least offset across it; the height reported is the mean of the three highest points within 1 mm of it.
 //!
@@ -100,6 +100,13 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
             for s in 0..n {
                 let at = -half + inset + s as f64 * step;
                 let window: Vec<usize> = (0..t.points.len()).filter(|&i| (along[i] - at).abs() <= win).collect();
+                // A stray point above the bead (an outlier the cluster took in) must neither
+                // set the band nor be snapped to: points more than 20 % above the third
+                // highest excess are spikes and left out of this station.
+                let mut ranked: Vec<f64> = window.iter().map(|&i| t.excess[i]).collect();
+                ranked.sort_by(|a, b| b.total_cmp(a));
+                let Some(&third) = ranked.get(2.min(ranked.len().saturating_sub(1))) else { continue };
+                let window: Vec<usize> = window.into_iter().filter(|&i| t.excess[i] <= 1.2 * third.max(0.0)).collect();
                 let Some(top) = window.iter().map(|&i| t.excess[i]).max_by(f64::total_cmp) else { continue };
                 let band: Vec<usize> = window.iter().copied().filter(|&i| t.excess[i] >= 0.8 * top).collect();
                 let c = band.iter().map(|&i| t.points[i]).sum::<Vector3<f64>>() / band.len().max(1) as f64;
@@ -115,7 +122,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                     let d = t.points[i] - c;
                     (d - n * d.dot(&n)).norm_squared()
                 };
-                let best = window.iter().copied().min_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
+                let best = band.iter().copied().min_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
                 if let Some(i) = best {
                     if picks.last().map(|p| p.0) != Some(i) {
                         // Height of the bead here: the mean of the three highest points within
