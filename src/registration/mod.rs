@@ -26,8 +26,15 @@ pub use model::{ModelScales, SampleModel, ScanFeatures};
 pub use quality::{GateFailure, Quality, QualityGate};
 pub use scale::{feature_voxel, point_spacing};
 
-/// Distinct runner-up hypotheses refined and compared with the chosen one.
-const ALTERNATIVES: usize = 2;
+/// Distinct runner-up RANSAC hypotheses (of at least [`ALTERNATIVE_FITNESS`] × the best's
+/// coarse fitness) screened, refined and compared with the chosen one. On flat-faced CAD
+/// parts the right pose can rank several places down before ICP (a featuretype view: the
+/// truth refines to fitness 0.98, the first choice to 0.93 at 102 mm off); with 2 at 0.8
+/// that view passed the gate wrong.
+const ALTERNATIVES: usize = 8;
+
+/// Least coarse fitness of a runner-up, relative to the best hypothesis.
+const ALTERNATIVE_FITNESS: f64 = 0.6;
 
 /// Distinct congruent-copy poses (see `congruent_alternatives`) screened as runners-up.
 const CONGRUENT: usize = 2;
@@ -351,7 +358,7 @@ pub fn register(
         .alternatives
         .iter()
         .take(ALTERNATIVES)
-        .take_while(|(_, f)| *f >= 0.8 * coarse.fitness)
+        .take_while(|(_, f)| *f >= ALTERNATIVE_FITNESS * coarse.fitness)
         .map(|(t, _)| *t)
         .collect();
     if params.initial.is_none() {
