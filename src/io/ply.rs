@@ -205,10 +205,13 @@ pub(crate) fn read(data: &[u8]) -> Result<Raw, CloudIoError> {
     read_elements(data, false).map(|(raw, _)| raw)
 }
 
+/// A PLY mesh as read: vertex positions in file order and triangles indexing them.
+pub(crate) type RawMesh = (Vec<[f32; 3]>, Vec<[u32; 3]>);
+
 /// Reads a PLY mesh: every vertex in file order (non-finite ones kept, so the faces' indices
 /// stay valid) and the faces of its `face` element, polygons split into triangle fans.
 /// Indices are as written; the caller checks them against the vertex count.
-pub(crate) fn read_mesh(data: &[u8]) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), CloudIoError> {
+pub(crate) fn read_mesh(data: &[u8]) -> Result<RawMesh, CloudIoError> {
     let (raw, faces) = read_elements(data, true)?;
     Ok((raw.points, faces))
 }
