@@ -4,7 +4,7 @@
 
 use grindvis::inspect::{detect, DetectParams, DetectResult, PathMode};
 use grindvis::registration::SampleModel;
-use grindvis::synth::{builtin_part, generate, Ridge, RidgeSpec, Scene, SceneParams};
+use grindvis::synth::{builtin_part, distance_to_polyline, generate, Ridge, RidgeSpec, Scene, SceneParams};
 use nalgebra::Vector3;
 
 fn run(scene: &Scene, params: &DetectParams) -> DetectResult {
@@ -14,26 +14,6 @@ fn run(scene: &Scene, params: &DetectParams) -> DetectResult {
 
 fn v(p: &[f64; 3]) -> Vector3<f64> {
     Vector3::new(p[0], p[1], p[2])
-}
-
-/// Distance from `p` to the polyline `line`, and the index of the nearest vertex.
-fn to_polyline(p: &Vector3<f64>, line: &[Vector3<f64>]) -> (f64, usize) {
-    let mut best = (f64::INFINITY, 0);
-    for k in 0..line.len() {
-        let d = (line[k] - p).norm();
-        if d < best.0 {
-            best = (d, k);
-        }
-        if k + 1 < line.len() {
-            let (a, b) = (line[k], line[k + 1]);
-            let t = ((p - a).dot(&(b - a)) / (b - a).norm_squared().max(1e-12)).clamp(0.0, 1.0);
-            let d = (a + (b - a) * t - p).norm();
-            if d < best.0 {
-                best = (d, if t < 0.5 { k } else { k + 1 });
-            }
-        }
-    }
-    best
 }
 
 struct Score {
@@ -67,7 +47,7 @@ fn score(scene: &Scene, ridge: &Ridge, path: &[grindvis::inspect::PathPoint]) ->
     let mut worst_excess = 0.0f64;
     let mut sum_excess = 0.0f64;
     for p in path {
-        let (d, k) = to_polyline(&p.position, &crest);
+        let (d, k) = distance_to_polyline(&p.position, &crest);
         sum += d;
         max = max.max(d);
         let n_true = v(&ridge.normals[k]);
@@ -85,7 +65,7 @@ fn score(scene: &Scene, ridge: &Ridge, path: &[grindvis::inspect::PathPoint]) ->
         let seg = (w[1] - w[0]).norm();
         let mid = (w[0] + w[1]) * 0.5;
         total += seg;
-        if pts.len() >= 2 && to_polyline(&mid, &pts).0 <= 1.0 {
+        if pts.len() >= 2 && distance_to_polyline(&mid, &pts).0 <= 1.0 {
             covered += seg;
         }
     }
@@ -167,7 +147,7 @@ fn two_ridges_give_two_targets() {
             .iter()
             .map(|ridge| {
                 let crest: Vec<Vector3<f64>> = ridge.crest.iter().map(v).collect();
-                t.path.iter().map(|p| to_polyline(&p.position, &crest).0).fold(0.0, f64::max)
+                t.path.iter().map(|p| distance_to_polyline(&p.position, &crest).0).fold(0.0, f64::max)
             })
             .collect();
         assert!(d.iter().any(|&x| x <= 1.0), "target not on a ridge: {d:?}");
@@ -219,6 +199,12 @@ fn other_meshes_give_right_paths_or_refuse() {
                 .unwrap()
                 .scaled_to_longest_side(140.0),
         ),
+        (
+            "bunny.ply",
+            grindvis::synth::read_ply(&std::fs::read(data.join("bunny.ply")).unwrap())
+                .unwrap()
+                .scaled_to_longest_side(155.0),
+        ),
     ];
     let params = DetectParams::default();
     let mut accepted = 0;
@@ -240,7 +226,7 @@ fn other_meshes_give_right_paths_or_refuse() {
                 .map(|t| {
                     scene.ridges.iter().any(|ridge| {
                         let crest: Vec<Vector3<f64>> = ridge.crest.iter().map(v).collect();
-                        t.path.iter().all(|p| to_polyline(&p.position, &crest).0 <= 1.0)
+                        t.path.iter().all(|p| distance_to_polyline(&p.position, &crest).0 <= 1.0)
                     })
                 })
                 .collect();
@@ -260,5 +246,8 @@ fn other_meshes_give_right_paths_or_refuse() {
             }
         }
     }
-    eprintln!("{accepted} of 9 scenes accepted");
+    let total = 3 * parts.len();
+    eprintln!("{accepted} of {total} scenes accepted");
+    // Refusals are safe but cost a cycle: most views of these parts must go through.
+    assert!(accepted * 3 >= total * 2, "only {accepted} of {total} scenes accepted");
 }

@@ -7,7 +7,7 @@
 //! [`Scene::scan_from_sample`], each ridge's crest polyline ([`Ridge`]) and a label and
 //! excess height per scan point.
 //!
-//! - [`TriMesh`] with [`read_stl`] / [`read_obj`] / [`load_mesh`], area-weighted
+//! - [`TriMesh`] with [`read_stl`] / [`read_obj`] / [`read_ply`] / [`load_mesh`], area-weighted
 //!   [`TriMesh::sample`]ing and outward orientation.
 //! - [`builtin_part`]: a procedural cast-like part (no files needed); [`cuboid`].
 //! - [`generate`] a [`Scene`] from [`SceneParams`].
@@ -38,7 +38,7 @@ mod tests;
 
 pub use generate::generate;
 pub use mesh::TriMesh;
-pub use meshio::{load_mesh, read_obj, read_stl, MeshError};
+pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
 pub use sampling::Sampling;
-pub use scene::{PointKind, Ridge, RidgeSpec, Scene, SceneParams};
+pub use scene::{distance_to_polyline, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

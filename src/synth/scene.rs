@@ -175,3 +175,24 @@ pub struct Scene {
     /// The parameters the scene was made with.
     pub params: SceneParams,
 }
+
+/// Distance (mm) from `p` to the polyline through `line`, and the index of the vertex
+/// nearest the closest point (for looking up per-vertex truth such as [`Ridge::normals`]).
+/// `(∞, 0)` for an empty line. For scoring detected paths against [`Ridge::crest`].
+pub fn distance_to_polyline(p: &nalgebra::Vector3<f64>, line: &[nalgebra::Vector3<f64>]) -> (f64, usize) {
+    let mut best = (f64::INFINITY, 0);
+    for (k, a) in line.iter().enumerate() {
+        let d = (a - p).norm();
+        if d < best.0 {
+            best = (d, k);
+        }
+        if let Some(b) = line.get(k + 1) {
+            let t = ((p - a).dot(&(b - a)) / (b - a).norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            let d = (a + (b - a) * t - p).norm();
+            if d < best.0 {
+                best = (d, if t < 0.5 { k } else { k + 1 });
+            }
+        }
+    }
+    best
+}

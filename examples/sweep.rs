@@ -1,0 +1,201 @@
+//! Detect over many synthetic scenes of every mesh, scored against the truth:
+//! `cargo run --release --example sweep -- [SCENES_PER_MESH] [FIRST_SEED]` (default 8, 1000;
+//! `SWEEP_MESH=bunny` for one mesh).
+//!
+//! Each scene draws its own conditions from its seed: 0–2 random ridges (DESIGN.md's
+//! realistic ranges), range noise 0.02–0.05 mm, 0–3 % outliers, a table behind the part in a
+//! third of the scenes, and a random pose. An accepted Detect is **right** when every target's
+//! path lies within 1 mm of a true crest, every placed ridge is covered (≥ 80 % of its crest
+//! within 1 mm of a target path, of the crest the scan saw) and the pose is within 0.5 mm RMS; anything else accepted is
+//! **wrong** — the outcome that destroys a part. A refusal is safe but costs a cycle.
+
+use grindvis::inspect::{detect, DetectParams};
+use grindvis::math::rms_between;
+use grindvis::registration::SampleModel;
+use grindvis::rng::Rng;
+use grindvis::synth::{
+    builtin_part, distance_to_polyline, generate, load_mesh, PointKind, RidgeSpec, SceneParams, TriMesh,
+};
+use nalgebra::Vector3;
+
+fn v(p: &[f64; 3]) -> Vector3<f64> {
+    Vector3::new(p[0], p[1], p[2])
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let per_mesh: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
+    let first: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    // The sizes of the evaluation's scene generator (shared/data/README.md).
+    let mut meshes: Vec<(&str, TriMesh)> = vec![("builtin", builtin_part())];
+    for (file, mm) in
+        [("fandisk.obj", 160.0), ("featuretype.STL", 150.0), ("idler_riser.STL", 140.0), ("bunny.ply", 155.0)]
+    {
+        match load_mesh(&data.join(file)) {
+            Ok(m) => meshes.push((file, m.scaled_to_longest_side(mm))),
+            Err(e) => eprintln!("{file}: {e}"),
+        }
+    }
+    // SWEEP_MESH=name keeps only the meshes whose name contains it.
+    if let Ok(only) = std::env::var("SWEEP_MESH") {
+        meshes.retain(|(name, _)| name.contains(only.as_str()));
+    }
+    let params = DetectParams::default();
+    let mut totals = (0, 0, 0);
+    for (name, mesh) in &meshes {
+        let (mut right, mut wrong, mut refused) = (0, 0, 0);
+        for seed in first..first + per_mesh {
+            let mut rng = Rng::new(seed ^ 0x5eed);
+            let ridges = (0..rng.below(3)).map(|_| RidgeSpec::random(&mut rng)).collect();
+            let sp = SceneParams {
+                seed,
+                noise_mm: rng.range(0.02, 0.05),
+                outlier_fraction: rng.range(0.0, 0.03),
+                table: rng.below(3) == 0,
+                ridges,
+                ..SceneParams::default()
+            };
+            if std::env::var_os("SWEEP_RIDGES").is_some() {
+                println!("{name} {seed}: ridges {:?}", sp.ridges);
+            }
+            let scene = generate(mesh, &sp);
+            let model = match SampleModel::build(&scene.sample, &params.registration) {
+                Ok(m) => m,
+                Err(e) => {
+                    println!("{name} {seed}: sample model failed: {e}");
+                    refused += 1;
+                    continue;
+                }
+            };
+            let r = match detect(&model, &scene.scan, &params) {
+                Ok(r) => r,
+                Err(e) => {
+                    println!("{name} {seed}: refused: {e}");
+                    refused += 1;
+                    continue;
+                }
+            };
+            let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+            let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
+            let off: Vec<f64> = r
+                .targets
+                .iter()
+                .map(|t| {
+                    crests
+                        .iter()
+                        .map(|c| t.path.iter().map(|p| distance_to_polyline(&p.position, c).0).fold(0.0, f64::max))
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect();
+            // Only the part of a crest the scan saw can be covered (the view may crop it).
+            let ridge_pts: Vec<Vector3<f64>> = scene
+                .scan
+                .points
+                .iter()
+                .zip(&scene.kinds)
+                .filter(|(_, k)| **k == PointKind::Ridge)
+                .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+                .collect();
+            let covered: Vec<f64> = crests
+                .iter()
+                .map(|c| {
+                    let seen: Vec<&Vector3<f64>> =
+                        c.iter().filter(|q| ridge_pts.iter().any(|p| (p - *q).norm() <= 1.0)).collect();
+                    let near = seen
+                        .iter()
+                        .filter(|q| {
+                            r.targets.iter().any(|t| {
+                                let line: Vec<Vector3<f64>> = t.path.iter().map(|p| p.position).collect();
+                                distance_to_polyline(q, &line).0 <= 1.0
+                            })
+                        })
+                        .count();
+                    if seen.is_empty() {
+                        1.0
+                    } else {
+                        near as f64 / seen.len() as f64
+                    }
+                })
+                .collect();
+            if pose > 0.5 {
+                // How the truth would have scored, and whether the chosen pose is merely a
+                // symmetry of the part (the scan's part points on the sample surface anyway).
+                let truth = grindvis::registration::RegistrationParams {
+                    initial: Some(scene.scan_from_sample),
+                    ..params.registration.clone()
+                };
+                let at_truth = grindvis::registration::register(&model, &scene.scan, &truth);
+                let inv = r.registration.scan_from_sample.inverse();
+                let part: Vec<&[f32; 3]> = scene
+                    .scan
+                    .points
+                    .iter()
+                    .zip(&scene.kinds)
+                    .filter(|(_, k)| **k == PointKind::Part)
+                    .map(|(p, _)| p)
+                    .collect();
+                let on = part
+                    .iter()
+                    .filter(|q| {
+                        let p = inv.transform_point(&nalgebra::Point3::new(
+                            f64::from(q[0]),
+                            f64::from(q[1]),
+                            f64::from(q[2]),
+                        ));
+                        let p = [p.x as f32, p.y as f32, p.z as f32];
+                        model.fine.grid.nearest(&p).is_some_and(|nb| nb.distance <= 0.3)
+                    })
+                    .count();
+                println!(
+                    "    at the true pose: {:?}; part points on the sample surface at the chosen pose: {:.3}",
+                    at_truth.map(|g| (g.quality.fitness, g.quality.inlier_rmse_mm)),
+                    on as f64 / part.len().max(1) as f64
+                );
+            }
+            let ok = pose <= 0.5 && off.iter().all(|&d| d <= 1.0) && covered.iter().all(|&c| c >= 0.8);
+            if ok {
+                right += 1;
+            } else {
+                wrong += 1;
+                for t in &r.targets {
+                    let mut kinds = std::collections::BTreeMap::new();
+                    for &i in &t.indices {
+                        *kinds.entry(format!("{:?}", scene.kinds[i])).or_insert(0usize) += 1;
+                    }
+                    let offs: Vec<String> = t
+                        .path
+                        .iter()
+                        .map(|p| {
+                            let d = crests
+                                .iter()
+                                .map(|c| distance_to_polyline(&p.position, c).0)
+                                .fold(f64::INFINITY, f64::min);
+                            format!("{d:.2}")
+                        })
+                        .collect();
+                    println!(
+                        "    target: {} points, max excess {:.2} mm, length {:.1} mm, scan points by truth {kinds:?}, path points off crest {}",
+                        t.points, t.max_excess_mm, t.length_mm, offs.join(" ")
+                    );
+                }
+            }
+            let inside = r.missing_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64;
+            println!(
+                "{name} {seed}: {} — pose {pose:.3} mm, missing {inside:.4}, extra {:.4}, fitness {:.3}, {} ridges, {} targets, path off crest {:?} mm, crest covered {:?}",
+                if ok { "right" } else { "WRONG" },
+                r.difference_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64,
+                r.registration.quality.fitness,
+                scene.ridges.len(),
+                r.targets.len(),
+                off.iter().map(|d| (d * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
+            );
+        }
+        println!("== {name}: {right} right, {wrong} wrong, {refused} refused of {per_mesh}");
+        totals.0 += right;
+        totals.1 += wrong;
+        totals.2 += refused;
+    }
+    println!("== all: {} right, {} wrong, {} refused", totals.0, totals.1, totals.2);
+}
