@@ -71,7 +71,22 @@ fn main() {
             let r = match detect(&model, &scene.scan, &params) {
                 Ok(r) => r,
                 Err(e) => {
-                    println!("{name} {seed}: refused: {e}");
+                    let rival = match &e {
+                        grindvis::inspect::DetectError::Unreliable { registration, .. } => {
+                            let q = &registration.quality;
+                            let pose = rms_between(
+                                &scene.sample.points,
+                                &registration.scan_from_sample,
+                                &scene.scan_from_sample,
+                            );
+                            format!(
+                                " [chosen pose {pose:.3} mm off the truth, rmse {:.3} mm; rival rmse {:?} mm]",
+                                q.inlier_rmse_mm, q.runner_up_rmse_mm
+                            )
+                        }
+                        _ => String::new(),
+                    };
+                    println!("{name} {seed}: refused: {e}{rival}");
                     refused += 1;
                     continue;
                 }

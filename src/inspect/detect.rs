@@ -296,8 +296,10 @@ const MIN_NEIGHBOURS: usize = 4;
 fn dense_part(indices: Vec<usize>, scan: &PointCloud, radius_mm: f64) -> Vec<usize> {
     let pts: Vec<[f32; 3]> = indices.iter().map(|&i| scan.points[i]).collect();
     let grid = crate::cloud::CellGrid::new(&pts, radius_mm);
-    let keep: Vec<bool> =
-        pts.par_iter().map(|p| grid.radius_nearest(p, radius_mm as f32, MIN_NEIGHBOURS + 1).len() > MIN_NEIGHBOURS).collect();
+    let keep: Vec<bool> = pts
+        .par_iter()
+        .map(|p| grid.radius_nearest(p, radius_mm as f32, MIN_NEIGHBOURS + 1).len() > MIN_NEIGHBOURS)
+        .collect();
     indices.into_iter().zip(keep).filter_map(|(i, k)| k.then_some(i)).collect()
 }
 

@@ -330,7 +330,8 @@ pub fn register(
     // Refine the strongest other hypotheses too: a better one replaces the choice, and one
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
-    let mut rival: Option<(f64, f64)> = None;
+    // (fitness, offset from the chosen pose, RMSE) of the strongest other pose.
+    let mut rival: Option<(f64, f64, f64)> = None;
     let coarse_target = icp::Target {
         points: &model.coarse.cloud.points,
         normals: model.coarse.normals(),
@@ -385,19 +386,26 @@ pub fn register(
             continue; // the same pose, reached from elsewhere
         }
         let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
-        // The rival's fitness on the chosen pose's full-level scale.
+        // The rival's fitness and RMSE on the chosen pose's full-level scale.
         let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
-        if q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2 {
-            rival = Some((quality.fitness, offset));
+        let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
+        // A rival wins when it explains more of the scan as precisely, or about as much of it
+        // markedly more precisely (the chosen pose then fails the ambiguity test as a rival).
+        let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
+        let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
+            && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
+        if more || tighter {
+            rival = Some((quality.fitness, offset, quality.inlier_rmse_mm));
             quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
             chosen_sub = q;
-        } else if rival.is_none_or(|(f, _)| q_fitness > f) {
-            rival = Some((q_fitness, offset));
+        } else if rival.is_none_or(|(f, _, _)| q_fitness > f) {
+            rival = Some((q_fitness, offset, q_rmse));
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
+    quality.runner_up_rmse_mm = rival.map(|r| r.2);
     timings.icp_ms += ms(t);
     timings.total_ms = ms(t0);
 

@@ -28,6 +28,8 @@ pub struct Quality {
     pub runner_up_fitness: Option<f64>,
     /// RMS offset (mm) of the sample between that pose and the chosen one.
     pub runner_up_offset_mm: Option<f64>,
+    /// Inlier RMSE (mm) of that pose, on the chosen pose's scale.
+    pub runner_up_rmse_mm: Option<f64>,
 }
 
 /// Measures `scan_from_sample` over scan points (the fine level, or an even subset of it)
@@ -73,6 +75,7 @@ pub fn measure(
         inlier_distance_mm,
         runner_up_fitness: None,
         runner_up_offset_mm: None,
+        runner_up_rmse_mm: None,
     }
 }
 
@@ -91,9 +94,19 @@ pub struct QualityGate {
     /// Minimum inlier count. Default 200.
     pub min_inliers: usize,
     /// Refuse when a clearly different pose explains the scan within this much fitness of the
-    /// chosen one (a symmetric view). Default 0.05.
+    /// chosen one, about as precisely (RMSE at most [`AMBIGUOUS_RMSE_RATIO`] × the chosen
+    /// one's): a symmetric view. Default 0.05.
     pub ambiguity_margin: f64,
 }
+
+/// A rival pose makes a view ambiguous only if its inlier RMSE is within this factor of the
+/// chosen pose's. Under a true symmetry both put the scan on the surface at the noise floor;
+/// a rival that covers as much of the scan but twice as loosely (a flat face slid along
+/// itself, a pocket half filled) is a worse fit, not an equal one. Measured on CAD views
+/// (`examples/sweep.rs`, seeds 1000–1007 and 2000–2009): the right pose had rivals within
+/// the fitness margin at 2.1× and 8.2× its RMSE; the views still refused as ambiguous had
+/// both poses wrong (12–87 mm off), their RMSEs within 1.12× of each other.
+pub const AMBIGUOUS_RMSE_RATIO: f64 = 1.5;
 
 impl Default for QualityGate {
     fn default() -> Self {
@@ -158,7 +171,8 @@ impl QualityGate {
             return Err(GateFailure::LowFitness { fitness: q.fitness, min: self.min_fitness });
         }
         if let (Some(rival), Some(offset_mm)) = (q.runner_up_fitness, q.runner_up_offset_mm) {
-            if rival >= q.fitness - self.ambiguity_margin {
+            let as_precise = q.runner_up_rmse_mm.is_none_or(|r| r <= AMBIGUOUS_RMSE_RATIO * q.inlier_rmse_mm);
+            if rival >= q.fitness - self.ambiguity_margin && as_precise {
                 return Err(GateFailure::Ambiguous { fitness: q.fitness, rival, offset_mm });
             }
         }
@@ -167,5 +181,36 @@ impl QualityGate {
             return Err(GateFailure::HighRmse { rmse_mm: q.inlier_rmse_mm, max_mm: max });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quality(rival_fitness: f64, rival_rmse: Option<f64>) -> Quality {
+        Quality {
+            fitness: 0.90,
+            inlier_rmse_mm: 0.08,
+            point_rmse_mm: 0.2,
+            inliers: 5000,
+            points: 5600,
+            inlier_distance_mm: 1.0,
+            runner_up_fitness: Some(rival_fitness),
+            runner_up_offset_mm: Some(20.0),
+            runner_up_rmse_mm: rival_rmse,
+        }
+    }
+
+    /// A rival within the fitness margin makes the view ambiguous only when it fits about as
+    /// precisely; one that fits twice as loosely is a worse pose, and one far below in
+    /// fitness never counts.
+    #[test]
+    fn ambiguity_needs_a_rival_as_precise_as_the_choice() {
+        let gate = QualityGate::default();
+        assert!(matches!(gate.check(&quality(0.88, Some(0.085))), Err(GateFailure::Ambiguous { .. })));
+        assert!(matches!(gate.check(&quality(0.88, None)), Err(GateFailure::Ambiguous { .. })));
+        assert_eq!(gate.check(&quality(0.88, Some(0.16))), Ok(()));
+        assert_eq!(gate.check(&quality(0.80, Some(0.08))), Ok(()));
     }
 }
