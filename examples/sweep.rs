@@ -80,8 +80,8 @@ fn main() {
                                 &scene.scan_from_sample,
                             );
                             format!(
-                                " [chosen pose {pose:.3} mm off the truth, rmse {:.3} mm; rival rmse {:?} mm]",
-                                q.inlier_rmse_mm, q.runner_up_rmse_mm
+                                " [chosen pose {pose:.3} mm off the truth, rmse {:.3} mm, see-through {:.4}; rival rmse {:?} mm]",
+                                q.inlier_rmse_mm, q.see_through, q.runner_up_rmse_mm
                             )
                         }
                         _ => String::new(),
@@ -197,8 +197,9 @@ fn main() {
             }
             let inside = r.missing_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64;
             println!(
-                "{name} {seed}: {} — pose {pose:.3} mm, missing {inside:.4}, extra {:.4}, fitness {:.3}, {} ridges, {} targets, path off crest {:?} mm, crest covered {:?}",
+                "{name} {seed}: {} — pose {pose:.3} mm, see-through {:.4}, missing {inside:.4}, extra {:.4}, fitness {:.3}, {} ridges, {} targets, path off crest {:?} mm, crest covered {:?}",
                 if ok { "right" } else { "WRONG" },
+                r.registration.quality.see_through,
                 r.difference_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64,
                 r.registration.quality.fitness,
                 scene.ridges.len(),

@@ -18,6 +18,7 @@ pub mod quality;
 pub mod ransac;
 pub mod sac_ia;
 mod scale;
+pub mod visibility;
 
 use std::time::Instant;
 
@@ -406,6 +407,15 @@ pub fn register(
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
     quality.runner_up_rmse_mm = rival.map(|r| r.2);
+    quality.see_through = visibility::see_through(
+        model,
+        &feats.icp_source,
+        &fine.scan_from_sample,
+        params.viewpoint,
+        2.0 * model.scales.fine_voxel_mm,
+        2.0 * model.scales.voxel_mm,
+    )
+    .fraction();
     timings.icp_ms += ms(t);
     timings.total_ms = ms(t0);
 

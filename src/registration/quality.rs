@@ -30,6 +30,9 @@ pub struct Quality {
     pub runner_up_offset_mm: Option<f64>,
     /// Inlier RMSE (mm) of that pose, on the chosen pose's scale.
     pub runner_up_rmse_mm: Option<f64>,
+    /// Fraction of the judged scan points that lie behind the registered sample's visible
+    /// surface (a scanner cannot see through material; see `visibility`). 0 when not measured.
+    pub see_through: f64,
 }
 
 /// Measures `scan_from_sample` over scan points (the fine level, or an even subset of it)
@@ -76,6 +79,7 @@ pub fn measure(
         runner_up_fitness: None,
         runner_up_offset_mm: None,
         runner_up_rmse_mm: None,
+        see_through: 0.0,
     }
 }
 
@@ -97,6 +101,12 @@ pub struct QualityGate {
     /// chosen one, about as precisely (RMSE at most [`AMBIGUOUS_RMSE_RATIO`] × the chosen
     /// one's): a symmetric view. Default 0.05.
     pub ambiguity_margin: f64,
+    /// Refuse when more than this fraction of the judged scan points lies behind the
+    /// registered sample's visible surface ([`Quality::see_through`]). Default 0.2: over 140
+    /// random scenes (`examples/sweep.rs`, outliers up to 3 %) right poses measured at most
+    /// 0.03, and wrong ones 0.16–1.0 — one, 68 mm off at fitness 0.433, measured 0.996
+    /// and had passed every other test.
+    pub max_see_through: f64,
 }
 
 /// A rival pose makes a view ambiguous only if its inlier RMSE is within this factor of the
@@ -110,7 +120,7 @@ pub const AMBIGUOUS_RMSE_RATIO: f64 = 1.5;
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self { min_fitness: 0.4, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05 }
+        Self { min_fitness: 0.4, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05, max_see_through: 0.2 }
     }
 }
 
@@ -143,6 +153,14 @@ pub enum GateFailure {
         /// RMS offset between the two poses (mm).
         offset_mm: f64,
     },
+    /// The scan sees through the registered sample: a wrong pose.
+    #[error("registration contradicts the scan: {:.0} % of the scan points lie behind the registered sample's surface (at most {:.0} % allowed), which a scanner cannot see; the pose is wrong — is this the right workpiece?", fraction * 100.0, max * 100.0)]
+    SeesThrough {
+        /// Measured fraction.
+        fraction: f64,
+        /// Allowed fraction.
+        max: f64,
+    },
     /// Too few inliers to trust anything.
     #[error("registration unreliable: only {inliers} inlier points (need {min})")]
     FewInliers {
@@ -169,6 +187,9 @@ impl QualityGate {
         }
         if q.fitness.is_nan() || q.fitness < self.min_fitness {
             return Err(GateFailure::LowFitness { fitness: q.fitness, min: self.min_fitness });
+        }
+        if q.see_through > self.max_see_through {
+            return Err(GateFailure::SeesThrough { fraction: q.see_through, max: self.max_see_through });
         }
         if let (Some(rival), Some(offset_mm)) = (q.runner_up_fitness, q.runner_up_offset_mm) {
             let as_precise = q.runner_up_rmse_mm.is_none_or(|r| r <= AMBIGUOUS_RMSE_RATIO * q.inlier_rmse_mm);
@@ -199,6 +220,7 @@ mod tests {
             runner_up_fitness: Some(rival_fitness),
             runner_up_offset_mm: Some(20.0),
             runner_up_rmse_mm: rival_rmse,
+            see_through: 0.0,
         }
     }
 
@@ -212,5 +234,17 @@ mod tests {
         assert!(matches!(gate.check(&quality(0.88, None)), Err(GateFailure::Ambiguous { .. })));
         assert_eq!(gate.check(&quality(0.88, Some(0.16))), Ok(()));
         assert_eq!(gate.check(&quality(0.80, Some(0.08))), Ok(()));
+    }
+
+    #[test]
+    fn a_pose_the_scan_sees_through_is_refused() {
+        let gate = QualityGate::default();
+        let mut q = quality(0.5, Some(0.2));
+        q.see_through = 0.03;
+        assert_eq!(gate.check(&q), Ok(()));
+        q.see_through = 0.6;
+        let e = gate.check(&q).unwrap_err();
+        assert!(matches!(e, GateFailure::SeesThrough { .. }));
+        assert!(e.to_string().contains("60 % of the scan points lie behind"), "{e}");
     }
 }

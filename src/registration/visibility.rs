@@ -1,0 +1,138 @@
+//! Free-space check of a pose: a scanner cannot see through material.
+//!
+//! With the right pose, every scan point lies on the registered sample's visible surface or
+//! in front of it (a bead, a fixture, an outlier). A wrong pose that still explains part of
+//! the scan puts much of the rest *behind* the sample's visible surface, where the sample
+//! says the scanner's ray was blocked. Fitness and RMSE cannot see this — they only look at
+//! the points that fit — so a wrong pose of a flat-faced part can pass them at fitness 0.43.
+//!
+//! The sample's fine level, moved by the pose, is rendered into a depth map over viewing
+//! directions from the scanner (nearest front-facing point per angular bin). A scan point is
+//! *behind* when it is farther than the sample surface in its bin and the 8 around it by
+//! more than a tolerance; only points whose 9 bins all hold sample surface are judged.
+
+use crate::cloud::FastMap;
+use crate::math::{to_point, to_vec, Iso3};
+
+use super::SampleModel;
+
+/// Scan points behind the registered sample's visible surface.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SeeThrough {
+    /// Scan points judged (their bin and its 8 neighbours hold sample surface).
+    pub judged: usize,
+    /// Of those, points more than the tolerance behind the surface.
+    pub behind: usize,
+}
+
+impl SeeThrough {
+    /// `behind / judged` (0 when nothing could be judged).
+    pub fn fraction(&self) -> f64 {
+        if self.judged == 0 {
+            0.0
+        } else {
+            self.behind as f64 / self.judged as f64
+        }
+    }
+}
+
+fn key(i: i64, j: i64) -> u64 {
+    ((i as u32 as u64) << 32) | (j as u32 as u64)
+}
+
+/// Counts the points of `scan` (scan frame) behind the surface of `model` moved by
+/// `scan_from_sample`, seen from `viewpoint` looking along +z: angular bins of `bin_mm` at
+/// the sample's median depth, points more than `tolerance_mm` behind. Points at or behind
+/// the viewpoint's plane are not judged.
+pub fn see_through(
+    model: &SampleModel,
+    scan: &[[f32; 3]],
+    scan_from_sample: &Iso3,
+    viewpoint: [f64; 3],
+    bin_mm: f64,
+    tolerance_mm: f64,
+) -> SeeThrough {
+    let vp = nalgebra::Point3::new(viewpoint[0], viewpoint[1], viewpoint[2]);
+    let normals = model.fine.normals();
+    // Front-facing sample points in the scan frame: (direction u, v, depth).
+    let front: Vec<(f64, f64, f64)> = model
+        .fine
+        .cloud
+        .points
+        .iter()
+        .zip(normals)
+        .filter_map(|(p, n)| {
+            let p = scan_from_sample * to_point(p);
+            let n = scan_from_sample.rotation * to_vec(n);
+            let d = p - vp;
+            (d.z > 0.0 && n.dot(&d) < 0.0).then(|| (d.x / d.z, d.y / d.z, d.norm()))
+        })
+        .collect();
+    if front.is_empty() || bin_mm.is_nan() || bin_mm <= 0.0 {
+        return SeeThrough::default();
+    }
+    let mut depths: Vec<f64> = front.iter().map(|f| f.2).collect();
+    let mid = depths.len() / 2;
+    let median = *depths.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let inv = median / bin_mm;
+    let bin = |u: f64, v: f64| ((u * inv).floor() as i64, (v * inv).floor() as i64);
+    let mut near: FastMap<u64, f64> = FastMap::default();
+    for &(u, v, r) in &front {
+        let (i, j) = bin(u, v);
+        near.entry(key(i, j)).and_modify(|d| *d = d.min(r)).or_insert(r);
+    }
+    let mut out = SeeThrough::default();
+    'points: for q in scan {
+        let d = to_point(q) - vp;
+        if d.z <= 0.0 {
+            continue;
+        }
+        let (i, j) = bin(d.x / d.z, d.y / d.z);
+        let mut farthest = f64::NEG_INFINITY;
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                match near.get(&key(i + di, j + dj)) {
+                    Some(&r) => farthest = farthest.max(r),
+                    None => continue 'points,
+                }
+            }
+        }
+        out.judged += 1;
+        if d.norm() > farthest + tolerance_mm {
+            out.behind += 1;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::PointCloud;
+    use crate::registration::RegistrationParams;
+
+    /// A plate facing the scanner: its own scan is never behind it; the scan of a plate 20 mm
+    /// farther away is all behind; a plate nearer is in front (allowed).
+    #[test]
+    fn points_behind_the_surface_are_counted_and_in_front_are_not() {
+        let mut pts = Vec::new();
+        let mut nrm = Vec::new();
+        for i in 0..200 {
+            for j in 0..200 {
+                pts.push([i as f32 * 0.3 - 30.0, j as f32 * 0.3 - 30.0, 0.0]);
+                nrm.push([0.0, 0.0, -1.0]);
+            }
+        }
+        let model = SampleModel::build(&PointCloud::with_normals(pts, nrm), &RegistrationParams::default()).unwrap();
+        let pose = Iso3::translation(0.0, 0.0, 400.0);
+        let plate = |z: f32| -> Vec<[f32; 3]> {
+            (0..100).flat_map(|i| (0..100).map(move |j| [i as f32 * 0.5 - 25.0, j as f32 * 0.5 - 25.0, z])).collect()
+        };
+        let on = see_through(&model, &plate(400.0), &pose, [0.0; 3], 1.0, 2.0);
+        assert!(on.judged > 8000 && on.behind == 0, "{on:?}");
+        let behind = see_through(&model, &plate(420.0), &pose, [0.0; 3], 1.0, 2.0);
+        assert!(behind.fraction() > 0.99, "{behind:?}");
+        let front = see_through(&model, &plate(380.0), &pose, [0.0; 3], 1.0, 2.0);
+        assert_eq!(front.behind, 0, "{front:?}");
+    }
+}
