@@ -165,7 +165,8 @@ pub struct RegistrationTimings {
     pub coarse_ms: f64,
     /// ICP, all levels.
     pub icp_ms: f64,
-    /// Fitness and RMSE (the main pose; runner-ups are in `icp_ms`).
+    /// The free-space check of the chosen pose (`visibility`); fitness and RMSE of the
+    /// poses are in `icp_ms`.
     pub quality_ms: f64,
     /// Everything.
     pub total_ms: f64,
@@ -407,6 +408,8 @@ pub fn register(
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
     quality.runner_up_rmse_mm = rival.map(|r| r.2);
+    timings.icp_ms += ms(t);
+    let t = Instant::now();
     quality.see_through = visibility::see_through(
         model,
         &feats.icp_source,
@@ -416,7 +419,7 @@ pub fn register(
         2.0 * model.scales.voxel_mm,
     )
     .fraction();
-    timings.icp_ms += ms(t);
+    timings.quality_ms = ms(t);
     timings.total_ms = ms(t0);
 
     Ok(Registration {
