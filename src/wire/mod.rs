@@ -74,6 +74,9 @@ pub fn detect_params(p: &proto::DetectParams, prefix: &str) -> Result<DetectPara
         r.gate.min_fitness = m;
     }
     r.gate.max_rmse_mm = scale(&f("maxRmseMm"), p.max_rmse_mm)?;
+    if let Some(m) = fraction(&f("maxSeeThrough"), p.max_see_through)? {
+        r.gate.max_see_through = m;
+    }
     if p.max_iterations != 0 {
         r.max_iterations = p.max_iterations as usize;
         r.sac_ia.iterations = p.max_iterations as usize;
@@ -169,6 +172,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         },
         min_fitness: params.registration.gate.min_fitness,
         max_rmse_mm: params.registration.gate.max_rmse_for(&reg.quality),
+        max_see_through: params.registration.gate.max_see_through,
         max_iterations: params.registration.max_iterations as u32,
         support_margin_mm: r.scales.support_margin_mm,
         viewpoint: Some(proto::Vec3 {
@@ -217,6 +221,10 @@ mod tests {
         assert_eq!(e.field, "params.voxelMm");
         let p = proto::DetectParams { min_fitness: 1.5, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap_err().field, "minFitness");
+        let p = proto::DetectParams { max_see_through: -0.1, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap_err().field, "maxSeeThrough");
+        let p = proto::DetectParams { max_see_through: 0.5, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap().registration.gate.max_see_through, 0.5);
         let p = proto::DetectParams { coarse_method: 9, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap_err().field, "coarseMethod");
         let p = proto::DetectParams { difference_threshold_mm: f64::NAN, ..Default::default() };
