@@ -228,10 +228,7 @@ pub fn detect_cancellable(
     let vp = Vector3::from(params.registration.viewpoint);
     let mut targets = Vec::new();
     for cluster in clusters {
-        let indices = dense_part(cluster.iter().map(|&k| diff.extra[k]).collect(), scan, scales.cluster_distance_mm);
-        if indices.len() < scales.min_cluster_points {
-            continue;
-        }
+        let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
         // A difference region that runs into out-of-support geometry (a table or fixture
         // meeting the part) is clutter, not material on the part.
         let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i])).count();
@@ -284,23 +281,6 @@ pub fn detect_cancellable(
         scales,
         timings: DetectTimings { difference_ms, targets_ms, total_ms: ms(t0) },
     })
-}
-
-/// Other points of its cluster a difference point needs within the cluster distance to shape
-/// a target. A point on a bead has dozens; a stray outlier the cluster reached has a few, and
-/// left in it would stretch the target's box past the bead's end or pull a crest station.
-const MIN_NEIGHBOURS: usize = 4;
-
-/// The points of a cluster (`indices` into `scan`) with at least [`MIN_NEIGHBOURS`] others of
-/// the cluster within `radius_mm`, in the same order.
-fn dense_part(indices: Vec<usize>, scan: &PointCloud, radius_mm: f64) -> Vec<usize> {
-    let pts: Vec<[f32; 3]> = indices.iter().map(|&i| scan.points[i]).collect();
-    let grid = crate::cloud::CellGrid::new(&pts, radius_mm);
-    let keep: Vec<bool> = pts
-        .par_iter()
-        .map(|p| grid.radius_nearest(p, radius_mm as f32, MIN_NEIGHBOURS + 1).len() > MIN_NEIGHBOURS)
-        .collect();
-    indices.into_iter().zip(keep).filter_map(|(i, k)| k.then_some(i)).collect()
 }
 
 /// Voxels (edge = cluster distance) holding at least 3 out-of-support scan points.
