@@ -112,20 +112,15 @@ fn main() {
                 .filter(|(_, k)| **k == PointKind::Ridge)
                 .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
                 .collect();
+            let paths: Vec<Vec<Vector3<f64>>> =
+                r.targets.iter().map(|t| t.path.iter().map(|p| p.position).collect()).collect();
             let covered: Vec<f64> = crests
                 .iter()
                 .map(|c| {
                     let seen: Vec<&Vector3<f64>> =
                         c.iter().filter(|q| ridge_pts.iter().any(|p| (p - *q).norm() <= 1.0)).collect();
-                    let near = seen
-                        .iter()
-                        .filter(|q| {
-                            r.targets.iter().any(|t| {
-                                let line: Vec<Vector3<f64>> = t.path.iter().map(|p| p.position).collect();
-                                distance_to_polyline(q, &line).0 <= 1.0
-                            })
-                        })
-                        .count();
+                    let near =
+                        seen.iter().filter(|q| paths.iter().any(|line| distance_to_polyline(q, line).0 <= 1.0)).count();
                     if seen.is_empty() {
                         1.0
                     } else {
