@@ -15,23 +15,27 @@ ARG RUST_VERSION=1
 FROM rust:${RUST_VERSION}-slim-bookworm AS build
 WORKDIR /src
 
-# Dependencies first, so that a change under src/ does not rebuild them: the manifest, the
-# lock file, the build script and the proto it compiles, with stub sources (the [[bench]]
-# targets in Cargo.toml must exist for the manifest to load).
-COPY Cargo.toml Cargo.lock build.rs ./
+# Dependencies first, so that a change to the sources does not rebuild them: the workspace
+# and crate manifests, the lock file, the service's build script and the proto it compiles,
+# with stub sources (the [[bench]] targets in Cargo.toml must exist for the manifest to load).
+COPY Cargo.toml Cargo.lock ./
+COPY crates/core/Cargo.toml crates/core/
+COPY crates/io/Cargo.toml crates/io/
+COPY crates/service/Cargo.toml crates/service/build.rs crates/service/
+COPY crates/synth/Cargo.toml crates/synth/
 COPY proto ./proto
-RUN mkdir -p src benches \
+RUN for c in core io service synth; do mkdir -p crates/$c/src && : > crates/$c/src/lib.rs; done \
+ && mkdir -p src benches \
  && echo 'fn main() {}' > src/main.rs \
- && : > src/lib.rs \
  && for b in $(awk '/^\[\[bench\]\]/{f=1;next} f&&/^name/{gsub(/"/,"",$3);print $3;f=0}' Cargo.toml); do \
         echo 'fn main() {}' > benches/$b.rs; done \
  && cargo build --release --locked --bin grindvis \
- && rm -rf src benches
+ && rm -rf src benches crates/*/src
 
 # The real sources. COPY keeps the files' modification times, which may be older than the
-# stub build: touch the crate roots so cargo rebuilds the crate itself.
+# stub build: touch the crate roots so cargo rebuilds the crates themselves.
 COPY . .
-RUN touch src/main.rs src/lib.rs \
+RUN touch src/main.rs crates/*/src/lib.rs \
  && cargo build --release --locked --bin grindvis \
  && install -m 0755 target/release/grindvis /usr/local/bin/grindvis
 

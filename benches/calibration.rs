@@ -1,16 +1,17 @@
 //! Calibration and sphere-fit timings at 2 threads: `cargo bench --bench calibration`.
 //!
-//! The simulated cell of `grindvis::synth::cell` (the paper's design: 3 layers of sphere
+//! The simulated cell of `grindvis_synth::cell` (the paper's design: 3 layers of sphere
 //! positions × 6 robot orientations): 54 observations (9 positions) and 540 (90 positions),
 //! iterative method with cross-validation and without; the paper's linear step; and a
 //! 5k-point sphere cap (19.05 mm ball, 0.03 mm ray noise, 0.5 % outliers).
 
 use std::time::Instant;
 
-use grindvis::calibration::sphere::{fit_sphere, simulate_cap, SphereFitParams};
-use grindvis::calibration::{calibrate, CalibrateOptions, Method, Observation};
-use grindvis::math::Pt3;
-use grindvis::synth::cell::{simulate_cell, CellParams};
+use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
+use grindvis_core::calibration::{calibrate, CalibrateOptions, Method, Observation};
+use grindvis_core::math::Pt3;
+use grindvis_synth::cell::{simulate_cell, CellParams};
+use grindvis_synth::sphere::simulate_cap;
 
 fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
     let mut best = f64::INFINITY;

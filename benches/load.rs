@@ -12,13 +12,13 @@ use std::time::{Duration, Instant};
 mod common;
 
 use common::rss_mb;
-use grindvis::config::ServiceConfig;
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
-use grindvis::service::{serve, State};
-use grindvis::synth::cell::{simulate_cell, CellParams};
-use grindvis::synth::{builtin_part, generate, SceneParams};
-use grindvis::wire::calibration::inline_cloud;
+use grindvis_service::config::ServiceConfig;
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
+use grindvis_service::wire::calibration::inline_cloud;
+use grindvis_service::{serve, State};
+use grindvis_synth::cell::{simulate_cell, CellParams};
+use grindvis_synth::{builtin_part, generate, SceneParams};
 use tonic::transport::Channel;
 
 type Tally = Arc<Mutex<BTreeMap<String, usize>>>;
@@ -84,7 +84,10 @@ fn main() {
         })
         .await
         .expect("put");
-        let cal = proto::CalibrateRequest { activate: true, ..grindvis::synth::cell::calibrate_request(&cell.train) };
+        let cal = proto::CalibrateRequest {
+            activate: true,
+            ..grindvis_service::wire::calibration::calibrate_request(cell.train.iter().map(|s| &s.observation))
+        };
         c.calibrate(cal).await.expect("calibrate");
 
         let stop = Arc::new(AtomicBool::new(false));

@@ -7,16 +7,16 @@
 
 use std::time::Instant;
 
-use grindvis::cloud::{
+use grindvis_core::cloud::{
     estimate_normals, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex, Neighbourhood, NormalParams,
 };
-use grindvis::features::{compute_fpfh, FpfhParams};
-use grindvis::inspect::{detect, difference, DetectParams, DifferenceParams};
-use grindvis::io::{read_file, write_file};
-use grindvis::registration::{
+use grindvis_core::features::{compute_fpfh, FpfhParams};
+use grindvis_core::inspect::{detect, difference, DetectParams, DifferenceParams};
+use grindvis_core::registration::{
     icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures,
 };
-use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis_io::{read_file, write_file};
+use grindvis_synth::{builtin_part, generate, SceneParams};
 
 fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
     let mut best = f64::INFINITY;
@@ -127,7 +127,8 @@ fn main() {
         let (t_coarse, coarse_res) = best_ms(runs, || ransac::coarse_ransac(&model, &feats, &params));
         let (t_icp, fine) = best_ms(runs, || icp::refine(&model, &feats, coarse_res.scan_from_sample, &params, 50));
         let (t_total, reg) = best_ms(runs, || register(&model, scan, &params).expect("register"));
-        let err = grindvis::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
+        let err =
+            grindvis_core::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
         let dparams = DetectParams::default();
         let (t_detect, det) = best_ms(runs, || detect(&model, scan, &dparams).expect("detect"));
         let diff_params = DifferenceParams {

@@ -12,14 +12,14 @@ use std::time::{Duration, Instant};
 mod common;
 
 use common::rss_mb;
-use grindvis::config::ServiceConfig;
-use grindvis::inspect::{detect, DetectParams};
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
-use grindvis::registration::SampleModel;
-use grindvis::service::{serve, State};
-use grindvis::synth::{builtin_part, generate, SceneParams};
-use grindvis::wire::calibration::inline_cloud;
+use grindvis_core::inspect::{detect, DetectParams};
+use grindvis_core::registration::SampleModel;
+use grindvis_service::config::ServiceConfig;
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
+use grindvis_service::wire::calibration::inline_cloud;
+use grindvis_service::{serve, State};
+use grindvis_synth::{builtin_part, generate, SceneParams};
 use tonic::transport::Channel;
 
 fn best(v: &[f64]) -> f64 {
@@ -46,7 +46,7 @@ fn main() {
     );
     let small = generate(&part, &SceneParams { seed: 13, spacing_mm: 0.33, ..SceneParams::default() });
     std::fs::create_dir_all(dir.join("scans")).expect("scan dir");
-    grindvis::io::write_file(&dir.join("scans/big.ply"), &big.scan).expect("write scan");
+    grindvis_io::write_file(&dir.join("scans/big.ply"), &big.scan).expect("write scan");
 
     // In-process library on the same compute pool size.
     let params = DetectParams::default();
@@ -102,7 +102,7 @@ fn main() {
                 eprintln!("  library: registration {:?}, {:?}", r.registration.timings, r.timings);
             }
             let t = Instant::now();
-            let scan = grindvis::io::read_file(&dir.join("scans/big.ply")).expect("read").cloud;
+            let scan = grindvis_io::read_file(&dir.join("scans/big.ply")).expect("read").cloud;
             pool.install(|| detect(&model, &scan, &params)).expect("detect");
             lib_file.push(t.elapsed().as_secs_f64() * 1e3);
             drop(scan);

@@ -1,12 +1,12 @@
 //! Registration diagnostics on one synthetic scene: `cargo run --release --example diag -- SEED`.
-use grindvis::math::rms_between;
-use grindvis::registration::{ransac, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures};
-use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis_core::math::rms_between;
+use grindvis_core::registration::{ransac, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures};
+use grindvis_synth::{builtin_part, generate, SceneParams};
 
 fn main() {
     let seed: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
     let mesh = match std::env::var("MESH") {
-        Ok(m) => grindvis::synth::load_mesh(std::path::Path::new(&m))
+        Ok(m) => grindvis_synth::load_mesh(std::path::Path::new(&m))
             .unwrap()
             .scaled_to_longest_side(std::env::var("SIZE").ok().and_then(|s| s.parse().ok()).unwrap_or(140.0)),
         Err(_) => builtin_part(),
@@ -42,8 +42,8 @@ fn main() {
     let good = m
         .iter()
         .filter(|&&(j, i)| {
-            let s = grindvis::math::to_point(&model.coarse.cloud.points[j]);
-            let q = grindvis::math::to_point(&feats.coarse.cloud.points[i]);
+            let s = grindvis_core::math::to_point(&model.coarse.cloud.points[j]);
+            let q = grindvis_core::math::to_point(&feats.coarse.cloud.points[i]);
             (truth * s - q).norm() < 1.5 * model.scales.voxel_mm
         })
         .count();
@@ -65,14 +65,14 @@ fn main() {
 }
 
 #[allow(dead_code)]
-pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis::math::Iso3) {
+pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis_core::math::Iso3) {
     let inv = truth.inverse();
     let mut ranks = Vec::new();
     let mut d_true = 0.0;
     let mut d_nn = 0.0;
     let mut n = 0;
     for (i, q) in feats.coarse.cloud.points.iter().enumerate().step_by(25) {
-        let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
+        let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
         let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
@@ -101,17 +101,17 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
 }
 
 #[allow(dead_code)]
-pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis::math::Iso3) {
+pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis_core::math::Iso3) {
     let inv = truth.inverse();
     let mut dots = Vec::new();
     for (i, q) in feats.coarse.cloud.points.iter().enumerate() {
-        let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
+        let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
         let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
         }
-        let ns = truth.rotation * grindvis::math::to_vec(&model.coarse.normals()[nb.index]);
-        let nq = grindvis::math::to_vec(&feats.coarse.normals()[i]);
+        let ns = truth.rotation * grindvis_core::math::to_vec(&model.coarse.normals()[nb.index]);
+        let nq = grindvis_core::math::to_vec(&feats.coarse.normals()[i]);
         dots.push(ns.dot(&nq));
     }
     dots.sort_by(f64::total_cmp);
@@ -128,10 +128,10 @@ pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis
 #[allow(dead_code)]
 pub fn self_match_report(model: &SampleModel) {
     // FPFH of the sample against itself under a rigid motion: must match perfectly.
-    use grindvis::cloud::KdIndex;
-    use grindvis::features::{compute_fpfh, FpfhParams};
+    use grindvis_core::cloud::KdIndex;
+    use grindvis_core::features::{compute_fpfh, FpfhParams};
     let iso =
-        grindvis::math::Iso3::new(nalgebra::Vector3::new(5.0, 3.0, 400.0), nalgebra::Vector3::new(0.5, 1.0, -0.3));
+        grindvis_core::math::Iso3::new(nalgebra::Vector3::new(5.0, 3.0, 400.0), nalgebra::Vector3::new(0.5, 1.0, -0.3));
     let moved = model.coarse.cloud.transformed(&iso);
     let idx = KdIndex::new(&moved.points);
     let fp =
@@ -142,17 +142,17 @@ pub fn self_match_report(model: &SampleModel) {
 }
 
 #[allow(dead_code)]
-pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis::math::Iso3) {
-    use grindvis::cloud::KdIndex;
-    use grindvis::features::{compute_fpfh, FpfhParams};
+pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis_core::math::Iso3) {
+    use grindvis_core::cloud::KdIndex;
+    use grindvis_core::features::{compute_fpfh, FpfhParams};
     let inv = truth.inverse();
     let pts = &feats.coarse.cloud.points;
     let mut normals = Vec::new();
     let mut partner = Vec::new();
     for q in pts {
-        let p = grindvis::math::to_f32(&(inv * grindvis::math::to_point(q)));
+        let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
         let nb = model.coarse.grid.nearest(&p).unwrap();
-        let n = truth.rotation * grindvis::math::to_vec(&model.coarse.normals()[nb.index]);
+        let n = truth.rotation * grindvis_core::math::to_vec(&model.coarse.normals()[nb.index]);
         normals.push([n.x as f32, n.y as f32, n.z as f32]);
         partner.push((nb.index, nb.distance));
     }
@@ -172,8 +172,8 @@ pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &gri
             dt += dist(&f[i], &model.features[*j]);
             n += 1;
             let nn = model.feature_index.nearest(&f[i]).unwrap().index;
-            let pn = grindvis::math::to_point(&model.coarse.cloud.points[nn]);
-            if (truth * pn - grindvis::math::to_point(&pts[i])).norm() < 3.0 {
+            let pn = grindvis_core::math::to_point(&model.coarse.cloud.points[nn]);
+            if (truth * pn - grindvis_core::math::to_point(&pts[i])).norm() < 3.0 {
                 hit += 1;
             }
         }

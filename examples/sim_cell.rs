@@ -1,5 +1,5 @@
 //! Writes a CalibrateRequest and a TransformRequest from the simulated cell
-//! (`grindvis::synth::cell`, the paper's design) as proto3 JSON, to try the CLI with:
+//! (`grindvis_synth::cell`, the paper's design) as proto3 JSON, to try the CLI with:
 //!
 //! ```sh
 //! cargo run --release --example sim_cell -- deploy/examples
@@ -7,9 +7,9 @@
 //! grindvis transform --calibration cal.json --request deploy/examples/transform-request.json
 //! ```
 
-use grindvis::math::Pt3;
-use grindvis::proto;
-use grindvis::synth::cell::{simulate_cell, CellParams};
+use grindvis_core::math::Pt3;
+use grindvis_service::proto;
+use grindvis_synth::cell::{simulate_cell, CellParams};
 
 fn v3(p: &Pt3) -> proto::Vec3 {
     proto::Vec3 { x: p.x, y: p.y, z: p.z }
@@ -22,7 +22,7 @@ fn main() -> anyhow::Result<()> {
     let req = proto::CalibrateRequest {
         sphere_radius_mm: 19.05,
         note: "simulated cell: 9 positions x 6 orientations".into(),
-        ..grindvis::synth::cell::calibrate_request(&cell.train)
+        ..grindvis_service::wire::calibration::calibrate_request(cell.train.iter().map(|s| &s.observation))
     };
     std::fs::write(dir.join("calibrate-request.json"), serde_json::to_string_pretty(&req)? + "\n")?;
     let h = &cell.held_out[0];

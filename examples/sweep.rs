@@ -2,18 +2,18 @@
 //! `cargo run --release --example sweep -- [SCENES_PER_MESH] [FIRST_SEED]` (default 8, 1000;
 //! `SWEEP_MESH=bunny` for one mesh).
 //!
-//! Each scene draws its own conditions from its seed: 0–2 random ridges (DESIGN.md's
+//! Each scene draws its own conditions from its seed: 0–2 random ridges (docs/DESIGN.md's
 //! realistic ranges), range noise 0.02–0.05 mm, 0–3 % outliers, a table behind the part in a
 //! third of the scenes, and a random pose. An accepted Detect is **right** when every target's
 //! path lies within 1 mm of a true crest, every placed ridge is covered (≥ 80 % of its crest
 //! within 1 mm of a target path, of the crest the scan saw) and the pose is within 0.5 mm RMS; anything else accepted is
 //! **wrong** — the outcome that destroys a part. A refusal is safe but costs a cycle.
 
-use grindvis::inspect::{detect, DetectParams};
-use grindvis::math::rms_between;
-use grindvis::registration::SampleModel;
-use grindvis::rng::Rng;
-use grindvis::synth::{
+use grindvis_core::inspect::{detect, DetectParams};
+use grindvis_core::math::rms_between;
+use grindvis_core::registration::SampleModel;
+use grindvis_core::rng::Rng;
+use grindvis_synth::{
     builtin_part, distance_to_polyline, generate, load_mesh, PointKind, RidgeSpec, SceneParams, TriMesh,
 };
 use nalgebra::Vector3;
@@ -72,7 +72,7 @@ fn main() {
                 Ok(r) => r,
                 Err(e) => {
                     let rival = match &e {
-                        grindvis::inspect::DetectError::Unreliable { registration, .. } => {
+                        grindvis_core::inspect::DetectError::Unreliable { registration, .. } => {
                             let q = &registration.quality;
                             let pose = rms_between(
                                 &scene.sample.points,
@@ -131,11 +131,11 @@ fn main() {
             if pose > 0.5 {
                 // How the truth would have scored, and whether the chosen pose is merely a
                 // symmetry of the part (the scan's part points on the sample surface anyway).
-                let truth = grindvis::registration::RegistrationParams {
+                let truth = grindvis_core::registration::RegistrationParams {
                     initial: Some(scene.scan_from_sample),
                     ..params.registration.clone()
                 };
-                let at_truth = grindvis::registration::register(&model, &scene.scan, &truth);
+                let at_truth = grindvis_core::registration::register(&model, &scene.scan, &truth);
                 let inv = r.registration.scan_from_sample.inverse();
                 let part: Vec<&[f32; 3]> = scene
                     .scan

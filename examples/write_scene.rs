@@ -19,8 +19,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use grindvis::math::iso_to_row_major;
-use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis_core::math::iso_to_row_major;
+use grindvis_synth::{builtin_part, generate, SceneParams};
 
 const USAGE: &str = "usage: write_scene DIR [--seed N]";
 
@@ -64,10 +64,10 @@ fn main() -> anyhow::Result<()> {
     }
 
     let sample_path = dir.join("sample.ply");
-    grindvis::io::write_file(&sample_path, &scene.sample)
+    grindvis_io::write_file(&sample_path, &scene.sample)
         .with_context(|| format!("cannot write {}", sample_path.display()))?;
     let scan_path = dir.join("scan.ply");
-    grindvis::io::write_file(&scan_path, &scene.scan)
+    grindvis_io::write_file(&scan_path, &scene.scan)
         .with_context(|| format!("cannot write {}", scan_path.display()))?;
 
     let truth = Truth {

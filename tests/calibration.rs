@@ -2,13 +2,13 @@
 //! (the paper's design: 9 sphere positions in 3 layers × 6 orientations, 10 held-out
 //! positions × 6 orientations, sphere centre 0.03 mm, tracker 0.015 mm, joints 0.001°).
 
-use grindvis::calibration::{
+use grindvis_core::calibration::{
     calibrate, scanner_to_base, transform_points, CalibrateOptions, CalibrationError, Method, Observation,
     ResidualStats,
 };
-use grindvis::math::{Iso3, Pt3, Vec3};
-use grindvis::robot::{mount_to_base, nominal_params};
-use grindvis::synth::cell::{prediction_errors, simulate_cell, CellParams, SimulatedCell, SimulatedObservation};
+use grindvis_core::math::{Iso3, Pt3, Vec3};
+use grindvis_core::robot::{mount_to_base, nominal_params};
+use grindvis_synth::cell::{prediction_errors, simulate_cell, CellParams, SimulatedCell, SimulatedObservation};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 fn obs(v: &[SimulatedObservation]) -> Vec<Observation> {
@@ -16,7 +16,7 @@ fn obs(v: &[SimulatedObservation]) -> Vec<Observation> {
 }
 
 /// Held-out error statistics with the true parameters (the floor) and with `cal`.
-fn held_out(cell: &SimulatedCell, cal: &grindvis::calibration::Calibration) -> (ResidualStats, ResidualStats) {
+fn held_out(cell: &SimulatedCell, cal: &grindvis_core::calibration::Calibration) -> (ResidualStats, ResidualStats) {
     let floor = ResidualStats::of(&prediction_errors(&cell.model, &cell.truth, &cell.held_out));
     let got = ResidualStats::of(&prediction_errors(&cell.model, cal, &cell.held_out));
     (floor, got)
@@ -178,7 +178,7 @@ fn three_point_coarse_calibration_recovers_the_hand_eye() {
         js.theta_deg += dev.d_theta_deg;
         js.beta_deg += dev.d_beta_deg;
     }
-    let exact = grindvis::calibration::coarse::three_point(&nominal_params(&truth_model), &o, &idx).unwrap();
+    let exact = grindvis_core::calibration::coarse::three_point(&nominal_params(&truth_model), &o, &idx).unwrap();
     let e = exact.inverse() * cell.truth.scanner_to_mount;
     assert!(e.translation.vector.norm() < 1e-6 && e.rotation.angle() < 1e-9, "{e}");
     let (floor, got) = held_out(&cell, &r.calibration);
@@ -316,8 +316,8 @@ fn transform_matches_an_independent_computation() {
 
 #[test]
 fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
-    use grindvis::calibration::sphere::simulate_cap;
-    use grindvis::proto;
+    use grindvis_service::proto;
+    use grindvis_synth::sphere::simulate_cap;
     let cell = simulate_cell(&CellParams::default());
     let v3 = |p: &Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
     // Partial caps seen by the scanner, 0.03 mm ray noise, 0.5 % outliers, 19.05 mm ball.
@@ -341,10 +341,10 @@ fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
         })
         .collect();
     let req = proto::CalibrateRequest { observations, sphere_radius_mm: 19.05, ..Default::default() };
-    let no_paths = |_: &str, f: &str| -> Result<grindvis::cloud::PointCloud, grindvis::wire::FieldError> {
-        Err(grindvis::wire::FieldError { field: f.into(), reason: "no paths here".into() })
+    let no_paths = |_: &str, f: &str| -> Result<grindvis_core::cloud::PointCloud, grindvis_service::wire::FieldError> {
+        Err(grindvis_service::wire::FieldError { field: f.into(), reason: "no paths here".into() })
     };
-    let (o, fits) = grindvis::wire::calibration::observations(&req, &no_paths).unwrap();
+    let (o, fits) = grindvis_service::wire::calibration::observations(&req, &no_paths).unwrap();
     assert_eq!(fits.len(), 54);
     let errs: Vec<f64> =
         o.iter().zip(&cell.train).map(|(a, s)| (a.center_scanner - s.true_center_scanner).norm()).collect();

@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use grindvis::io::write_file;
-use grindvis::proto::DetectResponse;
-use grindvis::synth::{builtin_part, generate, SceneParams};
+use grindvis_io::write_file;
+use grindvis_service::proto::DetectResponse;
+use grindvis_synth::{builtin_part, generate, SceneParams};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_grindvis"))
@@ -18,7 +18,7 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-fn scene_files(dir: &Path, seed: u64) -> (PathBuf, PathBuf, grindvis::synth::Scene) {
+fn scene_files(dir: &Path, seed: u64) -> (PathBuf, PathBuf, grindvis_synth::Scene) {
     let scene = generate(&builtin_part(), &SceneParams::with_seed(seed));
     let sample = dir.join("sample.ply");
     let scan = dir.join("scan.pcd");
@@ -58,7 +58,7 @@ fn detect_writes_a_detect_response_that_parses_back() {
     let resp: DetectResponse = serde_json::from_str(&text).unwrap();
     assert_eq!(resp.targets.len(), 1);
     let m = &resp.registration.as_ref().unwrap().sample_to_scan;
-    let truth = grindvis::math::iso_to_row_major(&scene.scan_from_sample);
+    let truth = grindvis_core::math::iso_to_row_major(&scene.scan_from_sample);
     for (a, b) in m.iter().zip(truth) {
         assert!((a - b).abs() < 0.05, "sampleToScan {a} vs truth {b}");
     }
@@ -78,7 +78,7 @@ fn detect_writes_a_detect_response_that_parses_back() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(png.len() > 20_000, "report is only {} bytes", png.len());
     for f in ["registered_sample.ply", "difference.ply", "path.ply"] {
-        let loaded = grindvis::io::read_file(&export.join(f)).unwrap();
+        let loaded = grindvis_io::read_file(&export.join(f)).unwrap();
         assert!(!loaded.cloud.is_empty(), "{f} empty");
     }
     std::fs::remove_dir_all(&dir).ok();
@@ -118,7 +118,7 @@ fn bad_inputs_exit_non_zero_with_a_reason() {
         assert!(err.contains(needle), "reason {err:?} does not mention {needle}");
     }
     // the wrong part: registration refused, exit 3
-    let other = generate(&grindvis::synth::cuboid([120.0, 80.0, 30.0]), &SceneParams::with_seed(9));
+    let other = generate(&grindvis_synth::cuboid([120.0, 80.0, 30.0]), &SceneParams::with_seed(9));
     let other_scan = dir.join("other.ply");
     write_file(&other_scan, &other.scan).unwrap();
     let out = bin().args(["detect", "--sample"]).arg(&sample).arg("--scan").arg(&other_scan).output().unwrap();
@@ -129,4 +129,27 @@ fn bad_inputs_exit_non_zero_with_a_reason() {
     );
     assert!(out.stdout.is_empty(), "a refused detect must print no response");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `grindvis … | head`: a closed stdout ends the program with exit code 0 and nothing on
+/// stderr (it used to panic with a backtrace on the broken pipe).
+#[test]
+fn a_closed_stdout_exits_zero_quietly() {
+    use std::process::Stdio;
+    let dir = tmp("pipe");
+    let report = dir.join("demo.png");
+    let mut child = bin()
+        .args(["demo", "--report"])
+        .arg(&report)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the reading end before the first line is written.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "stderr: {stderr}");
+    assert!(!stderr.contains("panicked") && !stderr.contains("Broken pipe"), "stderr: {stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

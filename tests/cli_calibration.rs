@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use grindvis::calibration::sphere::simulate_cap;
-use grindvis::io::write_file;
-use grindvis::math::Pt3;
-use grindvis::proto;
-use grindvis::synth::cell::{simulate_cell, CellParams};
+use grindvis_core::math::Pt3;
+use grindvis_io::write_file;
+use grindvis_service::proto;
+use grindvis_synth::cell::{simulate_cell, CellParams};
+use grindvis_synth::sphere::simulate_cap;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_grindvis"))
@@ -27,8 +27,10 @@ fn v3(p: &Pt3) -> proto::Vec3 {
 fn calibrate_then_transform_through_the_cli() {
     let dir = tmp("roundtrip");
     let cell = simulate_cell(&CellParams::default());
-    let req =
-        proto::CalibrateRequest { note: "cli test".into(), ..grindvis::synth::cell::calibrate_request(&cell.train) };
+    let req = proto::CalibrateRequest {
+        note: "cli test".into(),
+        ..grindvis_service::wire::calibration::calibrate_request(cell.train.iter().map(|s| &s.observation))
+    };
     let req_path = dir.join("calibrate.json");
     std::fs::write(&req_path, serde_json::to_string(&req).unwrap()).unwrap();
     let out_path = dir.join("calibration.json");
@@ -92,7 +94,7 @@ fn fit_sphere_prints_the_centre() {
     let c = Pt3::new(12.0, -8.0, 405.0);
     let pts = simulate_cap(c, 19.05, 5000, 0.03, 0.005, 3);
     let path = dir.join("sphere.ply");
-    write_file(&path, &grindvis::cloud::PointCloud::from_points(pts)).unwrap();
+    write_file(&path, &grindvis_core::cloud::PointCloud::from_points(pts)).unwrap();
     let out = bin().args(["fit-sphere", "--radius", "19.05", "--cloud"]).arg(&path).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let r: proto::SphereFitResult = serde_json::from_slice(&out.stdout).unwrap();
@@ -101,7 +103,7 @@ fn fit_sphere_prints_the_centre() {
     assert!(err < 0.01, "centre off by {err} mm");
     // A flat patch is no sphere: exit 2 with the reason.
     let flat: Vec<[f32; 3]> = (0..2000).map(|i| [(i % 50) as f32 * 0.5, (i / 50) as f32 * 0.5, 400.0]).collect();
-    write_file(&path, &grindvis::cloud::PointCloud::from_points(flat)).unwrap();
+    write_file(&path, &grindvis_core::cloud::PointCloud::from_points(flat)).unwrap();
     let out = bin().args(["fit-sphere", "--cloud"]).arg(&path).output().unwrap();
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stdout));
 }

@@ -10,11 +10,11 @@ use std::collections::BTreeMap;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
-use grindvis::rng::Rng;
-use grindvis::store::{CalibrationStore, WorkpieceStore};
-use grindvis::synth::cell::{simulate_cell, CellParams};
+use grindvis_core::rng::Rng;
+use grindvis_io::store::{CalibrationStore, WorkpieceStore};
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
+use grindvis_synth::cell::{simulate_cell, CellParams};
 use tonic::transport::Channel;
 
 fn free_port() -> u16 {
@@ -48,11 +48,15 @@ async fn connect(port: u16) -> VisionServiceClient<Channel> {
 }
 
 fn calibrate_request(
-    cell: &grindvis::synth::cell::SimulatedCell,
+    cell: &grindvis_synth::cell::SimulatedCell,
     activate: bool,
     note: String,
 ) -> proto::CalibrateRequest {
-    proto::CalibrateRequest { activate, note, ..grindvis::synth::cell::calibrate_request(&cell.train) }
+    proto::CalibrateRequest {
+        activate,
+        note,
+        ..grindvis_service::wire::calibration::calibrate_request(cell.train.iter().map(|s| &s.observation))
+    }
 }
 
 /// A small sample cloud (a box surface on a 1.5 mm grid) that differs per `n`.
@@ -148,11 +152,12 @@ async fn sigkill_at_random_moments_loses_no_acknowledged_record() {
         child.wait().unwrap();
 
         // Open the stores directly: nothing partial, everything acknowledged intact.
-        let (cals, problems) = CalibrationStore::open(&data.join("calibrations")).unwrap();
+        let (cals, problems) = CalibrationStore::<proto::CalibrateResponse>::open(&data.join("calibrations")).unwrap();
         assert!(problems.is_empty(), "kill {kill}: unreadable calibration records {problems:?}");
-        let (wps, problems) = WorkpieceStore::open(&data.join("workpieces")).unwrap();
+        let (wps, problems) = WorkpieceStore::<proto::Workpiece>::open(&data.join("workpieces")).unwrap();
         assert!(problems.is_empty(), "kill {kill}: unreadable workpieces {problems:?}");
-        let stored: BTreeMap<String, proto::Calibration> = cals.list().into_iter().map(|c| (c.id.clone(), c)).collect();
+        let stored: BTreeMap<String, proto::Calibration> =
+            cals.list().into_iter().filter_map(|r| r.calibration).map(|c| (c.id.clone(), c)).collect();
         for (note, id) in &acked_cal {
             let c = stored.get(id).unwrap_or_else(|| panic!("kill {kill}: acknowledged calibration {id} lost"));
             assert_eq!(&c.note, note, "kill {kill}: record {id} changed");

@@ -2,9 +2,9 @@
 //! true crest of the weld bead, cover it, carry the true surface normal and bead height; a
 //! clean scan gives no target; clutter (outliers, a table) adds none.
 
-use grindvis::inspect::{detect, DetectParams, DetectResult, PathMode};
-use grindvis::registration::SampleModel;
-use grindvis::synth::{builtin_part, distance_to_polyline, generate, Ridge, RidgeSpec, Scene, SceneParams};
+use grindvis_core::inspect::{detect, DetectParams, DetectResult, PathMode};
+use grindvis_core::registration::SampleModel;
+use grindvis_synth::{builtin_part, distance_to_polyline, generate, Ridge, RidgeSpec, Scene, SceneParams};
 use nalgebra::Vector3;
 
 fn run(scene: &Scene, params: &DetectParams) -> DetectResult {
@@ -38,7 +38,7 @@ fn true_height(scene: &Scene, p: &Vector3<f64>) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn score(scene: &Scene, ridge: &Ridge, path: &[grindvis::inspect::PathPoint]) -> Score {
+fn score(scene: &Scene, ridge: &Ridge, path: &[grindvis_core::inspect::PathPoint]) -> Score {
     let crest: Vec<Vector3<f64>> = ridge.crest.iter().map(v).collect();
     let pts: Vec<Vector3<f64>> = path.iter().map(|p| p.position).collect();
     let mut sum = 0.0;
@@ -183,25 +183,25 @@ fn other_meshes_give_right_paths_or_refuse() {
     let parts = [
         (
             "fandisk.obj",
-            grindvis::synth::read_obj(&std::fs::read(data.join("fandisk.obj")).unwrap())
+            grindvis_synth::read_obj(&std::fs::read(data.join("fandisk.obj")).unwrap())
                 .unwrap()
                 .scaled_to_longest_side(160.0),
         ),
         (
             "featuretype.STL",
-            grindvis::synth::read_stl(&std::fs::read(data.join("featuretype.STL")).unwrap())
+            grindvis_synth::read_stl(&std::fs::read(data.join("featuretype.STL")).unwrap())
                 .unwrap()
                 .scaled_to_longest_side(150.0),
         ),
         (
             "idler_riser.STL",
-            grindvis::synth::read_stl(&std::fs::read(data.join("idler_riser.STL")).unwrap())
+            grindvis_synth::read_stl(&std::fs::read(data.join("idler_riser.STL")).unwrap())
                 .unwrap()
                 .scaled_to_longest_side(140.0),
         ),
         (
             "bunny.ply",
-            grindvis::synth::read_ply(&std::fs::read(data.join("bunny.ply")).unwrap())
+            grindvis_synth::read_ply(&std::fs::read(data.join("bunny.ply")).unwrap())
                 .unwrap()
                 .scaled_to_longest_side(155.0),
         ),

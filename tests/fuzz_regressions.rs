@@ -16,7 +16,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
-use grindvis::io::{read_bytes, CloudFormat};
+use grindvis_io::{read_bytes, CloudFormat};
 
 type Body = fn(&[u8]);
 
@@ -249,13 +249,14 @@ fn write_seed_corpus() {
             }
             if target == "calibrate_request" {
                 use prost::Message;
-                let req = grindvis::proto::CalibrateRequest::decode(&bytes[..]).unwrap();
-                let none =
-                    |_: &str, f: &str| Err(grindvis::wire::FieldError { field: f.into(), reason: "none".into() });
-                let opts = grindvis::wire::calibration::calibrate_options(&req).unwrap();
-                let outcome = grindvis::wire::calibration::observations(&req, &none).map(|(obs, _)| {
-                    let model = grindvis::robot::RobotModel::example();
-                    grindvis::calibration::calibrate(&model, &obs, &opts).map(|r| r.fit.mean_mm)
+                let req = grindvis_service::proto::CalibrateRequest::decode(&bytes[..]).unwrap();
+                let none = |_: &str, f: &str| {
+                    Err(grindvis_service::wire::FieldError { field: f.into(), reason: "none".into() })
+                };
+                let opts = grindvis_service::wire::calibration::calibrate_options(&req).unwrap();
+                let outcome = grindvis_service::wire::calibration::observations(&req, &none).map(|(obs, _)| {
+                    let model = grindvis_core::robot::RobotModel::example();
+                    grindvis_core::calibration::calibrate(&model, &obs, &opts).map(|r| r.fit.mean_mm)
                 });
                 eprintln!("{target}/{name}: {outcome:?}");
             }
@@ -268,12 +269,12 @@ fn write_seed_corpus() {
 }
 
 mod seeds {
-    use grindvis::calibration::scanner_to_base;
-    use grindvis::calibration::sphere::simulate_cap;
-    use grindvis::cloud::PointCloud;
-    use grindvis::io::{write_pcd, write_ply, write_xyz};
-    use grindvis::proto;
-    use grindvis::synth::cell::{simulate_cell, CellParams};
+    use grindvis_core::calibration::scanner_to_base;
+    use grindvis_core::cloud::PointCloud;
+    use grindvis_io::{write_pcd, write_ply, write_xyz};
+    use grindvis_service::proto;
+    use grindvis_synth::cell::{simulate_cell, CellParams};
+    use grindvis_synth::sphere::simulate_cap;
     use prost::Message;
 
     type Files = Vec<(&'static str, Vec<u8>)>;
@@ -491,8 +492,8 @@ mod seeds {
     fn calibrate_request() -> Files {
         use proto::sphere_observation::Scanner;
         let cell = simulate_cell(&CellParams::default());
-        let v3 = |p: &grindvis::math::Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
-        let obs = |s: &grindvis::synth::cell::SimulatedObservation, scanner: Scanner| proto::SphereObservation {
+        let v3 = |p: &grindvis_core::math::Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };
+        let obs = |s: &grindvis_synth::cell::SimulatedObservation, scanner: Scanner| proto::SphereObservation {
             joints: Some(proto::JointState { joints_deg: s.observation.joints_deg.clone() }),
             scanner: Some(scanner),
             center_base: Some(v3(&s.observation.center_base)),
@@ -514,7 +515,7 @@ mod seeds {
         let t = scanner_to_base(&cell.model, &cell.truth, pose).unwrap();
         let mut three = centers.observations.clone();
         for (k, c) in [[0.0, 0.0, 400.0], [60.0, 0.0, 390.0], [0.0, 50.0, 420.0]].iter().enumerate() {
-            let c = grindvis::math::Pt3::new(c[0], c[1], c[2]);
+            let c = grindvis_core::math::Pt3::new(c[0], c[1], c[2]);
             three.push(proto::SphereObservation {
                 joints: Some(proto::JointState { joints_deg: pose.clone() }),
                 scanner: Some(Scanner::CenterScanner(v3(&c))),

@@ -3,10 +3,10 @@
 //! with them, so the check is independent agreement: registering A→B and B→A must give
 //! mutually inverse transforms, with residuals at the scans' own resolution.
 
-use grindvis::cloud::PointCloud;
-use grindvis::io::read_file;
-use grindvis::math::Iso3;
-use grindvis::registration::{register, RegistrationParams, SampleModel};
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::math::Iso3;
+use grindvis_core::registration::{register, RegistrationParams, SampleModel};
+use grindvis_io::read_file;
 
 fn load_mm(name: &str) -> PointCloud {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name);

@@ -1,10 +1,10 @@
-//! Registration against ground truth on synthetic scenes (DESIGN.md "Data for tests"):
+//! Registration against ground truth on synthetic scenes (docs/DESIGN.md "Data for tests"):
 //! curved parts sampled independently for sample and scan, a raised ridge, 0.03 mm noise,
 //! a partial view, ~1% outliers, the part in a random pose (rotation up to 180°).
 
-use grindvis::math::{rms_between, Iso3};
-use grindvis::registration::{register, CoarseMethod, IcpMethod, Registration, RegistrationParams, SampleModel};
-use grindvis::synth::{builtin_part, generate, read_stl, Scene, SceneParams, TriMesh};
+use grindvis_core::math::{rms_between, Iso3};
+use grindvis_core::registration::{register, CoarseMethod, IcpMethod, Registration, RegistrationParams, SampleModel};
+use grindvis_synth::{builtin_part, generate, read_stl, Scene, SceneParams, TriMesh};
 
 fn mesh(name: &str, longest_mm: f64) -> TriMesh {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name);
@@ -159,12 +159,12 @@ fn gate_refuses_a_scan_of_another_part() {
 #[test]
 fn empty_and_tiny_inputs_are_errors_not_panics() {
     let params = RegistrationParams::default();
-    let empty = grindvis::cloud::PointCloud::default();
+    let empty = grindvis_core::cloud::PointCloud::default();
     assert!(SampleModel::build(&empty, &params).is_err());
     let scene = generate(&builtin_part(), &SceneParams::with_seed(1));
     let model = SampleModel::build(&scene.sample, &params).unwrap();
     assert!(register(&model, &empty, &params).is_err());
-    let few = grindvis::cloud::PointCloud::from_points(scene.scan.points[..10].to_vec());
+    let few = grindvis_core::cloud::PointCloud::from_points(scene.scan.points[..10].to_vec());
     assert!(register(&model, &few, &params).is_err());
     let bad = RegistrationParams { voxel_mm: Some(-1.0), ..RegistrationParams::default() };
     assert!(SampleModel::build(&scene.sample, &bad).is_err());
@@ -175,7 +175,7 @@ fn empty_and_tiny_inputs_are_errors_not_panics() {
 #[test]
 fn fandisk_views_register_or_are_refused() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fandisk.obj");
-    let part = grindvis::synth::read_obj(&std::fs::read(path).unwrap()).unwrap().scaled_to_longest_side(160.0);
+    let part = grindvis_synth::read_obj(&std::fs::read(path).unwrap()).unwrap().scaled_to_longest_side(160.0);
     let params = RegistrationParams::default();
     let mut right = 0;
     for seed in 700..706 {

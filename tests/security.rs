@@ -5,10 +5,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use grindvis::config::ServiceConfig;
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
-use grindvis::service::{serve, State};
+use grindvis_service::config::ServiceConfig;
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
+use grindvis_service::{serve, State};
 use rcgen::{BasicConstraints, Certificate, CertificateParams, IsCa, KeyPair};
 use tonic::transport::{Channel, ClientTlsConfig, Identity};
 use tonic::Code;

@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use grindvis::config::ServiceConfig;
-use grindvis::inspect::{detect, DetectParams};
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
-use grindvis::registration::SampleModel;
-use grindvis::service::{serve, State};
-use grindvis::synth::cell::{simulate_cell, CellParams};
-use grindvis::synth::{builtin_part, generate, Scene, SceneParams};
+use grindvis_core::inspect::{detect, DetectParams};
+use grindvis_core::registration::SampleModel;
+use grindvis_service::config::ServiceConfig;
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
+use grindvis_service::{serve, State};
+use grindvis_synth::cell::{simulate_cell, CellParams};
+use grindvis_synth::{builtin_part, generate, Scene, SceneParams};
 use tonic::transport::Channel;
 use tonic::Code;
 
@@ -68,8 +68,8 @@ fn config(dir: &Path) -> ServiceConfig {
     ServiceConfig { data_dir: dir.to_path_buf(), metrics_listen: None, compute_threads: 2, ..ServiceConfig::default() }
 }
 
-fn packed(c: &grindvis::cloud::PointCloud) -> proto::PointCloud {
-    grindvis::wire::calibration::inline_cloud(c)
+fn packed(c: &grindvis_core::cloud::PointCloud) -> proto::PointCloud {
+    grindvis_service::wire::calibration::inline_cloud(c)
 }
 
 fn path_cloud(p: &str) -> proto::PointCloud {
@@ -82,7 +82,11 @@ fn scene(seed: u64) -> Scene {
 
 fn calibrate_request(activate: bool, note: &str) -> proto::CalibrateRequest {
     let cell = simulate_cell(&CellParams::default());
-    proto::CalibrateRequest { activate, note: note.into(), ..grindvis::synth::cell::calibrate_request(&cell.train) }
+    proto::CalibrateRequest {
+        activate,
+        note: note.into(),
+        ..grindvis_service::wire::calibration::calibrate_request(cell.train.iter().map(|s| &s.observation))
+    }
 }
 
 fn code<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> (Code, String) {
@@ -167,14 +171,14 @@ async fn every_rpc_against_the_library_and_ground_truth() {
         .unwrap()
         .into_inner();
     assert_eq!(tr.calibration_id, cal_id);
-    let dom = grindvis::wire::calibration::calibration_from_proto(&active, "").unwrap();
-    let robot = grindvis::robot::RobotModel::example();
-    let (lp, ln, _) = grindvis::calibration::transform_points(
+    let dom = grindvis_service::wire::calibration::calibration_from_proto(&active, "").unwrap();
+    let robot = grindvis_core::robot::RobotModel::example();
+    let (lp, ln, _) = grindvis_core::calibration::transform_points(
         &robot,
         &dom,
         &JOINTS,
-        &[grindvis::math::Pt3::new(1.0, -2.0, 400.0)],
-        &[grindvis::math::Vec3::new(0.0, 0.0, -1.0)],
+        &[grindvis_core::math::Pt3::new(1.0, -2.0, 400.0)],
+        &[grindvis_core::math::Vec3::new(0.0, 0.0, -1.0)],
     )
     .unwrap();
     let (p, n) = (tr.points[0], tr.normals[0]);
@@ -212,7 +216,7 @@ async fn every_rpc_against_the_library_and_ground_truth() {
     }
 
     // Detect with an ad hoc sample and a scan by path inside the scan directory.
-    grindvis::io::write_file(&dir.join("scans/scan-7.ply"), &sc.scan).unwrap();
+    grindvis_io::write_file(&dir.join("scans/scan-7.ply"), &sc.scan).unwrap();
     let adhoc = c
         .detect(proto::DetectRequest {
             sample: Some(packed(&sc.sample)),
@@ -284,7 +288,7 @@ async fn each_error_code_from_a_real_bad_request() {
     let (k, _) = code(c.transform(proto::TransformRequest { joints: joints(), ..Default::default() }).await);
     assert_eq!(k, Code::FailedPrecondition);
     // FAILED_PRECONDITION: the scan shows another part; the gate refuses.
-    let other = generate(&grindvis::synth::cuboid([120.0, 60.0, 40.0]), &SceneParams::with_seed(9));
+    let other = generate(&grindvis_synth::cuboid([120.0, 60.0, 40.0]), &SceneParams::with_seed(9));
     let (k, m) = code(
         c.detect(proto::DetectRequest { workpiece: "p".into(), scan: Some(packed(&other.scan)), ..Default::default() })
             .await,
@@ -318,7 +322,7 @@ async fn each_error_code_from_a_real_bad_request() {
     );
     assert_eq!(k, Code::PermissionDenied);
     let outside = dir.join("outside.ply");
-    grindvis::io::write_file(&outside, &sc.scan).unwrap();
+    grindvis_io::write_file(&outside, &sc.scan).unwrap();
     let (k, _) = code(
         c.detect(proto::DetectRequest {
             workpiece: "p".into(),
@@ -355,7 +359,7 @@ async fn each_error_code_from_a_real_bad_request() {
     // ~230 ms here; registration alone is well over 100 ms on any 2-core machine). The scan
     // goes by path, so the request arrives at once and the server's answer (sent 10 ms
     // before the deadline) beats the tonic client's own timer, which would report CANCELLED.
-    grindvis::io::write_file(&dir.join("scans/scan-8.ply"), &sc.scan).unwrap();
+    grindvis_io::write_file(&dir.join("scans/scan-8.ply"), &sc.scan).unwrap();
     let mut req = tonic::Request::new(proto::DetectRequest {
         workpiece: "p".into(),
         scan: Some(path_cloud("scan-8.ply")),
@@ -381,7 +385,7 @@ async fn a_full_queue_answers_resource_exhausted_and_health_stays_fast() {
     // at once, so the second finds the only slot taken however fast the machine is.
     let dense = generate(&builtin_part(), &SceneParams { seed: 10, spacing_mm: 0.12, ..SceneParams::default() });
     std::fs::create_dir_all(dir.join("scans")).unwrap();
-    grindvis::io::write_file(&dir.join("scans/queue.ply"), &dense.scan).unwrap();
+    grindvis_io::write_file(&dir.join("scans/queue.ply"), &dense.scan).unwrap();
     let req = proto::DetectRequest { workpiece: "q".into(), scan: Some(path_cloud("queue.ply")), ..Default::default() };
     let r2 = req.clone();
     let first = tokio::spawn(async move { c2.detect(r2).await });
@@ -499,7 +503,7 @@ async fn metrics_count_rpcs_by_method_and_code() {
     let addr = listener.local_addr().unwrap();
     let m = Arc::clone(&server.state.metrics);
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let h = tokio::spawn(grindvis::service::metrics::serve_metrics(listener, m, async {
+    let h = tokio::spawn(grindvis_service::metrics::serve_metrics(listener, m, async {
         let _ = rx.await;
     }));
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();

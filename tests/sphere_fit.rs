@@ -2,11 +2,10 @@
 //! 1" (12.7 mm) tracker balls at ~400 mm, 0.03 mm range noise along the viewing ray and
 //! injected outliers (see `simulate_cap`), plus every refusal the fit can give.
 
-use grindvis::calibration::sphere::{
-    fit_sphere, simulate_cap, simulate_cap_limited, SphereFit, SphereFitError, SphereFitParams,
-};
-use grindvis::math::{to_point, Pt3, Vec3};
-use grindvis::rng::Rng;
+use grindvis_core::calibration::sphere::{fit_sphere, SphereFit, SphereFitError, SphereFitParams};
+use grindvis_core::math::{to_point, Pt3, Vec3};
+use grindvis_core::rng::Rng;
+use grindvis_synth::sphere::{simulate_cap, simulate_cap_limited};
 
 const BALL_MM: f64 = 19.05;
 

@@ -4,11 +4,11 @@
 //! the fuzzer made. A body must never panic on any input; errors are fine.
 #![allow(dead_code)]
 
-use grindvis::cloud::PointCloud;
-use grindvis::io::{read_bytes, write_ply, CloudFormat, LoadedCloud};
-use grindvis::proto;
-use grindvis::wire::calibration as wc;
-use grindvis::wire::FieldError;
+use grindvis_core::cloud::PointCloud;
+use grindvis_io::{read_bytes, write_ply, CloudFormat, LoadedCloud};
+use grindvis_service::proto;
+use grindvis_service::wire::calibration as wc;
+use grindvis_service::wire::FieldError;
 use prost::Message;
 
 /// Sphere clouds above this many points are not fitted (the fit is the expensive part).
@@ -65,7 +65,7 @@ fn no_files(_path: &str, field: &str) -> Result<PointCloud, FieldError> {
 /// A `DetectRequest` as the service converts it: params, then the inline clouds.
 pub fn detect_request(data: &[u8]) {
     let Ok(req) = proto::DetectRequest::decode(data) else { return };
-    let _ = grindvis::wire::detect_params(&req.params.unwrap_or_default(), "params.");
+    let _ = grindvis_service::wire::detect_params(&req.params.unwrap_or_default(), "params.");
     for (name, c) in [("scan", &req.scan), ("sample", &req.sample)] {
         let Some(c) = c else { continue };
         if let Some(proto::point_cloud::Source::Points(p)) = &c.source {
@@ -104,9 +104,9 @@ pub fn calibrate_request(data: &[u8]) {
     if obs.len() > MAX_CALIBRATE_OBSERVATIONS {
         return;
     }
-    let model = grindvis::robot::RobotModel::example();
+    let model = grindvis_core::robot::RobotModel::example();
     let opts = opts.unwrap_or_default();
-    if let Ok(report) = grindvis::calibration::calibrate(&model, &obs, &opts) {
+    if let Ok(report) = grindvis_core::calibration::calibrate(&model, &obs, &opts) {
         let _ = wc::calibrate_response(&report, fits);
     }
 }

@@ -6,17 +6,17 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use grindvis::calibration::sphere::{fit_sphere, SphereFitParams};
-use grindvis::calibration::{calibrate, transform_points};
-use grindvis::proto;
-use grindvis::robot::RobotModel;
-use grindvis::wire::calibration as wc;
-use grindvis::wire::FieldError;
+use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
+use grindvis_core::calibration::{calibrate, transform_points};
+use grindvis_core::robot::RobotModel;
+use grindvis_service::proto;
+use grindvis_service::wire::calibration as wc;
+use grindvis_service::wire::FieldError;
 
 /// The robot model from `--robot`, or the embedded example.
 pub fn robot(path: Option<&Path>) -> anyhow::Result<RobotModel> {
     match path {
-        Some(p) => RobotModel::load(p).map_err(Into::into),
+        Some(p) => grindvis_io::load_robot_model(p).map_err(Into::into),
         None => Ok(RobotModel::example()),
     }
 }
@@ -33,27 +33,68 @@ pub fn write_json<T: serde::Serialize>(value: &T, output: Option<&Path>) -> anyh
     match output {
         Some(p) => std::fs::write(p, json + "\n").with_context(|| format!("writing {}", p.display())),
         None => {
-            println!("{json}");
+            crate::cli::output::line(&json);
             Ok(())
         }
     }
 }
 
-/// Seconds since the Unix epoch as a proto Timestamp.
-pub fn now() -> pbjson_types::Timestamp {
-    let d = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    pbjson_types::Timestamp { seconds: d.as_secs() as i64, nanos: d.subsec_nanos() as i32 }
+/// `grindvis calibrate` arguments.
+#[derive(clap::Args)]
+pub struct CalibrateArgs {
+    /// Robot model (TOML); the embedded example when omitted.
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// CalibrateRequest JSON (sphere cloud paths are relative to its directory).
+    #[arg(long)]
+    request: PathBuf,
+    /// Write the CalibrateResponse here instead of stdout.
+    #[arg(long)]
+    output: Option<PathBuf>,
+}
+
+/// `grindvis transform` arguments.
+#[derive(clap::Args)]
+pub struct TransformArgs {
+    /// Robot model (TOML); the embedded example when omitted.
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// Calibration JSON (a Calibration, or the CalibrateResponse that holds one).
+    #[arg(long)]
+    calibration: PathBuf,
+    /// TransformRequest JSON.
+    #[arg(long)]
+    request: PathBuf,
+    /// Write the TransformResponse here instead of stdout.
+    #[arg(long)]
+    output: Option<PathBuf>,
+}
+
+/// `grindvis fit-sphere` arguments.
+#[derive(clap::Args)]
+pub struct FitSphereArgs {
+    /// The cloud holding the sphere cap.
+    #[arg(long)]
+    cloud: PathBuf,
+    /// Known sphere radius in mm (fitted when omitted).
+    #[arg(long)]
+    radius: Option<f64>,
+    /// Seed of the RANSAC stage.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 /// `grindvis calibrate`: a `CalibrateRequest` file → a `CalibrateResponse`. Sphere cloud
 /// `path`s are read relative to the request file's directory.
-pub fn calibrate_cmd(robot_path: Option<&Path>, request: &Path, output: Option<&Path>) -> anyhow::Result<ExitCode> {
+pub fn calibrate_cmd(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let CalibrateArgs { robot: robot_path, request, output } = args;
+    let (robot_path, request, output) = (robot_path.as_deref(), request.as_path(), output.as_deref());
     let model = robot(robot_path)?;
     let req: proto::CalibrateRequest = read_json(request, "CalibrateRequest")?;
     let base = request.parent().map(Path::to_path_buf).unwrap_or_default();
-    let load = move |p: &str, name: &str| -> Result<grindvis::cloud::PointCloud, FieldError> {
+    let load = move |p: &str, name: &str| -> Result<grindvis_core::cloud::PointCloud, FieldError> {
         let full: PathBuf = base.join(p);
-        grindvis::io::read_file(&full)
+        grindvis_io::read_file(&full)
             .map(|l| l.cloud)
             .map_err(|e| FieldError { field: name.to_string(), reason: format!("{}: {e}", full.display()) })
     };
@@ -62,7 +103,7 @@ pub fn calibrate_cmd(robot_path: Option<&Path>, request: &Path, output: Option<&
     let report = calibrate(&model, &obs, &opts)?;
     let mut resp = wc::calibrate_response(&report, fits);
     if let Some(c) = resp.calibration.as_mut() {
-        let ts = now();
+        let ts = grindvis_service::wire::now();
         c.id = format!("cal-{}", ts.seconds);
         c.created = Some(ts);
         c.note = req.note.clone();
@@ -82,12 +123,10 @@ pub fn calibrate_cmd(robot_path: Option<&Path>, request: &Path, output: Option<&
 
 /// `grindvis transform`: a `TransformRequest` through a `Calibration` (or a whole
 /// `CalibrateResponse`) → a `TransformResponse`.
-pub fn transform_cmd(
-    robot_path: Option<&Path>,
-    calibration: &Path,
-    request: &Path,
-    output: Option<&Path>,
-) -> anyhow::Result<ExitCode> {
+pub fn transform_cmd(args: TransformArgs) -> anyhow::Result<ExitCode> {
+    let TransformArgs { robot: robot_path, calibration, request, output } = args;
+    let (robot_path, calibration, request, output) =
+        (robot_path.as_deref(), calibration.as_path(), request.as_path(), output.as_deref());
     let model = robot(robot_path)?;
     let text = std::fs::read_to_string(calibration).with_context(|| format!("reading {}", calibration.display()))?;
     let cal: proto::Calibration = match serde_json::from_str::<proto::Calibration>(&text) {
@@ -106,8 +145,10 @@ pub fn transform_cmd(
 }
 
 /// `grindvis fit-sphere`: the target sphere in a cloud file, as `SphereFitResult` JSON.
-pub fn fit_sphere_cmd(cloud: &Path, radius: Option<f64>, seed: u64) -> anyhow::Result<ExitCode> {
-    let loaded = grindvis::io::read_file(cloud).with_context(|| format!("reading {}", cloud.display()))?;
+pub fn fit_sphere_cmd(args: FitSphereArgs) -> anyhow::Result<ExitCode> {
+    let FitSphereArgs { cloud, radius, seed } = args;
+    let cloud = cloud.as_path();
+    let loaded = grindvis_io::read_file(cloud).with_context(|| format!("reading {}", cloud.display()))?;
     let params = SphereFitParams { radius_mm: radius, seed, ..SphereFitParams::default() };
     let fit = fit_sphere(&loaded.cloud.points, &params)?;
     write_json(&wc::sphere_fit_result(0, &fit), None)?;

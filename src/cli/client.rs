@@ -11,8 +11,8 @@ use clap::Subcommand;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
 use super::calib::{read_json, write_json};
-use grindvis::proto;
-use grindvis::proto::vision_service_client::VisionServiceClient;
+use grindvis_service::proto;
+use grindvis_service::proto::vision_service_client::VisionServiceClient;
 
 /// How to reach the service.
 #[derive(clap::Args, Debug)]
@@ -268,7 +268,7 @@ pub fn health(conn: &Connection, service: &str) -> anyhow::Result<ExitCode> {
                 let serving = s == tonic_health::pb::health_check_response::ServingStatus::Serving as i32;
                 let name = tonic_health::pb::health_check_response::ServingStatus::try_from(s)
                     .map_or_else(|_| s.to_string(), |v| v.as_str_name().to_string());
-                println!("{name}");
+                crate::cli::output::line(&name);
                 Ok(ExitCode::from(if serving { 0 } else { 1 }))
             }
             Err(s) => {

@@ -1,6 +1,24 @@
-//! Pieces of the command line that are presentation, not computation.
+//! The commands of the `grindvis` binary, one file per command group.
+//!
+//! # Layout
+//!
+//! | file | command |
+//! |---|---|
+//! | `serve.rs` | `serve`: settings (file, environment, flags), logging, the server until a signal |
+//! | `client.rs` | `client …`, `health`: calls to a running service with the offline JSON files |
+//! | `detect.rs` | `detect`: the Detect job on files, PNG report, PLY exports |
+//! | `register.rs` | `register`: the registration alone |
+//! | `calib.rs` | `calibrate`, `transform`, `fit-sphere` on files |
+//! | `demo.rs` | `demo`: Detect on a built-in synthetic workpiece |
+//! | `report.rs`, `font.rs` | the PNG report |
+//! | `output.rs` | stdout that ends quietly on a closed pipe |
 
 pub mod calib;
 pub mod client;
+pub mod demo;
+pub mod detect;
 pub mod font;
+pub mod output;
+pub mod register;
 pub mod report;
+pub mod serve;

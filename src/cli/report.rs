@@ -7,8 +7,8 @@ use std::path::Path;
 use anyhow::Context;
 use nalgebra::Vector3;
 
-use grindvis::cloud::PointCloud;
-use grindvis::inspect::DetectResult;
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::inspect::DetectResult;
 
 use super::font::glyph;
 

@@ -1,0 +1,239 @@
+//! # grindvis-io
+//!
+//! Files: point clouds (PLY, PCD and ASCII XYZ in and out), the robot model file, and the
+//! service's durable store. Depends on `grindvis-core`, serde, serde_json and toml; no
+//! network, no wire types.
+//!
+//! # Layout
+//!
+//! | file | what lives there |
+//! |---|---|
+//! | `lib.rs` | the API ([`read_file`], [`read_bytes`], [`write_file`]), [`CloudFormat`], [`LoadedCloud`] |
+//! | `error.rs` | [`CloudIoError`], the one error type of every reader and writer |
+//! | `decode.rs` | the fixed-stride binary decoder PLY and PCD share; the finite-point filter |
+//! | `text.rs` | line cursor, number parsing and chunked writes of the text formats |
+//! | `ply.rs` | PLY reader (ascii, binary LE/BE) and [`write_ply`] |
+//! | `pcd.rs` | PCD reader (v0.5/v0.7, ascii, binary, binary_compressed) and [`write_pcd`] |
+//! | `lzf.rs` | bounds-checked LZF decompression (PCD `binary_compressed`) |
+//! | `xyz.rs` | ASCII `x y z [nx ny nz]` reader and [`write_xyz`] |
+//! | `atomic.rs` | [`atomic_write_with`]: the crash-safe writer every file goes through |
+//! | `robot_file.rs` | the robot model file (TOML) → [`grindvis_core::robot::RobotModel`] |
+//! | [`store`] | calibration history, workpiece library (crash-safe files), model cache |
+//!
+//! Every reader works on an in-memory byte slice. Points with a non-finite coordinate (or a
+//! non-finite normal) are dropped and counted in [`LoadedCloud::dropped_non_finite`]. A
+//! malformed file gives a [`CloudIoError`] that says where, never a panic; declared counts are
+//! never trusted for allocation beyond what the remaining bytes could hold.
+//!
+//! Units: the readers return the numbers in the file unchanged; grindvis clouds are in
+//! millimetres (`docs/DESIGN.md`), so a file in metres must be scaled by the caller.
+
+#![deny(missing_docs)]
+
+mod atomic;
+mod decode;
+mod error;
+mod lzf;
+mod pcd;
+mod ply;
+mod robot_file;
+pub mod store;
+mod text;
+mod xyz;
+
+#[cfg(test)]
+mod tests;
+
+pub use atomic::{atomic_write, atomic_write_with, file_err, remove_temporaries, sync_dir, FileError};
+pub use error::CloudIoError;
+pub use pcd::write_pcd;
+pub use ply::{read_ply_mesh, write_ply, PlyMesh};
+pub use robot_file::{load_robot_model, robot_model_from_toml, RobotFileError, EXAMPLE_ROBOT_TOML};
+pub use xyz::write_xyz;
+
+pub(crate) use decode::*;
+pub(crate) use text::*;
+
+use std::fs;
+use std::path::Path;
+
+use grindvis_core::cloud::PointCloud;
+
+/// A point-cloud file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum CloudFormat {
+    /// Stanford PLY (ascii, binary little- or big-endian).
+    Ply,
+    /// PCL's Point Cloud Data (v0.5 / v0.7; ascii, binary, binary_compressed).
+    Pcd,
+    /// ASCII `x y z [nx ny nz]` per line (`.xyz`, `.asc`, `.txt`, `.pts`, `.csv`).
+    Xyz,
+}
+
+impl CloudFormat {
+    /// The format named by a path's extension (case-insensitive): `.ply`, `.pcd`, or
+    /// `.xyz` / `.asc` / `.txt` / `.pts` / `.csv`; `None` for anything else.
+    pub fn from_path(path: &Path) -> Option<Self> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "ply" => Some(Self::Ply),
+            "pcd" => Some(Self::Pcd),
+            "xyz" | "asc" | "txt" | "pts" | "csv" => Some(Self::Xyz),
+            _ => None,
+        }
+    }
+
+    /// The format recognised from a file's first bytes: `ply` on the first line means PLY;
+    /// leading `#` comment lines followed by `VERSION` or `FIELDS` (or a file starting with
+    /// either keyword) means PCD. ASCII XYZ has no magic, so it is never sniffed: `None`.
+    pub fn sniff(bytes: &[u8]) -> Option<Self> {
+        if bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r\n") {
+            return Some(Self::Ply);
+        }
+        let mut lines = LineCursor::new(bytes);
+        // PCD: optional comment lines, then VERSION or FIELDS. Look at a few lines only.
+        for _ in 0..64 {
+            let line = lines.next_line()?.trim_ascii();
+            if line.starts_with(b"#") {
+                continue;
+            }
+            return (line.starts_with(b"VERSION") || line.starts_with(b"FIELDS")).then_some(Self::Pcd);
+        }
+        None
+    }
+
+    /// Short upper-case name used in error messages (`"PLY"`, `"PCD"`, `"XYZ"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ply => "PLY",
+            Self::Pcd => "PCD",
+            Self::Xyz => "XYZ",
+        }
+    }
+}
+
+/// A cloud read from a file, with what the reader had to leave out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedCloud {
+    /// The finite points (and normals, when the file has all three normal components).
+    pub cloud: PointCloud,
+    /// Points dropped because a coordinate or a normal component was NaN or infinite.
+    pub dropped_non_finite: usize,
+    /// The format the bytes were parsed as.
+    pub format: CloudFormat,
+}
+
+/// Reads a point-cloud file: the whole file is read into memory, the format taken from the
+/// extension ([`CloudFormat::from_path`]) or else sniffed from the content.
+///
+/// # Errors
+/// [`CloudIoError::Io`] when the file cannot be read (the path is in the error), otherwise
+/// whatever [`read_bytes`] reports.
+pub fn read_file(path: &Path) -> Result<LoadedCloud, CloudIoError> {
+    read_file_limited(path, None)
+}
+
+/// [`read_file`] with the point limit of [`read_bytes_limited`].
+pub fn read_file_limited(path: &Path, max_points: Option<usize>) -> Result<LoadedCloud, CloudIoError> {
+    let bytes = fs::read(path).map_err(|source| CloudIoError::Io { path: path.to_path_buf(), source })?;
+    let format = CloudFormat::from_path(path).or_else(|| CloudFormat::sniff(&bytes));
+    if format.is_none() && !bytes.trim_ascii().is_empty() {
+        return Err(CloudIoError::UnknownFormat {
+            hint: format!(
+                "{}: extension is not .ply/.pcd/.xyz/.asc/.txt/.pts/.csv and the content \
+                 has no PLY or PCD header",
+                path.display()
+            ),
+        });
+    }
+    read_bytes_limited(&bytes, format, max_points)
+}
+
+/// Parses a point-cloud file held in memory. `format: None` sniffs PLY or PCD from the
+/// content ([`CloudFormat::sniff`]); ASCII XYZ must be named explicitly.
+///
+/// # Errors
+/// [`CloudIoError::Empty`] for empty input, [`CloudIoError::UnknownFormat`] when `None` was
+/// given and the content is neither PLY nor PCD, and the header / data errors of each format.
+///
+/// # Performance
+/// Binary data with a fixed record layout is decoded with precomputed offsets straight into
+/// the output arrays, in parallel chunks above 200,000 points.
+pub fn read_bytes(bytes: &[u8], format: Option<CloudFormat>) -> Result<LoadedCloud, CloudIoError> {
+    read_bytes_limited(bytes, format, None)
+}
+
+/// [`read_bytes`] refusing, before any decoding, a file that declares more than `max_points`
+/// points ([`CloudIoError::TooManyPoints`]). PLY and XYZ data cannot expand beyond their
+/// byte size; PCD `binary_compressed` can (LZF, up to 88×), so its header count is checked.
+pub fn read_bytes_limited(
+    bytes: &[u8],
+    format: Option<CloudFormat>,
+    max_points: Option<usize>,
+) -> Result<LoadedCloud, CloudIoError> {
+    if let (Some(max), Some(CloudFormat::Pcd)) = (max_points, format.or_else(|| CloudFormat::sniff(bytes))) {
+        if let Ok(declared) = pcd::declared_points(bytes) {
+            if declared > max {
+                return Err(CloudIoError::TooManyPoints { declared, max });
+            }
+        }
+    }
+    read_bytes_unlimited(bytes, format)
+}
+
+fn read_bytes_unlimited(bytes: &[u8], format: Option<CloudFormat>) -> Result<LoadedCloud, CloudIoError> {
+    if bytes.trim_ascii().is_empty() {
+        return Err(CloudIoError::Empty);
+    }
+    let format = match format.or_else(|| CloudFormat::sniff(bytes)) {
+        Some(f) => f,
+        None => {
+            let start: String = String::from_utf8_lossy(bytes.get(..16).unwrap_or(bytes))
+                .chars()
+                .map(|c| if c.is_control() { ' ' } else { c })
+                .collect();
+            return Err(CloudIoError::UnknownFormat {
+                hint: format!(
+                    "content starting {start:?} has no PLY or PCD header; \
+                     name the format (CloudFormat::Xyz for ASCII x y z)"
+                ),
+            });
+        }
+    };
+    let raw = match format {
+        CloudFormat::Ply => ply::read(bytes)?,
+        CloudFormat::Pcd => pcd::read(bytes)?,
+        CloudFormat::Xyz => xyz::read(bytes)?,
+    };
+    Ok(finish(raw, format))
+}
+
+/// Writes `cloud` to `path` in the format named by its extension: binary PLY, binary PCD,
+/// or ASCII XYZ (`.xyz`/`.asc`/`.txt`/`.pts`; comma-separated for `.csv`). Normals are
+/// written when the cloud has them. The file goes through [`atomic_write_with`], so a reader
+/// never sees a half-written file.
+///
+/// # Errors
+/// [`CloudIoError::UnknownFormat`] for an unknown extension, [`CloudIoError::Io`] (with the
+/// path) when writing fails, [`CloudIoError::LengthMismatch`] for inconsistent normals.
+pub fn write_file(path: &Path, cloud: &PointCloud) -> Result<(), CloudIoError> {
+    let format = CloudFormat::from_path(path).ok_or_else(|| CloudIoError::UnknownFormat {
+        hint: format!(
+            "{}: cannot tell the output format from the extension \
+             (use .ply, .pcd, .xyz, .asc, .txt, .pts or .csv)",
+            path.display()
+        ),
+    })?;
+    let csv = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    atomic_write_with(path, |w| {
+        let written = match format {
+            CloudFormat::Ply => write_ply(w, cloud, None),
+            CloudFormat::Pcd => write_pcd(w, cloud),
+            CloudFormat::Xyz => xyz::write_sep(w, cloud, if csv { ',' } else { ' ' }),
+        };
+        written.map_err(|e| match e {
+            CloudIoError::Write { source } => CloudIoError::Io { path: path.to_path_buf(), source },
+            other => other,
+        })
+    })
+}

@@ -1,0 +1,248 @@
+//! [`generate`]: the scan simulation, ridge placement, noise, table and outliers.
+
+use nalgebra::{Translation3, Unit, UnitQuaternion, Vector3};
+
+use super::grid::{PointGrid, RayGrid, TriGrid};
+use super::mesh::TriMesh;
+use super::ridge::{self, Footing, Placed};
+use super::sampling::Sampling;
+use super::scene::{PointKind, Ridge, Scene, SceneParams};
+use super::vec3::{axpy, dot, norm, sub, V3};
+use super::view::{self, ViewPoint};
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::math::Iso3;
+use grindvis_core::rng::Rng;
+
+/// Independent random streams, so changing one feature does not reshuffle the others.
+mod stream {
+    pub const POSE: u64 = 1;
+    pub const SAMPLE: u64 = 2;
+    pub const SCAN: u64 = 3;
+    pub const CROP: u64 = 4;
+    pub const RIDGES: u64 = 5;
+    pub const NOISE: u64 = 6;
+    pub const TABLE: u64 = 7;
+    pub const OUTLIERS: u64 = 8;
+    pub const SHUFFLE: u64 = 9;
+}
+
+/// Generates a scene of `mesh` (mm, oriented outward, as from [`super::read_stl`] or
+/// [`super::builtin_part`]). Deterministic in `params` (including `seed`), whatever the
+/// thread count.
+///
+/// Scan: pose the mesh; sample its front-facing triangles at `spacing_mm`; keep what the
+/// scanner sees (incidence, exact occlusion by ray casting through an image grid — O(1) per
+/// point instead of the approximate z-buffer a point splat would give); crop (partial view);
+/// raise the ridges; add range noise, the table and outliers; shuffle.
+pub fn generate(mesh: &TriMesh, params: &SceneParams) -> Scene {
+    let p = params.sanitized();
+    let min_cos = p.max_incidence_deg.to_radians().cos();
+    let scan_from_sample = random_pose(mesh, &p, &mut Rng::stream(p.seed, stream::POSE));
+    // The sample is independent of the scan: build it on the other core.
+    let (sample, (points, kinds, excess_mm, placed)) =
+        rayon::join(|| make_sample(mesh, &p, min_cos), || make_scan(mesh, &p, &scan_from_sample, min_cos));
+    let ridges = placed
+        .into_iter()
+        .map(|r| {
+            let crest = r.footing.base.iter().zip(&r.footing.normals).map(|(b, n)| axpy(*b, *n, r.height)).collect();
+            let length = r.footing.base.windows(2).map(|w| norm(sub(w[1], w[0]))).sum();
+            Ridge {
+                crest,
+                base: r.footing.base,
+                normals: r.footing.normals,
+                height_mm: r.height,
+                width_mm: r.width,
+                length_mm: length,
+            }
+        })
+        .collect();
+    Scene {
+        sample,
+        scan: PointCloud::from_points(points.iter().map(|q| q.map(|x| x as f32)).collect()),
+        scan_from_sample,
+        ridges,
+        kinds,
+        excess_mm,
+        params: params.clone(),
+    }
+}
+
+/// The scan in the scanner frame (points in random order, their kinds and excess heights)
+/// and the placed ridges.
+fn make_scan(
+    mesh: &TriMesh,
+    p: &SceneParams,
+    scan_from_sample: &Iso3,
+    min_cos: f64,
+) -> (Vec<V3>, Vec<PointKind>, Vec<f32>, Vec<Placed>) {
+    let s = p.spacing_mm;
+    let posed = mesh.transformed(scan_from_sample);
+    let rays = ray_grid(&posed, s);
+    let mut vis = view::visible_samples(&posed, &rays, s, min_cos, &mut Rng::stream(p.seed, stream::SCAN));
+    if p.partial {
+        let mut rng = Rng::stream(p.seed, stream::CROP);
+        let fraction = rng.range(0.1, 0.3);
+        view::crop(&mut vis, fraction, &mut rng);
+    }
+
+    let mut rng = Rng::stream(p.seed, stream::RIDGES);
+    let (placed, (vis, excess)) = if p.ridges.is_empty() || vis.is_empty() {
+        let n = vis.len();
+        (Vec::new(), (vis, vec![0.0; n]))
+    } else {
+        let pts: Vec<V3> = vis.iter().map(|v| v.p).collect();
+        let grid = PointGrid::new(&pts, 2.0 * s.max(0.5));
+        let placed = place_ridges(&posed, &vis, &pts, &grid, p, min_cos, &mut rng);
+        let raised = ridge::raise(&vis, &placed, &grid, s, &mut rng);
+        (placed, raised)
+    };
+
+    let mut rng = Rng::stream(p.seed, stream::NOISE);
+    let mut points: Vec<V3> = vis.iter().map(|v| view::range_noise(v.p, p.noise_mm, &mut rng)).collect();
+    let mut kinds: Vec<PointKind> =
+        excess.iter().map(|&e| if e > 0.0 { PointKind::Ridge } else { PointKind::Part }).collect();
+    let mut excess: Vec<f32> = excess.iter().map(|&e| e as f32).collect();
+    if p.table {
+        let table = view::table_points(&posed, &rays, s, &mut Rng::stream(p.seed, stream::TABLE));
+        for t in table {
+            points.push(view::range_noise(t, p.noise_mm, &mut rng));
+            kinds.push(PointKind::Table);
+            excess.push(0.0);
+        }
+    }
+    add_outliers(&mut points, &mut kinds, &mut excess, p.outlier_fraction, p.seed);
+    shuffle(&mut points, &mut kinds, &mut excess, &mut Rng::stream(p.seed, stream::SHUFFLE));
+
+    (points, kinds, excess, placed)
+}
+
+/// Random rotation (axis uniform on the sphere, angle uniform up to the maximum) about the
+/// mesh's bounding-box centre, which lands at `(±offset, ±offset, distance)`.
+pub(super) fn random_pose(mesh: &TriMesh, p: &SceneParams, rng: &mut Rng) -> Iso3 {
+    let axis = rng.unit_vector();
+    let angle = rng.uniform() * p.max_rotation_deg.to_radians();
+    let rot = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), angle);
+    let target = Vector3::new(
+        rng.range(-1.0, 1.0) * p.lateral_offset_mm,
+        rng.range(-1.0, 1.0) * p.lateral_offset_mm,
+        p.distance_mm,
+    );
+    let c = Vector3::from(mesh.bbox_centre());
+    Iso3::from_parts(Translation3::from(target - rot * c), rot)
+}
+
+/// Image grid for the occlusion rays: cells of about the spacing (or the typical triangle
+/// size) at the part's distance.
+fn ray_grid(posed: &TriMesh, spacing: f64) -> RayGrid<'_> {
+    let dist = norm(posed.bbox_centre()).max(1.0);
+    let typical = (posed.area() / posed.triangles.len().max(1) as f64).sqrt();
+    RayGrid::new(posed, 2.0 * spacing.max(typical) / dist)
+}
+
+fn make_sample(mesh: &TriMesh, p: &SceneParams, min_cos: f64) -> PointCloud {
+    let mut rng = Rng::stream(p.seed, stream::SAMPLE);
+    if p.sample_normals {
+        let (pts, normals) = mesh.sample(Sampling::Spacing(p.spacing_mm), &mut rng);
+        let f = |v: &[f64; 3]| v.map(|x| x as f32);
+        return PointCloud::with_normals(pts.iter().map(f).collect(), normals.iter().map(f).collect());
+    }
+    // A single scan of the defect-free part in its own orientation at the nominal distance.
+    let c = mesh.bbox_centre();
+    let shift = [-c[0], -c[1], p.distance_mm - c[2]];
+    let posed = mesh.transformed(&Iso3::translation(shift[0], shift[1], shift[2]));
+    let rays = ray_grid(&posed, p.spacing_mm);
+    let vis = view::visible_samples(&posed, &rays, p.spacing_mm, min_cos, &mut rng);
+    let points = vis
+        .iter()
+        .map(|v| {
+            let q = sub(view::range_noise(v.p, p.noise_mm, &mut rng), shift);
+            q.map(|x| x as f32)
+        })
+        .collect();
+    PointCloud::from_points(points)
+}
+
+/// Places each requested ridge: 32 random candidates (centre on a visible point, random
+/// tangent direction and bend), keeping the traceable one with the best visible support
+/// (centre line and both footprint edges covered by scan points — so away from the crop
+/// edge and the silhouette — clear of earlier ridges), less a penalty for sharp bends of
+/// the ground under it.
+fn place_ridges(
+    posed: &TriMesh,
+    vis: &[ViewPoint],
+    pts: &[V3],
+    grid: &PointGrid,
+    p: &SceneParams,
+    min_cos: f64,
+    rng: &mut Rng,
+) -> Vec<Placed> {
+    // The crest stays on the visible surface: index only the front-facing triangles.
+    let tri_grid = TriGrid::with_filter(posed, |t| {
+        let [a, _, _] = posed.corners(t);
+        -dot(posed.face_normal(t), a) > 0.0
+    });
+    let radius = (1.5 * p.spacing_mm).max(0.6);
+    let mut taken: Vec<(Footing, f64)> = Vec::new();
+    let mut placed = Vec::new();
+    for spec in &p.ridges {
+        let (h, w) = (spec.height_mm.abs(), spec.width_mm.abs().max(1e-3));
+        let length = spec.length_mm.abs().max(2.0 * ridge::STEP);
+        let mut best: Option<(f64, Footing)> = None;
+        for _ in 0..32 {
+            let v = vis[rng.below(vis.len())];
+            let (e1, e2) = view::tangent_basis(v.n);
+            let phi = rng.range(0.0, std::f64::consts::TAU);
+            let dir = axpy(e1.map(|x| x * phi.cos()), e2, phi.sin());
+            let walk = ridge::Walk {
+                length,
+                turn_rate: rng.range(-1.0, 1.0) * spec.max_turn_deg.abs().to_radians() / length,
+                height: h,
+                min_cos,
+            };
+            let Some(f) = ridge::trace(&tri_grid, posed, v.p, v.n, dir, &walk) else {
+                continue;
+            };
+            // Prefer smooth ground: a bead over a tight fillet is kept only if nothing
+            // smoother is as well supported.
+            let max_bend = f.normals.windows(2).map(|n| dot(n[0], n[1]).clamp(-1.0, 1.0).acos()).fold(0.0, f64::max);
+            let score = ridge::support(&f, w, pts, grid, radius, &taken) - 0.5 * max_bend;
+            if best.as_ref().is_none_or(|b| score > b.0) {
+                best = Some((score, f));
+            }
+        }
+        if let Some((_, f)) = best {
+            taken.push((f.clone(), 0.5 * w));
+            placed.push(Placed { footing: f, height: h, width: w });
+        }
+    }
+    placed
+}
+
+fn add_outliers(points: &mut Vec<V3>, kinds: &mut Vec<PointKind>, excess: &mut Vec<f32>, fraction: f64, seed: u64) {
+    if points.is_empty() || fraction <= 0.0 {
+        return;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for q in points.iter() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(q[k] - 10.0);
+            hi[k] = hi[k].max(q[k] + 10.0);
+        }
+    }
+    let n = (points.len() as f64 * fraction / (1.0 - fraction)).round() as usize;
+    let mut rng = Rng::stream(seed, stream::OUTLIERS);
+    for _ in 0..n {
+        points.push([0, 1, 2].map(|k| rng.range(lo[k], hi[k])));
+        kinds.push(PointKind::Outlier);
+        excess.push(0.0);
+    }
+}
+
+fn shuffle(points: &mut [V3], kinds: &mut [PointKind], excess: &mut [f32], rng: &mut Rng) {
+    for i in (1..points.len()).rev() {
+        let j = rng.below(i + 1);
+        points.swap(i, j);
+        kinds.swap(i, j);
+        excess.swap(i, j);
+    }
+}

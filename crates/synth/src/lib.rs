@@ -1,0 +1,52 @@
+//! # grindvis-synth
+//!
+//! Deterministic synthetic scenes with ground truth, for tests, benchmarks, examples and the
+//! `demo` command; nothing in the service links it.
+//!
+//! A *sample* (the qualified part: its mesh surface with normals, or a single simulated scan
+//! of it) and a *test scan* of the same part carrying extra material (ridges / weld beads),
+//! seen by a scanner at the origin looking along +z (`docs/DESIGN.md` conventions), in a random
+//! pose, with a partial view, range noise and outliers. Ground truth: the pose
+//! [`Scene::scan_from_sample`], each ridge's crest polyline ([`Ridge`]) and a label and
+//! excess height per scan point.
+//!
+//! - [`TriMesh`] with [`read_stl`] / [`read_obj`] / [`read_ply`] / [`load_mesh`], area-weighted
+//!   [`TriMesh::sample`]ing and outward orientation.
+//! - [`builtin_part`]: a procedural cast-like part (no files needed); [`cuboid`].
+//! - [`generate`] a [`Scene`] from [`SceneParams`].
+//! - [`cell`]: a simulated calibration cell (robot, tracker, sphere observations);
+//!   [`sphere`]: simulated scans of the tracker ball.
+//!
+//! ```
+//! use grindvis_synth::{builtin_part, generate, SceneParams};
+//! let scene = generate(&builtin_part(), &SceneParams::with_seed(7));
+//! assert_eq!(scene.ridges.len(), 1);
+//! ```
+//!
+//! All lengths are mm, all angles degrees; geometry is f64, the output clouds f32. Every
+//! random choice draws from [`grindvis_core::rng::Rng`] streams derived from [`SceneParams::seed`].
+
+#![deny(missing_docs)]
+
+pub mod cell;
+mod generate;
+mod grid;
+mod mesh;
+mod meshio;
+mod ridge;
+mod sampling;
+mod scene;
+pub mod shapes;
+pub mod sphere;
+mod vec3;
+mod view;
+
+#[cfg(test)]
+mod tests;
+
+pub use generate::generate;
+pub use mesh::TriMesh;
+pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
+pub use sampling::Sampling;
+pub use scene::{distance_to_polyline, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
+pub use shapes::{builtin_part, cuboid};

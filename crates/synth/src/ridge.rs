@@ -1,0 +1,214 @@
+//! Ridges (weld beads) on the visible surface: tracing a crest curve over the posed mesh,
+//! choosing the best-supported placement, and raising the scan points under it.
+
+use super::grid::{PointGrid, TriGrid};
+use super::mesh::TriMesh;
+use super::vec3::{add, axpy, cross, dist2, dot, norm, normalize, rotate_about, scale, sub, V3};
+use super::view::{reject, tangent_basis, ViewPoint};
+use grindvis_core::rng::Rng;
+
+/// Arc length between traced crest samples (mm).
+pub(crate) const STEP: f64 = 0.5;
+/// Largest normal change between consecutive samples (degrees): the bead does not run
+/// over sharp edges.
+const MAX_BEND_PER_STEP_DEG: f64 = 12.0;
+
+/// A traced ridge footing: base points on the surface and their unit normals.
+#[derive(Debug, Clone)]
+pub(crate) struct Footing {
+    pub base: Vec<V3>,
+    pub normals: Vec<V3>,
+}
+
+/// How to trace a crest curve.
+pub(crate) struct Walk {
+    /// Arc length of the curve (mm).
+    pub length: f64,
+    /// Turning rate about the surface normal (rad/mm).
+    pub turn_rate: f64,
+    /// Crest height (mm), for the crest spacing check.
+    pub height: f64,
+    /// Smallest cosine of the incidence angle for a base point to count as visible.
+    pub min_cos: f64,
+}
+
+/// Traces a curve of arc length `walk.length` (mm) over the surface, centred at `start` (on
+/// the mesh, outward normal `n0`) and leaving it along `dir` (unit, tangent), turning about
+/// the normal at `walk.turn_rate`. Every sample is re-projected onto the mesh (closest
+/// point). `None` when the curve leaves the visible surface, crosses a sharp edge or gets
+/// stuck.
+pub(crate) fn trace(grid: &TriGrid, mesh: &TriMesh, start: V3, n0: V3, dir: V3, walk: &Walk) -> Option<Footing> {
+    let Walk { length, turn_rate, height, min_cos } = *walk;
+    let half = |sign: f64| -> Option<Vec<(V3, V3)>> {
+        let mut out = Vec::new();
+        let (mut b, mut n) = (start, n0);
+        let mut t = normalize(reject(scale(dir, sign), n))?;
+        let mut travelled = 0.0;
+        let cos_bend = MAX_BEND_PER_STEP_DEG.to_radians().cos();
+        while travelled < 0.5 * length - 1e-9 {
+            let step = STEP.min(0.5 * length - travelled);
+            let (q, face, _) = grid.closest(axpy(b, t, step))?;
+            let nq = mesh.face_normal(face as usize);
+            let moved = norm(sub(q, b));
+            if dot(nq, n) < cos_bend || moved < 0.5 * step || -dot(nq, q) / norm(q) < min_cos {
+                return None;
+            }
+            // The crest must stay ≤ 1 mm between samples.
+            if norm(sub(axpy(q, nq, height), axpy(b, n, height))) > 0.95 {
+                return None;
+            }
+            let along = normalize(reject(sub(q, b), nq))?;
+            t = normalize(rotate_about(along, nq, sign * turn_rate * moved))?;
+            travelled += moved;
+            b = q;
+            n = nq;
+            out.push((b, n));
+        }
+        Some(out)
+    };
+    let fwd = half(1.0)?;
+    let back = half(-1.0)?;
+    let mut base = Vec::with_capacity(fwd.len() + back.len() + 1);
+    let mut normals = Vec::with_capacity(base.capacity());
+    for &(b, n) in back.iter().rev() {
+        base.push(b);
+        normals.push(n);
+    }
+    base.push(start);
+    normals.push(n0);
+    for &(b, n) in &fwd {
+        base.push(b);
+        normals.push(n);
+    }
+    Some(Footing { base, normals })
+}
+
+/// Fraction of probes along the footing (centre line and both footprint edges) that have a
+/// visible scan point within `radius` mm and keep clear of `taken` footings (with their
+/// half widths).
+pub(crate) fn support(
+    f: &Footing,
+    width: f64,
+    points: &[V3],
+    grid: &PointGrid,
+    radius: f64,
+    taken: &[(Footing, f64)],
+) -> f64 {
+    let mut probes = 0usize;
+    let mut ok = 0usize;
+    for i in 0..f.base.len() {
+        let (b, n) = (f.base[i], f.normals[i]);
+        let t = sub(f.base[(i + 1).min(f.base.len() - 1)], f.base[i.saturating_sub(1)]);
+        let side = normalize(cross(n, t)).unwrap_or([0.0; 3]);
+        for off in [-0.45 * width, 0.0, 0.45 * width] {
+            let p = axpy(b, side, off);
+            probes += 1;
+            let clear = taken.iter().all(|(g, hw)| {
+                let keep_out = (hw + 0.5 * width + 1.0).powi(2);
+                g.base.iter().all(|q| dist2(*q, p) > keep_out)
+            });
+            if clear && grid.any_within(points, p, radius) {
+                ok += 1;
+            }
+        }
+    }
+    ok as f64 / probes.max(1) as f64
+}
+
+/// A placed ridge: footing and cross-section (mm).
+pub(crate) struct Placed {
+    pub footing: Footing,
+    pub height: f64,
+    pub width: f64,
+}
+
+/// The bead profile: 1 on the crest, 0 at the footprint edge (`t = distance / half width`),
+/// `cos²(π t / 2)` with zero slope at both ends.
+#[inline]
+fn profile(t: f64) -> f64 {
+    if t >= 1.0 {
+        0.0
+    } else {
+        let c = (0.5 * std::f64::consts::PI * t).cos();
+        c * c
+    }
+}
+
+/// Displacement of the surface point `p` (unit outward normal `n`) by the ridge: returns
+/// `(height mm, unit direction, slope)` where slope is |d height / d distance|, or `None`
+/// outside the footprint. Ends are rounded (distance to the polyline).
+fn displacement(r: &Placed, p: V3, n: V3) -> Option<(f64, V3, f64)> {
+    let f = &r.footing;
+    let half = 0.5 * r.width;
+    let mut best: Option<(f64, usize, f64)> = None;
+    for k in 0..f.base.len().saturating_sub(1).max(1) {
+        let a = f.base[k];
+        let b = f.base[(k + 1).min(f.base.len() - 1)];
+        let ab = sub(b, a);
+        let l2 = dot(ab, ab);
+        let s = if l2 > 0.0 { (dot(sub(p, a), ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        let d2 = dist2(p, axpy(a, ab, s));
+        if best.is_none_or(|x| d2 < x.0) {
+            best = Some((d2, k, s));
+        }
+    }
+    let (d2, k, s) = best?;
+    let d = d2.sqrt();
+    if d >= half {
+        return None;
+    }
+    let k1 = (k + 1).min(f.base.len() - 1);
+    let dir = normalize(add(scale(f.normals[k], 1.0 - s), scale(f.normals[k1], s)))?;
+    let foot = add(scale(f.base[k], 1.0 - s), scale(f.base[k1], s));
+    // Same sheet of the surface only (not the far side of a thin wall).
+    if dot(dir, n) < 0.5 || dot(sub(p, foot), dir).abs() > 0.25 * r.width + 0.5 {
+        return None;
+    }
+    let t = d / half;
+    let h = r.height * profile(t);
+    let slope = r.height * std::f64::consts::PI / r.width * (std::f64::consts::PI * t).sin();
+    (h > 0.0).then_some((h, dir, slope))
+}
+
+/// Largest displacement of `p` over all ridges.
+fn max_displacement(ridges: &[Placed], p: V3, n: V3) -> Option<(f64, V3, f64)> {
+    ridges.iter().filter_map(|r| displacement(r, p, n)).max_by(|a, b| a.0.total_cmp(&b.0))
+}
+
+/// Raises the view points under the ridges and adds points on the stretched bead flanks
+/// so that the bead surface keeps about one point per `spacing²`. Returns the new point
+/// list and each point's excess height (mm, 0 off the ridges).
+pub(crate) fn raise(
+    view: &[ViewPoint],
+    ridges: &[Placed],
+    grid: &PointGrid,
+    spacing: f64,
+    rng: &mut Rng,
+) -> (Vec<ViewPoint>, Vec<f64>) {
+    let points: Vec<V3> = view.iter().map(|v| v.p).collect();
+    let mut hit = vec![false; view.len()];
+    for r in ridges {
+        for b in &r.footing.base {
+            grid.for_each_within(&points, *b, 0.5 * r.width + STEP, |i, _| hit[i] = true);
+        }
+    }
+    let mut out = view.to_vec();
+    let mut excess = vec![0.0; view.len()];
+    for i in (0..view.len()).filter(|&i| hit[i]) {
+        let v = view[i];
+        let Some((h, dir, slope)) = max_displacement(ridges, v.p, v.n) else { continue };
+        out[i].p = axpy(v.p, dir, h);
+        excess[i] = h;
+        // Stretch of the surface element by the displacement: sqrt(1 + slope²).
+        let extra = (1.0 + slope * slope).sqrt() - 1.0 + rng.uniform();
+        let (e1, e2) = tangent_basis(v.n);
+        for _ in 0..extra.floor() as usize {
+            let q = axpy(axpy(v.p, e1, rng.range(-0.5, 0.5) * spacing), e2, rng.range(-0.5, 0.5) * spacing);
+            if let Some((h, dir, _)) = max_displacement(ridges, q, v.n) {
+                out.push(ViewPoint { p: axpy(q, dir, h), ..v });
+                excess.push(h);
+            }
+        }
+    }
+    (out, excess)
+}

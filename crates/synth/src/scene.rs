@@ -1,0 +1,198 @@
+//! Scene parameters and ground truth; [`generate`](super::generate) builds them.
+
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::math::Iso3;
+use grindvis_core::rng::Rng;
+
+/// Size and shape of one ridge (weld bead) to put on the scan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RidgeSpec {
+    /// Crest height above the surface (mm; realistic 0.5–3).
+    pub height_mm: f64,
+    /// Footprint width (mm; realistic 1–4).
+    pub width_mm: f64,
+    /// Crest length along the surface (mm; realistic 20–80). The rounded ends add
+    /// `width / 2` at each end of the footprint.
+    pub length_mm: f64,
+    /// Largest total change of direction along the crest (degrees): the curve bends by a
+    /// random amount up to this, at a constant rate.
+    pub max_turn_deg: f64,
+}
+
+impl Default for RidgeSpec {
+    /// 1.5 mm high, 3 mm wide, 50 mm long, up to 20° of bend.
+    fn default() -> Self {
+        Self { height_mm: 1.5, width_mm: 3.0, length_mm: 50.0, max_turn_deg: 20.0 }
+    }
+}
+
+impl RidgeSpec {
+    /// A ridge with height, width and length uniform in the realistic ranges of docs/DESIGN.md
+    /// (0.5–3 mm, 1–4 mm, 20–80 mm) and up to 30° of bend.
+    pub fn random(rng: &mut Rng) -> Self {
+        Self {
+            height_mm: rng.range(0.5, 3.0),
+            width_mm: rng.range(1.0, 4.0),
+            length_mm: rng.range(20.0, 80.0),
+            max_turn_deg: 30.0,
+        }
+    }
+}
+
+/// Everything that shapes a synthetic scene. `Default` is a realistic scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneParams {
+    /// Seed of every random choice: the same mesh and parameters give the same scene.
+    pub seed: u64,
+    /// Surface point spacing of the scan and of the sample (mm): each is sampled
+    /// independently with one point per `spacing²` of surface (`1 / √density`, what
+    /// `registration::point_spacing` measures). Default 0.4; clamped to ≥ 0.05.
+    pub spacing_mm: f64,
+    /// Standard deviation of the scan's Gaussian range noise, along the viewing ray (mm).
+    /// Default 0.03.
+    pub noise_mm: f64,
+    /// Fraction of the final scan that is outliers, uniform in the view's bounding box grown
+    /// by 10 mm. Default 0.01; clamped to 0–0.5.
+    pub outlier_fraction: f64,
+    /// Ridges to raise on the visible surface. Default: one [`RidgeSpec::default`].
+    pub ridges: Vec<RidgeSpec>,
+    /// Largest rotation of the part (degrees): random axis, angle uniform in
+    /// `[0, max_rotation_deg]`. Default 180; clamped to 0–180.
+    pub max_rotation_deg: f64,
+    /// Distance of the part's bounding-box centre in front of the scanner, along +z (mm).
+    /// Default 400.
+    pub distance_mm: f64,
+    /// Largest random offset of the part centre off the optical axis, in x and y (mm).
+    /// Default 5.
+    pub lateral_offset_mm: f64,
+    /// Largest angle between a surface normal and the viewing ray for the scanner to see
+    /// the point (degrees). Default 85.
+    pub max_incidence_deg: f64,
+    /// Add a table plane just behind the part (where the part does not hide it).
+    /// Default false.
+    pub table: bool,
+    /// `true` (default): the sample is the whole mesh surface with its exact outward normals,
+    /// like a CAD-derived sample. `false`: the sample is a single simulated scan of the
+    /// defect-free part (no normals, its own noise, no outliers, no crop) taken with the part
+    /// at `distance_mm` in the mesh's own orientation (identity rotation), expressed in the
+    /// mesh frame — use a small `max_rotation_deg` for the test scan to overlap it.
+    pub sample_normals: bool,
+    /// `true` (default): crop away a random 10–30% of the visible part (a half-space through
+    /// the line of sight).
+    pub partial: bool,
+}
+
+impl Default for SceneParams {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            spacing_mm: 0.4,
+            noise_mm: 0.03,
+            outlier_fraction: 0.01,
+            ridges: vec![RidgeSpec::default()],
+            max_rotation_deg: 180.0,
+            distance_mm: 400.0,
+            lateral_offset_mm: 5.0,
+            max_incidence_deg: 85.0,
+            table: false,
+            sample_normals: true,
+            partial: true,
+        }
+    }
+}
+
+impl SceneParams {
+    /// The default scene with another seed.
+    pub fn with_seed(seed: u64) -> Self {
+        Self { seed, ..Self::default() }
+    }
+
+    /// The parameters with non-finite or out-of-range values replaced or clamped (see each
+    /// field).
+    pub(crate) fn sanitized(&self) -> Self {
+        let finite = |x: f64, d: f64| if x.is_finite() { x } else { d };
+        Self {
+            spacing_mm: finite(self.spacing_mm, 0.4).max(0.05),
+            noise_mm: finite(self.noise_mm, 0.0).max(0.0),
+            outlier_fraction: finite(self.outlier_fraction, 0.0).clamp(0.0, 0.5),
+            max_rotation_deg: finite(self.max_rotation_deg, 0.0).clamp(0.0, 180.0),
+            distance_mm: finite(self.distance_mm, 400.0),
+            lateral_offset_mm: finite(self.lateral_offset_mm, 0.0).abs(),
+            max_incidence_deg: finite(self.max_incidence_deg, 85.0).clamp(0.0, 89.9),
+            ..self.clone()
+        }
+    }
+}
+
+/// Ground truth of one ridge, in the scanner frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ridge {
+    /// Crest polyline on top of the bead (mm), samples ≤ 1 mm apart (0.5 mm along the base).
+    pub crest: Vec<[f64; 3]>,
+    /// Surface points under the crest (mm): `crest[i] = base[i] + normals[i] · height_mm`.
+    pub base: Vec<[f64; 3]>,
+    /// Unit outward surface normals at `base`; they face the scanner.
+    pub normals: Vec<[f64; 3]>,
+    /// Crest height above the surface (mm).
+    pub height_mm: f64,
+    /// Footprint width (mm).
+    pub width_mm: f64,
+    /// Length of the base polyline (mm); the footprint extends `width_mm / 2` past each end
+    /// with a rounded cap.
+    pub length_mm: f64,
+}
+
+/// What a scan point is, for scoring detectors against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PointKind {
+    /// On the part surface (off the ridges).
+    Part,
+    /// Raised by a ridge (its excess is in [`Scene::excess_mm`]).
+    Ridge,
+    /// On the table plane.
+    Table,
+    /// A uniform outlier.
+    Outlier,
+}
+
+/// A generated scene with its ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// The qualified sample, in the sample (= mesh) frame (mm).
+    pub sample: PointCloud,
+    /// The test scan in the scanner frame (mm), no normals, points in random order.
+    pub scan: PointCloud,
+    /// The true pose: maps sample (mesh) coordinates into the scanner frame.
+    pub scan_from_sample: Iso3,
+    /// Ground truth of the ridges that were placed (one per [`SceneParams::ridges`] entry
+    /// unless no visible placement was found for it).
+    pub ridges: Vec<Ridge>,
+    /// What each scan point is (same order as `scan.points`).
+    pub kinds: Vec<PointKind>,
+    /// Height of each scan point above the defect-free surface before noise (mm): the
+    /// ridge displacement, 0 elsewhere.
+    pub excess_mm: Vec<f32>,
+    /// The parameters the scene was made with.
+    pub params: SceneParams,
+}
+
+/// Distance (mm) from `p` to the polyline through `line`, and the index of the vertex
+/// nearest the closest point (for looking up per-vertex truth such as [`Ridge::normals`]).
+/// `(∞, 0)` for an empty line. For scoring detected paths against [`Ridge::crest`].
+pub fn distance_to_polyline(p: &nalgebra::Vector3<f64>, line: &[nalgebra::Vector3<f64>]) -> (f64, usize) {
+    let mut best = (f64::INFINITY, 0);
+    for (k, a) in line.iter().enumerate() {
+        let d = (a - p).norm();
+        if d < best.0 {
+            best = (d, k);
+        }
+        if let Some(b) = line.get(k + 1) {
+            let t = ((p - a).dot(&(b - a)) / (b - a).norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            let d = (a + (b - a) * t - p).norm();
+            if d < best.0 {
+                best = (d, if t < 0.5 { k } else { k + 1 });
+            }
+        }
+    }
+    best
+}

@@ -1,0 +1,228 @@
+//! Scene-level tests of the generator.
+
+use std::sync::OnceLock;
+
+use super::grid::{RayGrid, TriGrid};
+use super::vec3::{dot, norm, segment_from_origin_hits, sub, V3};
+use super::*;
+use grindvis_core::math::{to_point, Iso3};
+use grindvis_core::rng::Rng;
+
+fn part() -> &'static TriMesh {
+    static PART: OnceLock<TriMesh> = OnceLock::new();
+    PART.get_or_init(builtin_part)
+}
+
+fn default_scene() -> &'static Scene {
+    static SCENE: OnceLock<Scene> = OnceLock::new();
+    SCENE.get_or_init(|| {
+        let t = std::time::Instant::now();
+        let scene = generate(part(), &SceneParams::with_seed(11));
+        eprintln!(
+            "default scene: {} scan points, {} sample points, {:.0} ms",
+            scene.scan.len(),
+            scene.sample.len(),
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        scene
+    })
+}
+
+fn f64p(p: &[f32; 3]) -> V3 {
+    let q = to_point(p);
+    [q.x, q.y, q.z]
+}
+
+#[test]
+fn same_seed_same_scene_different_seed_different_pose() {
+    let small = SceneParams { spacing_mm: 0.8, ..SceneParams::with_seed(3) };
+    let a = generate(part(), &small);
+    let b = generate(part(), &small);
+    assert!(a == b);
+    let c = generate(part(), &SceneParams { seed: 4, ..small });
+    assert!((a.scan_from_sample.translation.vector - c.scan_from_sample.translation.vector).norm() > 1e-6);
+    assert!(a.scan_from_sample.rotation.angle_to(&c.scan_from_sample.rotation) > 1e-6);
+}
+
+#[test]
+fn rotation_is_bounded_and_part_is_in_front() {
+    for seed in 0..20 {
+        let params = SceneParams { max_rotation_deg: 30.0, ..SceneParams::with_seed(seed) };
+        let mut rng = Rng::stream(seed, 1);
+        let pose = super::generate::random_pose(part(), &params, &mut rng);
+        assert!(pose.rotation.angle() <= 30f64.to_radians() + 1e-12);
+        let c = part().bbox_centre();
+        let centre = pose.transform_point(&nalgebra::Point3::new(c[0], c[1], c[2]));
+        assert!((centre.z - 400.0).abs() < 1e-9 && centre.x.abs() <= 5.0 && centre.y.abs() <= 5.0);
+    }
+}
+
+#[test]
+fn default_scene_size_kinds_and_surface_distance() {
+    let scene = default_scene();
+    let n = scene.scan.len();
+    assert!((50_000..300_000).contains(&n), "{n}");
+    assert!(scene.scan.normals.is_none());
+    assert_eq!(scene.kinds.len(), n);
+    assert_eq!(scene.excess_mm.len(), n);
+    assert!(scene.sample.normals.is_some());
+    let outliers = scene.kinds.iter().filter(|k| **k == PointKind::Outlier).count();
+    assert!((outliers as f64 / n as f64 - 0.01).abs() < 0.001, "{outliers}");
+    assert!(scene.kinds.iter().filter(|k| **k == PointKind::Ridge).count() > 200);
+
+    let posed = part().transformed(&scene.scan_from_sample);
+    let grid = TriGrid::new(&posed);
+    let sigma5 = 5.0 * scene.params.noise_mm;
+    let h = scene.ridges[0].height_mm;
+    let mut back_facing = 0usize;
+    for ((p, kind), e) in scene.scan.points.iter().zip(&scene.kinds).zip(&scene.excess_mm) {
+        let q = f64p(p);
+        let (_, face, d) = grid.closest(q).unwrap();
+        match kind {
+            PointKind::Part => {
+                assert!(d <= sigma5, "part point {d} mm off the surface");
+                // Visible points face the scanner (up to the nearest face flipping across an
+                // edge under noise).
+                if -dot(posed.face_normal(face as usize), q) <= 0.0 {
+                    back_facing += 1;
+                }
+            }
+            PointKind::Ridge => {
+                let e = f64::from(*e);
+                assert!(e > 0.0 && e <= h + 1e-9);
+                assert!(d <= e + sigma5 + 0.02, "ridge point {d} mm off, excess {e}");
+            }
+            PointKind::Table => panic!("no table asked for"),
+            PointKind::Outlier => {}
+        }
+    }
+    eprintln!("part points whose nearest face is back-facing: {back_facing}");
+    assert!(back_facing as f64 <= 0.002 * n as f64, "{back_facing}");
+}
+
+#[test]
+fn crest_is_height_above_base_on_the_visible_surface() {
+    let scene = default_scene();
+    assert_eq!(scene.ridges.len(), 1);
+    let r = &scene.ridges[0];
+    let spec = &scene.params.ridges[0];
+    assert!((r.length_mm - spec.length_mm).abs() < 1.0, "{}", r.length_mm);
+    assert_eq!((r.height_mm, r.width_mm), (spec.height_mm, spec.width_mm));
+    let posed = part().transformed(&scene.scan_from_sample);
+    let grid = TriGrid::new(&posed);
+    assert!(r.crest.len() == r.base.len() && r.base.len() == r.normals.len());
+    for i in 0..r.base.len() {
+        let (b, n, c) = (r.base[i], r.normals[i], r.crest[i]);
+        assert!((norm(n) - 1.0).abs() < 1e-9 && -dot(n, b) > 0.0);
+        assert!((norm(sub(c, b)) - r.height_mm).abs() < 1e-9);
+        assert!(dot(sub(c, b), n) > 0.0);
+        assert!(grid.closest(b).unwrap().2 < 1e-9);
+        if i > 0 {
+            assert!(norm(sub(c, r.crest[i - 1])) <= 1.0);
+        }
+    }
+    // The bead is on the visible, uncropped surface: raised scan points all along it.
+    let raised: Vec<V3> = scene
+        .scan
+        .points
+        .iter()
+        .zip(&scene.kinds)
+        .filter(|(_, k)| **k == PointKind::Ridge)
+        .map(|(p, _)| f64p(p))
+        .collect();
+    for c in &r.crest {
+        assert!(raised.iter().any(|q| norm(sub(*q, *c)) < 0.5 * r.width_mm));
+    }
+    // The scan sees the bead: raised points reach the crest height.
+    let top = scene.excess_mm.iter().copied().fold(0.0f32, f32::max);
+    assert!(f64::from(top) > 0.95 * r.height_mm);
+}
+
+#[test]
+fn ray_grid_matches_brute_force_occlusion() {
+    // A small box in front of a large one: the large one's front face is partly hidden.
+    let mut mesh = cuboid([60.0, 40.0, 10.0]).transformed(&Iso3::translation(0.0, 0.0, 300.0));
+    let front = cuboid([15.0, 15.0, 5.0]).transformed(&Iso3::translation(3.0, -2.0, 250.0));
+    let offset = mesh.vertices.len() as u32;
+    mesh.vertices.extend(&front.vertices);
+    mesh.triangles.extend(front.triangles.iter().map(|t| t.map(|i| i + offset)));
+    let rays = RayGrid::new(&mesh, 0.5 / 300.0);
+    let vis = super::view::visible_samples(&mesh, &rays, 0.5, 0.0, &mut Rng::new(1));
+    let brute = |p: V3| {
+        (0..mesh.triangles.len()).any(|t| {
+            let [a, b, c] = mesh.corners(t);
+            segment_from_origin_hits(p, a, b, c)
+        })
+    };
+    assert!(vis.iter().all(|v| -dot(v.n, v.p) > 0.0 && !brute(v.p)));
+    // Some of the big box's front face is hidden, the rest is there.
+    let on_back = vis.iter().filter(|v| (v.p[2] - 295.0).abs() < 1e-9).count();
+    let expected = (60.0 * 40.0 - 15.0 * 15.0 * (295.0f64 / 247.5).powi(2)) / 0.25;
+    assert!((on_back as f64 - expected).abs() < 0.03 * expected, "{on_back} vs {expected}");
+}
+
+#[test]
+fn single_scan_sample_and_table() {
+    let params = SceneParams {
+        spacing_mm: 0.6,
+        sample_normals: false,
+        table: true,
+        max_rotation_deg: 20.0,
+        ..SceneParams::with_seed(5)
+    };
+    let scene = generate(part(), &params);
+    assert!(scene.sample.normals.is_none() && !scene.sample.is_empty());
+    // The sample is a single view in the mesh frame: near the surface, about half of it.
+    let grid = TriGrid::new(part());
+    assert!(scene.sample.points.iter().all(|p| grid.closest(f64p(p)).unwrap().2 <= 0.15));
+    let full = part().area() / 0.36;
+    assert!((scene.sample.len() as f64) < 0.7 * full);
+    // Table points lie behind the part.
+    let posed = part().transformed(&scene.scan_from_sample);
+    let far = posed.vertices.iter().map(|v| v[2]).fold(f64::NEG_INFINITY, f64::max);
+    let table: Vec<_> = scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Table).collect();
+    assert!(table.len() > 10_000);
+    assert!(table.iter().all(|(p, _)| f64::from(p[2]) > far - 60.0));
+}
+
+#[test]
+fn stl_part_scene_with_random_ridges() {
+    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/featuretype.STL")).unwrap();
+    let mesh = read_stl(&bytes).unwrap().scaled_to_longest_side(150.0);
+    let mut rng = Rng::new(9);
+    let params = SceneParams {
+        spacing_mm: 0.5,
+        ridges: (0..3).map(|_| RidgeSpec::random(&mut rng)).collect(),
+        ..SceneParams::with_seed(21)
+    };
+    let scene = generate(&mesh, &params);
+    assert_eq!(scene.ridges.len(), 3);
+    for (r, spec) in scene.ridges.iter().zip(&params.ridges) {
+        assert!((r.length_mm - spec.length_mm).abs() < 1.0);
+    }
+}
+
+#[test]
+fn degenerate_inputs_do_not_panic() {
+    let empty = TriMesh::default();
+    let scene = generate(&empty, &SceneParams::with_seed(1));
+    assert!(scene.scan.is_empty() && scene.sample.is_empty() && scene.ridges.is_empty());
+    let weird = SceneParams {
+        spacing_mm: f64::NAN,
+        noise_mm: -1.0,
+        outlier_fraction: 2.0,
+        max_rotation_deg: 1e9,
+        distance_mm: -400.0,
+        table: true,
+        ..SceneParams::with_seed(2)
+    };
+    let scene = generate(&cuboid([20.0, 20.0, 20.0]), &weird);
+    assert!(scene.scan.is_empty() && scene.ridges.is_empty());
+    // A ridge longer than anything visible is skipped, not forced.
+    let long = SceneParams {
+        spacing_mm: 1.0,
+        ridges: vec![RidgeSpec { length_mm: 500.0, ..RidgeSpec::default() }],
+        ..SceneParams::with_seed(3)
+    };
+    assert!(generate(&cuboid([20.0, 20.0, 20.0]), &long).ridges.is_empty());
+}

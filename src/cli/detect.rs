@@ -1,0 +1,173 @@
+//! `grindvis detect`: the Detect job on files, printed as the proto3 JSON `DetectResponse`,
+//! with an optional PNG report and coloured PLY exports.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use grindvis_core::registration::SampleModel;
+use grindvis_io::read_file;
+
+/// `grindvis detect` arguments.
+#[derive(clap::Args)]
+pub struct DetectArgs {
+    /// Sample (qualified part) cloud: PLY, PCD or XYZ, in mm (normals used when present).
+    #[arg(long)]
+    sample: PathBuf,
+    /// Scan cloud in the scanner frame: PLY, PCD or XYZ, in mm.
+    #[arg(long)]
+    scan: PathBuf,
+    /// DetectParams as proto3 JSON (lowerCamelCase; zero fields are derived).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Write the DetectResponse JSON here instead of stdout.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Draw a PNG report (three orthographic views).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write coloured PLYs (registered sample, difference cloud, path) into this directory.
+    #[arg(long)]
+    export_dir: Option<PathBuf>,
+}
+
+/// Runs Detect on the files; exit 3 when the registration is not trustworthy.
+pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
+    detect_files(
+        &a.sample,
+        &a.scan,
+        a.params.as_deref(),
+        a.output.as_deref(),
+        a.report.as_deref(),
+        a.export_dir.as_deref(),
+    )
+}
+
+/// Stage progress on stderr, only when a person is watching.
+struct Progress {
+    on: bool,
+    start: Instant,
+}
+
+impl Progress {
+    fn new() -> Self {
+        Self { on: std::io::stderr().is_terminal(), start: Instant::now() }
+    }
+
+    fn stage(&self, what: &str) {
+        if self.on {
+            eprintln!("[{:>8.1} ms] {what}", self.start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+}
+
+fn detect_files(
+    sample_path: &Path,
+    scan_path: &Path,
+    params_path: Option<&Path>,
+    output: Option<&Path>,
+    report: Option<&Path>,
+    export_dir: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
+    use grindvis_core::inspect::{detect, DetectError};
+    let progress = Progress::new();
+    let t_load = Instant::now();
+    let params = match params_path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading params {}", p.display()))?;
+            let wire: grindvis_service::proto::DetectParams = serde_json::from_str(&text)
+                .with_context(|| format!("params {} is not DetectParams JSON", p.display()))?;
+            grindvis_service::wire::detect_params(&wire, "params.")
+                .with_context(|| format!("params {}", p.display()))?
+        }
+        None => grindvis_core::inspect::DetectParams::default(),
+    };
+    let sample = read_file(sample_path).with_context(|| format!("reading sample {}", sample_path.display()))?;
+    progress.stage(&format!("sample {} points ({} non-finite dropped)", sample.cloud.len(), sample.dropped_non_finite));
+    let scan = read_file(scan_path).with_context(|| format!("reading scan {}", scan_path.display()))?;
+    progress.stage(&format!("scan {} points ({} non-finite dropped)", scan.cloud.len(), scan.dropped_non_finite));
+    let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+    let model = SampleModel::build(&sample.cloud, &params.registration).context("sample")?;
+    progress.stage(&format!(
+        "sample model: voxel {:.3} mm, {} feature points",
+        model.scales.voxel_mm,
+        model.coarse.cloud.len()
+    ));
+    let result = match detect(&model, &scan.cloud, &params) {
+        Ok(r) => r,
+        Err(DetectError::Unreliable { failure, .. }) => {
+            eprintln!("grindvis: {failure}");
+            return Ok(ExitCode::from(3));
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let t = &result.registration.timings;
+    progress.stage(&format!(
+        "registered: fitness {:.3}, rmse {:.4} mm (normals {:.0} ms, FPFH {:.0} ms, coarse {:.0} ms, ICP {:.0} ms)",
+        result.registration.quality.fitness,
+        result.registration.quality.inlier_rmse_mm,
+        t.normals_ms,
+        t.features_ms,
+        t.coarse_ms,
+        t.icp_ms
+    ));
+    progress.stage(&format!("{} difference points, {} targets", result.difference_points, result.targets.len()));
+    let response = grindvis_service::wire::detect_response(&result, &params, load_ms);
+    let json = serde_json::to_string_pretty(&response)?;
+    match output {
+        Some(p) => std::fs::write(p, json + "\n").with_context(|| format!("writing {}", p.display()))?,
+        None => crate::cli::output::line(&json),
+    }
+    if let Some(p) = report {
+        crate::cli::report::write_report(p, &scan.cloud, &result)?;
+        progress.stage(&format!("report {}", p.display()));
+    }
+    if let Some(dir) = export_dir {
+        export(dir, &model, &scan.cloud, &result)?;
+        progress.stage(&format!("exported to {}", dir.display()));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Coloured PLYs for CloudCompare / MeshLab: the registered sample (fine level, scan frame),
+/// the difference cloud coloured by excess, and the path points with their normals.
+fn export(
+    dir: &Path,
+    model: &SampleModel,
+    scan: &grindvis_core::cloud::PointCloud,
+    r: &grindvis_core::inspect::DetectResult,
+) -> anyhow::Result<()> {
+    use grindvis_core::cloud::PointCloud;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let write = |name: &str, cloud: &PointCloud, colors: &[[u8; 3]]| -> anyhow::Result<()> {
+        let path = dir.join(name);
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        grindvis_io::write_ply(&mut f, cloud, Some(colors)).with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
+    };
+    let sample = model.fine.cloud.transformed(&r.registration.scan_from_sample);
+    write("registered_sample.ply", &sample, &vec![[120, 140, 200]; sample.len()])?;
+    let thr = r.scales.difference_threshold_mm as f32;
+    let top = r.height_mm.iter().copied().fold(thr, f32::max);
+    let idx: Vec<usize> = (0..scan.len()).filter(|&i| r.height_mm[i] > thr).collect();
+    let diff = PointCloud::from_points(idx.iter().map(|&i| scan.points[i]).collect());
+    let colors: Vec<[u8; 3]> = idx
+        .iter()
+        .map(|&i| {
+            let t = ((r.height_mm[i] - thr) / (top - thr).max(1e-6)).clamp(0.0, 1.0);
+            [(255.0 * t) as u8, (255.0 * (1.0 - (2.0 * t - 1.0).abs())) as u8, (255.0 * (1.0 - t)) as u8]
+        })
+        .collect();
+    write("difference.ply", &diff, &colors)?;
+    let path_pts: Vec<&grindvis_core::inspect::PathPoint> = r.targets.iter().flat_map(|t| t.path.iter()).collect();
+    let path = PointCloud::with_normals(
+        path_pts.iter().map(|p| [p.position.x as f32, p.position.y as f32, p.position.z as f32]).collect(),
+        path_pts.iter().map(|p| [p.normal.x as f32, p.normal.y as f32, p.normal.z as f32]).collect(),
+    );
+    write("path.ply", &path, &vec![[255, 0, 0]; path.len()])?;
+    Ok(())
+}
