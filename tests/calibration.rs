@@ -344,7 +344,10 @@ fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
     let no_paths = |_: &str, f: &str| -> Result<grindvis_core::cloud::PointCloud, grindvis_service::wire::FieldError> {
         Err(grindvis_service::wire::FieldError { field: f.into(), reason: "no paths here".into() })
     };
-    let (o, fits) = grindvis_service::wire::calibration::observations(&req, &no_paths).unwrap();
+    let (o, fits) = grindvis_service::rpc::calibrate::sphere_observations(&req, |c, f| {
+        grindvis_service::wire::calibration::cloud(c, f, &no_paths)
+    })
+    .unwrap();
     assert_eq!(fits.len(), 54);
     let errs: Vec<f64> =
         o.iter().zip(&cell.train).map(|(a, s)| (a.center_scanner - s.true_center_scanner).norm()).collect();

@@ -138,13 +138,8 @@ fn a_closed_stdout_exits_zero_quietly() {
     use std::process::Stdio;
     let dir = tmp("pipe");
     let report = dir.join("demo.png");
-    let mut child = bin()
-        .args(["demo", "--report"])
-        .arg(&report)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child =
+        bin().args(["demo", "--report"]).arg(&report).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     // Close the reading end before the first line is written.
     drop(child.stdout.take());
     let out = child.wait_with_output().unwrap();

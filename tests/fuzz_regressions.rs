@@ -254,7 +254,10 @@ fn write_seed_corpus() {
                     Err(grindvis_service::wire::FieldError { field: f.into(), reason: "none".into() })
                 };
                 let opts = grindvis_service::wire::calibration::calibrate_options(&req).unwrap();
-                let outcome = grindvis_service::wire::calibration::observations(&req, &none).map(|(obs, _)| {
+                let outcome = grindvis_service::rpc::calibrate::sphere_observations(&req, |c, f| {
+                    grindvis_service::wire::calibration::cloud(c, f, &none)
+                })
+                .map(|(obs, _)| {
                     let model = grindvis_core::robot::RobotModel::example();
                     grindvis_core::calibration::calibrate(&model, &obs, &opts).map(|r| r.fit.mean_mm)
                 });

@@ -7,6 +7,7 @@
 use grindvis_core::cloud::PointCloud;
 use grindvis_io::{read_bytes, write_ply, CloudFormat, LoadedCloud};
 use grindvis_service::proto;
+use grindvis_service::rpc::calibrate::sphere_observations;
 use grindvis_service::wire::calibration as wc;
 use grindvis_service::wire::FieldError;
 use prost::Message;
@@ -100,7 +101,7 @@ pub fn calibrate_request(data: &[u8]) {
         return;
     }
     let opts = wc::calibrate_options(&req);
-    let Ok((obs, fits)) = wc::observations(&req, &no_files) else { return };
+    let Ok((obs, fits)) = sphere_observations(&req, |c, field| wc::cloud(c, field, &no_files)) else { return };
     if obs.len() > MAX_CALIBRATE_OBSERVATIONS {
         return;
     }

@@ -10,6 +10,7 @@ use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
 use grindvis_core::calibration::{calibrate, transform_points};
 use grindvis_core::robot::RobotModel;
 use grindvis_service::proto;
+use grindvis_service::rpc::calibrate::sphere_observations;
 use grindvis_service::wire::calibration as wc;
 use grindvis_service::wire::FieldError;
 
@@ -98,7 +99,7 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             .map(|l| l.cloud)
             .map_err(|e| FieldError { field: name.to_string(), reason: format!("{}: {e}", full.display()) })
     };
-    let (obs, fits) = wc::observations(&req, &load).context("request")?;
+    let (obs, fits) = sphere_observations(&req, |c, field| wc::cloud(c, field, &load)).context("request")?;
     let opts = wc::calibrate_options(&req).context("request")?;
     let report = calibrate(&model, &obs, &opts)?;
     let mut resp = wc::calibrate_response(&report, fits);

@@ -12,7 +12,35 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use tokio::sync::{oneshot, Semaphore};
-use tonic::Status;
+
+/// Why a compute job gave no result.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ComputeError {
+    /// The queue is full.
+    #[error(
+        "busy: {running} jobs running or queued (compute_concurrency {concurrency}, queue_length {queue_length}); retry later"
+    )]
+    Busy {
+        /// Jobs running or waiting when this one arrived.
+        running: usize,
+        /// Jobs that run at once.
+        concurrency: usize,
+        /// Jobs that may wait.
+        queue_length: usize,
+    },
+    /// The client's deadline passed first.
+    #[error("the deadline passed before the answer was ready")]
+    DeadlineExceeded,
+    /// The server is shutting down.
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// The request was cancelled before its job started.
+    #[error("cancelled before it started")]
+    Cancelled,
+    /// The job ended without sending a result (it panicked).
+    #[error("the compute job ended without a result")]
+    Lost,
+}
 
 /// Set when the job should stop at its next check.
 #[derive(Debug, Clone, Default)]
@@ -91,8 +119,9 @@ impl Compute {
     }
 
     /// Runs `job` on the pool and awaits its result. `deadline` (from the client's
-    /// `grpc-timeout`) stops waiting with `DEADLINE_EXCEEDED` and asks the job to stop.
-    pub async fn run<T, F>(&self, deadline: Option<Instant>, job: F) -> Result<T, Status>
+    /// `grpc-timeout`) stops waiting with [`ComputeError::DeadlineExceeded`] and asks the job
+    /// to stop.
+    pub async fn run<T, F>(&self, deadline: Option<Instant>, job: F) -> Result<T, ComputeError>
     where
         T: Send + 'static,
         F: FnOnce(&CancelFlag) -> T + Send + 'static,
@@ -100,18 +129,18 @@ impl Compute {
         let before = self.admitted.fetch_add(1, Ordering::AcqRel);
         let admission = Admission(Arc::clone(&self.admitted));
         if before >= self.limit {
-            return Err(Status::resource_exhausted(format!(
-                "busy: {} jobs running or queued (compute_concurrency {}, queue_length {}); retry later",
-                before, self.concurrency, self.queue_length
-            )));
+            return Err(ComputeError::Busy {
+                running: before,
+                concurrency: self.concurrency,
+                queue_length: self.queue_length,
+            });
         }
-        let expired = || Status::deadline_exceeded("the deadline passed before the job could finish");
         let wait = Arc::clone(&self.slots).acquire_owned();
         let permit = match deadline {
-            Some(d) => tokio::time::timeout_at(d.into(), wait).await.map_err(|_| expired())?,
+            Some(d) => tokio::time::timeout_at(d.into(), wait).await.map_err(|_| ComputeError::DeadlineExceeded)?,
             None => wait.await,
         }
-        .map_err(|_| Status::unavailable("the server is shutting down"))?;
+        .map_err(|_| ComputeError::ShuttingDown)?;
         let flag = CancelFlag::default();
         let mut guard = CancelOnDrop(flag.clone(), false);
         let (tx, rx) = oneshot::channel();
@@ -128,7 +157,7 @@ impl Compute {
                 Err(_) => {
                     flag.set();
                     guard.1 = true;
-                    return Err(expired());
+                    return Err(ComputeError::DeadlineExceeded);
                 }
             },
             None => rx.await,
@@ -136,8 +165,8 @@ impl Compute {
         guard.1 = true;
         match result {
             Ok(Some(v)) => Ok(v),
-            Ok(None) => Err(Status::cancelled("cancelled before it started")),
-            Err(_) => Err(Status::internal("the compute job ended without a result")),
+            Ok(None) => Err(ComputeError::Cancelled),
+            Err(_) => Err(ComputeError::Lost),
         }
     }
 }
@@ -191,12 +220,13 @@ where
         let fut = self.0.call(req);
         Box::pin(async move {
             match deadline {
-                Some(d) => match tokio::time::timeout_at(d.into(), fut).await {
-                    Ok(r) => r,
-                    Err(_) => {
-                        Ok(Status::deadline_exceeded("the deadline passed before the answer was ready").into_http())
+                Some(d) => {
+                    match tokio::time::timeout_at(d.into(), fut).await {
+                        Ok(r) => r,
+                        Err(_) => Ok(tonic::Status::from(crate::error::RpcError::from(ComputeError::DeadlineExceeded))
+                            .into_http()),
                     }
-                },
+                }
                 None => fut.await,
             }
         })
@@ -271,9 +301,9 @@ mod tests {
         let queued = tokio::spawn(async move { c2.run(None, |_| 42).await });
         tokio::time::sleep(Duration::from_millis(20)).await;
         let refused = c.run(None, |_| 0).await.unwrap_err();
-        assert_eq!(refused.code(), tonic::Code::ResourceExhausted);
+        assert_eq!(refused, ComputeError::Busy { running: 2, concurrency: 1, queue_length: 1 });
         let r = running.await.unwrap().unwrap_err();
-        assert_eq!(r.code(), tonic::Code::DeadlineExceeded);
+        assert_eq!(r, ComputeError::DeadlineExceeded);
         assert_eq!(queued.await.unwrap().unwrap(), 42);
         assert!(stopped.load(Ordering::SeqCst), "the deadline asked the job to stop");
         tokio::time::sleep(Duration::from_millis(20)).await;

@@ -7,7 +7,7 @@
 //! [`State`] holds the stores, the model cache, the compute pool and the metrics;
 //! [`serve`] runs the server on a bound listener until a shutdown future resolves, then
 //! drains in-flight RPCs. The RPC handlers validate on the runtime (cheap), run heavy work on
-//! [`compute::Compute`], and map every error to the code `docs/DESIGN.md` names ([`status`]).
+//! [`compute::Compute`], and map every error to the code `docs/DESIGN.md` names ([`error`]).
 //!
 //! # Layout
 //!
@@ -15,8 +15,9 @@
 //! |---|---|
 //! | [`proto`] | generated wire types of `proto/grindvis/v1/vision.proto` (with proto3 JSON) |
 //! | [`wire`] | proto ↔ domain conversions with field-naming errors; the stored records |
-//! | `handlers` | the RPCs: validate → convert → run on the pool → convert |
-//! | [`status`] | domain errors → gRPC status codes |
+//! | [`rpc`] | one file per RPC: validate → convert → run on the pool → convert |
+//! | [`error`] | [`RpcError`] and the one exhaustive map from domain errors to gRPC codes |
+//! | `state.rs` | [`State`]: stores, cache, pool, metrics; the cloud and calibration loaders |
 //! | [`compute`] | the bounded compute queue on a rayon pool: deadlines, cancellation |
 //! | [`auth`] | TLS, bearer tokens and roles |
 //! | [`metrics`] | Prometheus metrics and the HTTP listener that serves them |
@@ -26,9 +27,10 @@
 pub mod auth;
 pub mod compute;
 pub mod config;
-mod handlers;
+pub mod error;
 pub mod metrics;
-pub mod status;
+pub mod rpc;
+mod state;
 pub mod wire;
 
 /// Generated wire types (`grindvis.v1`), with serde impls for the proto3 JSON mapping.
@@ -40,20 +42,18 @@ pub mod proto {
 }
 
 use std::future::Future;
-use std::path::{Component, Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
-use tonic::Status;
+use grindvis_io::store::StoreError;
+use grindvis_io::RobotFileError;
 
 use crate::config::{ConfigError, ServiceConfig};
 use crate::proto::vision_service_server::VisionServiceServer;
-use grindvis_core::cloud::PointCloud;
-use grindvis_core::registration::{RegistrationParams, SampleModel};
-use grindvis_core::robot::RobotModel;
-use grindvis_io::store::{CalibrationStore, ModelCache, StoreError, StoreProblem, StoredWorkpiece, WorkpieceStore};
-use grindvis_io::{file_err, load_robot_model, RobotFileError};
 
-pub use handlers::Service;
+pub use error::{LoadError, RpcError};
+pub use rpc::Service;
+pub use state::State;
 
 /// Why the service could not start.
 #[derive(Debug, thiserror::Error)]
@@ -83,181 +83,6 @@ pub enum ServeError {
     },
 }
 
-/// Everything the handlers share.
-#[derive(Debug)]
-pub struct State {
-    /// The configuration in effect.
-    pub config: ServiceConfig,
-    /// The robot model calibrations and transforms use.
-    pub robot: RobotModel,
-    /// The canonical scan directory (`path` sources must resolve inside it).
-    pub scan_root: PathBuf,
-    /// The workpiece library.
-    pub workpieces: WorkpieceStore<proto::Workpiece>,
-    /// The calibration history.
-    pub calibrations: CalibrationStore<proto::CalibrateResponse>,
-    /// Built sample models.
-    pub cache: ModelCache,
-    /// The compute pool.
-    pub compute: compute::Compute,
-    /// Metrics.
-    pub metrics: Arc<metrics::Metrics>,
-}
-
-impl State {
-    /// Validates the config, loads the robot model and opens the stores (creating the data
-    /// and scan directories). Returns the records skipped because they could not be read.
-    pub fn open(config: ServiceConfig) -> Result<(Self, Vec<StoreProblem>), ServeError> {
-        config.validate()?;
-        let robot = match &config.robot {
-            Some(p) => load_robot_model(p)?,
-            None => RobotModel::example(),
-        };
-        let (workpieces, mut problems) = WorkpieceStore::open(&config.data_dir.join("workpieces"))?;
-        let (calibrations, p2) = CalibrationStore::open(&config.data_dir.join("calibrations"))?;
-        problems.extend(p2);
-        let scan_dir = config.scan_dir();
-        std::fs::create_dir_all(&scan_dir)
-            .map_err(file_err("creating scan directory", &scan_dir))
-            .map_err(StoreError::from)?;
-        let scan_root = scan_dir
-            .canonicalize()
-            .map_err(file_err("resolving scan directory", &scan_dir))
-            .map_err(StoreError::from)?;
-        let compute = compute::Compute::new(config.compute_threads, config.compute_concurrency, config.queue_length)
-            .map_err(|e| ServeError::Pool(e.to_string()))?;
-        let cache = ModelCache::new(config.model_cache_mb.saturating_mul(1 << 20));
-        let state = Self {
-            config,
-            robot,
-            scan_root,
-            workpieces,
-            calibrations,
-            cache,
-            compute,
-            metrics: Arc::new(metrics::Metrics::default()),
-        };
-        Ok((state, problems))
-    }
-
-    /// Resolves a `path` source strictly inside the scan directory: no `..`, and after
-    /// following symlinks still inside. Escapes are `PERMISSION_DENIED`.
-    pub fn resolve_scan_path(&self, rel: &str, field: &str) -> Result<PathBuf, Status> {
-        if rel.is_empty() {
-            return Err(Status::invalid_argument(format!("{field}: is empty")));
-        }
-        let p = Path::new(rel);
-        if p.components().any(|c| matches!(c, Component::ParentDir)) {
-            return Err(Status::permission_denied(format!(
-                "{field}: `{rel}` contains `..`; paths must stay inside the scan directory"
-            )));
-        }
-        let joined = if p.is_absolute() { p.to_path_buf() } else { self.scan_root.join(p) };
-        let canonical = joined.canonicalize().map_err(|e| {
-            if e.kind() == std::io::ErrorKind::NotFound {
-                Status::not_found(format!("{field}: `{rel}` does not exist in the scan directory"))
-            } else {
-                Status::permission_denied(format!("{field}: `{rel}` cannot be opened: {e}"))
-            }
-        })?;
-        if !canonical.starts_with(&self.scan_root) {
-            return Err(Status::permission_denied(format!(
-                "{field}: `{rel}` resolves outside the scan directory {}",
-                self.scan_root.display()
-            )));
-        }
-        if !canonical.is_file() {
-            return Err(Status::invalid_argument(format!("{field}: `{rel}` is not a file")));
-        }
-        Ok(canonical)
-    }
-
-    /// A cloud from a wire `PointCloud` (inline, file bytes, or a path in the scan
-    /// directory), within the configured point limit. Taken by value: inline points become
-    /// the cloud without a copy.
-    pub fn load_cloud(&self, c: Option<proto::PointCloud>, field: &str) -> Result<PointCloud, Status> {
-        use proto::point_cloud::Source;
-        let c = c.ok_or_else(|| Status::invalid_argument(format!("{field}: is missing")))?;
-        let cloud = match c.source {
-            Some(Source::Points(p)) => {
-                if p.xyz.len() / 3 > self.config.max_points {
-                    return Err(self.too_many(field, p.xyz.len() / 3));
-                }
-                p.into_cloud(&format!("{field}.points")).map_err(status::field)?
-            }
-            Some(Source::File(bytes)) => grindvis_io::read_bytes_limited(&bytes, None, Some(self.config.max_points))
-                .map(|l| l.cloud)
-                .map_err(|e| self.io_status(&format!("{field}.file"), e))?,
-            Some(Source::Path(rel)) => {
-                let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
-                grindvis_io::read_file_limited(&path, Some(self.config.max_points))
-                    .map(|l| l.cloud)
-                    .map_err(|e| self.io_status(&format!("{field}.path"), e))?
-            }
-            None => return Err(Status::invalid_argument(format!("{field}: is empty; give points, path or file"))),
-        };
-        if cloud.len() > self.config.max_points {
-            return Err(self.too_many(field, cloud.len()));
-        }
-        if cloud.is_empty() {
-            return Err(Status::invalid_argument(format!("{field}: has no finite points")));
-        }
-        Ok(cloud)
-    }
-
-    fn io_status(&self, field: &str, e: grindvis_io::CloudIoError) -> Status {
-        match e {
-            grindvis_io::CloudIoError::TooManyPoints { declared, .. } => self.too_many(field, declared),
-            e => Status::invalid_argument(format!("{field}: {e}")),
-        }
-    }
-
-    fn too_many(&self, field: &str, n: usize) -> Status {
-        Status::resource_exhausted(format!(
-            "{field}: {n} points exceeds max_points = {}; downsample the cloud or raise the limit",
-            self.config.max_points
-        ))
-    }
-
-    /// Cache key of a workpiece's model: its id and version (creation time) and the
-    /// parameters the model depends on.
-    pub fn model_key(meta: &proto::Workpiece, params: &RegistrationParams) -> String {
-        let created = meta.created.as_ref().map_or((0, 0), |t| (t.seconds, t.nanos));
-        format!(
-            "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
-            meta.id,
-            created,
-            params.voxel_mm,
-            params.normal_radius_mm,
-            params.feature_radius_mm,
-            params.icp_max_distance_mm,
-            params.sample_viewpoint
-        )
-    }
-
-    /// The cached model of a stored workpiece for `params`, building (and caching) it when
-    /// absent. Runs on the compute pool.
-    pub fn workpiece_model(
-        &self,
-        w: &StoredWorkpiece<proto::Workpiece>,
-        params: &RegistrationParams,
-    ) -> Result<Arc<SampleModel>, Status> {
-        let key = Self::model_key(&w.meta, params);
-        if let Some(m) = self.cache.get(&key) {
-            self.metrics.cache_hits.inc();
-            return Ok(m);
-        }
-        self.metrics.cache_misses.inc();
-        let t = std::time::Instant::now();
-        let sample = self.workpieces.load_sample(w).map_err(|e| status::store(e, "workpiece"))?;
-        let model = Arc::new(SampleModel::build(&sample, params).map_err(status::registration)?);
-        self.metrics.stage_ms("sample_model", t.elapsed().as_secs_f64() * 1e3);
-        self.cache.insert(&key, &w.meta.id, Arc::clone(&model));
-        self.metrics.cache_bytes.set(self.cache.usage().0 as i64);
-        Ok(model)
-    }
-}
-
 /// The descriptor set of `grindvis.v1` (for reflection).
 pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/grindvis_descriptor.bin"));
 
@@ -284,7 +109,7 @@ pub async fn serve(
     // The stores are open (State::open), so the service is ready.
     reporter.set_serving::<VisionServiceServer<Service>>().await;
     reporter.set_service_status("", tonic_health::ServingStatus::Serving).await;
-    warm_models(&state);
+    state::warm_models(&state);
     let reporter2 = reporter.clone();
     let on_shutdown = async move {
         shutdown.await;
@@ -349,38 +174,6 @@ fn tls_config(c: &ServiceConfig) -> Result<Option<tonic::transport::ServerTlsCon
 /// Rebuilds the stored workpieces' models in the background after a start (measured faster
 /// than loading serialised models would be worth: see BENCHMARKS.md), so the first Detect of
 /// each pays only for its scan.
-fn warm_models(state: &Arc<State>) {
-    let list = state.workpieces.list();
-    if list.is_empty() {
-        return;
-    }
-    let st = Arc::clone(state);
-    std::thread::spawn(move || {
-        for meta in list {
-            let Ok(w) = st.workpieces.get(&meta.id) else { continue };
-            let params = meta
-                .params
-                .as_ref()
-                .map(|p| crate::wire::detect_params(p, "params."))
-                .transpose()
-                .ok()
-                .flatten()
-                .unwrap_or_default();
-            let r = st.compute_pool_install(|| st.workpiece_model(&w, &params.registration));
-            if let Err(e) = r {
-                tracing::warn!(workpiece = %meta.id, error = %e.message(), "could not rebuild the sample model");
-            }
-        }
-    });
-}
-
-impl State {
-    /// Runs `f` inside the compute pool (so its parallel stages use the pool's threads).
-    pub fn compute_pool_install<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
-        self.compute.install(f)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use tokio_stream::StreamExt;

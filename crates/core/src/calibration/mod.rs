@@ -190,7 +190,18 @@ pub enum CalibrationError {
     },
     /// The solver did not produce a finite result.
     #[error("calibration diverged: {0}; check the observations for gross errors (swapped labels, wrong joint order)")]
-    Diverged(String),
+    Diverged(Divergence),
+}
+
+/// How the solver diverged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Divergence {
+    /// The error model's Jacobian could not be formed at the start or an iterate.
+    #[error("no Jacobian")]
+    NoJacobian,
+    /// The solution has a NaN or infinite parameter.
+    #[error("the solution is not finite")]
+    NotFinite,
 }
 
 impl CalibrationError {

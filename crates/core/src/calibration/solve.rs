@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::params::{distances, evaluate, joints_rad, Layout, State};
 use super::{
-    coarse, Calibration, CalibrationError, FixedParameter, Identifiability, MdhDeviation, Observation,
+    coarse, Calibration, CalibrationError, Divergence, FixedParameter, Identifiability, MdhDeviation, Observation,
     ParameterEstimate, ResidualStats,
 };
 use crate::math::{Iso3, Pt3};
@@ -110,7 +110,7 @@ pub fn calibrate(
     let q = joints_rad(obs);
     let (r0, j0) = evaluate(&start, &layout, obs, &q, true);
     let coarse_stats = ResidualStats::of(&distances(&r0));
-    let j0 = j0.ok_or_else(|| CalibrationError::Diverged("no Jacobian".into()))?;
+    let j0 = j0.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
     let mut ident = identifiability(&j0, &layout, model, opts.rank_tolerance);
     let kept = ident.kept.clone();
     let equations = 3 * obs.len();
@@ -125,7 +125,7 @@ pub fn calibrate(
     let (state, iterations) = solve(start.clone(), &layout, &kept, obs, &q, opts)?;
     let (r, j) = evaluate(&state, &layout, obs, &q, true);
     let residuals = distances(&r);
-    let j = j.ok_or_else(|| CalibrationError::Diverged("no Jacobian".into()))?;
+    let j = j.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
     ident.report.condition_number = condition_number(&j, &kept);
     let estimates = estimates(&start, &state, &layout, &kept, &j, &r);
     // The iterative solver converges to the training set's optimum from anywhere near it, so
@@ -346,7 +346,7 @@ fn solve(
     if finite {
         Ok(out)
     } else {
-        Err(CalibrationError::Diverged("the solution is not finite".into()))
+        Err(CalibrationError::Diverged(Divergence::NotFinite))
     }
 }
 

@@ -12,12 +12,41 @@ pub enum TransformError {
     /// Joint readings that do not fit the model.
     #[error("joints.jointsDeg: {0}")]
     Joints(#[from] JointError),
-    /// The calibration belongs to another robot model or has the wrong shape.
-    #[error("calibration: {0}")]
-    Calibration(String),
-    /// Normals given but not one per point, or not unit-length-able.
-    #[error("normals: {0}")]
-    Normals(String),
+    /// The calibration was made for another robot model.
+    #[error("calibration: was made for robot model `{calibration}`, but the loaded model is `{loaded}`")]
+    OtherRobot {
+        /// The robot model the calibration names.
+        calibration: String,
+        /// The robot model the service runs with.
+        loaded: String,
+    },
+    /// The calibration has deviations for more joints than lie below the scanner mount.
+    #[error("calibration: has MDH deviations for {deltas} joints, the model's scanner mount is joint {mount_joint}")]
+    TooManyDeviations {
+        /// Joints with deviations.
+        deltas: usize,
+        /// The joint carrying the scanner.
+        mount_joint: usize,
+    },
+    /// A deviation names a joint the model does not have.
+    #[error("calibration: MDH deviation for joint {joint} outside 1..={joints}")]
+    UnknownJoint {
+        /// The joint named.
+        joint: usize,
+        /// Joints in the model.
+        joints: usize,
+    },
+    /// Normals given, but not one per point.
+    #[error("normals: {normals} normals for {points} points; give one per point or none")]
+    NormalCount {
+        /// Normals given.
+        normals: usize,
+        /// Points given.
+        points: usize,
+    },
+    /// A normal that cannot be made unit length.
+    #[error("normals[{0}] is zero, NaN or infinite")]
+    BadNormal(usize),
     /// A point is NaN or infinite.
     #[error("points[{0}]: has a NaN or infinite coordinate")]
     Point(usize),
@@ -27,26 +56,16 @@ pub enum TransformError {
 pub fn scanner_to_base(model: &RobotModel, cal: &Calibration, joints_deg: &[f64]) -> Result<Iso3, TransformError> {
     model.check_joints(joints_deg)?;
     if cal.robot_model != model.name {
-        return Err(TransformError::Calibration(format!(
-            "was made for robot model `{}`, but the loaded model is `{}`",
-            cal.robot_model, model.name
-        )));
+        return Err(TransformError::OtherRobot { calibration: cal.robot_model.clone(), loaded: model.name.clone() });
     }
     if cal.mdh_deltas.len() > model.mount_joint {
-        return Err(TransformError::Calibration(format!(
-            "has MDH deviations for {} joints, the model's scanner mount is joint {}",
-            cal.mdh_deltas.len(),
-            model.mount_joint
-        )));
+        return Err(TransformError::TooManyDeviations { deltas: cal.mdh_deltas.len(), mount_joint: model.mount_joint });
     }
     let mut params = nominal_params(model);
     for d in &cal.mdh_deltas {
         let j = d.joint as usize;
         if j == 0 || j > params.len() {
-            return Err(TransformError::Calibration(format!(
-                "MDH deviation for joint {j} outside 1..={}",
-                params.len()
-            )));
+            return Err(TransformError::UnknownJoint { joint: j, joints: params.len() });
         }
         let v = d.to_internal();
         for k in 0..PER_JOINT {
@@ -68,17 +87,13 @@ pub fn transform_points(
     normals: &[Vec3],
 ) -> Result<(Vec<Pt3>, Vec<Vec3>, Iso3), TransformError> {
     if !normals.is_empty() && normals.len() != points.len() {
-        return Err(TransformError::Normals(format!(
-            "{} normals for {} points; give one per point or none",
-            normals.len(),
-            points.len()
-        )));
+        return Err(TransformError::NormalCount { normals: normals.len(), points: points.len() });
     }
     if let Some(i) = points.iter().position(|p| !p.coords.iter().all(|v| v.is_finite())) {
         return Err(TransformError::Point(i));
     }
     if let Some(i) = normals.iter().position(|n| !(n.iter().all(|v| v.is_finite()) && n.norm() > 1e-12)) {
-        return Err(TransformError::Normals(format!("normals[{i}] is zero, NaN or infinite")));
+        return Err(TransformError::BadNormal(i));
     }
     let t = scanner_to_base(model, cal, joints_deg)?;
     let pts = points.iter().map(|p| t * p).collect();

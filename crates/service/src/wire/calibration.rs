@@ -2,7 +2,7 @@
 
 use super::{field, FieldError};
 use crate::proto;
-use grindvis_core::calibration::sphere::{fit_sphere, SphereFit, SphereFitParams};
+use grindvis_core::calibration::sphere::SphereFit;
 use grindvis_core::calibration::{
     CalibrateOptions, Calibration, CalibrationReport, MdhDeviation, Method, Observation, ResidualStats,
 };
@@ -45,12 +45,36 @@ fn to_vec3(p: &Vec3) -> proto::Vec3 {
     proto::Vec3 { x: p.x, y: p.y, z: p.z }
 }
 
-/// The observations of a `CalibrateRequest`, fitting a sphere to every `sphereCloud`
-/// (known radius `sphereRadiusMm`, or fitted when 0). Returns the observations and the fits.
-pub fn observations(
+/// Where an observation's sphere centre comes from.
+#[derive(Debug, Clone, Copy)]
+pub enum SphereSource<'a> {
+    /// Fitted already (`centerScanner`, mm, scanner frame).
+    Center(Pt3),
+    /// A cloud of the sphere cap to fit (`sphereCloud`).
+    Cloud(&'a proto::PointCloud),
+}
+
+/// One observation of a `CalibrateRequest`, converted and checked, its sphere cloud (if any)
+/// not yet loaded or fitted.
+#[derive(Debug, Clone)]
+pub struct ObservationInput<'a> {
+    /// The robot's joint readings (degrees).
+    pub joints_deg: Vec<f64>,
+    /// The sphere centre, or the cloud to fit it in.
+    pub sphere: SphereSource<'a>,
+    /// The laser tracker's sphere centre in the base frame (mm).
+    pub center_base: Pt3,
+    /// The observation's label.
+    pub label: String,
+}
+
+/// The observations of a `CalibrateRequest` and the known sphere radius (`None`: fit it).
+///
+/// # Errors
+/// A [`FieldError`] naming the first field that is missing or out of range.
+pub fn observation_inputs(
     req: &proto::CalibrateRequest,
-    load_path: PathLoader<'_>,
-) -> Result<(Vec<Observation>, Vec<proto::SphereFitResult>), FieldError> {
+) -> Result<(Vec<ObservationInput<'_>>, Option<f64>), FieldError> {
     use proto::sphere_observation::Scanner;
     let r = req.sphere_radius_mm;
     if !(r == 0.0 || (r.is_finite() && r > 0.0 && r < 1000.0)) {
@@ -60,31 +84,22 @@ pub fn observations(
         ));
     }
     let mut out = Vec::with_capacity(req.observations.len());
-    let mut fits = Vec::new();
     for (i, o) in req.observations.iter().enumerate() {
         let name = format!("observations[{i}]");
         let joints = o.joints.as_ref().ok_or_else(|| field(&format!("{name}.joints"), "is missing"))?;
-        let center_scanner = match &o.scanner {
-            Some(Scanner::CenterScanner(v)) => vec3(&Some(*v), &format!("{name}.centerScanner"))?,
-            Some(Scanner::SphereCloud(c)) => {
-                let fname = format!("{name}.sphereCloud");
-                let pc = cloud(c, &fname, load_path)?;
-                let params =
-                    SphereFitParams { radius_mm: (r > 0.0).then_some(r), seed: i as u64, ..SphereFitParams::default() };
-                let fit = fit_sphere(&pc.points, &params).map_err(|e| field(&fname, e.to_string()))?;
-                fits.push(sphere_fit_result(i as u32, &fit));
-                fit.center
-            }
+        let sphere = match &o.scanner {
+            Some(Scanner::CenterScanner(v)) => SphereSource::Center(vec3(&Some(*v), &format!("{name}.centerScanner"))?),
+            Some(Scanner::SphereCloud(c)) => SphereSource::Cloud(c),
             None => return Err(field(&name, "needs centerScanner or sphereCloud")),
         };
-        out.push(Observation {
+        out.push(ObservationInput {
             joints_deg: joints.joints_deg.clone(),
-            center_scanner,
+            sphere,
             center_base: vec3(&o.center_base, &format!("{name}.centerBase"))?,
             label: o.label.clone(),
         });
     }
-    Ok((out, fits))
+    Ok((out, (r > 0.0).then_some(r)))
 }
 
 /// A sphere fit on the wire.

@@ -1,0 +1,137 @@
+//! Detect: the scan (and an ad hoc sample, or the stored workpiece's cached model) → the
+//! registration, the difference cloud, the targets and their grinding paths; in the robot
+//! base frame too when joint readings are given.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use prost::Message;
+
+use grindvis_core::calibration::scanner_to_base;
+use grindvis_core::inspect::detect_cancellable;
+use grindvis_core::math::{Iso3, Pt3, Vec3};
+use grindvis_core::registration::SampleModel;
+use grindvis_io::store::StoredWorkpiece;
+
+use super::Call;
+use crate::error::RpcError;
+use crate::proto;
+use crate::wire::{self, FieldError};
+
+enum SampleSource {
+    Stored(StoredWorkpiece<proto::Workpiece>),
+    AdHoc(proto::PointCloud),
+}
+
+pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<proto::DetectResponse, RpcError> {
+    let bad = |field: &str, reason: &str| RpcError::Field(FieldError { field: field.into(), reason: reason.into() });
+    // Everything cheap is checked before any compute is spent.
+    let source = match (req.workpiece.is_empty(), req.sample.take()) {
+        (false, None) => {
+            SampleSource::Stored(call.state.workpieces.get(&req.workpiece).map_err(RpcError::store("workpiece"))?)
+        }
+        (true, Some(s)) => SampleSource::AdHoc(s),
+        (false, Some(_)) => return Err(bad("workpiece and sample", "give one of them, not both")),
+        (true, None) => {
+            return Err(bad("workpiece", "is empty; name a stored workpiece or give an ad hoc sample"));
+        }
+    };
+    let defaults = match &source {
+        SampleSource::Stored(w) => w.meta.params,
+        SampleSource::AdHoc(_) => None,
+    };
+    let wire_params = merged_params(defaults.as_ref(), req.params.as_ref());
+    let params = wire::detect_params(&wire_params, "params.")?;
+    let base = match &req.joints {
+        Some(j) => {
+            let (id, cal) = call.state.calibration(&req.calibration_id)?;
+            Some((id, scanner_to_base(&call.state.robot, &cal, &j.joints_deg)?))
+        }
+        None if !req.calibration_id.is_empty() => return Err(bad("joints", "needed when calibration_id is given")),
+        None => None,
+    };
+    let st = Arc::clone(&call.state);
+    // Moved, not copied: an inline scan is tens of MB.
+    let scan_msg = req.scan;
+    let job_params = params.clone();
+    let (result, load_ms) = call
+        .state
+        .compute
+        .run(call.deadline, move |flag| {
+            let t = Instant::now();
+            let scan = st.load_cloud(scan_msg, "scan")?;
+            let params = job_params;
+            let model = match source {
+                SampleSource::Stored(w) => st.workpiece_model(&w, &params.registration)?,
+                SampleSource::AdHoc(s) => {
+                    let sample = st.load_cloud(Some(s), "sample")?;
+                    Arc::new(SampleModel::build(&sample, &params.registration)?)
+                }
+            };
+            let load_ms = t.elapsed().as_secs_f64() * 1e3;
+            let r = detect_cancellable(&model, &scan, &params, &|| flag.is_set())?;
+            Ok::<_, RpcError>((r, load_ms))
+        })
+        .await??;
+    record_stages(&call, &result, load_ms);
+    let mut resp = wire::detect_response(&result, &params, load_ms);
+    if let Some((id, base_from_scanner)) = base {
+        for target in &mut resp.targets {
+            target.path_base = target.path.iter().map(|p| to_base(&base_from_scanner, p)).collect();
+        }
+        resp.calibration_id = id;
+    }
+    Ok(resp)
+}
+
+/// Stage timings into the metrics and one log line.
+fn record_stages(call: &Call, result: &grindvis_core::inspect::DetectResult, load_ms: f64) {
+    let m = &call.state.metrics;
+    let t = &result.registration.timings;
+    for (stage, ms) in [
+        ("load", load_ms),
+        ("downsample", t.downsample_ms),
+        ("normals", t.normals_ms),
+        ("features", t.features_ms),
+        ("coarse", t.coarse_ms),
+        ("icp", t.icp_ms),
+        ("difference", result.timings.difference_ms),
+        ("targets", result.timings.targets_ms),
+    ] {
+        m.stage_ms(stage, ms);
+    }
+    tracing::info!(
+        targets = result.targets.len(),
+        fitness = result.registration.quality.fitness,
+        rmse_mm = result.registration.quality.inlier_rmse_mm,
+        coarse_ms = t.coarse_ms,
+        icp_ms = t.icp_ms,
+        difference_ms = result.timings.difference_ms,
+        "detect stages"
+    );
+}
+
+/// A scanner-frame path point in the base frame (positions move, directions rotate).
+fn to_base(base_from_scanner: &Iso3, p: &proto::PathPoint) -> proto::PathPoint {
+    let pt = |v: &Option<proto::Vec3>| v.map(|v| base_from_scanner * Pt3::new(v.x, v.y, v.z));
+    let dir = |v: &Option<proto::Vec3>| v.map(|v| base_from_scanner.rotation * Vec3::new(v.x, v.y, v.z));
+    let w = |v: Vec3| proto::Vec3 { x: v.x, y: v.y, z: v.z };
+    proto::PathPoint {
+        position: pt(&p.position).map(|q| w(q.coords)),
+        normal: dir(&p.normal).map(w),
+        tangent: dir(&p.tangent).map(w),
+        excess_mm: p.excess_mm,
+    }
+}
+
+/// Workpiece defaults overridden field by field by the request's set (non-default) fields.
+fn merged_params(defaults: Option<&proto::DetectParams>, request: Option<&proto::DetectParams>) -> proto::DetectParams {
+    let mut p = defaults.copied().unwrap_or_default();
+    if let Some(r) = request {
+        // proto3 encodes only non-default fields, so a merge is exactly "request overrides".
+        if p.merge(r.encode_to_vec().as_slice()).is_err() {
+            p = *r;
+        }
+    }
+    p
+}

@@ -1,0 +1,230 @@
+//! [`State`]: what every RPC shares — the configuration, the robot model, the stores, the
+//! model cache, the compute pool and the metrics — and the loaders every RPC uses.
+
+use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
+
+use grindvis_core::calibration::Calibration;
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::registration::{RegistrationParams, SampleModel};
+use grindvis_core::robot::RobotModel;
+use grindvis_io::store::{CalibrationStore, ModelCache, StoreError, StoreProblem, StoredWorkpiece, WorkpieceStore};
+use grindvis_io::{file_err, load_robot_model, CloudIoError};
+
+use crate::config::ServiceConfig;
+use crate::error::{LoadError, RpcError};
+use crate::{compute, metrics, proto, ServeError};
+
+/// Everything the handlers share.
+#[derive(Debug)]
+pub struct State {
+    /// The configuration in effect.
+    pub config: ServiceConfig,
+    /// The robot model calibrations and transforms use.
+    pub robot: RobotModel,
+    /// The canonical scan directory (`path` sources must resolve inside it).
+    pub scan_root: PathBuf,
+    /// The workpiece library.
+    pub workpieces: WorkpieceStore<proto::Workpiece>,
+    /// The calibration history.
+    pub calibrations: CalibrationStore<proto::CalibrateResponse>,
+    /// Built sample models.
+    pub cache: ModelCache,
+    /// The compute pool.
+    pub compute: compute::Compute,
+    /// Metrics.
+    pub metrics: Arc<metrics::Metrics>,
+}
+
+impl State {
+    /// Validates the config, loads the robot model and opens the stores (creating the data
+    /// and scan directories). Returns the records skipped because they could not be read.
+    pub fn open(config: ServiceConfig) -> Result<(Self, Vec<StoreProblem>), ServeError> {
+        config.validate()?;
+        let robot = match &config.robot {
+            Some(p) => load_robot_model(p)?,
+            None => RobotModel::example(),
+        };
+        let (workpieces, mut problems) = WorkpieceStore::open(&config.data_dir.join("workpieces"))?;
+        let (calibrations, p2) = CalibrationStore::open(&config.data_dir.join("calibrations"))?;
+        problems.extend(p2);
+        let scan_dir = config.scan_dir();
+        std::fs::create_dir_all(&scan_dir)
+            .map_err(file_err("creating scan directory", &scan_dir))
+            .map_err(StoreError::from)?;
+        let scan_root = scan_dir
+            .canonicalize()
+            .map_err(file_err("resolving scan directory", &scan_dir))
+            .map_err(StoreError::from)?;
+        let compute = compute::Compute::new(config.compute_threads, config.compute_concurrency, config.queue_length)
+            .map_err(|e| ServeError::Pool(e.to_string()))?;
+        let cache = ModelCache::new(config.model_cache_mb.saturating_mul(1 << 20));
+        let state = Self {
+            config,
+            robot,
+            scan_root,
+            workpieces,
+            calibrations,
+            cache,
+            compute,
+            metrics: Arc::new(metrics::Metrics::default()),
+        };
+        Ok((state, problems))
+    }
+
+    /// Resolves a `path` source strictly inside the scan directory: no `..`, and after
+    /// following symlinks still inside. Escapes are [`LoadError::OutsideScanDir`]
+    /// (`PERMISSION_DENIED`).
+    pub fn resolve_scan_path(&self, rel: &str, field: &str) -> Result<PathBuf, LoadError> {
+        if rel.is_empty() {
+            return Err(LoadError::EmptyPath { field: field.to_string() });
+        }
+        let outside = |why: String| LoadError::OutsideScanDir { field: field.to_string(), path: rel.to_string(), why };
+        let p = Path::new(rel);
+        if p.components().any(|c| matches!(c, Component::ParentDir)) {
+            return Err(outside("contains `..`".into()));
+        }
+        let joined = if p.is_absolute() { p.to_path_buf() } else { self.scan_root.join(p) };
+        let canonical = joined.canonicalize().map_err(|source| {
+            if source.kind() == std::io::ErrorKind::NotFound {
+                LoadError::NotFound { field: field.to_string(), path: rel.to_string() }
+            } else {
+                LoadError::Unreadable { field: field.to_string(), path: joined.clone(), source }
+            }
+        })?;
+        if !canonical.starts_with(&self.scan_root) {
+            return Err(outside(format!("resolves outside the scan directory {}", self.scan_root.display())));
+        }
+        if !canonical.is_file() {
+            return Err(LoadError::NotAFile { field: field.to_string(), path: rel.to_string() });
+        }
+        Ok(canonical)
+    }
+
+    /// A cloud from a wire `PointCloud` (inline, file bytes, or a path in the scan
+    /// directory), within the configured point limit. Taken by value: inline points become
+    /// the cloud without a copy.
+    pub fn load_cloud(&self, c: Option<proto::PointCloud>, field: &str) -> Result<PointCloud, LoadError> {
+        use proto::point_cloud::Source;
+        let max = self.config.max_points;
+        let too_many = |points: usize| LoadError::TooManyPoints { field: field.to_string(), points, max };
+        let parse = |field: String| {
+            move |source| match source {
+                CloudIoError::TooManyPoints { declared, max } => {
+                    LoadError::TooManyPoints { field, points: declared, max }
+                }
+                source => LoadError::Parse { field, source },
+            }
+        };
+        let missing = || LoadError::Missing { field: field.to_string() };
+        let cloud = match c.ok_or_else(missing)?.source {
+            Some(Source::Points(p)) => {
+                if p.xyz.len() / 3 > max {
+                    return Err(too_many(p.xyz.len() / 3));
+                }
+                p.into_cloud(&format!("{field}.points")).map_err(LoadError::Points)?
+            }
+            Some(Source::File(bytes)) => grindvis_io::read_bytes_limited(&bytes, None, Some(max))
+                .map(|l| l.cloud)
+                .map_err(parse(format!("{field}.file")))?,
+            Some(Source::Path(rel)) => {
+                let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
+                grindvis_io::read_file_limited(&path, Some(max))
+                    .map(|l| l.cloud)
+                    .map_err(parse(format!("{field}.path")))?
+            }
+            None => return Err(missing()),
+        };
+        if cloud.len() > max {
+            return Err(too_many(cloud.len()));
+        }
+        if cloud.is_empty() {
+            return Err(LoadError::NoFinitePoints { field: field.to_string() });
+        }
+        Ok(cloud)
+    }
+
+    /// The calibration a request names, or the active one when `id` is empty:
+    /// [`RpcError::NoActiveCalibration`] when none is active, `NOT_FOUND` for an unknown id.
+    pub fn calibration(&self, id: &str) -> Result<(String, Calibration), RpcError> {
+        let rec = match self.calibrations.get(id) {
+            Ok(r) => r,
+            Err(StoreError::NotFound { .. }) if id.is_empty() => return Err(RpcError::NoActiveCalibration),
+            Err(e) => return Err(RpcError::store("calibration_id")(e)),
+        };
+        let cal = rec.calibration.unwrap_or_default();
+        let domain = crate::wire::calibration::calibration_from_proto(&cal, "calibration.")
+            .map_err(|source| RpcError::UnusableCalibration { id: cal.id.clone(), source })?;
+        Ok((cal.id, domain))
+    }
+
+    /// Runs `f` inside the compute pool (so its parallel stages use the pool's threads).
+    pub fn compute_pool_install<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
+        self.compute.install(f)
+    }
+
+    /// Cache key of a workpiece's model: its id and version (creation time) and the
+    /// parameters the model depends on.
+    pub fn model_key(meta: &proto::Workpiece, params: &RegistrationParams) -> String {
+        let created = meta.created.as_ref().map_or((0, 0), |t| (t.seconds, t.nanos));
+        format!(
+            "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
+            meta.id,
+            created,
+            params.voxel_mm,
+            params.normal_radius_mm,
+            params.feature_radius_mm,
+            params.icp_max_distance_mm,
+            params.sample_viewpoint
+        )
+    }
+
+    /// The cached model of a stored workpiece for `params`, building (and caching) it when
+    /// absent. Runs on the compute pool.
+    pub fn workpiece_model(
+        &self,
+        w: &StoredWorkpiece<proto::Workpiece>,
+        params: &RegistrationParams,
+    ) -> Result<Arc<SampleModel>, RpcError> {
+        let key = Self::model_key(&w.meta, params);
+        if let Some(m) = self.cache.get(&key) {
+            self.metrics.cache_hits.inc();
+            return Ok(m);
+        }
+        self.metrics.cache_misses.inc();
+        let t = std::time::Instant::now();
+        let sample = self.workpieces.load_sample(w).map_err(RpcError::store("workpiece"))?;
+        let model = Arc::new(SampleModel::build(&sample, params)?);
+        self.metrics.stage_ms("sample_model", t.elapsed().as_secs_f64() * 1e3);
+        self.cache.insert(&key, &w.meta.id, Arc::clone(&model));
+        self.metrics.cache_bytes.set(self.cache.usage().0 as i64);
+        Ok(model)
+    }
+}
+
+/// Rebuilds the sample models of the stored workpieces in the background after a start, so
+/// the first Detect of each pays only for its scan.
+pub(crate) fn warm_models(state: &Arc<State>) {
+    let list = state.workpieces.list();
+    if list.is_empty() {
+        return;
+    }
+    let st = Arc::clone(state);
+    std::thread::spawn(move || {
+        for meta in list {
+            let Ok(w) = st.workpieces.get(&meta.id) else { continue };
+            let params = meta
+                .params
+                .as_ref()
+                .map(|p| crate::wire::detect_params(p, "params."))
+                .transpose()
+                .ok()
+                .flatten()
+                .unwrap_or_default();
+            let r = st.compute_pool_install(|| st.workpiece_model(&w, &params.registration));
+            if let Err(e) = r {
+                tracing::warn!(workpiece = %meta.id, error = %e, "could not rebuild the sample model");
+            }
+        }
+    });
+}
