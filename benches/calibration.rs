@@ -50,14 +50,14 @@ fn main() {
             );
         }
     }
-    let centre = Pt3::new(10.0, -20.0, 400.0);
-    let cap = simulate_cap(centre, 19.05, 5000, 0.03, 0.005, 7);
+    let center = Pt3::new(10.0, -20.0, 400.0);
+    let cap = simulate_cap(center, 19.05, 5000, 0.03, 0.005, 7);
     for (name, radius) in [("known radius", Some(19.05)), ("free radius", None)] {
         let params = SphereFitParams { radius_mm: radius, ..SphereFitParams::default() };
         let (ms, fit) = best_ms(runs * 4, || fit_sphere(&cap, &params).expect("fit"));
         println!(
-            "sphere fit, 5k-point cap, {name:<13} {ms:8.3} ms  (centre error {:.4} mm, rms {:.4} mm, cap {:.0}°, {} outliers)",
-            (fit.center - centre).norm(),
+            "sphere fit, 5k-point cap, {name:<13} {ms:8.3} ms  (center error {:.4} mm, rms {:.4} mm, cap {:.0}°, {} outliers)",
+            (fit.center - center).norm(),
             fit.rms_mm,
             fit.cap_angle_deg,
             fit.outliers

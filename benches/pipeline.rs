@@ -52,7 +52,7 @@ fn main() {
     let sample_scene = generate(&part, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() });
     let (t_model, model) = best_ms(1, || SampleModel::build(&sample_scene.sample, &params).expect("model"));
     println!("threads {threads}; sample {} points -> model in {t_model:.1} ms (feature level {} points, fine level {} points, voxel {:.3} mm)",
-        sample_scene.sample.len(), model.coarse.cloud.len(), model.fine.cloud.len(), model.scales.voxel_mm);
+        sample_scene.sample.len(), model.feature_level.cloud.len(), model.fine.cloud.len(), model.scales.voxel_mm);
     let sample_file = "sample.ply";
     write_file(&out_dir.join(sample_file), &sample_scene.sample).expect("write sample");
 
@@ -103,7 +103,7 @@ fn main() {
         let (t_fpfh_search_kd, _) =
             best_ms(runs, || search(&|p| idx.radius_nearest(p, fp.radius_mm, fp.max_neighbours + 1).len()));
 
-        // The reference size: ~15k *surface* points (the raw grid above also holds one
+        // The reference size of the Open3D comparison: ~15k *surface* points (the raw grid above also holds one
         // voxel per outlier). Voxel chosen for ~15k dense voxels, outlier voxels dropped.
         let v15 = v * (coarse_surface_points(&scan.points, v) as f64 / 15_000.0).sqrt();
         let surf = voxel_downsample_dense(&scan.points, v15, 0.1);

@@ -22,14 +22,14 @@ fn main() {
     let t = std::time::Instant::now();
     let model = SampleModel::build(&scene.sample, &params).unwrap();
     println!("sample {} pts, model {:?} in {:?}", scene.sample.len(), model.scales, t.elapsed());
-    println!("coarse {} fine {}", model.coarse.cloud.len(), model.fine.cloud.len());
+    println!("coarse {} fine {}", model.feature_level.cloud.len(), model.fine.cloud.len());
     let mut tm = RegistrationTimings::default();
     let feats = ScanFeatures::build(&model, &scene.scan, &params, &mut tm).unwrap();
     println!(
         "scan {} pts spacing {:.3}; coarse {} fine {} icp_src {}; {:?}",
         scene.scan.len(),
         feats.spacing_mm,
-        feats.coarse.cloud.len(),
+        feats.feature_level.cloud.len(),
         feats.fine.len(),
         feats.icp_source.len(),
         tm
@@ -42,8 +42,8 @@ fn main() {
     let good = m
         .iter()
         .filter(|&&(j, i)| {
-            let s = grindvis_core::math::to_point(&model.coarse.cloud.points[j]);
-            let q = grindvis_core::math::to_point(&feats.coarse.cloud.points[i]);
+            let s = grindvis_core::math::to_point(&model.feature_level.cloud.points[j]);
+            let q = grindvis_core::math::to_point(&feats.feature_level.cloud.points[i]);
             (truth * s - q).norm() < 1.5 * model.scales.voxel_mm
         })
         .count();
@@ -71,9 +71,9 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
     let mut d_true = 0.0;
     let mut d_nn = 0.0;
     let mut n = 0;
-    for (i, q) in feats.coarse.cloud.points.iter().enumerate().step_by(25) {
+    for (i, q) in feats.feature_level.cloud.points.iter().enumerate().step_by(25) {
         let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
-        let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
+        let Some(nb) = model.feature_level.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
         }
@@ -104,14 +104,14 @@ pub fn feature_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvi
 pub fn normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &grindvis_core::math::Iso3) {
     let inv = truth.inverse();
     let mut dots = Vec::new();
-    for (i, q) in feats.coarse.cloud.points.iter().enumerate() {
+    for (i, q) in feats.feature_level.cloud.points.iter().enumerate() {
         let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
-        let Some(nb) = model.coarse.grid.nearest(&p) else { continue };
+        let Some(nb) = model.feature_level.grid.nearest(&p) else { continue };
         if nb.distance > 1.0 {
             continue;
         }
-        let ns = truth.rotation * grindvis_core::math::to_vec(&model.coarse.normals()[nb.index]);
-        let nq = grindvis_core::math::to_vec(&feats.coarse.normals()[i]);
+        let ns = truth.rotation * grindvis_core::math::to_vec(&model.feature_level.normals()[nb.index]);
+        let nq = grindvis_core::math::to_vec(&feats.feature_level.normals()[i]);
         dots.push(ns.dot(&nq));
     }
     dots.sort_by(f64::total_cmp);
@@ -132,7 +132,7 @@ pub fn self_match_report(model: &SampleModel) {
     use grindvis_core::features::{compute_fpfh, FpfhParams};
     let iso =
         grindvis_core::math::Iso3::new(nalgebra::Vector3::new(5.0, 3.0, 400.0), nalgebra::Vector3::new(0.5, 1.0, -0.3));
-    let moved = model.coarse.cloud.transformed(&iso);
+    let moved = model.feature_level.cloud.transformed(&iso);
     let idx = KdIndex::new(&moved.points);
     let fp =
         FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
@@ -146,20 +146,20 @@ pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &gri
     use grindvis_core::cloud::KdIndex;
     use grindvis_core::features::{compute_fpfh, FpfhParams};
     let inv = truth.inverse();
-    let pts = &feats.coarse.cloud.points;
+    let pts = &feats.feature_level.cloud.points;
     let mut normals = Vec::new();
     let mut partner = Vec::new();
     for q in pts {
         let p = grindvis_core::math::to_f32(&(inv * grindvis_core::math::to_point(q)));
-        let nb = model.coarse.grid.nearest(&p).unwrap();
-        let n = truth.rotation * grindvis_core::math::to_vec(&model.coarse.normals()[nb.index]);
+        let nb = model.feature_level.grid.nearest(&p).unwrap();
+        let n = truth.rotation * grindvis_core::math::to_vec(&model.feature_level.normals()[nb.index]);
         normals.push([n.x as f32, n.y as f32, n.z as f32]);
         partner.push((nb.index, nb.distance));
     }
     let idx = KdIndex::new(pts);
     let fp =
         FpfhParams { radius_mm: model.scales.feature_radius_mm as f32, max_neighbours: 100, ..FpfhParams::default() };
-    for (label, ns) in [("true normals", &normals[..]), ("pca normals", feats.coarse.normals())] {
+    for (label, ns) in [("true normals", &normals[..]), ("pca normals", feats.feature_level.normals())] {
         let f = compute_fpfh(pts, ns, &idx, &fp);
         let dist = |a: &[f32; 33], b: &[f32; 33]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
         let mut dt = 0.0;
@@ -172,7 +172,7 @@ pub fn true_normal_report(model: &SampleModel, feats: &ScanFeatures, truth: &gri
             dt += dist(&f[i], &model.features[*j]);
             n += 1;
             let nn = model.feature_index.nearest(&f[i]).unwrap().index;
-            let pn = grindvis_core::math::to_point(&model.coarse.cloud.points[nn]);
+            let pn = grindvis_core::math::to_point(&model.feature_level.cloud.points[nn]);
             if (truth * pn - grindvis_core::math::to_point(&pts[i])).norm() < 3.0 {
                 hit += 1;
             }

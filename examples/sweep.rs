@@ -27,7 +27,7 @@ fn main() {
     let per_mesh: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
     let first: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
-    // The sizes of the evaluation's scene generator (shared/data/README.md).
+    // Each mesh at the size of a real part of its kind (tests/data/README.md).
     let mut meshes: Vec<(&str, TriMesh)> = vec![("builtin", builtin_part())];
     for (file, mm) in
         [("fandisk.obj", 160.0), ("featuretype.STL", 150.0), ("idler_riser.STL", 140.0), ("bunny.ply", 155.0)]

@@ -48,7 +48,7 @@ enum Command {
     /// Transform scanner-frame points and normals into the robot base frame: reads a
     /// TransformRequest and a Calibration (or CalibrateResponse), writes a TransformResponse.
     Transform(cli::calib::TransformArgs),
-    /// Fit the target sphere in a cloud (PLY/PCD/XYZ, scanner frame) and print its centre.
+    /// Fit the target sphere in a cloud (PLY/PCD/XYZ, scanner frame) and print its center.
     FitSphere(cli::calib::FitSphereArgs),
     /// Register a sample cloud to a scan and print the registration as JSON.
     Register(cli::register::RegisterArgs),

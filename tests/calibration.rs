@@ -1,13 +1,13 @@
 //! Scanner-to-robot calibration against a simulated cell with known ground truth
 //! (the paper's design: 9 sphere positions in 3 layers × 6 orientations, 10 held-out
-//! positions × 6 orientations, sphere centre 0.03 mm, tracker 0.015 mm, joints 0.001°).
+//! positions × 6 orientations, sphere center 0.03 mm, tracker 0.015 mm, joints 0.001°).
 
 use grindvis_core::calibration::{
-    calibrate, scanner_to_base, transform_points, CalibrateOptions, CalibrationError, Method, Observation,
+    base_from_scanner, calibrate, transform_points, CalibrateOptions, CalibrationError, Method, Observation,
     ResidualStats,
 };
 use grindvis_core::math::{Iso3, Pt3, Vec3};
-use grindvis_core::robot::{mount_to_base, nominal_params};
+use grindvis_core::robot::{base_from_mount, nominal_params};
 use grindvis_synth::cell::{prediction_errors, simulate_cell, CellParams, SimulatedCell, SimulatedObservation};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
@@ -92,10 +92,10 @@ fn perturbed(t: &Iso3, deg: f64, mm: f64) -> Iso3 {
 #[test]
 fn iterative_converges_from_a_poor_start_where_one_linear_step_does_not() {
     let cell = simulate_cell(&CellParams::default());
-    let start = perturbed(&cell.truth.scanner_to_mount, 5.0, 20.0);
+    let start = perturbed(&cell.truth.mount_from_scanner, 5.0, 20.0);
     let o = obs(&cell.train);
     let run = |method| {
-        let opts = CalibrateOptions { method, initial_scanner_to_mount: Some(start), ..CalibrateOptions::default() };
+        let opts = CalibrateOptions { method, initial_mount_from_scanner: Some(start), ..CalibrateOptions::default() };
         let r = calibrate(&cell.model, &o, &opts).unwrap();
         held_out(&cell, &r.calibration)
     };
@@ -147,7 +147,7 @@ fn three_point_coarse_calibration_recovers_the_hand_eye() {
     let model = &cell.model;
     // Three sphere positions seen at one robot pose (paper sec. 3.7, step 1).
     let joints = cell.train[0].true_joints_deg.clone();
-    let t = scanner_to_base(model, &cell.truth, &joints).unwrap();
+    let t = base_from_scanner(model, &cell.truth, &joints).unwrap();
     let mut o = obs(&cell.train);
     for (k, s) in
         [Pt3::new(-40.0, -30.0, 390.0), Pt3::new(50.0, -20.0, 410.0), Pt3::new(0.0, 45.0, 400.0)].iter().enumerate()
@@ -163,8 +163,8 @@ fn three_point_coarse_calibration_recovers_the_hand_eye() {
     let opts = CalibrateOptions { coarse_indices: idx.clone(), ..CalibrateOptions::default() };
     let r = calibrate(model, &o, &opts).unwrap();
     // Nominal kinematics (a few mm off) limit the coarse result; it must still be close.
-    let coarse = r.calibration.scanner_to_mount_coarse;
-    let d = coarse.inverse() * cell.truth.scanner_to_mount;
+    let coarse = r.calibration.mount_from_scanner_coarse;
+    let d = coarse.inverse() * cell.truth.mount_from_scanner;
     assert!(d.translation.vector.norm() < 10.0, "{}", d.translation.vector.norm());
     assert!(d.rotation.angle().to_degrees() < 1.0, "{}", d.rotation.angle().to_degrees());
     // And the paper's eq. 8 is exact when the kinematics are: check against a direct
@@ -179,7 +179,7 @@ fn three_point_coarse_calibration_recovers_the_hand_eye() {
         js.beta_deg += dev.d_beta_deg;
     }
     let exact = grindvis_core::calibration::coarse::three_point(&nominal_params(&truth_model), &o, &idx).unwrap();
-    let e = exact.inverse() * cell.truth.scanner_to_mount;
+    let e = exact.inverse() * cell.truth.mount_from_scanner;
     assert!(e.translation.vector.norm() < 1e-6 && e.rotation.angle() < 1e-9, "{e}");
     let (floor, got) = held_out(&cell, &r.calibration);
     assert!(got.mean_mm <= 1.15 * floor.mean_mm);
@@ -247,7 +247,7 @@ fn bad_input_is_refused_naming_the_field() {
 
     // Collinear coarse points at one pose.
     let joints = cell.train[0].true_joints_deg.clone();
-    let t = scanner_to_base(&cell.model, &cell.truth, &joints).unwrap();
+    let t = base_from_scanner(&cell.model, &cell.truth, &joints).unwrap();
     let mut o = good.clone();
     for z in [380.0, 400.0, 420.0] {
         let s = Pt3::new(0.0, 0.0, z);
@@ -297,8 +297,8 @@ fn transform_matches_an_independent_computation() {
             * Iso3::from_parts(Translation3::identity(), ry * rz)
             * Iso3::translation(0.0, 0.0, jp[2]);
     }
-    assert!((chain.to_homogeneous() - mount_to_base(&p, &q).to_homogeneous()).norm() < 1e-9);
-    let expect = chain * cell.truth.scanner_to_mount;
+    assert!((chain.to_homogeneous() - base_from_mount(&p, &q).to_homogeneous()).norm() < 1e-9);
+    let expect = chain * cell.truth.mount_from_scanner;
     assert!((t.to_homogeneous() - expect.to_homogeneous()).norm() < 1e-9);
     for i in 0..2 {
         assert!((bp[i] - expect * pts[i]).norm() < 1e-9);
@@ -315,7 +315,7 @@ fn transform_matches_an_independent_computation() {
 }
 
 #[test]
-fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
+fn sphere_clouds_give_centers_within_microns_and_the_floor_on_held_out() {
     use grindvis_service::proto;
     use grindvis_synth::sphere::simulate_cap;
     let cell = simulate_cell(&CellParams::default());
@@ -351,9 +351,9 @@ fn sphere_clouds_give_centres_within_microns_and_the_floor_on_held_out() {
     assert_eq!(fits.len(), 54);
     let errs: Vec<f64> =
         o.iter().zip(&cell.train).map(|(a, s)| (a.center_scanner - s.true_center_scanner).norm()).collect();
-    let centre = ResidualStats::of(&errs);
-    eprintln!("sphere centres vs truth: mean {:.4} max {:.4} mm", centre.mean_mm, centre.max_mm);
-    assert!(centre.max_mm < 0.01, "{centre:?}");
+    let center = ResidualStats::of(&errs);
+    eprintln!("sphere centers vs truth: mean {:.4} max {:.4} mm", center.mean_mm, center.max_mm);
+    assert!(center.max_mm < 0.01, "{center:?}");
     let report = calibrate(&cell.model, &o, &CalibrateOptions::default()).unwrap();
     let (floor, got) = held_out(&cell, &report.calibration);
     eprintln!(

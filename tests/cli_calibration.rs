@@ -37,7 +37,7 @@ fn calibrate_then_transform_through_the_cli() {
     let out = bin().args(["calibrate", "--request"]).arg(&req_path).arg("--output").arg(&out_path).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(&out_path).unwrap();
-    // The proto3 JSON names the issue promises.
+    // The proto3 JSON names the contract fixes.
     for key in [
         "scannerToMount",
         "scannerToMountCoarse",
@@ -55,7 +55,7 @@ fn calibrate_then_transform_through_the_cli() {
     assert_eq!(resp.residuals_mm.len(), 54);
     assert!(resp.fit.as_ref().unwrap().mean_mm < 0.1);
 
-    // Transform a held-out sphere centre through the CLI: it lands on the tracker's reading.
+    // Transform a held-out sphere center through the CLI: it lands on the tracker's reading.
     let h = &cell.held_out[7];
     let treq = proto::TransformRequest {
         joints: Some(proto::JointState { joints_deg: h.observation.joints_deg.clone() }),
@@ -72,7 +72,7 @@ fn calibrate_then_transform_through_the_cli() {
     let p = &tresp.points[0];
     let t = h.observation.center_base;
     let err = ((p.x - t.x).powi(2) + (p.y - t.y).powi(2) + (p.z - t.z).powi(2)).sqrt();
-    assert!(err < 0.3, "held-out centre off by {err} mm");
+    assert!(err < 0.3, "held-out center off by {err} mm");
     let n = &tresp.normals[0];
     assert!(((n.x * n.x + n.y * n.y + n.z * n.z).sqrt() - 1.0).abs() < 1e-9, "normals come back unit");
     assert_eq!(tresp.scanner_to_base.len(), 16);
@@ -89,7 +89,7 @@ fn calibrate_then_transform_through_the_cli() {
 }
 
 #[test]
-fn fit_sphere_prints_the_centre() {
+fn fit_sphere_prints_the_center() {
     let dir = tmp("fit");
     let c = Pt3::new(12.0, -8.0, 405.0);
     let pts = simulate_cap(c, 19.05, 5000, 0.03, 0.005, 3);
@@ -100,7 +100,7 @@ fn fit_sphere_prints_the_centre() {
     let r: proto::SphereFitResult = serde_json::from_slice(&out.stdout).unwrap();
     let ce = r.center.unwrap();
     let err = ((ce.x - c.x).powi(2) + (ce.y - c.y).powi(2) + (ce.z - c.z).powi(2)).sqrt();
-    assert!(err < 0.01, "centre off by {err} mm");
+    assert!(err < 0.01, "center off by {err} mm");
     // A flat patch is no sphere: exit 2 with the reason.
     let flat: Vec<[f32; 3]> = (0..2000).map(|i| [(i % 50) as f32 * 0.5, (i / 50) as f32 * 0.5, 400.0]).collect();
     write_file(&path, &grindvis_core::cloud::PointCloud::from_points(flat)).unwrap();

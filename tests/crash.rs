@@ -101,7 +101,7 @@ async fn sigkill_at_random_moments_loses_no_acknowledged_record() {
         let mut c = connect(port).await;
         let deadline = Instant::now() + Duration::from_millis(rng.range(30.0, 400.0) as u64);
         let mut in_flight: Option<Op> = None;
-        // Issue operations until the kill moment; the one running then is "in flight".
+        // Send operations until the kill moment; the one running then is "in flight".
         while Instant::now() < deadline {
             op_no += 1;
             let op = if rng.uniform() < 0.6 {

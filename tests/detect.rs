@@ -1,8 +1,8 @@
-//! Detect against ground truth (issue 3): the path found on a synthetic scene must follow the
+//! Detect against ground truth: the path found on a synthetic scene must follow the
 //! true crest of the weld bead, cover it, carry the true surface normal and bead height; a
 //! clean scan gives no target; clutter (outliers, a table) adds none.
 
-use grindvis_core::inspect::{detect, DetectParams, DetectResult, PathMode};
+use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult, PathMode};
 use grindvis_core::registration::SampleModel;
 use grindvis_synth::{builtin_part, distance_to_polyline, generate, Ridge, RidgeSpec, Scene, SceneParams};
 use nalgebra::Vector3;
@@ -175,7 +175,7 @@ fn outliers_and_a_table_add_no_targets() {
     assert!(run(&clean, &DetectParams::default()).targets.is_empty());
 }
 
-/// Other parts from ../shared/data (copied to tests/data with provenance): when the
+/// Other parts (tests/data, with their provenance): when the
 /// registration is accepted, the path must be right; a refusal is allowed, a wrong path not.
 #[test]
 fn other_meshes_give_right_paths_or_refuse() {
@@ -214,10 +214,12 @@ fn other_meshes_give_right_paths_or_refuse() {
             let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
             let r = match detect(&model, &scene.scan, &params) {
                 Ok(r) => r,
-                Err(e) => {
-                    eprintln!("{name} seed {seed}: refused ({e})");
+                // Only the gate's refusal is a refusal; any other error is a defect.
+                Err(DetectError::Unreliable { failure, .. }) => {
+                    eprintln!("{name} seed {seed}: refused ({failure})");
                     continue;
                 }
+                Err(e) => panic!("{name} seed {seed}: {e}"),
             };
             accepted += 1;
             let on_ridge: Vec<bool> = r

@@ -272,7 +272,7 @@ fn write_seed_corpus() {
 }
 
 mod seeds {
-    use grindvis_core::calibration::scanner_to_base;
+    use grindvis_core::calibration::base_from_scanner;
     use grindvis_core::cloud::PointCloud;
     use grindvis_io::{write_pcd, write_ply, write_xyz};
     use grindvis_service::proto;
@@ -515,7 +515,7 @@ mod seeds {
         };
         // Three more sphere positions seen from one robot pose, for the three-point start.
         let pose = &cell.train[0].observation.joints_deg;
-        let t = scanner_to_base(&cell.model, &cell.truth, pose).unwrap();
+        let t = base_from_scanner(&cell.model, &cell.truth, pose).unwrap();
         let mut three = centers.observations.clone();
         for (k, c) in [[0.0, 0.0, 400.0], [60.0, 0.0, 390.0], [0.0, 50.0, 420.0]].iter().enumerate() {
             let c = grindvis_core::math::Pt3::new(c[0], c[1], c[2]);

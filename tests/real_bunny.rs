@@ -32,10 +32,10 @@ fn bunny_views_register_consistently_both_ways() {
     // scan's frame is away from the sensor); put the viewpoint well in front of the cloud.
     let params = |c: &PointCloud| {
         let (lo, hi) = c.bounds().unwrap();
-        let centre = [(lo[0] + hi[0]) as f64 / 2.0, (lo[1] + hi[1]) as f64 / 2.0, (lo[2] + hi[2]) as f64 / 2.0];
+        let center = [(lo[0] + hi[0]) as f64 / 2.0, (lo[1] + hi[1]) as f64 / 2.0, (lo[2] + hi[2]) as f64 / 2.0];
         RegistrationParams {
-            viewpoint: [centre[0], centre[1], centre[2] + 1000.0],
-            sample_viewpoint: [centre[0], centre[1], centre[2] + 1000.0],
+            viewpoint: [center[0], center[1], center[2] + 1000.0],
+            sample_viewpoint: [center[0], center[1], center[2] + 1000.0],
             ..RegistrationParams::default()
         }
     };

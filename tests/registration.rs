@@ -122,7 +122,7 @@ fn point_to_point_icp_is_available() {
     let (_, err) = run(&scene, &params);
     eprintln!("point-to-point: error {err:.4} mm");
     // Point-to-point on independently resampled surfaces stalls at a fraction of the
-    // spacing (the 0.2-0.5 mm the issue measured with PCL; 0.21 mm here); it must still land
+    // spacing (0.2-0.5 mm in PCL; 0.21 mm here); it must still land
     // in the right basin. Point-to-plane, the default, reaches 0.01-0.03 mm on the same scenes.
     assert!(err < 0.3, "pose error {err} mm");
 }
@@ -170,8 +170,8 @@ fn empty_and_tiny_inputs_are_errors_not_panics() {
     assert!(SampleModel::build(&scene.sample, &bad).is_err());
 }
 
-/// The fourth mesh of ../shared/data (trimesh's fandisk, 160 mm), with its provenance in
-/// tests/data/README.md: every view registers or is refused, never a wrong pose.
+/// trimesh's fandisk (160 mm; provenance in tests/data/README.md): every view registers or is
+/// refused, never a wrong pose, and at least five of the six register to 0.05 mm.
 #[test]
 fn fandisk_views_register_or_are_refused() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fandisk.obj");
@@ -195,4 +195,5 @@ fn fandisk_views_register_or_are_refused() {
         }
     }
     eprintln!("fandisk: {right} of 6 registered");
+    assert!(right >= 5, "only {right} of 6 fandisk views registered to 0.05 mm");
 }

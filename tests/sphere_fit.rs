@@ -31,7 +31,7 @@ fn free_radius_fit_of_a_19mm_cap_is_accurate_to_microns() {
         let pts = simulate_cap(truth(), BALL_MM, 5000, 0.03, 0.005, seed);
         let fit = fit_sphere(&pts, &params(None, seed)).unwrap();
         let err = (fit.center - truth()).norm();
-        assert!(err < 0.004, "seed {seed}: centre off by {err} mm");
+        assert!(err < 0.004, "seed {seed}: center off by {err} mm");
         assert!((fit.radius_mm - BALL_MM).abs() < 0.0015, "seed {seed}: radius {}", fit.radius_mm);
         // Residual = ray noise × cos(incidence): 0.03 / √3 ≈ 0.017 mm over the cap.
         assert!(fit.rms_mm > 0.010 && fit.rms_mm < 0.020, "seed {seed}: rms {}", fit.rms_mm);
@@ -39,7 +39,7 @@ fn free_radius_fit_of_a_19mm_cap_is_accurate_to_microns() {
         assert_eq!(fit.non_finite, 0);
         // The count is of the points outside the band about the fitted sphere; every injected
         // outlier off the true surface (by ≥ 0.5 mm, or a box point) is among them, and the
-        // 0.05 mm band also drops the noise tail of the cap centre (about 2 % of the points).
+        // 0.05 mm band also drops the noise tail of the cap center (about 2 % of the points).
         let off = |p: &[f32; 3], c: Pt3, r: f64| ((to_point(p) - c).norm() - r).abs();
         let outside = pts.iter().filter(|p| off(p, fit.center, fit.radius_mm) > fit.inlier_band_mm).count();
         // (± a point or two at the band edge: the set was chosen before the last LM step.)
@@ -61,7 +61,7 @@ fn known_radius_fit_is_accurate_for_both_ball_sizes() {
             let fit = fit_sphere(&pts, &params(Some(radius), seed)).unwrap();
             let err = (fit.center - truth()).norm();
             // σ(z) ≈ 0.5 µm with the radius known.
-            assert!(err < 0.002, "r {radius} seed {seed}: centre off by {err} mm");
+            assert!(err < 0.002, "r {radius} seed {seed}: center off by {err} mm");
             assert_eq!(fit.radius_mm, radius);
         }
     }
@@ -73,7 +73,7 @@ fn small_ball_free_fit_is_accurate() {
         let pts = simulate_cap(truth(), 12.7, 5000, 0.03, 0.005, 200 + seed);
         let fit = fit_sphere(&pts, &params(None, seed)).unwrap();
         let err = (fit.center - truth()).norm();
-        assert!(err < 0.004, "seed {seed}: centre off by {err} mm");
+        assert!(err < 0.004, "seed {seed}: center off by {err} mm");
         assert!((fit.radius_mm - 12.7).abs() < 0.0015, "seed {seed}: radius {}", fit.radius_mm);
     }
 }
@@ -84,14 +84,14 @@ fn thirty_percent_outliers_are_rejected() {
         let pts = simulate_cap(truth(), BALL_MM, 5000, 0.03, 0.3, seed);
         let fit = fit_sphere(&pts, &params(None, seed)).unwrap();
         let err = (fit.center - truth()).norm();
-        assert!(err < 0.005, "seed {seed}: centre off by {err} mm");
+        assert!(err < 0.005, "seed {seed}: center off by {err} mm");
         assert!(fit.outliers >= 1500 && fit.outliers < 1500 + 150, "seed {seed}: {} outliers", fit.outliers);
     }
 }
 
 #[test]
 fn ball_in_front_of_a_plate_is_found_without_a_band() {
-    // 3 000 points on the ball, ~5 600 on a plate 25 mm behind its centre: 65 % structured
+    // 3 000 points on the ball, ~5 600 on a plate 25 mm behind its center: 65 % structured
     // outliers, beyond what a median (LMedS) score tolerates.
     let mut pts = simulate_cap(truth(), BALL_MM, 3000, 0.03, 0.0, 17);
     let mut rng = Rng::new(18);
@@ -111,7 +111,7 @@ fn ball_in_front_of_a_plate_is_found_without_a_band() {
 }
 
 #[test]
-fn reported_centre_uncertainty_matches_the_scatter_over_seeds() {
+fn reported_center_uncertainty_matches_the_scatter_over_seeds() {
     // A 60° cap with a free radius: σ along the view axis ≈ 11 µm, across it ≈ 1.6 µm.
     let n = 30;
     let (mut sq, mut predicted) = (Vec3::zeros(), Vec3::zeros());
@@ -177,7 +177,7 @@ fn fifteen_degree_cap_is_refused_for_its_cap_angle() {
 
 #[test]
 fn forty_degree_cap_is_accurate_with_a_known_radius() {
-    // With the radius known a 40° cap still fixes the centre to a few µm (σ ≈ 2.5 µm across
+    // With the radius known a 40° cap still fixes the center to a few µm (σ ≈ 2.5 µm across
     // the view axis, 0.4 µm along it); free, the view-axis σ is ≈ 25 µm.
     let pts = simulate_cap_limited(truth(), BALL_MM, 5000, 0.03, 0.005, 40.0, 6);
     let fit = fit_sphere(&pts, &params(Some(BALL_MM), 1)).unwrap();

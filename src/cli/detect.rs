@@ -93,7 +93,7 @@ fn detect_files(
     progress.stage(&format!(
         "sample model: voxel {:.3} mm, {} feature points",
         model.scales.voxel_mm,
-        model.coarse.cloud.len()
+        model.feature_level.cloud.len()
     ));
     let result = match detect(&model, &scan.cloud, &params) {
         Ok(r) => r,

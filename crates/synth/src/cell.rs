@@ -1,7 +1,7 @@
 //! A simulated calibration cell (paper sec. 5.2): a 6-axis robot with known MDH deviations,
 //! a scanner on joint 4 with a known hand-eye `⁴ₛT`, a target sphere placed at positions in
 //! layers and observed from several robot orientations, with sensor noise on the scanner's
-//! sphere centre, the laser tracker and the joint readings.
+//! sphere center, the laser tracker and the joint readings.
 //!
 //! The robot poses are found by inverse kinematics of the true robot so that the sphere sits
 //! about `range_mm` in front of the scanner, with the forearm roll (joint 4) spread over the
@@ -14,7 +14,7 @@ use grindvis_core::calibration::{Calibration, MdhDeviation, Observation};
 use grindvis_core::math::{Iso3, Pt3, Vec3};
 use grindvis_core::rng::Rng;
 use grindvis_core::robot::kinematics::PER_JOINT;
-use grindvis_core::robot::{mount_to_base, nominal_params, JointParams, RobotModel};
+use grindvis_core::robot::{base_from_mount, nominal_params, JointParams, RobotModel};
 
 /// The simulator's knobs. Lengths mm, angles degrees.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,7 +23,7 @@ pub struct CellParams {
     pub seed: u64,
     /// Multiplier of the true MDH deviations (1 = the magnitude of the paper's Table 2).
     pub deviation_scale: f64,
-    /// Per-axis σ of the scanner's sphere-centre measurement.
+    /// Per-axis σ of the scanner's sphere-center measurement.
     pub center_noise_mm: f64,
     /// Per-axis σ of the laser tracker.
     pub tracker_noise_mm: f64,
@@ -67,9 +67,9 @@ impl Default for CellParams {
 pub struct SimulatedObservation {
     /// What the sensors report (noisy).
     pub observation: Observation,
-    /// The true sphere centre in the scanner frame.
+    /// The true sphere center in the scanner frame.
     pub true_center_scanner: Pt3,
-    /// The true sphere centre in the tracker frame.
+    /// The true sphere center in the tracker frame.
     pub true_center_base: Pt3,
     /// The true joint readings, degrees.
     pub true_joints_deg: Vec<f64>,
@@ -127,7 +127,7 @@ fn solve_pose(
     seed: [f64; 4],
 ) -> Option<Vec<f64>> {
     let f = |q: &[f64; 4]| -> Vec3 {
-        let t = base * mount_to_base(params, q) * hand_eye;
+        let t = base * base_from_mount(params, q) * hand_eye;
         (t.inverse() * p) - target
     };
     let mut q = seed;
@@ -224,8 +224,8 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
         })
         .collect();
     let truth = Calibration {
-        scanner_to_mount: paper_hand_eye(),
-        scanner_to_mount_coarse: paper_hand_eye(),
+        mount_from_scanner: paper_hand_eye(),
+        mount_from_scanner_coarse: paper_hand_eye(),
         mdh_deltas,
         base_correction: (params.base_offset != Iso3::identity()).then_some(params.base_offset),
         robot_model: model.name.clone(),
@@ -250,7 +250,7 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
                 let q1 = p.y.atan2(p.x);
                 let seeds = [[q1, 0.0, 0.0, q4], [q1, -0.5, 0.5, q4], [q1, 0.4, -0.3, q4], [q1, -0.9, 1.2, q4]];
                 let Some(q) = seeds.iter().find_map(|s| {
-                    solve_pose(&tp, &truth.scanner_to_mount, &params.base_offset, &model, p, &target, *s)
+                    solve_pose(&tp, &truth.mount_from_scanner, &params.base_offset, &model, p, &target, *s)
                 }) else {
                     continue;
                 };
@@ -280,13 +280,13 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
 }
 
 /// Prediction error (mm) of each observation under a calibration: distance between the
-/// tracker centre and `scanner_to_base · center_scanner`, from the observation's (noisy)
+/// tracker center and `base_from_scanner · center_scanner`, from the observation's (noisy)
 /// readings. With the true calibration this is the sensors' noise floor.
 pub fn prediction_errors(model: &RobotModel, cal: &Calibration, obs: &[SimulatedObservation]) -> Vec<f64> {
     obs.iter()
         .map(|s| {
             let o = &s.observation;
-            match grindvis_core::calibration::scanner_to_base(model, cal, &o.joints_deg) {
+            match grindvis_core::calibration::base_from_scanner(model, cal, &o.joints_deg) {
                 Ok(t) => (o.center_base - t * o.center_scanner).norm(),
                 Err(_) => f64::INFINITY,
             }

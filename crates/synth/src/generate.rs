@@ -117,7 +117,7 @@ fn make_scan(
 }
 
 /// Random rotation (axis uniform on the sphere, angle uniform up to the maximum) about the
-/// mesh's bounding-box centre, which lands at `(±offset, ±offset, distance)`.
+/// mesh's bounding-box center, which lands at `(±offset, ±offset, distance)`.
 pub(super) fn random_pose(mesh: &TriMesh, p: &SceneParams, rng: &mut Rng) -> Iso3 {
     let axis = rng.unit_vector();
     let angle = rng.uniform() * p.max_rotation_deg.to_radians();
@@ -127,14 +127,14 @@ pub(super) fn random_pose(mesh: &TriMesh, p: &SceneParams, rng: &mut Rng) -> Iso
         rng.range(-1.0, 1.0) * p.lateral_offset_mm,
         p.distance_mm,
     );
-    let c = Vector3::from(mesh.bbox_centre());
+    let c = Vector3::from(mesh.bbox_center());
     Iso3::from_parts(Translation3::from(target - rot * c), rot)
 }
 
 /// Image grid for the occlusion rays: cells of about the spacing (or the typical triangle
 /// size) at the part's distance.
 fn ray_grid(posed: &TriMesh, spacing: f64) -> RayGrid<'_> {
-    let dist = norm(posed.bbox_centre()).max(1.0);
+    let dist = norm(posed.bbox_center()).max(1.0);
     let typical = (posed.area() / posed.triangles.len().max(1) as f64).sqrt();
     RayGrid::new(posed, 2.0 * spacing.max(typical) / dist)
 }
@@ -147,7 +147,7 @@ fn make_sample(mesh: &TriMesh, p: &SceneParams, min_cos: f64) -> PointCloud {
         return PointCloud::with_normals(pts.iter().map(f).collect(), normals.iter().map(f).collect());
     }
     // A single scan of the defect-free part in its own orientation at the nominal distance.
-    let c = mesh.bbox_centre();
+    let c = mesh.bbox_center();
     let shift = [-c[0], -c[1], p.distance_mm - c[2]];
     let posed = mesh.transformed(&Iso3::translation(shift[0], shift[1], shift[2]));
     let rays = ray_grid(&posed, p.spacing_mm);
@@ -162,9 +162,9 @@ fn make_sample(mesh: &TriMesh, p: &SceneParams, min_cos: f64) -> PointCloud {
     PointCloud::from_points(points)
 }
 
-/// Places each requested ridge: 32 random candidates (centre on a visible point, random
+/// Places each requested ridge: 32 random candidates (center on a visible point, random
 /// tangent direction and bend), keeping the traceable one with the best visible support
-/// (centre line and both footprint edges covered by scan points — so away from the crop
+/// (center line and both footprint edges covered by scan points — so away from the crop
 /// edge and the silhouette — clear of earlier ridges), less a penalty for sharp bends of
 /// the ground under it.
 fn place_ridges(

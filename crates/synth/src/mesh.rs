@@ -60,8 +60,8 @@ impl TriMesh {
         }))
     }
 
-    /// Centre of the bounding box (mm); the origin for an empty mesh.
-    pub fn bbox_centre(&self) -> [f64; 3] {
+    /// Center of the bounding box (mm); the origin for an empty mesh.
+    pub fn bbox_center(&self) -> [f64; 3] {
         self.bounds().map_or([0.0; 3], |(lo, hi)| scale(add(lo, hi), 0.5))
     }
 
@@ -70,11 +70,11 @@ impl TriMesh {
         self.bounds().map_or([0.0; 3], |(lo, hi)| sub(hi, lo))
     }
 
-    /// The mesh translated so its bounding-box centre is the origin, then scaled uniformly
+    /// The mesh translated so its bounding-box center is the origin, then scaled uniformly
     /// so the longest bounding-box side is `longest_mm` (e.g. a CAD part in inches to a
-    /// 150 mm part). A mesh with zero extent, or a non-positive `longest_mm`, is only centred.
+    /// 150 mm part). A mesh with zero extent, or a non-positive `longest_mm`, is only centerd.
     pub fn scaled_to_longest_side(&self, longest_mm: f64) -> TriMesh {
-        let c = self.bbox_centre();
+        let c = self.bbox_center();
         let e = self.extent();
         let longest = e[0].max(e[1]).max(e[2]);
         let s = if longest > 0.0 && longest_mm > 0.0 && longest_mm.is_finite() { longest_mm / longest } else { 1.0 };
@@ -245,10 +245,10 @@ mod tests {
     }
 
     #[test]
-    fn scaled_and_centred() {
+    fn scaled_and_centerd() {
         let m = cuboid([2.0, 1.0, 0.5]).transformed(&Iso3::translation(5.0, 6.0, 7.0));
         let s = m.scaled_to_longest_side(100.0);
-        assert!(norm(s.bbox_centre()) < 1e-9);
+        assert!(norm(s.bbox_center()) < 1e-9);
         let e = s.extent();
         assert!((e[0] - 100.0).abs() < 1e-9 && (e[1] - 50.0).abs() < 1e-9);
     }

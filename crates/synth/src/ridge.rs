@@ -32,7 +32,7 @@ pub(crate) struct Walk {
     pub min_cos: f64,
 }
 
-/// Traces a curve of arc length `walk.length` (mm) over the surface, centred at `start` (on
+/// Traces a curve of arc length `walk.length` (mm) over the surface, centerd at `start` (on
 /// the mesh, outward normal `n0`) and leaving it along `dir` (unit, tangent), turning about
 /// the normal at `walk.turn_rate`. Every sample is re-projected onto the mesh (closest
 /// point). `None` when the curve leaves the visible surface, crosses a sharp edge or gets
@@ -83,7 +83,7 @@ pub(crate) fn trace(grid: &TriGrid, mesh: &TriMesh, start: V3, n0: V3, dir: V3, 
     Some(Footing { base, normals })
 }
 
-/// Fraction of probes along the footing (centre line and both footprint edges) that have a
+/// Fraction of probes along the footing (center line and both footprint edges) that have a
 /// visible scan point within `radius` mm and keep clear of `taken` footings (with their
 /// half widths).
 pub(crate) fn support(

@@ -59,10 +59,10 @@ pub struct SceneParams {
     /// Largest rotation of the part (degrees): random axis, angle uniform in
     /// `[0, max_rotation_deg]`. Default 180; clamped to 0–180.
     pub max_rotation_deg: f64,
-    /// Distance of the part's bounding-box centre in front of the scanner, along +z (mm).
+    /// Distance of the part's bounding-box center in front of the scanner, along +z (mm).
     /// Default 400.
     pub distance_mm: f64,
-    /// Largest random offset of the part centre off the optical axis, in x and y (mm).
+    /// Largest random offset of the part center off the optical axis, in x and y (mm).
     /// Default 5.
     pub lateral_offset_mm: f64,
     /// Largest angle between a surface normal and the viewing ray for the scanner to see

@@ -23,9 +23,9 @@ pub fn simulate_cap(
 ///
 /// Samples `points` points uniformly by area on the visible cap — the part of the sphere
 /// facing the origin, further limited to a cap of full opening angle `max_cap_angle_deg`
-/// about the centre-to-scanner direction — adds Gaussian range noise of `noise_mm` (σ, mm)
+/// about the center-to-scanner direction — adds Gaussian range noise of `noise_mm` (σ, mm)
 /// along each viewing ray, then replaces `round(outlier_fraction · points)` points by
-/// outliers: half uniform in a box of ±2 radii around the centre, half pushed 0.5–3 mm off
+/// outliers: half uniform in a box of ±2 radii around the center, half pushed 0.5–3 mm off
 /// the surface along its normal. Returns an empty cloud if the origin is inside the sphere.
 pub fn simulate_cap_limited(
     center: Pt3,

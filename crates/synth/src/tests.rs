@@ -51,9 +51,9 @@ fn rotation_is_bounded_and_part_is_in_front() {
         let mut rng = Rng::stream(seed, 1);
         let pose = super::generate::random_pose(part(), &params, &mut rng);
         assert!(pose.rotation.angle() <= 30f64.to_radians() + 1e-12);
-        let c = part().bbox_centre();
-        let centre = pose.transform_point(&nalgebra::Point3::new(c[0], c[1], c[2]));
-        assert!((centre.z - 400.0).abs() < 1e-9 && centre.x.abs() <= 5.0 && centre.y.abs() <= 5.0);
+        let c = part().bbox_center();
+        let center = pose.transform_point(&nalgebra::Point3::new(c[0], c[1], c[2]));
+        assert!((center.z - 400.0).abs() < 1e-9 && center.x.abs() <= 5.0 && center.y.abs() <= 5.0);
     }
 }
 

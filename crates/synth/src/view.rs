@@ -57,8 +57,8 @@ pub(crate) fn crop(view: &mut Vec<ViewPoint>, fraction: f64, rng: &mut Rng) {
     if view.is_empty() || fraction <= 0.0 {
         return;
     }
-    let centre = view.iter().fold([0.0; 3], |acc, v| axpy(acc, v.p, 1.0 / view.len() as f64));
-    let sight = normalize(centre).unwrap_or([0.0, 0.0, 1.0]);
+    let center = view.iter().fold([0.0; 3], |acc, v| axpy(acc, v.p, 1.0 / view.len() as f64));
+    let sight = normalize(center).unwrap_or([0.0, 0.0, 1.0]);
     let phi = rng.range(0.0, std::f64::consts::TAU);
     let d = rotate_about(any_perpendicular(sight), sight, phi);
     let mut proj: Vec<f64> = view.iter().map(|v| dot(v.p, d)).collect();

@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use super::{CalibrationError, Observation};
 use crate::math::{Iso3, Pt3, Vec3};
 use crate::registration::kabsch::rigid_fit;
-use crate::robot::{mount_to_base, JointParams};
+use crate::robot::{base_from_mount, JointParams};
 
 /// Smallest angle (degrees) the three coarse points must span at the first point.
 const MIN_SPREAD_DEG: f64 = 5.0;
@@ -33,7 +33,7 @@ pub fn three_point_frame(o: &Pt3, a: &Pt3, b: &Pt3) -> Option<Iso3> {
 /// Paper eq. 8: `⁴ₛT = ᴮ₄T⁻¹ · P_B · P_S⁻¹` from three observations taken at one robot pose.
 ///
 /// `indices` are positions in `obs` (`coarseIndices` on the wire); the three must share
-/// their joint readings (within 0.001°) and their sphere centres must not be collinear.
+/// their joint readings (within 0.001°) and their sphere centers must not be collinear.
 pub fn three_point(params: &[JointParams], obs: &[Observation], indices: &[usize]) -> Result<Iso3, CalibrationError> {
     let [i, j, k] = <[usize; 3]>::try_from(indices).map_err(|_| {
         CalibrationError::field("coarseIndices", format!("needs exactly 3 indices, got {}", indices.len()))
@@ -70,12 +70,12 @@ pub fn three_point(params: &[JointParams], obs: &[Observation], indices: &[usize
     let pb = three_point_frame(&obs[i].center_base, &obs[j].center_base, &obs[k].center_base)
         .ok_or_else(|| collinear("base"))?;
     let q: Vec<f64> = obs[i].joints_deg.iter().map(|d| d.to_radians()).collect();
-    let t = mount_to_base(params, &q);
+    let t = base_from_mount(params, &q);
     Ok(t.inverse() * pb * ps.inverse())
 }
 
 /// Default coarse start: the least-squares rigid fit (Kabsch) of every observation's scanner
-/// centre to its tracker centre brought into the mount frame by the nominal kinematics,
+/// center to its tracker center brought into the mount frame by the nominal kinematics,
 /// `ᴮ₄T(qᵢ)⁻¹ · ᴮXᵢ`. Uses all observations, so it averages noise the three-point method
 /// keeps.
 pub fn least_squares(params: &[JointParams], obs: &[Observation]) -> Result<Iso3, CalibrationError> {
@@ -83,19 +83,19 @@ pub fn least_squares(params: &[JointParams], obs: &[Observation]) -> Result<Iso3
         .iter()
         .map(|o| {
             let q: Vec<f64> = o.joints_deg.iter().map(|d| d.to_radians()).collect();
-            (o.center_scanner, mount_to_base(params, &q).inverse() * o.center_base, 1.0)
+            (o.center_scanner, base_from_mount(params, &q).inverse() * o.center_base, 1.0)
         })
         .collect();
     rigid_fit(pairs.iter().copied()).ok_or_else(|| {
         CalibrationError::field(
             "observations",
-            "the sphere centres in the scanner frame are (nearly) collinear; observe the sphere at several \
+            "the sphere centers in the scanner frame are (nearly) collinear; observe the sphere at several \
              positions that span the scanner's field of view in all three directions",
         )
     })
 }
 
-/// Spread of the scanner-frame centres: the smallest singular value of their scatter, mm.
+/// Spread of the scanner-frame centers: the smallest singular value of their scatter, mm.
 pub fn scanner_spread(obs: &[Observation]) -> f64 {
     if obs.is_empty() {
         return 0.0;

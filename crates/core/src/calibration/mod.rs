@@ -2,7 +2,7 @@
 //! least-squares starts, the detection error model (eq. 9–17) and its solvers,
 //! identifiability, and the Transform of scanner-frame data into the base frame (eq. 1).
 //!
-//! The model: a sphere centre `ˢX` seen by the scanner at joint readings `q` lies at
+//! The model: a sphere center `ˢX` seen by the scanner at joint readings `q` lies at
 //! `ᴮX = C · ᴮ₄T(q; nominal + Δ) · ⁴ₛT · ˢX` in the base (laser-tracker) frame, where `C` is the
 //! optional base-frame correction (identity unless requested). [`calibrate`] estimates
 //! `⁴ₛT` and the MDH deviations `Δ` (and `C`) from observations.
@@ -24,19 +24,19 @@ pub mod transform;
 
 pub use solve::{calibrate, CalibrateOptions, CalibrationReport, Method};
 pub use sphere::{fit_sphere, SphereFit, SphereFitError, SphereFitParams};
-pub use transform::{scanner_to_base, transform_points, TransformError};
+pub use transform::{base_from_scanner, transform_points, TransformError};
 
 use crate::math::{Iso3, Pt3};
 
-/// One target-sphere observation: the sphere centre seen by the scanner, the joint readings
-/// at that moment, and the laser tracker's measurement of the same centre.
+/// One target-sphere observation: the sphere center seen by the scanner, the joint readings
+/// at that moment, and the laser tracker's measurement of the same center.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
     /// Joint readings in degrees, joint 1 first (as many as the robot model has joints).
     pub joints_deg: Vec<f64>,
-    /// Sphere centre in the scanner frame, mm.
+    /// Sphere center in the scanner frame, mm.
     pub center_scanner: Pt3,
-    /// Sphere centre in the base (tracker) frame, mm.
+    /// Sphere center in the base (tracker) frame, mm.
     pub center_base: Pt3,
     /// Free-form label, echoed in messages.
     pub label: String,
@@ -88,9 +88,9 @@ impl MdhDeviation {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     /// `⁴ₛT` after accurate calibration: scanner frame into the mount frame.
-    pub scanner_to_mount: Iso3,
+    pub mount_from_scanner: Iso3,
     /// `⁴ₛT` of the coarse calibration the fit started from.
-    pub scanner_to_mount_coarse: Iso3,
+    pub mount_from_scanner_coarse: Iso3,
     /// Deviations of joints 1..mount from the nominal table.
     pub mdh_deltas: Vec<MdhDeviation>,
     /// Base-frame correction `C` (robot base into tracker frame), when it was fitted.

@@ -77,7 +77,7 @@ impl Layout {
 #[derive(Debug, Clone, PartialEq)]
 pub struct State {
     /// `⁴ₛT`.
-    pub scanner_to_mount: Iso3,
+    pub mount_from_scanner: Iso3,
     /// Base correction `C` (identity when not fitted).
     pub base: Iso3,
     /// Actual MDH parameters (nominal + deviation) of joints 1..mount, radians / mm.
@@ -94,7 +94,7 @@ pub fn rigid_increment(v: &[f64]) -> Iso3 {
 impl State {
     /// Applies a step `delta` (one entry per column of `layout`, internal units) in place.
     pub fn apply(&mut self, layout: &Layout, delta: &[f64]) {
-        self.scanner_to_mount = rigid_increment(&delta[0..6]) * self.scanner_to_mount;
+        self.mount_from_scanner = rigid_increment(&delta[0..6]) * self.mount_from_scanner;
         if layout.base {
             self.base = rigid_increment(&delta[6..12]) * self.base;
         }
@@ -106,10 +106,10 @@ impl State {
         }
     }
 
-    /// Predicted base-frame centre of one observation (joint readings in radians).
+    /// Predicted base-frame center of one observation (joint readings in radians).
     pub fn predict(&self, q_rad: &[f64], center_scanner: &Pt3) -> Pt3 {
-        let x_m = self.scanner_to_mount * center_scanner;
-        self.base * (crate::robot::mount_to_base(&self.mdh, q_rad) * x_m)
+        let x_m = self.mount_from_scanner * center_scanner;
+        self.base * (crate::robot::base_from_mount(&self.mdh, q_rad) * x_m)
     }
 }
 
@@ -132,13 +132,13 @@ pub fn evaluate(
     let mut jac = with_jacobian.then(|| DMatrix::zeros(3 * n, layout.len()));
     let rc = state.base.rotation;
     for (i, (o, q)) in obs.iter().zip(q_rad).enumerate() {
-        let x_m = state.scanner_to_mount * o.center_scanner;
+        let x_m = state.mount_from_scanner * o.center_scanner;
         let pj = point_jacobian(&state.mdh, q, &x_m);
         let x_b = state.base * pj.point;
         let res = o.center_base - x_b;
         r.fixed_rows_mut::<3>(3 * i).copy_from(&res);
         if let Some(jm) = jac.as_mut() {
-            let rt = rc * pj.mount_to_base.rotation;
+            let rt = rc * pj.base_from_mount.rotation;
             let mut set = |col: usize, v: Vec3| jm.fixed_view_mut::<3, 1>(3 * i, col).copy_from(&v);
             for k in 0..3 {
                 let e = Vec3::ith(k, 1.0);
@@ -177,7 +177,7 @@ mod tests {
         let model = RobotModel::example();
         let layout = Layout { joints: model.mount_joint, base: true };
         let state = State {
-            scanner_to_mount: Iso3::from_parts(
+            mount_from_scanner: Iso3::from_parts(
                 Translation3::new(96.0, -97.0, -99.0),
                 UnitQuaternion::from_euler_angles(0.1, -0.12, 1.58),
             ),

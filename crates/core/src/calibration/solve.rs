@@ -37,13 +37,13 @@ pub struct CalibrateOptions {
     /// Also fit a 6-parameter base-frame correction (see the module docs for when).
     pub base_correction: bool,
     /// Start from this `⁴ₛT` instead of a coarse calibration (e.g. the previous calibration).
-    pub initial_scanner_to_mount: Option<Iso3>,
+    pub initial_mount_from_scanner: Option<Iso3>,
     /// Iteration cap of the iterative solver.
     pub max_iterations: usize,
     /// A parameter is estimated only if its unit-scaled Jacobian column keeps at least this
     /// fraction of its norm after projecting out the columns kept before it.
     pub rank_tolerance: f64,
-    /// Observations whose tracker centres lie within this distance (mm) are one sphere
+    /// Observations whose tracker centers lie within this distance (mm) are one sphere
     /// position for leave-one-position-out cross-validation.
     pub position_radius_mm: f64,
     /// Run the leave-one-position-out cross-validation.
@@ -56,7 +56,7 @@ impl Default for CalibrateOptions {
             method: Method::Iterative,
             coarse_indices: Vec::new(),
             base_correction: false,
-            initial_scanner_to_mount: None,
+            initial_mount_from_scanner: None,
             max_iterations: 100,
             rank_tolerance: 1e-4,
             position_radius_mm: 5.0,
@@ -105,8 +105,8 @@ pub fn calibrate(
     } else {
         coarse::three_point(&nominal, obs, &opts.coarse_indices)?
     };
-    let start_t = opts.initial_scanner_to_mount.unwrap_or(coarse_t);
-    let start = State { scanner_to_mount: start_t, base: Iso3::identity(), mdh: nominal.clone() };
+    let start_t = opts.initial_mount_from_scanner.unwrap_or(coarse_t);
+    let start = State { mount_from_scanner: start_t, base: Iso3::identity(), mdh: nominal.clone() };
     let q = joints_rad(obs);
     let (r0, j0) = evaluate(&start, &layout, obs, &q, true);
     let coarse_stats = ResidualStats::of(&distances(&r0));
@@ -135,8 +135,8 @@ pub fn calibrate(
     let cross_validation =
         if opts.cross_validate { cross_validate(cv_start, &layout, &kept, obs, &q, opts) } else { None };
     let calibration = Calibration {
-        scanner_to_mount: state.scanner_to_mount,
-        scanner_to_mount_coarse: coarse_t,
+        mount_from_scanner: state.mount_from_scanner,
+        mount_from_scanner_coarse: coarse_t,
         mdh_deltas: deltas(&state.mdh, &nominal),
         base_correction: opts.base_correction.then_some(state.base),
         robot_model: model.name.clone(),
@@ -181,9 +181,9 @@ fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) ->
     if !(opts.rank_tolerance > 0.0 && opts.rank_tolerance < 1.0) {
         return Err(CalibrationError::field("rank_tolerance", "must be in (0, 1)"));
     }
-    if let Some(t) = opts.initial_scanner_to_mount {
+    if let Some(t) = opts.initial_mount_from_scanner {
         if !t.to_homogeneous().iter().all(|v| v.is_finite()) {
-            return Err(CalibrationError::field("initial_scanner_to_mount", "is not finite"));
+            return Err(CalibrationError::field("initial_mount_from_scanner", "is not finite"));
         }
     }
     Ok(())
@@ -256,7 +256,7 @@ fn identifiability(jac: &DMatrix<f64>, layout: &Layout, model: &RobotModel, tol:
         .map(|(col, res)| {
             let name = layout.name(col);
             let reason = match (res, &svd) {
-                (None, _) => "has no effect on the sphere centres of these observations; held at nominal".to_string(),
+                (None, _) => "has no effect on the sphere centers of these observations; held at nominal".to_string(),
                 (Some(res), Some(svd)) => {
                     let c = jac.column(col).into_owned();
                     let c = &c / c.norm();
@@ -272,7 +272,7 @@ fn identifiability(jac: &DMatrix<f64>, layout: &Layout, model: &RobotModel, tol:
                         ""
                     };
                     format!(
-                        "not identifiable from sphere centres{why}: its effect equals a combination of {} \
+                        "not identifiable from sphere centers{why}: its effect equals a combination of {} \
                          (unexplained part {:.1e} of its norm, tolerance {tol:.0e}); held at nominal",
                         if list.is_empty() { "the estimated parameters".to_string() } else { list.join(", ") },
                         res
@@ -341,7 +341,7 @@ fn solve(
         Method::PaperLinear => (paper_linear(start, layout, obs, q), 1),
         Method::Iterative => levenberg_marquardt(start, layout, kept, obs, q, opts.max_iterations),
     };
-    let finite = out.0.scanner_to_mount.to_homogeneous().iter().all(|v| v.is_finite())
+    let finite = out.0.mount_from_scanner.to_homogeneous().iter().all(|v| v.is_finite())
         && out.0.mdh.iter().flatten().all(|v| v.is_finite());
     if finite {
         Ok(out)
@@ -445,7 +445,7 @@ fn estimates(
     r: &DVector<f64>,
 ) -> Vec<ParameterEstimate> {
     let mut values = vec![0.0; layout.len()];
-    let he = state.scanner_to_mount * start.scanner_to_mount.inverse();
+    let he = state.mount_from_scanner * start.mount_from_scanner.inverse();
     rigid_values(&he, &mut values[0..6]);
     if layout.base {
         rigid_values(&state.base, &mut values[6..12]);
@@ -495,7 +495,7 @@ fn deltas(mdh: &[JointParams], nominal: &[JointParams]) -> Vec<MdhDeviation> {
         .collect()
 }
 
-/// Groups observations into sphere positions: greedy, by tracker centre within `radius` mm
+/// Groups observations into sphere positions: greedy, by tracker center within `radius` mm
 /// of the group's first member.
 pub fn positions(obs: &[Observation], radius: f64) -> Vec<usize> {
     let mut heads: Vec<Pt3> = Vec::new();

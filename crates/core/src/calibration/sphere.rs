@@ -1,5 +1,5 @@
 //! Target-sphere fit from a scanner's partial view, for scanner-to-robot calibration (paper
-//! sec. 3.7): the scanner sees one cap of a tracker ball; its centre is the measurement.
+//! sec. 3.7): the scanner sees one cap of a tracker ball; its center is the measurement.
 //!
 //! # Method
 //! 1. Drop non-finite points; refuse too few points or coplanar points.
@@ -11,7 +11,7 @@
 //!    quantile, so up to 70 % outliers, e.g. a plate behind the ball, are tolerated), whose
 //!    robust sigma then gives the band.
 //! 3. Algebraic fit `x² + y² + z² + Dx + Ey + Fz + G = 0` on the inliers (linear least
-//!    squares); with a known radius the centre is slid along the cap axis to that radius.
+//!    squares); with a known radius the center is slid along the cap axis to that radius.
 //! 4. Geometric Levenberg–Marquardt on Σ(|p − c| − r)² (r fixed when known), re-selecting
 //!    inliers with the band max(3 σ, 0.05 mm), σ = 1.4826 · median |e|, until they settle.
 //! 5. Report RMS, inlier/outlier counts and the visible cap angle; refuse results that fail
@@ -62,7 +62,7 @@ pub struct SphereFitParams {
     pub min_points: usize,
     /// Smallest acceptable full opening angle of the visible cap (degrees). Default 30.
     ///
-    /// With a free radius the centre's error along the view axis grows fast as the cap
+    /// With a free radius the center's error along the view axis grows fast as the cap
     /// shrinks: 1 σ ≈ 45 µm at 30°, 25 µm at 40°, 11 µm at 60°, 4.5 µm at 90° and 1 µm for
     /// the whole front cap (5 000 points, 0.03 mm range noise, 19.05 mm ball). With a known
     /// radius it stays ≈ 0.5 µm, the lateral error being 3.5 µm at 30°.
@@ -93,7 +93,7 @@ impl Default for SphereFitParams {
 /// A fitted sphere and its quality.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SphereFit {
-    /// Centre (mm, scanner frame).
+    /// Center (mm, scanner frame).
     pub center: Pt3,
     /// Radius (mm); equal to [`SphereFitParams::radius_mm`] when that is given.
     pub radius_mm: f64,
@@ -107,10 +107,10 @@ pub struct SphereFit {
     pub non_finite: usize,
     /// Final inlier band (mm, ± about the sphere).
     pub inlier_band_mm: f64,
-    /// Full opening angle (degrees) of the cone from the centre that holds 99 % of the inliers
+    /// Full opening angle (degrees) of the cone from the center that holds 99 % of the inliers
     /// (a hemisphere reads ≈ 179°, the whole front cap of a ball at 400 mm ≈ 173°).
     pub cap_angle_deg: f64,
-    /// One-sigma uncertainty of the centre per scanner axis (mm), from the fit's covariance
+    /// One-sigma uncertainty of the center per scanner axis (mm), from the fit's covariance
     /// (residual RMS as the noise); largest along the view axis, and growing fast as the cap
     /// shrinks.
     pub center_std_mm: Vec3,
@@ -171,7 +171,7 @@ pub enum SphereFitError {
         /// Fitted radius (mm).
         radius_mm: f64,
     },
-    /// Too little of the sphere is visible to fix its centre along the view axis.
+    /// Too little of the sphere is visible to fix its center along the view axis.
     #[error("visible cap spans only {cap_angle_deg:.1}°; need at least {min_deg:.1}° — turn more of the sphere toward the scanner (a flat surface also reads as a tiny cap)")]
     CapTooSmall {
         /// Measured full cap angle (degrees).
@@ -199,7 +199,7 @@ pub enum SphereFitError {
     },
 }
 
-/// A sphere in the centred fitting frame.
+/// A sphere in the centerd fitting frame.
 #[derive(Debug, Clone, Copy)]
 struct Ball {
     c: Vec3,
@@ -245,7 +245,7 @@ impl SphereFitParams {
     }
 }
 
-/// Fits a sphere (centre and radius in mm) to a scanner's view of a target ball.
+/// Fits a sphere (center and radius in mm) to a scanner's view of a target ball.
 ///
 /// # Arguments
 /// * `points` — the cropped cloud (mm, scanner frame); non-finite points are dropped.
@@ -349,7 +349,7 @@ pub fn fit_sphere(points: &[[f32; 3]], params: &SphereFitParams) -> Result<Spher
     })
 }
 
-/// √(λmin / λmax) of the covariance of centred points (0 for a plane, a line or one point).
+/// √(λmin / λmax) of the covariance of centerd points (0 for a plane, a line or one point).
 fn thickness_ratio(pts: &[Vec3]) -> f64 {
     let cov = pts.iter().fold(Matrix3::zeros(), |acc, p| acc + p * p.transpose());
     let eig = SymmetricEigen::new(cov).eigenvalues;
@@ -470,7 +470,7 @@ fn minimal_sample(pts: &[Vec3], rng: &mut Rng, radius: Option<f64>, out: &mut [B
             }
         }
         Some(r) => {
-            // Circumcentre of (0, a, b), then ± along the triangle normal to radius r.
+            // Circumcenter of (0, a, b), then ± along the triangle normal to radius r.
             let n = a.cross(&b);
             let nn = n.norm_squared();
             if nn.is_nan() || nn <= 0.0 {
@@ -541,7 +541,7 @@ fn normal_equations(pts: &[Vec3], ball: &Ball, fixed_r: bool) -> (Matrix4<f64>, 
     (jtj, jte, cost)
 }
 
-/// One-sigma centre uncertainty (mm per axis): √diag((JᵀJ)⁻¹) · rms, the Gauss–Newton
+/// One-sigma center uncertainty (mm per axis): √diag((JᵀJ)⁻¹) · rms, the Gauss–Newton
 /// covariance with the residual RMS as noise (infinite when singular).
 fn center_std(pts: &[Vec3], ball: &Ball, fixed_r: bool, rms: f64) -> Vec3 {
     let (mut jtj, _, _) = normal_equations(pts, ball, fixed_r);
@@ -617,152 +617,4 @@ fn cap_opening_deg(pts: &[Vec3], ball: &Ball, buf: &mut Vec<f64>) -> f64 {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::math::to_f32;
-
-    fn on_sphere(c: Vec3, r: f64, n: usize, max_theta_deg: f64, seed: u64) -> Vec<Vec3> {
-        let mut rng = Rng::new(seed);
-        let cos_min = max_theta_deg.to_radians().cos();
-        (0..n)
-            .map(|_| {
-                let cos_t = rng.range(cos_min, 1.0);
-                let sin_t = (1.0 - cos_t * cos_t).sqrt();
-                let phi = rng.range(0.0, std::f64::consts::TAU);
-                c + Vec3::new(sin_t * phi.cos(), sin_t * phi.sin(), -cos_t) * r
-            })
-            .collect()
-    }
-
-    #[test]
-    fn four_point_sample_is_the_sphere_through_them() {
-        let c = Vec3::new(1.0, -2.0, 3.0);
-        let pts = on_sphere(c, 7.5, 4, 90.0, 1);
-        let mut out = [Ball { c: Vec3::zeros(), r: 0.0 }; 2];
-        let mut rng = Rng::new(3);
-        assert_eq!(minimal_sample(&pts, &mut rng, None, &mut out), 1);
-        assert!((out[0].c - c).norm() < 1e-9, "{:?}", out[0]);
-        assert!((out[0].r - 7.5).abs() < 1e-9);
-    }
-
-    #[test]
-    fn three_point_sample_gives_both_spheres_of_the_known_radius() {
-        let c = Vec3::new(1.0, -2.0, 3.0);
-        let pts = on_sphere(c, 7.5, 3, 60.0, 2);
-        let mut out = [Ball { c: Vec3::zeros(), r: 0.0 }; 2];
-        let mut rng = Rng::new(3);
-        assert_eq!(minimal_sample(&pts, &mut rng, Some(7.5), &mut out), 2);
-        let best = out.iter().map(|b| (b.c - c).norm()).fold(f64::INFINITY, f64::min);
-        assert!(best < 1e-9, "{out:?}");
-        for b in &out {
-            for p in &pts {
-                assert!(b.residual(p).abs() < 1e-9);
-            }
-        }
-        // Three points farther apart than the radius allows: no sphere.
-        assert_eq!(minimal_sample(&pts, &mut rng, Some(1.0), &mut out), 0);
-    }
-
-    #[test]
-    fn coplanar_four_points_give_no_sphere() {
-        let pts =
-            [Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), Vec3::new(1.0, 1.0, 0.0)];
-        let mut out = [Ball { c: Vec3::zeros(), r: 0.0 }; 2];
-        let mut rng = Rng::new(5);
-        for _ in 0..20 {
-            let k = minimal_sample(&pts, &mut rng, None, &mut out);
-            assert!(k == 0 || !out[0].r.is_finite() || out[0].r > 1e6, "{:?}", out[0]);
-        }
-    }
-
-    #[test]
-    fn algebraic_fit_is_exact_on_a_noise_free_cap() {
-        let c = Vec3::new(5.0, 4.0, 30.0);
-        let pts = on_sphere(c, 12.7, 200, 40.0, 4);
-        let b = algebraic(&pts).unwrap();
-        assert!((b.c - c).norm() < 1e-8 && (b.r - 12.7).abs() < 1e-8, "{b:?}");
-    }
-
-    #[test]
-    fn levenberg_marquardt_converges_from_a_poor_start() {
-        let c = Vec3::new(0.0, 0.0, 20.0);
-        let pts = on_sphere(c, 19.05, 500, 60.0, 5);
-        let free = refine(&pts, Ball { c: c + Vec3::new(1.0, -1.5, 3.0), r: 15.0 }, false);
-        assert!((free.c - c).norm() < 1e-8 && (free.r - 19.05).abs() < 1e-8, "{free:?}");
-        let fixed = refine(&pts, Ball { c: c + Vec3::new(1.0, -1.5, 3.0), r: 19.05 }, true);
-        assert!((fixed.c - c).norm() < 1e-8 && fixed.r == 19.05, "{fixed:?}");
-    }
-
-    #[test]
-    fn with_radius_keeps_the_cap_apex() {
-        let c = Vec3::new(0.0, 0.0, 20.0);
-        let pts = on_sphere(c, 10.0, 300, 30.0, 6);
-        // The same cap seen as a 12 mm sphere: its apex is the true one, so sliding it to 10 mm
-        // lands near the true centre.
-        let apex = c + Vec3::new(0.0, 0.0, -10.0);
-        let wrong = Ball { c: apex + Vec3::new(0.0, 0.0, 12.0), r: 12.0 };
-        // (The sampled cap's mean direction tilts by a few mrad, hence the tolerance; the
-        // unslid centre is 2 mm off.)
-        let b = with_radius(&pts, wrong, 10.0);
-        assert!((b.c - c).norm() < 0.02, "{b:?}");
-    }
-
-    #[test]
-    fn cap_angle_of_a_hemisphere_and_a_small_cap() {
-        let ball = Ball { c: Vec3::zeros(), r: 10.0 };
-        let mut buf = Vec::new();
-        let hemi = on_sphere(ball.c, ball.r, 20_000, 90.0, 7);
-        let a = cap_opening_deg(&hemi, &ball, &mut buf);
-        // 99 % of a hemisphere's area lies within acos(0.01) = 89.43° of its pole.
-        assert!((a - 178.85).abs() < 0.3, "{a}");
-        let small = on_sphere(ball.c, ball.r, 5_000, 10.0, 8);
-        let a = cap_opening_deg(&small, &ball, &mut buf);
-        assert!((a - 19.9).abs() < 0.2, "{a}");
-    }
-
-    #[test]
-    fn robust_sigma_of_gaussian_residuals() {
-        let ball = Ball { c: Vec3::zeros(), r: 10.0 };
-        let mut rng = Rng::new(9);
-        let pts: Vec<Vec3> = (0..20_000)
-            .map(|_| {
-                let u = rng.unit_vector();
-                Vec3::new(u[0], u[1], u[2]) * (10.0 + 0.05 * rng.gaussian())
-            })
-            .collect();
-        let s = robust_sigma(&pts, &ball, &mut Vec::new());
-        assert!((s - 0.05).abs() < 0.002, "{s}");
-    }
-
-    #[test]
-    fn thickness_ratio_tells_planes_from_caps() {
-        let plane: Vec<Vec3> = (0..100).map(|i| Vec3::new((i % 10) as f64, (i / 10) as f64, 0.0)).collect();
-        let mean = plane.iter().sum::<Vec3>() / 100.0;
-        let plane: Vec<Vec3> = plane.iter().map(|p| p - mean).collect();
-        assert!(thickness_ratio(&plane) < 1e-12);
-        let cap = on_sphere(Vec3::zeros(), 19.05, 1000, 15.0, 10);
-        let mean = cap.iter().sum::<Vec3>() / 1000.0;
-        let cap: Vec<Vec3> = cap.iter().map(|p| p - mean).collect();
-        assert!(thickness_ratio(&cap) > 1e-2);
-    }
-
-    #[test]
-    fn parameters_are_validated() {
-        let pts: Vec<[f32; 3]> =
-            on_sphere(Vec3::new(0.0, 0.0, 400.0), 19.05, 500, 80.0, 1).iter().map(|p| to_f32(&Pt3::from(*p))).collect();
-        let cases: [(SphereFitParams, &str); 6] = [
-            (SphereFitParams { radius_mm: Some(-1.0), ..Default::default() }, "radius_mm"),
-            (SphereFitParams { inlier_mm: Some(f64::NAN), ..Default::default() }, "inlier_mm"),
-            (SphereFitParams { iterations: 0, ..Default::default() }, "iterations"),
-            (SphereFitParams { min_points: 3, ..Default::default() }, "min_points"),
-            (SphereFitParams { min_cap_angle_deg: -5.0, ..Default::default() }, "min_cap_angle_deg"),
-            (SphereFitParams { max_rms_mm: 0.0, ..Default::default() }, "max_rms_mm"),
-        ];
-        for (params, name) in cases {
-            match fit_sphere(&pts, &params) {
-                Err(SphereFitError::BadParameter { field, .. }) => assert_eq!(field, name),
-                other => panic!("{name}: {other:?}"),
-            }
-        }
-    }
-}
+mod tests;

@@ -4,7 +4,7 @@
 use super::Calibration;
 use crate::math::{Iso3, Pt3, Vec3};
 use crate::robot::kinematics::PER_JOINT;
-use crate::robot::{mount_to_base, nominal_params, JointError, RobotModel};
+use crate::robot::{base_from_mount, nominal_params, JointError, RobotModel};
 
 /// A Transform that cannot be computed, naming what to fix.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -52,8 +52,8 @@ pub enum TransformError {
     Point(usize),
 }
 
-/// `scanner_to_base` for joint readings `joints_deg` (degrees, one per model joint).
-pub fn scanner_to_base(model: &RobotModel, cal: &Calibration, joints_deg: &[f64]) -> Result<Iso3, TransformError> {
+/// `base_from_scanner` for joint readings `joints_deg` (degrees, one per model joint).
+pub fn base_from_scanner(model: &RobotModel, cal: &Calibration, joints_deg: &[f64]) -> Result<Iso3, TransformError> {
     model.check_joints(joints_deg)?;
     if cal.robot_model != model.name {
         return Err(TransformError::OtherRobot { calibration: cal.robot_model.clone(), loaded: model.name.clone() });
@@ -74,11 +74,11 @@ pub fn scanner_to_base(model: &RobotModel, cal: &Calibration, joints_deg: &[f64]
     }
     let q: Vec<f64> = joints_deg.iter().map(|d| d.to_radians()).collect();
     let base = cal.base_correction.unwrap_or_else(Iso3::identity);
-    Ok(base * mount_to_base(&params, &q) * cal.scanner_to_mount)
+    Ok(base * base_from_mount(&params, &q) * cal.mount_from_scanner)
 }
 
 /// Transforms points (and normals, one per point or none) from the scanner frame into the
-/// base frame. Returns the points, the unit normals and `scanner_to_base`.
+/// base frame. Returns the points, the unit normals and `base_from_scanner`.
 pub fn transform_points(
     model: &RobotModel,
     cal: &Calibration,
@@ -95,7 +95,7 @@ pub fn transform_points(
     if let Some(i) = normals.iter().position(|n| !(n.iter().all(|v| v.is_finite()) && n.norm() > 1e-12)) {
         return Err(TransformError::BadNormal(i));
     }
-    let t = scanner_to_base(model, cal, joints_deg)?;
+    let t = base_from_scanner(model, cal, joints_deg)?;
     let pts = points.iter().map(|p| t * p).collect();
     let nrm = normals.iter().map(|n| (t.rotation * n).normalize()).collect();
     Ok((pts, nrm, t))

@@ -182,8 +182,8 @@ impl CellGrid {
         c.iter().all(|v| (0..=MASK as i64).contains(v)).then(|| pack(c[0] as u64, c[1] as u64, c[2] as u64))
     }
 
-    /// Centre (mm) of the cell with `key`.
-    pub fn cell_centre(&self, key: u64) -> [f32; 3] {
+    /// Center (mm) of the cell with `key`.
+    pub fn cell_center(&self, key: u64) -> [f32; 3] {
         let c = |shift: u32, k: usize| (((key >> shift) & MASK) as f64 + 0.5) * self.cell + self.origin[k];
         [c(2 * BITS, 0) as f32, c(BITS, 1) as f32, c(0, 2) as f32]
     }
@@ -585,108 +585,4 @@ fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::rng::Rng;
-
-    fn surface(n: usize, seed: u64) -> Vec<[f32; 3]> {
-        let mut rng = Rng::new(seed);
-        (0..n)
-            .map(|_| {
-                let (x, y) = (rng.range(-30.0, 30.0), rng.range(-20.0, 20.0));
-                [x as f32, y as f32, (0.01 * x * x + rng.range(-0.2, 0.2)) as f32]
-            })
-            .collect()
-    }
-
-    fn brute(points: &[[f32; 3]], q: &[f32; 3], r: f32) -> Vec<(u32, f32)> {
-        let mut v: Vec<(u32, f32)> =
-            points.iter().enumerate().map(|(i, p)| (i as u32, dist2(q, p))).filter(|&(_, d2)| d2 <= r * r).collect();
-        v.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
-        v
-    }
-
-    #[test]
-    fn radius_and_nearest_match_brute_force() {
-        let pts = surface(20_000, 3);
-        let mut rng = Rng::new(4);
-        for cell in [0.3, 0.7, 2.5] {
-            let grid = CellGrid::new(&pts, cell);
-            let with_kd = CellGrid::with_kd_fallback(&pts, cell);
-            for _ in 0..300 {
-                let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
-                // Mostly a few cells; one in ten wider than the cell-by-cell limit.
-                let r = if rng.range(0.0, 1.0) < 0.1 { rng.range(8.0, 20.0) } else { rng.range(0.1, 3.0) } as f32;
-                let want = brute(&pts, &q, r);
-                let mut got: Vec<u32> = grid.radius_nearest(&q, r, usize::MAX).iter().map(|n| n.index as u32).collect();
-                got.sort_unstable();
-                let mut w: Vec<u32> = want.iter().map(|x| x.0).collect();
-                w.sort_unstable();
-                assert_eq!(got, w, "radius {r} at {q:?}, cell {cell}");
-                // capped: exactly the nearest `max`
-                let capped = grid.radius_nearest(&q, r, 5);
-                assert_eq!(capped.len(), want.len().min(5));
-                for n in &capped {
-                    assert!(want.iter().take(5).any(|x| x.0 as usize == n.index));
-                }
-                let all = brute(&pts, &q, f32::INFINITY);
-                let k = 1 + (rng.range(0.0, 40.0) as usize);
-                let got: Vec<u32> = grid.knn(&q, k).iter().map(|n| n.index as u32).collect();
-                let w: Vec<u32> = all.iter().take(k).map(|x| x.0).collect();
-                assert_eq!(got, w, "knn {k} at {q:?}, cell {cell}");
-                let nn = grid.nearest_within(&q, r).map(|n| n.index as u32);
-                assert_eq!(nn, want.first().map(|x| x.0), "nearest within {r} at {q:?}, cell {cell}");
-                // With the kd-tree behind the first block: the same answers.
-                let nn = with_kd.nearest_within(&q, r).map(|n| n.index as u32);
-                assert_eq!(nn, want.first().map(|x| x.0), "kd-backed nearest within {r} at {q:?}");
-                assert_eq!(with_kd.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
-                assert_eq!(grid.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
-            }
-        }
-    }
-
-    #[test]
-    fn radius_lists_equal_a_search_per_point() {
-        let pts = surface(6_000, 8);
-        for (cell, r, max) in [(1.0, 1.0, usize::MAX), (1.0, 1.0, 7), (0.4, 1.3, 20), (2.0, 0.9, 12), (0.05, 2.0, 5)] {
-            let grid = CellGrid::new(&pts, cell);
-            assert!(grid.is_built_over(&pts));
-            let lists = grid.radius_lists(r, max);
-            assert_eq!(lists.len(), pts.len());
-            for (i, list) in lists.iter().enumerate() {
-                let mut want: Vec<(u32, u32)> = grid
-                    .radius_nearest(&pts[i], r, max)
-                    .iter()
-                    .map(|n| (n.index as u32, n.distance.to_bits()))
-                    .collect();
-                let mut got: Vec<(u32, u32)> = list.iter().map(|&(j, d)| (j, d.to_bits())).collect();
-                want.sort_unstable();
-                got.sort_unstable();
-                assert_eq!(got, want, "point {i}, cell {cell}, radius {r}, max {max}");
-            }
-        }
-        let other: Vec<[f32; 3]> = pts.iter().map(|p| [p[0] + 0.01, p[1], p[2]]).collect();
-        assert!(!CellGrid::new(&pts, 1.0).is_built_over(&other));
-    }
-
-    #[test]
-    fn far_queries_find_nothing_and_blocks_hold_their_cells() {
-        let pts = surface(5_000, 5);
-        let grid = CellGrid::new(&pts, 1.0);
-        assert!(grid.nearest_within(&[1e6, 0.0, 0.0], 5.0).is_none());
-        assert!(grid.radius_nearest(&[0.0, 0.0, 500.0], 3.0, 10).is_empty());
-        let q = pts[17];
-        let key = grid.key_of(&q).unwrap();
-        let c = grid.cell_centre(key);
-        assert!((0..3).all(|k| (c[k] - q[k]).abs() <= 0.5 + 1e-4));
-        let mut seen = Vec::new();
-        grid.for_each_in_block(key, 1, |s| seen.push(grid.index_at(s)));
-        for (i, p) in pts.iter().enumerate() {
-            if dist2(p, &q) <= 1.0 {
-                assert!(seen.contains(&i), "point {i} within one cell of the query not in its block");
-            }
-        }
-        let empty = CellGrid::new(&[], 1.0);
-        assert!(empty.is_empty() && empty.nearest_within(&[0.0; 3], 1.0).is_none());
-    }
-}
+mod tests;

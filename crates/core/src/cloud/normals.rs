@@ -217,7 +217,7 @@ mod tests {
         for (p, n) in cloud.points.iter().zip(cloud.normals.unwrap()) {
             let radial = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])).normalize();
             let n = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
-            // Viewpoint at the centre: normals point inward.
+            // Viewpoint at the center: normals point inward.
             assert!(n.dot(&-radial) > 0.99, "{}", n.dot(&-radial));
         }
     }

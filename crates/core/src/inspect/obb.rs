@@ -9,12 +9,12 @@
 
 use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Vector3};
 
-/// An oriented box: `centre + axes · (±half_extents)`. Axes are the columns of `axes`,
+/// An oriented box: `center + axes · (±half_extents)`. Axes are the columns of `axes`,
 /// sorted so that axis 0 is the longest side.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obb {
-    /// Centre (mm).
-    pub centre: Vector3<f64>,
+    /// Center (mm).
+    pub center: Vector3<f64>,
     /// Orthonormal axes (columns), longest first.
     pub axes: Matrix3<f64>,
     /// Half side lengths (mm), along `axes`.
@@ -38,7 +38,7 @@ fn fit_in_frame(points: &[Vector3<f64>], axes: &Matrix3<f64>) -> Obb {
         hi = hi.sup(&l);
     }
     let mid = (lo + hi) * 0.5;
-    Obb { centre: axes * mid, axes: *axes, half_extents: (hi - lo) * 0.5 }
+    Obb { center: axes * mid, axes: *axes, half_extents: (hi - lo) * 0.5 }
 }
 
 fn volume_in(points: &[Vector3<f64>], axes: &Matrix3<f64>) -> f64 {
@@ -106,7 +106,7 @@ fn sorted(b: Obb) -> Obb {
     idx.sort_by(|&x, &y| b.half_extents[y].total_cmp(&b.half_extents[x]));
     let axes = right_handed(b.axes, idx);
     Obb {
-        centre: b.centre,
+        center: b.center,
         axes,
         half_extents: Vector3::new(b.half_extents[idx[0]], b.half_extents[idx[1]], b.half_extents[idx[2]]),
     }

@@ -67,7 +67,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         return Vec::new();
     };
     let axis = obb.axes.column(0).into_owned();
-    let along: Vec<f64> = t.points.iter().map(|p| (p - obb.centre).dot(&axis)).collect();
+    let along: Vec<f64> = t.points.iter().map(|p| (p - obb.center).dot(&axis)).collect();
     let half = obb.half_extents.x;
     // (point index, excess height reported there)
     let mut picks: Vec<(usize, f64)> = Vec::new();

@@ -108,9 +108,9 @@ fn refine_levels(
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
     let coarse = Target {
-        points: &model.coarse.cloud.points,
-        normals: model.coarse.normals(),
-        index: &model.coarse.grid,
+        points: &model.feature_level.cloud.points,
+        normals: model.feature_level.normals(),
+        index: &model.feature_level.grid,
         spacing_mm: sc.voxel_mm,
     };
     let fine = Target {
@@ -134,7 +134,7 @@ fn refine_levels(
         IcpMethod::PointToPoint => 100.0 * tol,
     };
     let levels: [(&[[f32; 3]], &Target<'_>, f64, f64); 3] = [
-        (&feats.coarse.cloud.points, &coarse, sc.icp_max_distance_mm, coarse_tol),
+        (&feats.feature_level.cloud.points, &coarse, sc.icp_max_distance_mm, coarse_tol),
         (&half, &fine, (0.5 * sc.icp_max_distance_mm).max(d_in), 10.0 * tol),
         (&feats.icp_source, &fine, d_in, tol),
     ];

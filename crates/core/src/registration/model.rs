@@ -55,8 +55,8 @@ pub struct SampleModel {
     /// Scales used.
     pub scales: ModelScales,
     /// Feature level.
-    pub coarse: Level,
-    /// FPFH per coarse point.
+    pub feature_level: Level,
+    /// FPFH per feature-level point.
     pub features: Vec<Fpfh>,
     /// kd-tree over `features`.
     pub feature_index: FeatureIndex,
@@ -84,7 +84,7 @@ impl SampleModel {
     pub fn approx_bytes(&self) -> usize {
         // Per point: position + normal (24 B), then the cell grid with its kd-tree.
         let level = |l: &Level| l.cloud.len() * 24 + l.grid.heap_bytes();
-        level(&self.coarse)
+        level(&self.feature_level)
             + level(&self.fine)
             + self.features.len() * std::mem::size_of::<Fpfh>()
             + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
@@ -129,10 +129,11 @@ impl SampleModel {
             let idx = CellGrid::new(&fine.points, normal_radius);
             estimate_normals(&mut fine, &idx, &normal_params(normal_radius, params.sample_viewpoint));
         }
-        let coarse = voxel_downsample(&fine, voxel);
-        let coarse = Level::new(coarse, voxel);
-        let grid = CellGrid::new(&coarse.cloud.points, feature_radius);
-        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &grid, &fpfh_params(feature_radius));
+        let downsampled = voxel_downsample(&fine, voxel);
+        let feature_level = Level::new(downsampled, voxel);
+        let grid = CellGrid::new(&feature_level.cloud.points, feature_radius);
+        let features =
+            compute_fpfh(&feature_level.cloud.points, feature_level.normals(), &grid, &fpfh_params(feature_radius));
         let feature_index = FeatureIndex::new(&features);
         let projection = FeatureProjection::fit(&features);
         let projected = features.iter().map(|f| projection.project(f)).collect();
@@ -140,7 +141,7 @@ impl SampleModel {
             projection,
             projected,
             scales,
-            coarse,
+            feature_level,
             features,
             feature_index,
             fine: Level::new(fine, fine_voxel),
@@ -175,8 +176,8 @@ pub struct ScanFeatures {
     /// Measured spacing of the full-resolution scan (mm).
     pub spacing_mm: f64,
     /// Feature level (same voxel as the model).
-    pub coarse: Level,
-    /// FPFH per coarse point.
+    pub feature_level: Level,
+    /// FPFH per feature-level point.
     pub features: Vec<Fpfh>,
     /// `features` in the model's projection (for matching).
     pub projected: Vec<[f32; PROJECTED_DIMS]>,
@@ -222,16 +223,25 @@ impl ScanFeatures {
         // times faster than the kd-tree at this radius.
         let fine_grid = CellGrid::new(&fine.points, s.normal_radius_mm);
         estimate_normals(&mut fine, &fine_grid, &normal_params(s.normal_radius_mm, params.viewpoint));
-        let coarse = voxel_downsample(&fine, s.voxel_mm);
-        if coarse.len() < 10 {
-            return Err(RegistrationError::TooFewPoints { which: "scan (feature level)", got: coarse.len(), need: 10 });
+        let downsampled = voxel_downsample(&fine, s.voxel_mm);
+        if downsampled.len() < 10 {
+            return Err(RegistrationError::TooFewPoints {
+                which: "scan (feature level)",
+                got: downsampled.len(),
+                need: 10,
+            });
         }
-        let coarse = Level::new(coarse, s.voxel_mm);
+        let feature_level = Level::new(downsampled, s.voxel_mm);
         timings.normals_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let grid = CellGrid::new(&coarse.cloud.points, s.feature_radius_mm);
-        let features = compute_fpfh(&coarse.cloud.points, coarse.normals(), &grid, &fpfh_params(s.feature_radius_mm));
+        let grid = CellGrid::new(&feature_level.cloud.points, s.feature_radius_mm);
+        let features = compute_fpfh(
+            &feature_level.cloud.points,
+            feature_level.normals(),
+            &grid,
+            &fpfh_params(s.feature_radius_mm),
+        );
         let projected = features.iter().map(|f| model.projection.project(f)).collect();
         timings.features_ms = t.elapsed().as_secs_f64() * 1e3;
 
@@ -239,6 +249,14 @@ impl ScanFeatures {
         let stride = fine.len().div_ceil(ICP_POINTS).max(1);
         let icp_source = fine.points.iter().step_by(stride).copied().collect();
         let inlier = params.inlier_distance_mm.unwrap_or(2.5 * spacing.max(s.fine_voxel_mm));
-        Ok(Self { spacing_mm: spacing, coarse, features, projected, fine, icp_source, inlier_distance_mm: inlier })
+        Ok(Self {
+            spacing_mm: spacing,
+            feature_level,
+            features,
+            projected,
+            fine,
+            icp_source,
+            inlier_distance_mm: inlier,
+        })
     }
 }

@@ -23,7 +23,7 @@ use crate::rng::Rng;
 
 use super::{rigid_fit, CoarseResult, RegistrationParams, SampleModel, ScanFeatures};
 
-/// A putative match: `(sample coarse index, scan coarse index)`.
+/// A putative match: `(sample feature-level index, scan feature-level index)`.
 pub type Match = (usize, usize);
 
 /// Nearest-neighbour matches in FPFH space (the sample's 16 leading principal components,
@@ -33,8 +33,9 @@ pub type Match = (usize, usize);
 /// nothing.
 pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> {
     let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
-    let (scan_to_sample, sample_to_scan) = mutual_nearest(&feats.projected, &model.projected);
-    let one_way: Vec<Match> = scan_to_sample
+    // Index maps, not poses: the nearest sample feature of each scan point, and back.
+    let (nearest_sample, nearest_scan) = mutual_nearest(&feats.projected, &model.projected);
+    let one_way: Vec<Match> = nearest_sample
         .iter()
         .enumerate()
         .filter(|(i, _)| usable(&feats.features[*i]))
@@ -42,7 +43,7 @@ pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> 
         .filter(|&(j, _)| usable(&model.features[j]))
         .collect();
     let mutual: Vec<Match> =
-        one_way.iter().copied().filter(|&(j, i)| sample_to_scan[j].is_some_and(|(back, _)| back == i)).collect();
+        one_way.iter().copied().filter(|&(j, i)| nearest_scan[j].is_some_and(|(back, _)| back == i)).collect();
     if mutual.len() >= 30 {
         mutual
     } else {
@@ -60,7 +61,8 @@ struct Hypothesis {
 
 fn quick_score(model: &SampleModel, probe: &[Pt3], scan_from_sample: &Iso3, eps: f32) -> f64 {
     let inv = scan_from_sample.inverse();
-    let hits = probe.iter().filter(|q| model.coarse.grid.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
+    let hits =
+        probe.iter().filter(|q| model.feature_level.grid.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
     hits as f64 / probe.len().max(1) as f64
 }
 
@@ -84,11 +86,11 @@ pub fn ransac_over(
 ) -> CoarseResult {
     let pairs: Vec<(Pt3, Pt3)> = matches
         .iter()
-        .map(|&(j, i)| (to_point(&model.coarse.cloud.points[j]), to_point(&feats.coarse.cloud.points[i])))
+        .map(|&(j, i)| (to_point(&model.feature_level.cloud.points[j]), to_point(&feats.feature_level.cloud.points[i])))
         .collect();
     let pair_normals: Vec<(Vec3, Vec3)> = matches
         .iter()
-        .map(|&(j, i)| (to_vec(&model.coarse.normals()[j]), to_vec(&feats.coarse.normals()[i])))
+        .map(|&(j, i)| (to_vec(&model.feature_level.normals()[j]), to_vec(&feats.feature_level.normals()[i])))
         .collect();
     let voxel = model.scales.voxel_mm;
     let eps = 1.5 * voxel;
@@ -102,8 +104,8 @@ pub fn ransac_over(
     // Hypotheses are ranked by how much of the scan they explain (on a fixed probe subset),
     // not by how many feature matches agree: on smooth parts a wrong pose can gather as many
     // agreeing matches as the right one, but not as much of the surface.
-    let probe_stride = feats.coarse.cloud.len().div_ceil(256).max(1);
-    let probe: Vec<Pt3> = feats.coarse.cloud.points.iter().step_by(probe_stride).map(to_point).collect();
+    let probe_stride = feats.feature_level.cloud.len().div_ceil(256).max(1);
+    let probe: Vec<Pt3> = feats.feature_level.cloud.points.iter().step_by(probe_stride).map(to_point).collect();
     let mut best: Vec<Hypothesis> = Vec::new();
     let mut needed = params.max_iterations;
     let mut drawn = 0;
@@ -223,7 +225,7 @@ pub fn ransac_over(
 pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso3) -> CoarseResult {
     let inv = scan_from_sample.inverse();
     let d_max = (1.5 * model.scales.voxel_mm) as f32;
-    let pts = &feats.coarse.cloud.points;
+    let pts = &feats.feature_level.cloud.points;
     let parts: Vec<(usize, f64)> = pts
         .par_chunks(1024)
         .map(|c| {
@@ -231,7 +233,7 @@ pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso
             let mut s = 0.0;
             for q in c {
                 let p = to_f32(&inv.transform_point(&to_point(q)));
-                if let Some(nb) = model.coarse.grid.nearest_within(&p, d_max) {
+                if let Some(nb) = model.feature_level.grid.nearest_within(&p, d_max) {
                     {
                         n += 1;
                         s += f64::from(nb.distance).powi(2);

@@ -69,7 +69,7 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
     let voxel = model.scales.voxel_mm;
     let d_min2 = sp.min_sample_distance_mm.unwrap_or(model.scales.feature_radius_mm).powi(2);
     let te = sp.huber_mm.unwrap_or(2.0 * voxel);
-    let scan = &feats.coarse.cloud.points;
+    let scan = &feats.feature_level.cloud.points;
     let usable: Vec<usize> = (0..scan.len()).filter(|&i| feats.features[i].iter().any(|&x| x != 0.0)).collect();
     // Step 2's similarity lists, computed once for every scan point.
     let similar: Vec<Vec<usize>> = usable
@@ -114,7 +114,7 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                 .filter_map(|&u| {
                     let list = &similar[u];
                     let j = *list.get(rng.below(list.len().max(1)))?;
-                    Some((to_point(&scan[usable[u]]), to_point(&model.coarse.cloud.points[j]), 1.0))
+                    Some((to_point(&scan[usable[u]]), to_point(&model.feature_level.cloud.points[j]), 1.0))
                 })
                 .collect();
             // Step 3: transform and Huber error metric (eq. 6).
@@ -123,7 +123,11 @@ pub fn coarse_sac_ia(model: &SampleModel, feats: &ScanFeatures, params: &Registr
                 .iter()
                 .map(|q| {
                     let p = sample_from_scan * q;
-                    model.coarse.grid.nearest(&to_f32(&p)).map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
+                    model
+                        .feature_level
+                        .grid
+                        .nearest(&to_f32(&p))
+                        .map_or(0.5 * te * te, |nb| huber(f64::from(nb.distance), te))
                 })
                 .sum();
             Some((err, it, sample_from_scan))
@@ -149,7 +153,11 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
                 c.iter()
                     .map(|q| {
                         let p = t * to_point(q);
-                        model.coarse.grid.nearest(&to_f32(&p)).map_or(0.0, |nb| huber(f64::from(nb.distance), te))
+                        model
+                            .feature_level
+                            .grid
+                            .nearest(&to_f32(&p))
+                            .map_or(0.0, |nb| huber(f64::from(nb.distance), te))
                     })
                     .sum::<f64>()
             })
@@ -167,8 +175,8 @@ fn levenberg_marquardt(model: &SampleModel, scan: &[[f32; 3]], start: Iso3, te: 
                 let mut g = Vector6::zeros();
                 for q in c {
                     let p = t * to_point(q);
-                    let Some(nb) = model.coarse.grid.nearest(&to_f32(&p)) else { continue };
-                    let r = p - to_point(&model.coarse.cloud.points[nb.index]);
+                    let Some(nb) = model.feature_level.grid.nearest(&to_f32(&p)) else { continue };
+                    let r = p - to_point(&model.feature_level.cloud.points[nb.index]);
                     let e = r.norm();
                     let w = if e <= te { 1.0 } else { te / e };
                     // d(p)/d(ω, t) = [−[p]×, I]

@@ -48,7 +48,7 @@ pub fn nominal_params(model: &RobotModel) -> Vec<JointParams> {
 
 /// `ᴮ₄T` (paper eq. 7): the mount frame in the base frame for joint readings `q_rad`
 /// (one per entry of `params`; extra readings are ignored).
-pub fn mount_to_base(params: &[JointParams], q_rad: &[f64]) -> Iso3 {
+pub fn base_from_mount(params: &[JointParams], q_rad: &[f64]) -> Iso3 {
     params.iter().zip(q_rad).fold(Iso3::identity(), |t, (p, &q)| t * joint_transform(p, q))
 }
 
@@ -60,7 +60,7 @@ pub struct PointJacobian {
     /// `∂point/∂p` per joint, in the order of [`JointParams`] (mm per rad or mm per mm).
     pub d_params: Vec<[Vec3; PER_JOINT]>,
     /// `ᴮ₄T` at this reading.
-    pub mount_to_base: Iso3,
+    pub base_from_mount: Iso3,
 }
 
 /// Forward kinematics of a mount-frame point and its analytic Jacobian with respect to all
@@ -102,7 +102,7 @@ pub fn point_jacobian(params: &[JointParams], q_rad: &[f64], x_mount: &Pt3) -> P
             col
         })
         .collect();
-    PointJacobian { point: x, d_params, mount_to_base: t }
+    PointJacobian { point: x, d_params, base_from_mount: t }
 }
 
 #[cfg(test)]
@@ -118,7 +118,7 @@ mod tests {
         let params = planar_two_link(300.0);
         for (q1, q2) in [(0.0f64, 0.0f64), (30.0, 45.0), (-120.0, 80.0)] {
             let (q1r, q2r) = (q1.to_radians(), q2.to_radians());
-            let t = mount_to_base(&params, &[q1r, q2r]);
+            let t = base_from_mount(&params, &[q1r, q2r]);
             // A point 200 mm along the second link's x axis.
             let p = t * Pt3::new(200.0, 0.0, 0.0);
             let ex = Pt3::new(
@@ -135,10 +135,10 @@ mod tests {
         let mut params = vec![[0.0, 0.0, 100.0, 0.0, 0.0], [-90f64.to_radians(), 50.0, 0.0, 0.0, 0.0]];
         let q = [0.3, -0.7];
         let x = Pt3::new(10.0, 20.0, 30.0);
-        let before = mount_to_base(&params, &q) * x;
+        let before = base_from_mount(&params, &q) * x;
         params[1][D] += 1.5;
-        let after = mount_to_base(&params, &q) * x;
-        let axis = mount_to_base(&params, &q).rotation * Vec3::z();
+        let after = base_from_mount(&params, &q) * x;
+        let axis = base_from_mount(&params, &q).rotation * Vec3::z();
         assert!(((after - before) - axis * 1.5).norm() < 1e-12);
     }
 
@@ -153,7 +153,7 @@ mod tests {
         let q = [0.4, -0.3, 0.9, 1.7];
         let x = Pt3::new(96.0, -97.0, 300.0);
         let jac = point_jacobian(&params, &q, &x);
-        assert!((jac.point - mount_to_base(&params, &q) * x).norm() < 1e-9);
+        assert!((jac.point - base_from_mount(&params, &q) * x).norm() < 1e-9);
         for j in 0..params.len() {
             for k in 0..PER_JOINT {
                 let h = 1e-6;
@@ -161,7 +161,7 @@ mod tests {
                 plus[j][k] += h;
                 let mut minus = params.clone();
                 minus[j][k] -= h;
-                let fd = (mount_to_base(&plus, &q) * x - mount_to_base(&minus, &q) * x) / (2.0 * h);
+                let fd = (base_from_mount(&plus, &q) * x - base_from_mount(&minus, &q) * x) / (2.0 * h);
                 let an = jac.d_params[j][k];
                 assert!((fd - an).norm() < 1e-5 * (1.0 + an.norm()), "joint {} param {k}: fd {fd} an {an}", j + 1);
             }

@@ -4,5 +4,5 @@
 pub mod kinematics;
 pub mod model;
 
-pub use kinematics::{mount_to_base, nominal_params, point_jacobian, JointParams, PointJacobian};
+pub use kinematics::{base_from_mount, nominal_params, point_jacobian, JointParams, PointJacobian};
 pub use model::{JointError, JointSpec, RobotModel, RobotModelError};

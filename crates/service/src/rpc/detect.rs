@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use prost::Message;
 
-use grindvis_core::calibration::scanner_to_base;
+use grindvis_core::calibration::base_from_scanner;
 use grindvis_core::inspect::detect_cancellable;
 use grindvis_core::math::{Iso3, Pt3, Vec3};
 use grindvis_core::registration::SampleModel;
@@ -45,7 +45,7 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
     let base = match &req.joints {
         Some(j) => {
             let (id, cal) = call.state.calibration(&req.calibration_id)?;
-            Some((id, scanner_to_base(&call.state.robot, &cal, &j.joints_deg)?))
+            Some((id, base_from_scanner(&call.state.robot, &cal, &j.joints_deg)?))
         }
         None if !req.calibration_id.is_empty() => return Err(bad("joints", "needed when calibration_id is given")),
         None => None,

@@ -45,7 +45,7 @@ fn to_vec3(p: &Vec3) -> proto::Vec3 {
     proto::Vec3 { x: p.x, y: p.y, z: p.z }
 }
 
-/// Where an observation's sphere centre comes from.
+/// Where an observation's sphere center comes from.
 #[derive(Debug, Clone, Copy)]
 pub enum SphereSource<'a> {
     /// Fitted already (`centerScanner`, mm, scanner frame).
@@ -60,9 +60,9 @@ pub enum SphereSource<'a> {
 pub struct ObservationInput<'a> {
     /// The robot's joint readings (degrees).
     pub joints_deg: Vec<f64>,
-    /// The sphere centre, or the cloud to fit it in.
+    /// The sphere center, or the cloud to fit it in.
     pub sphere: SphereSource<'a>,
-    /// The laser tracker's sphere centre in the base frame (mm).
+    /// The laser tracker's sphere center in the base frame (mm).
     pub center_base: Pt3,
     /// The observation's label.
     pub label: String,
@@ -142,8 +142,8 @@ fn stats(s: &ResidualStats) -> proto::ResidualStats {
 /// A domain calibration on the wire; `id`, `created`, `active` and `note` come from the store.
 pub fn calibration_to_proto(c: &Calibration) -> proto::Calibration {
     proto::Calibration {
-        scanner_to_mount: iso_to_row_major(&c.scanner_to_mount).to_vec(),
-        scanner_to_mount_coarse: iso_to_row_major(&c.scanner_to_mount_coarse).to_vec(),
+        scanner_to_mount: iso_to_row_major(&c.mount_from_scanner).to_vec(),
+        scanner_to_mount_coarse: iso_to_row_major(&c.mount_from_scanner_coarse).to_vec(),
         mdh_deltas: c
             .mdh_deltas
             .iter()
@@ -183,11 +183,11 @@ pub fn calibration_from_proto(c: &proto::Calibration, name: &str) -> Result<Cali
             d_beta_deg: d.d_beta_deg,
         });
     }
-    let scanner_to_mount = iso(&c.scanner_to_mount, "scannerToMount")?;
+    let mount_from_scanner = iso(&c.scanner_to_mount, "scannerToMount")?;
     Ok(Calibration {
-        scanner_to_mount,
-        scanner_to_mount_coarse: if c.scanner_to_mount_coarse.is_empty() {
-            scanner_to_mount
+        mount_from_scanner,
+        mount_from_scanner_coarse: if c.scanner_to_mount_coarse.is_empty() {
+            mount_from_scanner
         } else {
             iso(&c.scanner_to_mount_coarse, "scannerToMountCoarse")?
         },
@@ -270,7 +270,7 @@ pub fn transform_response(
     }
 }
 
-/// Calibration observations (sphere centres already fitted) as a wire `CalibrateRequest`:
+/// Calibration observations (sphere centers already fitted) as a wire `CalibrateRequest`:
 /// what a client sends for them, e.g. from a simulated cell.
 pub fn calibrate_request<'a>(observations: impl IntoIterator<Item = &'a Observation>) -> proto::CalibrateRequest {
     let v3 = |p: &grindvis_core::math::Pt3| proto::Vec3 { x: p.x, y: p.y, z: p.z };

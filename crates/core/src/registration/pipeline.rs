@@ -1,0 +1,163 @@
+//! [`register`]: the coarse stage, ICP, the runner-up screen (a better or an equally good
+//! rival pose) and the quality measures the gate checks.
+
+use std::time::Instant;
+
+use super::congruent::congruent_alternatives;
+use super::{
+    icp, quality, ransac, sac_ia, visibility, CoarseMethod, Registration, RegistrationError, RegistrationParams,
+    RegistrationTimings, SampleModel, ScanFeatures,
+};
+use crate::cloud::PointCloud;
+use crate::math::{self, Iso3};
+
+/// Distinct runner-up RANSAC hypotheses (of at least [`ALTERNATIVE_FITNESS`] × the best's
+/// coarse fitness) screened, refined and compared with the chosen one. On flat-faced CAD
+/// parts the right pose can rank several places down before ICP (a featuretype view: the
+/// truth refines to fitness 0.98, the first choice to 0.93 at 102 mm off); with 2 at 0.8
+/// that view passed the gate wrong.
+const ALTERNATIVES: usize = 8;
+
+/// Least coarse fitness of a runner-up, relative to the best hypothesis.
+const ALTERNATIVE_FITNESS: f64 = 0.6;
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Registers `model` (built once per workpiece) to `scan` (scanner frame, full resolution).
+///
+/// Returns the transform and its quality; whether it is trustworthy is for
+/// [`QualityGate::check`] (Detect refuses when it fails).
+///
+/// # Errors
+/// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 finite points.
+pub fn register(
+    model: &SampleModel,
+    scan: &PointCloud,
+    params: &RegistrationParams,
+) -> Result<Registration, RegistrationError> {
+    let t0 = Instant::now();
+    let mut timings = RegistrationTimings::default();
+    let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
+
+    let t = Instant::now();
+    let coarse = match params.initial {
+        Some(initial) => ransac::evaluate(model, &feats, initial),
+        None => match params.coarse {
+            CoarseMethod::Ransac => ransac::coarse_ransac(model, &feats, params),
+            CoarseMethod::SacIa => sac_ia::coarse_sac_ia(model, &feats, params),
+        },
+    };
+    timings.coarse_ms = ms(t);
+
+    let t = Instant::now();
+    let mut fine = icp::refine(model, &feats, coarse.scan_from_sample, params, 50);
+    timings.icp_ms = ms(t);
+
+    let t = Instant::now();
+    let mut quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, feats.inlier_distance_mm);
+    // Refine the strongest other hypotheses too: a better one replaces the choice, and one
+    // that explains the scan (nearly) as well from a clearly different pose makes the result
+    // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
+    // (fitness, offset from the chosen pose, RMSE) of the strongest other pose.
+    let mut rival: Option<(f64, f64, f64)> = None;
+    let coarse_target = icp::Target {
+        points: &model.feature_level.cloud.points,
+        normals: model.feature_level.normals(),
+        index: &model.feature_level.grid,
+        spacing_mm: model.scales.voxel_mm,
+    };
+    let screen = icp::IcpSettings {
+        method: params.icp,
+        max_distance_mm: model.scales.icp_max_distance_mm,
+        max_iterations: 15,
+        tolerance: 1e-4,
+    };
+    let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+    // The screen's ICP runs on at most SCREEN_POINTS of the feature level (a dense scan's raw
+    // feature grid holds ~16k voxels, most of them outliers); its result is scored on all.
+    const SCREEN_POINTS: usize = 4000;
+    let stride = feats.feature_level.cloud.len().div_ceil(SCREEN_POINTS).max(1);
+    let screen_source: Vec<[f32; 3]> = feats.feature_level.cloud.points.iter().step_by(stride).copied().collect();
+    // Rivals are scored on the ICP subset (an even stride of the fine level, ~10k points),
+    // against the chosen pose scored the same way; only a rival that wins is measured in full.
+    let subset = &feats.icp_source;
+    let d_in = feats.inlier_distance_mm;
+    let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
+    let mut candidates: Vec<Iso3> = coarse
+        .alternatives
+        .iter()
+        .take(ALTERNATIVES)
+        .take_while(|(_, f)| *f >= ALTERNATIVE_FITNESS * coarse.fitness)
+        .map(|(t, _)| *t)
+        .collect();
+    if params.initial.is_none() {
+        candidates.extend(congruent_alternatives(model, &feats, &fine.scan_from_sample, params));
+    }
+    for alt in &candidates {
+        // Cheap screens first: the pose as it is, then after one short ICP at the feature
+        // level, scored there.
+        if ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
+            continue;
+        }
+        let screened = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
+        if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
+            continue;
+        }
+        // Already in the chosen pose's basin (the feature-level ICP lands within a few
+        // hundredths of a mm of it): the fine refinement would only confirm that.
+        if math::rms_between(&model.feature_level.cloud.points, &screened, &fine.scan_from_sample) <= d_in {
+            continue;
+        }
+        let r = icp::refine_fine(model, &feats, screened, params, 15);
+        let offset = math::rms_between(&model.feature_level.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
+        if offset <= d_in {
+            continue; // the same pose, reached from elsewhere
+        }
+        let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
+        // The rival's fitness and RMSE on the chosen pose's full-level scale.
+        let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
+        let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
+        // A rival wins when it explains more of the scan as precisely, or about as much of it
+        // markedly more precisely (the chosen pose then fails the ambiguity test as a rival).
+        let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
+        let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
+            && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
+        if more || tighter {
+            rival = Some((quality.fitness, offset, quality.inlier_rmse_mm));
+            quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
+            fine = r;
+            chosen_sub = q;
+        } else if rival.is_none_or(|(f, _, _)| q_fitness > f) {
+            rival = Some((q_fitness, offset, q_rmse));
+        }
+    }
+    quality.runner_up_fitness = rival.map(|r| r.0);
+    quality.runner_up_offset_mm = rival.map(|r| r.1);
+    quality.runner_up_rmse_mm = rival.map(|r| r.2);
+    timings.icp_ms += ms(t);
+    let t = Instant::now();
+    quality.see_through = visibility::see_through(
+        model,
+        &feats.icp_source,
+        &fine.scan_from_sample,
+        params.viewpoint,
+        2.0 * model.scales.fine_voxel_mm,
+        2.0 * model.scales.voxel_mm,
+    )
+    .fraction();
+    timings.quality_ms = ms(t);
+    timings.total_ms = ms(t0);
+
+    Ok(Registration {
+        scan_from_sample: fine.scan_from_sample,
+        quality,
+        iterations: fine.iterations,
+        converged: fine.converged,
+        coarse,
+        scales: model.scales,
+        scan_spacing_mm: feats.spacing_mm,
+        timings,
+    })
+}
