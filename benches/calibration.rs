@@ -5,25 +5,14 @@
 //! iterative method with cross-validation and without; the paper's linear step; and a
 //! 5k-point sphere cap (19.05 mm ball, 0.03 mm ray noise, 0.5 % outliers).
 
-use std::time::Instant;
-
 use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
 use grindvis_core::calibration::{calibrate, CalibrateOptions, Method, Observation};
 use grindvis_core::math::Pt3;
 use grindvis_synth::cell::{simulate_cell, CellParams};
 use grindvis_synth::sphere::simulate_cap;
 
-fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
-    let mut best = f64::INFINITY;
-    let mut out = None;
-    for _ in 0..runs {
-        let t = Instant::now();
-        let r = f();
-        best = best.min(t.elapsed().as_secs_f64() * 1e3);
-        out = Some(r);
-    }
-    (best, out.expect("runs > 0"))
-}
+mod common;
+use common::best_ms;
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");

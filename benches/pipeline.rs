@@ -5,8 +5,6 @@
 //! normals, built once. Prints the best of N runs per stage, writes the clouds and the figures
 //! to `target/bench-data/` for `benches/open3d_compare.py`.
 
-use std::time::Instant;
-
 use grindvis_core::cloud::{
     estimate_normals, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex, Neighbourhood, NormalParams,
 };
@@ -18,17 +16,8 @@ use grindvis_core::registration::{
 use grindvis_io::{read_file, write_file};
 use grindvis_synth::{builtin_part, generate, SceneParams};
 
-fn best_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
-    let mut best = f64::INFINITY;
-    let mut out = None;
-    for _ in 0..runs {
-        let t = Instant::now();
-        let r = f();
-        best = best.min(t.elapsed().as_secs_f64() * 1e3);
-        out = Some(r);
-    }
-    (best, out.expect("runs > 0"))
-}
+mod common;
+use common::best_ms;
 
 /// Voxels of the dense (outlier-free) grid at `v`.
 fn coarse_surface_points(points: &[[f32; 3]], v: f64) -> usize {

@@ -27,6 +27,12 @@ pub fn to_f32(p: &Pt3) -> [f32; 3] {
     [p.x as f32, p.y as f32, p.z as f32]
 }
 
+/// Squared distance (mm²) between two `f32` points.
+#[inline]
+pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
+
 /// Row-major 16 doubles of a homogeneous transform (the wire format).
 pub fn iso_to_row_major(iso: &Iso3) -> [f64; 16] {
     let m: Matrix4<f64> = iso.to_homogeneous();

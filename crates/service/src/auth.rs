@@ -164,7 +164,7 @@ pub struct Auth<S> {
     tokens: Option<Arc<Tokens>>,
 }
 
-type BoxFuture<T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send>>;
+use crate::compute::BoxFuture;
 
 impl<S, B> tonic::codegen::Service<tonic::codegen::http::Request<B>> for Auth<S>
 where

@@ -193,7 +193,8 @@ impl<S> tower::Layer<S> for ArrivalLayer {
 #[derive(Debug, Clone)]
 pub struct Arrival<S>(S);
 
-type BoxFuture<T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send>>;
+/// The boxed future the tower layers ([`ArrivalLayer`], `auth::AuthLayer`) answer with.
+pub(crate) type BoxFuture<T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send>>;
 
 impl<S, B> tonic::codegen::Service<tonic::codegen::http::Request<B>> for Arrival<S>
 where

@@ -13,6 +13,7 @@ use rayon::prelude::*;
 
 use super::hash::FastMap;
 use super::{KdIndex, Neighbour, NeighbourList};
+use crate::math::dist2;
 
 /// Bits per axis of a packed cell key.
 const BITS: u32 = 21;
@@ -577,11 +578,6 @@ impl SelfJoinScratch {
             .map(|&key| ((key & 0xffff_ffff) as u32, f32::from_bits((key >> 32) as u32).sqrt()))
             .collect()
     }
-}
-
-#[inline]
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 #[cfg(test)]

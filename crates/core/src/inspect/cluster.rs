@@ -1,6 +1,7 @@
 //! Euclidean clustering of the difference cloud into machining targets.
 
 use crate::cloud::FastMap;
+use crate::math::dist2;
 
 /// Settings of [`euclidean_clusters`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -98,11 +99,6 @@ pub fn euclidean_clusters(points: &[[f32; 3]], params: &ClusterParams) -> Vec<Ve
         order.into_iter().filter_map(|k| groups.remove(&k)).filter(|g| g.len() >= params.min_points.max(1)).collect();
     out.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
     out
-}
-
-#[inline]
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 #[cfg(test)]

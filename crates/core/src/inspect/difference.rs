@@ -16,6 +16,7 @@
 use rayon::prelude::*;
 
 use crate::cloud::{Bucketed, FastMap};
+use crate::math::dist2;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
 use crate::registration::SampleModel;
 
@@ -245,11 +246,6 @@ fn coarse_buckets(lo: &[f64; 3], hi: &[f64; 3], edge: f64) -> (usize, impl Fn(&[
         Some(b as u32)
     };
     (n.iter().product(), bucket)
-}
-
-#[inline]
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 #[cfg(test)]
