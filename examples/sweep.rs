@@ -1,6 +1,8 @@
 //! Detect over many synthetic scenes of every mesh, scored against the truth:
 //! `cargo run --release --example sweep -- [SCENES_PER_MESH] [FIRST_SEED]` (default 8, 1000;
-//! `SWEEP_MESH=bunny` for one mesh).
+//! `SWEEP_MESH=bunny` for one mesh; `SWEEP_SCANNER=1` measures every scene with the realistic
+//! [`ScannerModel`] — range- and incidence-dependent noise, mixed pixels, 0–3 dropout patches,
+//! a fixture block beside the part in half the scenes, row/column order in half).
 //!
 //! Each scene draws its own conditions from its seed: 0–2 random ridges (docs/DESIGN.md's
 //! realistic ranges), range noise 0.02–0.05 mm, 0–3 % outliers, a table behind the part in a
@@ -14,7 +16,7 @@ use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
 use grindvis_core::rng::Rng;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, load_mesh, PointKind, RidgeSpec, SceneParams, TriMesh,
+    builtin_part, distance_to_polyline, generate, load_mesh, PointKind, RidgeSpec, ScannerModel, SceneParams, TriMesh,
 };
 use nalgebra::Vector3;
 
@@ -42,6 +44,7 @@ fn main() {
         meshes.retain(|(name, _)| name.contains(only.as_str()));
     }
     let params = DetectParams::default();
+    let realistic = std::env::var_os("SWEEP_SCANNER").is_some();
     let mut totals = (0, 0, 0);
     for (name, mesh) in &meshes {
         let (mut right, mut wrong, mut refused) = (0, 0, 0);
@@ -55,6 +58,16 @@ fn main() {
                 table: rng.below(3) == 0,
                 ridges,
                 ..SceneParams::default()
+            };
+            // Drawn after the other conditions, so the ideal and the realistic sweep share them.
+            let sp = SceneParams {
+                scanner: realistic.then(|| ScannerModel {
+                    dropouts: rng.below(4),
+                    fixture: rng.below(2) == 0,
+                    organized: rng.below(2) == 0,
+                    ..ScannerModel::default()
+                }),
+                ..sp
             };
             if std::env::var_os("SWEEP_RIDGES").is_some() {
                 println!("{name} {seed}: ridges {:?}", sp.ridges);

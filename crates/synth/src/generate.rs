@@ -6,6 +6,7 @@ use super::grid::{PointGrid, RayGrid, TriGrid};
 use super::mesh::TriMesh;
 use super::ridge::{self, Footing, Placed};
 use super::sampling::Sampling;
+use super::scanner;
 use super::scene::{PointKind, Ridge, Scene, SceneParams};
 use super::vec3::{axpy, dot, norm, sub, V3};
 use super::view::{self, ViewPoint};
@@ -24,6 +25,9 @@ mod stream {
     pub const TABLE: u64 = 7;
     pub const OUTLIERS: u64 = 8;
     pub const SHUFFLE: u64 = 9;
+    pub const FIXTURE: u64 = 10;
+    pub const DROPOUT: u64 = 11;
+    pub const MIXED: u64 = 12;
 }
 
 /// Generates a scene of `mesh` (mm, oriented outward, as from [`super::read_stl`] or
@@ -67,8 +71,8 @@ pub fn generate(mesh: &TriMesh, params: &SceneParams) -> Scene {
     }
 }
 
-/// The scan in the scanner frame (points in random order, their kinds and excess heights)
-/// and the placed ridges.
+/// The scan in the scanner frame (points in random order, or in the sensor's row/column
+/// order with a [`ScannerModel`]), their kinds and excess heights, and the placed ridges.
 fn make_scan(
     mesh: &TriMesh,
     p: &SceneParams,
@@ -76,9 +80,18 @@ fn make_scan(
     min_cos: f64,
 ) -> (Vec<V3>, Vec<PointKind>, Vec<f32>, Vec<Placed>) {
     let s = p.spacing_mm;
-    let posed = mesh.transformed(scan_from_sample);
+    let part = mesh.transformed(scan_from_sample);
+    let scanner = p.scanner.as_ref();
+    // The fixture is seen and occludes like the part, but carries no ridge.
+    let fixture = match scanner {
+        Some(m) if m.fixture => scanner::fixture_block(&part, &mut Rng::stream(p.seed, stream::FIXTURE)),
+        _ => TriMesh::default(),
+    };
+    let part_triangles = part.triangles.len() as u32;
+    let posed = if fixture.triangles.is_empty() { part.clone() } else { part.merged(&fixture) };
     let rays = ray_grid(&posed, s);
-    let mut vis = view::visible_samples(&posed, &rays, s, min_cos, &mut Rng::stream(p.seed, stream::SCAN));
+    let seen = view::visible_samples(&posed, &rays, s, min_cos, &mut Rng::stream(p.seed, stream::SCAN));
+    let (mut vis, clutter): (Vec<ViewPoint>, Vec<ViewPoint>) = seen.into_iter().partition(|v| v.t < part_triangles);
     if p.partial {
         let mut rng = Rng::stream(p.seed, stream::CROP);
         let fraction = rng.range(0.1, 0.3);
@@ -92,28 +105,75 @@ fn make_scan(
     } else {
         let pts: Vec<V3> = vis.iter().map(|v| v.p).collect();
         let grid = PointGrid::new(&pts, 2.0 * s.max(0.5));
-        let placed = place_ridges(&posed, &vis, &pts, &grid, p, min_cos, &mut rng);
+        let placed = place_ridges(&part, &vis, &pts, &grid, p, min_cos, &mut rng);
         let raised = ridge::raise(&vis, &placed, &grid, s, &mut rng);
         (placed, raised)
     };
-
-    let mut rng = Rng::stream(p.seed, stream::NOISE);
-    let mut points: Vec<V3> = vis.iter().map(|v| view::range_noise(v.p, p.noise_mm, &mut rng)).collect();
     let mut kinds: Vec<PointKind> =
         excess.iter().map(|&e| if e > 0.0 { PointKind::Ridge } else { PointKind::Part }).collect();
     let mut excess: Vec<f32> = excess.iter().map(|&e| e as f32).collect();
+    let mut surface = vis;
+    surface.extend_from_slice(&clutter);
+    kinds.extend(clutter.iter().map(|_| PointKind::Clutter));
+    excess.extend(clutter.iter().map(|_| 0.0));
+
+    // Dropout before noise: a specular spot removes the surface, whatever its height.
+    if let Some(m) = scanner {
+        let pts: Vec<V3> = surface.iter().map(|v| v.p).collect();
+        let keep = scanner::dropout(&pts, m.dropouts, m.dropout_radius_mm, &mut Rng::stream(p.seed, stream::DROPOUT));
+        retain_by(&mut surface, &keep);
+        retain_by(&mut kinds, &keep);
+        retain_by(&mut excess, &keep);
+    }
+
+    let mut rng = Rng::stream(p.seed, stream::NOISE);
+    let sigma = |v: &ViewPoint| scanner.map_or(p.noise_mm, |m| m.range_sigma(v.p, v.n));
+    let mut points: Vec<V3> = surface.iter().map(|v| view::range_noise(v.p, sigma(v), &mut rng)).collect();
+    let mut table_plane = None;
     if p.table {
-        let table = view::table_points(&posed, &rays, s, &mut Rng::stream(p.seed, stream::TABLE));
+        let (table, plane) = view::table_points(&posed, &rays, s, &mut Rng::stream(p.seed, stream::TABLE));
+        table_plane = plane;
         for t in table {
-            points.push(view::range_noise(t, p.noise_mm, &mut rng));
+            let sd = match (scanner, plane) {
+                (Some(m), Some(pl)) => m.range_sigma(t, pl.n),
+                _ => p.noise_mm,
+            };
+            points.push(view::range_noise(t, sd, &mut rng));
             kinds.push(PointKind::Table);
             excess.push(0.0);
         }
     }
+    if let Some(m) = scanner {
+        let pixel = s / p.distance_mm.max(1.0);
+        let near: Vec<V3> = surface.iter().map(|v| v.p).collect();
+        let background = |dir: V3, r: f64, rng: &mut Rng| {
+            table_plane.and_then(|t| t.range_along(dir)).unwrap_or_else(|| r + rng.range(5.0, 40.0))
+        };
+        let mut mrng = Rng::stream(p.seed, stream::MIXED);
+        for q in scanner::mixed_pixels(&near, &rays, pixel, m.mixed_pixel_fraction, &background, &mut mrng) {
+            points.push(q);
+            kinds.push(PointKind::MixedPixel);
+            excess.push(0.0);
+        }
+    }
     add_outliers(&mut points, &mut kinds, &mut excess, p.outlier_fraction, p.seed);
-    shuffle(&mut points, &mut kinds, &mut excess, &mut Rng::stream(p.seed, stream::SHUFFLE));
+    match scanner {
+        Some(m) if m.organized => {
+            let order = scanner::organize(&points, s / p.distance_mm.max(1.0));
+            points = order.iter().map(|&i| points[i]).collect();
+            kinds = order.iter().map(|&i| kinds[i]).collect();
+            excess = order.iter().map(|&i| excess[i]).collect();
+        }
+        _ => shuffle(&mut points, &mut kinds, &mut excess, &mut Rng::stream(p.seed, stream::SHUFFLE)),
+    }
 
     (points, kinds, excess, placed)
+}
+
+/// Keeps the items whose `keep` flag is set.
+fn retain_by<T>(items: &mut Vec<T>, keep: &[bool]) {
+    let mut k = keep.iter();
+    items.retain(|_| k.next().copied().unwrap_or(true));
 }
 
 /// Random rotation (axis uniform on the sphere, angle uniform up to the maximum) about the

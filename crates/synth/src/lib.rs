@@ -16,6 +16,8 @@
 //! - [`generate`] a [`Scene`] from [`SceneParams`].
 //! - [`cell`]: a simulated calibration cell (robot, tracker, sphere observations);
 //!   [`sphere`]: simulated scans of the tracker ball.
+//! - [`ScannerModel`]: a realistic sensor for the test scan (range- and incidence-dependent
+//!   noise, mixed pixels, dropout, organized order, a fixture beside the part).
 //!
 //! ```
 //! use grindvis_synth::{builtin_part, generate, SceneParams};
@@ -35,6 +37,7 @@ mod mesh;
 mod meshio;
 mod ridge;
 mod sampling;
+mod scanner;
 mod scene;
 pub mod shapes;
 pub mod sphere;
@@ -48,5 +51,6 @@ pub use generate::generate;
 pub use mesh::TriMesh;
 pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
 pub use sampling::Sampling;
+pub use scanner::ScannerModel;
 pub use scene::{distance_to_polyline, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

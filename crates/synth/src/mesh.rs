@@ -72,7 +72,7 @@ impl TriMesh {
 
     /// The mesh translated so its bounding-box center is the origin, then scaled uniformly
     /// so the longest bounding-box side is `longest_mm` (e.g. a CAD part in inches to a
-    /// 150 mm part). A mesh with zero extent, or a non-positive `longest_mm`, is only centerd.
+    /// 150 mm part). A mesh with zero extent, or a non-positive `longest_mm`, is only centered.
     pub fn scaled_to_longest_side(&self, longest_mm: f64) -> TriMesh {
         let c = self.bbox_center();
         let e = self.extent();
@@ -99,6 +99,15 @@ impl TriMesh {
             })
             .collect();
         TriMesh { vertices, triangles: self.triangles.clone() }
+    }
+
+    /// This mesh and `other` as one mesh (`other`'s triangles come after this one's).
+    pub fn merged(&self, other: &TriMesh) -> TriMesh {
+        let base = self.vertices.len() as u32;
+        let mut m = self.clone();
+        m.vertices.extend_from_slice(&other.vertices);
+        m.triangles.extend(other.triangles.iter().map(|t| t.map(|i| i + base)));
+        m
     }
 
     /// True when every edge is shared by exactly two triangles that traverse it in
@@ -245,7 +254,7 @@ mod tests {
     }
 
     #[test]
-    fn scaled_and_centerd() {
+    fn scaled_and_centered() {
         let m = cuboid([2.0, 1.0, 0.5]).transformed(&Iso3::translation(5.0, 6.0, 7.0));
         let s = m.scaled_to_longest_side(100.0);
         assert!(norm(s.bbox_center()) < 1e-9);

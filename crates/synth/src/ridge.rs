@@ -32,7 +32,7 @@ pub(crate) struct Walk {
     pub min_cos: f64,
 }
 
-/// Traces a curve of arc length `walk.length` (mm) over the surface, centerd at `start` (on
+/// Traces a curve of arc length `walk.length` (mm) over the surface, centered at `start` (on
 /// the mesh, outward normal `n0`) and leaving it along `dir` (unit, tangent), turning about
 /// the normal at `walk.turn_rate`. Every sample is re-projected onto the mesh (closest
 /// point). `None` when the curve leaves the visible surface, crosses a sharp edge or gets

@@ -1,5 +1,6 @@
 //! Scene parameters and ground truth; [`generate`](super::generate) builds them.
 
+use crate::scanner::ScannerModel;
 use grindvis_core::cloud::PointCloud;
 use grindvis_core::math::Iso3;
 use grindvis_core::rng::Rng;
@@ -80,6 +81,11 @@ pub struct SceneParams {
     /// `true` (default): crop away a random 10–30% of the visible part (a half-space through
     /// the line of sight).
     pub partial: bool,
+    /// The sensor: `None` (default) is ideal (isotropic `noise_mm` along the ray, shuffled
+    /// points); `Some` applies a realistic [`ScannerModel`] (range- and incidence-dependent
+    /// noise, mixed pixels, dropout, organized order, a fixture beside the part) and its
+    /// noise replaces `noise_mm`.
+    pub scanner: Option<ScannerModel>,
 }
 
 impl Default for SceneParams {
@@ -97,6 +103,7 @@ impl Default for SceneParams {
             table: false,
             sample_normals: true,
             partial: true,
+            scanner: None,
         }
     }
 }
@@ -153,6 +160,10 @@ pub enum PointKind {
     Table,
     /// A uniform outlier.
     Outlier,
+    /// On the fixture block beside the part ([`ScannerModel::fixture`]).
+    Clutter,
+    /// A mixed pixel at a silhouette: between the near surface and the background.
+    MixedPixel,
 }
 
 /// A generated scene with its ground truth.

@@ -7,7 +7,7 @@
 
 use super::mesh::TriMesh;
 
-/// A closed, outward-oriented box with the given side lengths (mm), centerd at the origin.
+/// A closed, outward-oriented box with the given side lengths (mm), centered at the origin.
 pub fn cuboid(size: [f64; 3]) -> TriMesh {
     let h = size.map(|s| 0.5 * s);
     let vertices = (0..8)
@@ -108,7 +108,7 @@ fn bottom_z(x: f64, y: f64) -> f64 {
 }
 
 /// The built-in test part: a closed, outward-oriented, cast-like plate about
-/// 160 × 98 × 30 mm (mm units, centerd at its bounding-box center; ~200k triangles).
+/// 160 × 98 × 30 mm (mm units, centered at its bounding-box center; ~200k triangles).
 ///
 /// A saddle-shaped plate 7 mm thick with a tapered, rounded-rectangle outline; on top a
 /// 9 mm round boss, a slanted 5 mm elongated boss and a 3 mm pocket, underneath a 4 mm rib

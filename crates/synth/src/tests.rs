@@ -93,6 +93,7 @@ fn default_scene_size_kinds_and_surface_distance() {
                 assert!(d <= e + sigma5 + 0.02, "ridge point {d} mm off, excess {e}");
             }
             PointKind::Table => panic!("no table asked for"),
+            PointKind::Clutter | PointKind::MixedPixel => panic!("no scanner model asked for"),
             PointKind::Outlier => {}
         }
     }

@@ -14,6 +14,8 @@ pub(crate) struct ViewPoint {
     pub p: V3,
     /// Unit outward normal of the triangle it lies on (faces the scanner).
     pub n: V3,
+    /// The triangle it lies on.
+    pub t: u32,
 }
 
 /// Samples the front-facing triangles of `posed` (scanner frame) at `spacing` mm and keeps
@@ -47,7 +49,7 @@ pub(crate) fn visible_samples(
         .zip(&faces)
         .zip(&keep)
         .filter(|(_, &k)| k)
-        .map(|((&p, &face), _)| ViewPoint { p, n: normals[face as usize] })
+        .map(|((&p, &face), _)| ViewPoint { p, n: normals[face as usize], t: face })
         .collect()
 }
 
@@ -81,12 +83,29 @@ pub(crate) fn range_noise(p: V3, sigma: f64, rng: &mut Rng) -> V3 {
     axpy(p, p, sigma * rng.gaussian() / r)
 }
 
+/// The table: a plane `{x : n · x = -depth}` with unit normal `n` toward the scanner.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Table {
+    /// Unit normal toward the scanner.
+    pub n: V3,
+    /// Distance of the plane from the scanner (mm).
+    pub depth: f64,
+}
+
+impl Table {
+    /// Range (mm) at which the unit ray `dir` meets the table, if it does in front.
+    pub(crate) fn range_along(&self, dir: V3) -> Option<f64> {
+        let c = -dot(self.n, dir);
+        (c > 1e-9).then(|| self.depth / c)
+    }
+}
+
 /// A table plane just behind the posed part, tilted up to 15° from facing the scanner,
 /// covering the part's outline plus 15 mm, sampled at `spacing` (jittered lattice) where
-/// the part does not hide it.
-pub(crate) fn table_points(posed: &TriMesh, rays: &RayGrid, spacing: f64, rng: &mut Rng) -> Vec<V3> {
+/// the part does not hide it. Returns the points and the plane.
+pub(crate) fn table_points(posed: &TriMesh, rays: &RayGrid, spacing: f64, rng: &mut Rng) -> (Vec<V3>, Option<Table>) {
     if posed.vertices.is_empty() || spacing.is_nan() || spacing <= 0.0 {
-        return Vec::new();
+        return (Vec::new(), None);
     }
     let tilt = rng.range(0.0, 15f64.to_radians());
     let axis = rotate_about([1.0, 0.0, 0.0], [0.0, 0.0, 1.0], rng.range(0.0, std::f64::consts::TAU));
@@ -117,7 +136,7 @@ pub(crate) fn table_points(posed: &TriMesh, rays: &RayGrid, spacing: f64, rng: &
             }
         }
     }
-    out
+    (out, Some(Table { n, depth }))
 }
 
 /// Unit vectors `(e1, e2)` spanning the plane perpendicular to the unit `n`.
