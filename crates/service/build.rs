@@ -15,7 +15,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     tonic_prost_build::configure()
         .extern_path(".google.protobuf.Timestamp", "::pbjson_types::Timestamp")
-        // Hand-written for bulk encoding and decoding of the packed floats (src/wire/packed.rs).
+        // Hand-written for bulk encoding and decoding of the packed floats (src/wire/packed.rs of this crate).
         .extern_path(".grindvis.v1.PackedPoints", "crate::wire::packed::PackedPoints")
         .file_descriptor_set_path(&descriptor_path)
         .skip_protoc_run()

@@ -199,7 +199,7 @@ pub enum SphereFitError {
     },
 }
 
-/// A sphere in the centerd fitting frame.
+/// A sphere in the centered fitting frame.
 #[derive(Debug, Clone, Copy)]
 struct Ball {
     c: Vec3,
@@ -349,7 +349,7 @@ pub fn fit_sphere(points: &[[f32; 3]], params: &SphereFitParams) -> Result<Spher
     })
 }
 
-/// √(λmin / λmax) of the covariance of centerd points (0 for a plane, a line or one point).
+/// √(λmin / λmax) of the covariance of centered points (0 for a plane, a line or one point).
 fn thickness_ratio(pts: &[Vec3]) -> f64 {
     let cov = pts.iter().fold(Matrix3::zeros(), |acc, p| acc + p * p.transpose());
     let eig = SymmetricEigen::new(cov).eigenvalues;
