@@ -184,6 +184,24 @@ async fn every_rpc_against_the_library_and_ground_truth() {
     let (p, n) = (tr.points[0], tr.normals[0]);
     assert!((p.x - lp[0].x).abs() < 1e-9 && (p.y - lp[0].y).abs() < 1e-9 && (p.z - lp[0].z).abs() < 1e-9);
     assert!((n.x - ln[0].x).abs() < 1e-12 && (n.z - ln[0].z).abs() < 1e-12);
+    // A large Transform (run on the compute pool) gives the same answer point by point.
+    let many: Vec<proto::Vec3> =
+        (0..30_000).map(|i| proto::Vec3 { x: f64::from(i % 200) - 100.0, y: f64::from(i / 200), z: 400.0 }).collect();
+    let big = c
+        .transform(proto::TransformRequest {
+            joints: Some(proto::JointState { joints_deg: JOINTS.to_vec() }),
+            points: many.clone(),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(big.points.len(), many.len());
+    let as_pts: Vec<_> = many.iter().map(|v| grindvis_core::math::Pt3::new(v.x, v.y, v.z)).collect();
+    let (lbig, _, _) = grindvis_core::calibration::transform_points(&robot, &dom, &JOINTS, &as_pts, &[]).unwrap();
+    for (w, l) in big.points.iter().zip(&lbig) {
+        assert!((w.x - l.x).abs() < 1e-9 && (w.y - l.y).abs() < 1e-9 && (w.z - l.z).abs() < 1e-9);
+    }
 
     // Detect with joints: path_base is Transform of the scanner-frame path.
     let resp = c
