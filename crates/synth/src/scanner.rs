@@ -64,7 +64,7 @@ impl ScannerModel {
     /// normal `n`: `σ₀ · (r / r₀)² / max(cos θ, 1 / gain)`.
     pub fn range_sigma(&self, p: [f64; 3], n: [f64; 3]) -> f64 {
         let r = norm(p);
-        if r <= 0.0 || !(self.sigma_mm > 0.0) {
+        if r <= 0.0 || self.sigma_mm.is_nan() || self.sigma_mm <= 0.0 {
             return 0.0;
         }
         let cos = (-dot(n, p) / r).abs();
