@@ -124,6 +124,8 @@ fn main() {
             threshold_mm: det.scales.difference_threshold_mm,
             support_margin_mm: det.scales.support_margin_mm,
             max_height_mm: dparams.max_height_mm,
+            viewpoint: dparams.registration.viewpoint,
+            min_facing_cos: dparams.min_facing_cos,
         };
         let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
 

@@ -125,7 +125,13 @@ fn ransac_and_sac_ia_without_matches_give_no_pose_and_zero_fitness() {
 fn difference_of_an_empty_scan_is_empty() {
     let params = RegistrationParams::default();
     let model = SampleModel::build(&patch(0.0), &params).unwrap();
-    let dp = DifferenceParams { threshold_mm: 0.1, support_margin_mm: 1.0, max_height_mm: 5.0 };
+    let dp = DifferenceParams {
+        threshold_mm: 0.1,
+        support_margin_mm: 1.0,
+        max_height_mm: 5.0,
+        viewpoint: [0.0; 3],
+        min_facing_cos: 0.1,
+    };
     let d = difference(&model, &[], &Iso3::identity(), &dp);
     assert!(d.height_mm.is_empty() && d.class.is_empty() && d.extra.is_empty());
     assert_eq!((d.missing, d.outside), (0, 0));

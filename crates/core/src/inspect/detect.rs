@@ -28,6 +28,10 @@ pub struct DetectParams {
     pub support_margin_mm: Option<f64>,
     /// Heights above this (mm) are clutter, not material. Default 10.
     pub max_height_mm: f64,
+    /// A scan point counts against the sample only where the sample faces the scanner with an
+    /// incidence below `acos(min_facing_cos)` (see [`DifferenceParams::min_facing_cos`]).
+    /// Default 0.1 (84°; a scanner sees little beyond 85°).
+    pub min_facing_cos: f64,
     /// Clustering distance (mm). Default max(3 × scan spacing, 0.5 mm).
     pub cluster_distance_mm: Option<f64>,
     /// Minimum points per target. Default: the points of 4 mm² of surface, at least 10.
@@ -45,6 +49,7 @@ impl Default for DetectParams {
             difference_threshold_mm: None,
             support_margin_mm: None,
             max_height_mm: 10.0,
+            min_facing_cos: 0.1,
             cluster_distance_mm: None,
             min_cluster_points: None,
             min_cluster_extent_mm: 2.0,
@@ -210,6 +215,8 @@ pub fn detect_cancellable(
             threshold_mm: scales.difference_threshold_mm,
             support_margin_mm: scales.support_margin_mm,
             max_height_mm: params.max_height_mm,
+            viewpoint: params.registration.viewpoint,
+            min_facing_cos: params.min_facing_cos,
         },
     );
     let difference_ms = ms(t);

@@ -9,9 +9,10 @@
 //! `d < 0` missing material. A difference must not be explained by the plane of any other
 //! sample point in the 5×5×5 fine cells around the point (at a sharp edge the nearest point
 //! may sit on the other face). A point whose foot on that plane lies farther than the support
-//! margin from `s` (beyond the sample's edge: fixtures, table, background), or whose height
-//! exceeds `max_height_mm` (a clamp, not a bead), is outside the sample's support and
-//! ignored.
+//! margin from `s` (beyond the sample's edge: fixtures, table, background), whose height
+//! exceeds `max_height_mm` (a clamp, not a bead), or whose sample point faces away from the
+//! scanner (a return the scanner cannot have measured on that face: mixed pixels along a
+//! silhouette) is outside the sample's support and ignored.
 
 use rayon::prelude::*;
 
@@ -47,6 +48,13 @@ pub struct DifferenceParams {
     pub support_margin_mm: f64,
     /// Heights beyond this are clutter, not material.
     pub max_height_mm: f64,
+    /// The scanner origin in scan coordinates (mm).
+    pub viewpoint: [f64; 3],
+    /// Least cosine between a sample point's normal and its direction to the scanner for the
+    /// sample there to support a measurement; a scan point over a face turned (nearly) away
+    /// from the scanner is outside — the scanner cannot see material on such a face, so a
+    /// return there is a mixed pixel or multipath along a silhouette. −1 disables the check.
+    pub min_facing_cos: f64,
 }
 
 /// Per-point signed heights and classes of a scan against the registered sample.
@@ -96,11 +104,19 @@ pub fn difference(
     let (lo, hi) = model.fine.cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     let lo = [f64::from(lo[0]) - reach, f64::from(lo[1]) - reach, f64::from(lo[2]) - reach];
     let hi = [f64::from(hi[0]) + reach, f64::from(hi[1]) + reach, f64::from(hi[2]) + reach];
+    let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(params.viewpoint));
+    let faces_scanner = |s_idx: usize| {
+        params.min_facing_cos <= -1.0
+            || normals.get(s_idx).is_none_or(|n| {
+                let to_eye = eye - to_point(&sample[s_idx]);
+                to_vec(n).dot(&to_eye) > params.min_facing_cos * to_eye.norm()
+            })
+    };
     let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
         let off = to_point(q) - to_point(&sample[s_idx]);
         let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
         let lateral2 = (off.norm_squared() - d * d).max(0.0);
-        if off.norm() > reach || lateral2 > margin2 || d.abs() > params.max_height_mm {
+        if off.norm() > reach || lateral2 > margin2 || d.abs() > params.max_height_mm || !faces_scanner(s_idx) {
             (0.0, PointClass::Outside)
         } else if d > thr {
             (d as f32, PointClass::Extra)
@@ -255,6 +271,35 @@ mod tests {
     use crate::registration::RegistrationParams;
     use crate::rng::Rng;
 
+    /// Material is judged only on faces the scanner can see: a bump over a face turned away
+    /// from the scanner, or seen at grazing incidence, is outside (mixed pixels along a
+    /// silhouette sit over such faces).
+    #[test]
+    fn a_face_turned_away_from_the_scanner_supports_no_difference() {
+        let mut rng = Rng::new(8);
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        for _ in 0..20_000 {
+            pts.push([rng.range(-20.0, 20.0) as f32, rng.range(-20.0, 20.0) as f32, 0.0]);
+            nrm.push([0.0, 0.0, 1.0]);
+        }
+        let model = SampleModel::build(&PointCloud::with_normals(pts, nrm), &RegistrationParams::default()).unwrap();
+        let bump: Vec<[f32; 3]> =
+            (0..200).map(|_| [rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32, 1.0]).collect();
+        let extra_from = |viewpoint: [f64; 3]| {
+            let params = DifferenceParams {
+                threshold_mm: 0.1,
+                support_margin_mm: 1.5,
+                max_height_mm: 10.0,
+                viewpoint,
+                min_facing_cos: 0.1,
+            };
+            difference(&model, &bump, &Iso3::identity(), &params).extra.len()
+        };
+        assert_eq!(extra_from([0.0, 0.0, 400.0]), 200, "facing the scanner: all extra");
+        assert_eq!(extra_from([0.0, 0.0, -400.0]), 0, "turned away");
+        assert_eq!(extra_from([4000.0, 0.0, 100.0]), 0, "grazing (cos 0.025)");
+    }
+
     #[test]
     fn grouped_search_matches_a_per_point_search_and_signs_the_height() {
         // Sample: a gently curved sheet with upward normals; scan: its own resampling with a
@@ -284,7 +329,13 @@ mod tests {
             scan.push(to_f32(&(shift * crate::math::Pt3::new(x, y, surf(x, y) + bump))));
         }
         scan.push([500.0, 500.0, 500.0]);
-        let params = DifferenceParams { threshold_mm: 0.2, support_margin_mm: 1.5, max_height_mm: 10.0 };
+        let params = DifferenceParams {
+            threshold_mm: 0.2,
+            support_margin_mm: 1.5,
+            max_height_mm: 10.0,
+            viewpoint: [0.0; 3],
+            min_facing_cos: -1.0,
+        };
         let d = difference(&model, &scan, &shift, &params);
         let inv = shift.inverse();
         for (i, q) in scan.iter().enumerate().step_by(97) {
@@ -334,7 +385,13 @@ mod tests {
                 [x as f32, y as f32, (surf(x) + bump(x, y)) as f32]
             })
             .collect();
-        let params = DifferenceParams { threshold_mm: 0.1, support_margin_mm: 1.5, max_height_mm: 10.0 };
+        let params = DifferenceParams {
+            threshold_mm: 0.1,
+            support_margin_mm: 1.5,
+            max_height_mm: 10.0,
+            viewpoint: [0.0; 3],
+            min_facing_cos: -1.0,
+        };
         let d = difference(&model, &scan, &Iso3::identity(), &params);
         let near_edge_wrong = scan
             .iter()
