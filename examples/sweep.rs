@@ -2,7 +2,9 @@
 //! `cargo run --release --example sweep -- [SCENES_PER_MESH] [FIRST_SEED]` (default 8, 1000;
 //! `SWEEP_MESH=bunny` for one mesh; `SWEEP_SCANNER=1` measures every scene with the realistic
 //! [`ScannerModel`] — range- and incidence-dependent noise, mixed pixels, 0–3 dropout patches,
-//! a fixture block beside the part in half the scenes, row/column order in half).
+//! a fixture block beside the part in half the scenes, row/column order in half;
+//! `SWEEP_PITS=1` sinks 0–2 random pits, 0.3–2 mm deep, into every scene — a target on one is
+//! wrong).
 //!
 //! Each scene draws its own conditions from its seed: 0–2 random ridges (docs/DESIGN.md's
 //! realistic ranges), range noise 0.02–0.05 mm, 0–3 % outliers, a table behind the part in a
@@ -16,7 +18,8 @@ use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
 use grindvis_core::rng::Rng;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, load_mesh, PointKind, RidgeSpec, ScannerModel, SceneParams, TriMesh,
+    builtin_part, distance_to_polyline, generate, load_mesh, PitSpec, PointKind, RidgeSpec, ScannerModel, SceneParams,
+    TriMesh,
 };
 use nalgebra::Vector3;
 
@@ -45,6 +48,7 @@ fn main() {
     }
     let params = DetectParams::default();
     let realistic = std::env::var_os("SWEEP_SCANNER").is_some();
+    let with_pits = std::env::var_os("SWEEP_PITS").is_some();
     let mut totals = (0, 0, 0);
     for (name, mesh) in &meshes {
         let (mut right, mut wrong, mut refused) = (0, 0, 0);
@@ -67,6 +71,14 @@ fn main() {
                     organized: rng.below(2) == 0,
                     ..ScannerModel::default()
                 }),
+                ..sp
+            };
+            let sp = SceneParams {
+                pits: if with_pits {
+                    (0..rng.below(3)).map(|_| PitSpec::random(&mut rng)).collect()
+                } else {
+                    Vec::new()
+                },
                 ..sp
             };
             if std::env::var_os("SWEEP_RIDGES").is_some() {

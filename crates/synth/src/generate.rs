@@ -8,7 +8,7 @@ use super::ridge::{self, Footing, Placed};
 use super::sampling::Sampling;
 use super::scanner;
 use super::scene::{PointKind, Ridge, Scene, SceneParams};
-use super::vec3::{axpy, dot, norm, sub, V3};
+use super::vec3::{axpy, dist2, dot, norm, sub, V3};
 use super::view::{self, ViewPoint};
 use grindvis_core::cloud::PointCloud;
 use grindvis_core::math::Iso3;
@@ -28,6 +28,7 @@ mod stream {
     pub const FIXTURE: u64 = 10;
     pub const DROPOUT: u64 = 11;
     pub const MIXED: u64 = 12;
+    pub const PITS: u64 = 13;
 }
 
 /// Generates a scene of `mesh` (mm, oriented outward, as from [`super::read_stl`] or
@@ -112,6 +113,8 @@ fn make_scan(
     let mut kinds: Vec<PointKind> =
         excess.iter().map(|&e| if e > 0.0 { PointKind::Ridge } else { PointKind::Part }).collect();
     let mut excess: Vec<f32> = excess.iter().map(|&e| e as f32).collect();
+    let mut vis = vis;
+    sink_pits(&mut vis, &mut kinds, &mut excess, &placed, p, &mut Rng::stream(p.seed, stream::PITS));
     let mut surface = vis;
     surface.extend_from_slice(&clutter);
     kinds.extend(clutter.iter().map(|_| PointKind::Clutter));
@@ -168,6 +171,53 @@ fn make_scan(
     }
 
     (points, kinds, excess, placed)
+}
+
+/// Sinks each requested pit into the visible part surface: centered on a random part point
+/// at least a pit diameter (plus half a bead width) from every ridge, the points within its
+/// radius moved inward along their normal by `depth · cos²(π t / 2)`, `t` the distance from
+/// the center over the radius. Excess heights are negative there.
+fn sink_pits(
+    vis: &mut [ViewPoint],
+    kinds: &mut [PointKind],
+    excess: &mut [f32],
+    ridges: &[Placed],
+    p: &SceneParams,
+    rng: &mut Rng,
+) {
+    if p.pits.is_empty() || vis.is_empty() {
+        return;
+    }
+    let pts: Vec<V3> = vis.iter().map(|v| v.p).collect();
+    let grid = PointGrid::new(&pts, 2.0 * p.spacing_mm.max(0.5));
+    let mut centers: Vec<(V3, f64)> = Vec::new();
+    for pit in &p.pits {
+        let (depth, radius) = (pit.depth_mm.abs(), 0.5 * pit.diameter_mm.abs().max(0.1));
+        // A center clear of the ridges and of earlier pits (32 tries, else no pit).
+        let clear = |c: V3| {
+            ridges.iter().all(|r| {
+                let keep_off = 2.0 * radius + 0.5 * r.width;
+                r.footing.base.iter().all(|b| dist2(*b, c) > keep_off * keep_off)
+            }) && centers.iter().all(|(o, r)| dist2(*o, c) > (2.0 * (radius + r)).powi(2))
+        };
+        let Some(center) =
+            (0..32).map(|_| rng.below(vis.len())).find(|&i| kinds[i] == PointKind::Part && clear(pts[i]))
+        else {
+            continue;
+        };
+        let c = pts[center];
+        centers.push((c, radius));
+        grid.for_each_within(&pts, c, radius, |i, d2| {
+            if kinds[i] != PointKind::Part {
+                return;
+            }
+            let t = d2.sqrt() / radius;
+            let h = depth * (0.5 * std::f64::consts::PI * t).cos().powi(2);
+            vis[i].p = axpy(vis[i].p, vis[i].n, -h);
+            kinds[i] = PointKind::Pit;
+            excess[i] = -h as f32;
+        });
+    }
 }
 
 /// Keeps the items whose `keep` flag is set.

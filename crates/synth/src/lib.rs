@@ -52,5 +52,5 @@ pub use mesh::TriMesh;
 pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
 pub use sampling::Sampling;
 pub use scanner::ScannerModel;
-pub use scene::{distance_to_polyline, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
+pub use scene::{distance_to_polyline, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

@@ -40,6 +40,22 @@ impl RidgeSpec {
     }
 }
 
+/// Size of one pit (a dent: material missing), which a detector must never take for a target.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PitSpec {
+    /// Depth below the surface at the center (mm; realistic 0.3–2).
+    pub depth_mm: f64,
+    /// Diameter of the dent (mm; realistic 2–8).
+    pub diameter_mm: f64,
+}
+
+impl PitSpec {
+    /// A random pit in the realistic ranges.
+    pub fn random(rng: &mut Rng) -> Self {
+        Self { depth_mm: rng.range(0.3, 2.0), diameter_mm: rng.range(2.0, 8.0) }
+    }
+}
+
 /// Everything that shapes a synthetic scene. `Default` is a realistic scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneParams {
@@ -57,6 +73,8 @@ pub struct SceneParams {
     pub outlier_fraction: f64,
     /// Ridges to raise on the visible surface. Default: one [`RidgeSpec::default`].
     pub ridges: Vec<RidgeSpec>,
+    /// Pits to sink into the visible surface, away from the ridges. Default none.
+    pub pits: Vec<PitSpec>,
     /// Largest rotation of the part (degrees): random axis, angle uniform in
     /// `[0, max_rotation_deg]`. Default 180; clamped to 0–180.
     pub max_rotation_deg: f64,
@@ -96,6 +114,7 @@ impl Default for SceneParams {
             noise_mm: 0.03,
             outlier_fraction: 0.01,
             ridges: vec![RidgeSpec::default()],
+            pits: Vec::new(),
             max_rotation_deg: 180.0,
             distance_mm: 400.0,
             lateral_offset_mm: 5.0,
@@ -162,6 +181,8 @@ pub enum PointKind {
     Outlier,
     /// On the fixture block beside the part ([`ScannerModel::fixture`]).
     Clutter,
+    /// Sunk by a pit (its negative excess is in [`Scene::excess_mm`]).
+    Pit,
     /// A mixed pixel at a silhouette: between the near surface and the background.
     MixedPixel,
 }

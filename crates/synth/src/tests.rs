@@ -94,6 +94,7 @@ fn default_scene_size_kinds_and_surface_distance() {
             }
             PointKind::Table => panic!("no table asked for"),
             PointKind::Clutter | PointKind::MixedPixel => panic!("no scanner model asked for"),
+            PointKind::Pit => panic!("no pit asked for"),
             PointKind::Outlier => {}
         }
     }

@@ -30,7 +30,8 @@ pub struct DetectParams {
     pub max_height_mm: f64,
     /// A scan point counts against the sample only where the sample faces the scanner with an
     /// incidence below `acos(min_facing_cos)` (see [`DifferenceParams::min_facing_cos`]).
-    /// Default 0.1 (84°; a scanner sees little beyond 85°).
+    /// Default 0.05 (87°: beyond the ~85° a scanner sees at all, so no face it measures is
+    /// excluded).
     pub min_facing_cos: f64,
     /// Clustering distance (mm). Default max(3 × scan spacing, 0.5 mm).
     pub cluster_distance_mm: Option<f64>,
@@ -49,7 +50,7 @@ impl Default for DetectParams {
             difference_threshold_mm: None,
             support_margin_mm: None,
             max_height_mm: 10.0,
-            min_facing_cos: 0.1,
+            min_facing_cos: 0.05,
             cluster_distance_mm: None,
             min_cluster_points: None,
             min_cluster_extent_mm: 2.0,
