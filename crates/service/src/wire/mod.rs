@@ -96,6 +96,18 @@ pub fn detect_params(p: &proto::DetectParams, prefix: &str) -> Result<DetectPara
     if p.min_cluster_points != 0 {
         d.min_cluster_points = Some(p.min_cluster_points as usize);
     }
+    if p.min_facing_cos != 0.0 {
+        if !(p.min_facing_cos >= -1.0 && p.min_facing_cos < 1.0) {
+            return Err(field(
+                &f("minFacingCos"),
+                format!(
+                    "{} is not allowed: give a cosine in [-1, 1), -1 to disable, 0 for the default",
+                    p.min_facing_cos
+                ),
+            ));
+        }
+        d.min_facing_cos = p.min_facing_cos;
+    }
     if let Some(e) = scale(&f("minClusterExtentMm"), p.min_cluster_extent_mm)? {
         d.min_cluster_extent_mm = e;
     }
@@ -176,6 +188,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         min_fitness: params.registration.gate.min_fitness,
         max_rmse_mm: params.registration.gate.max_rmse_for(&reg.quality),
         max_see_through: params.registration.gate.max_see_through,
+        min_facing_cos: params.min_facing_cos,
         max_iterations: params.registration.max_iterations as u32,
         support_margin_mm: r.scales.support_margin_mm,
         viewpoint: Some(proto::Vec3 {
@@ -228,6 +241,11 @@ mod tests {
         assert_eq!(detect_params(&p, "").unwrap_err().field, "maxSeeThrough");
         let p = proto::DetectParams { max_see_through: 0.5, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap().registration.gate.max_see_through, 0.5);
+        let p = proto::DetectParams { min_facing_cos: 1.5, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap_err().field, "minFacingCos");
+        let p = proto::DetectParams { min_facing_cos: -1.0, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap().min_facing_cos, -1.0);
+        assert_eq!(detect_params(&proto::DetectParams::default(), "").unwrap().min_facing_cos, 0.05);
         let p = proto::DetectParams { coarse_method: 9, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap_err().field, "coarseMethod");
         let p = proto::DetectParams { difference_threshold_mm: f64::NAN, ..Default::default() };
