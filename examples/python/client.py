@@ -199,7 +199,7 @@ def run(args):
     check(cal.fit.mean_mm < 0.1, f"fit mean {cal.fit.mean_mm:.4f} mm >= 0.1 mm")
     check(cal.calibration.id != "", "the calibration has no id")
 
-    step("g. Transform the held-out sphere centre")
+    step("g. Transform the held-out sphere center")
     with open(args.transform_request) as f:
         tr_request = json_format.Parse(f.read(), pb2.TransformRequest())
     tr = vision.Transform(tr_request, timeout=TIMEOUT_S)
