@@ -89,7 +89,7 @@ fn main() {
             scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("big.ply".into())) }),
             ..Default::default()
         };
-        // Interleaved, so drift of this shared machine hits every variant alike.
+        // Interleaved, so drift of a shared host hits every variant alike.
         let (mut lib, mut lib_file, mut rpc_inline, mut rpc_path) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         // Per RPC: wall time minus the server's job total (its load + detect()): transfer,
         // decode, queueing and the response, the part the service adds around the compute.

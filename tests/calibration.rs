@@ -344,7 +344,7 @@ fn sphere_clouds_give_centers_within_microns_and_the_floor_on_held_out() {
     let no_paths = |_: &str, f: &str| -> Result<grindvis_core::cloud::PointCloud, grindvis_service::wire::FieldError> {
         Err(grindvis_service::wire::FieldError { field: f.into(), reason: "no paths here".into() })
     };
-    let (o, fits) = grindvis_service::rpc::calibrate::sphere_observations(&req, |c, f| {
+    let (o, fits) = grindvis_service::rpc::sphere_observations(&req, |c, f| {
         grindvis_service::wire::calibration::cloud(c, f, &no_paths)
     })
     .unwrap();

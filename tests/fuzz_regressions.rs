@@ -254,7 +254,7 @@ fn write_seed_corpus() {
                     Err(grindvis_service::wire::FieldError { field: f.into(), reason: "none".into() })
                 };
                 let opts = grindvis_service::wire::calibration::calibrate_options(&req).unwrap();
-                let outcome = grindvis_service::rpc::calibrate::sphere_observations(&req, |c, f| {
+                let outcome = grindvis_service::rpc::sphere_observations(&req, |c, f| {
                     grindvis_service::wire::calibration::cloud(c, f, &none)
                 })
                 .map(|(obs, _)| {

@@ -7,7 +7,7 @@
 use grindvis_core::cloud::PointCloud;
 use grindvis_io::{read_bytes, write_ply, CloudFormat, LoadedCloud};
 use grindvis_service::proto;
-use grindvis_service::rpc::calibrate::sphere_observations;
+use grindvis_service::rpc::sphere_observations;
 use grindvis_service::wire::calibration as wc;
 use grindvis_service::wire::FieldError;
 use prost::Message;

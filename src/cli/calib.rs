@@ -10,7 +10,7 @@ use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
 use grindvis_core::calibration::{calibrate, transform_points};
 use grindvis_core::robot::RobotModel;
 use grindvis_service::proto;
-use grindvis_service::rpc::calibrate::sphere_observations;
+use grindvis_service::rpc::sphere_observations;
 use grindvis_service::wire::calibration as wc;
 use grindvis_service::wire::FieldError;
 

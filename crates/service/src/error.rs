@@ -40,7 +40,7 @@ pub enum RpcError {
         source: StoreError,
     },
     /// Detect stopped or refused.
-    #[error(transparent)]
+    #[error("{}", detect_message(.0))]
     Detect(#[from] DetectError),
     /// A sample model could not be built.
     #[error(transparent)]
@@ -178,7 +178,8 @@ impl RpcError {
     /// The gRPC code of this error.
     pub fn code(&self) -> Code {
         match self {
-            RpcError::Field(_) | RpcError::SphereFit { .. } => Code::InvalidArgument,
+            RpcError::Field(_) => Code::InvalidArgument,
+            RpcError::SphereFit { source, .. } => sphere_fit_code(source),
             RpcError::Load(e) => load_code(e),
             RpcError::Store { source, .. } => store_code(source),
             RpcError::Detect(e) => detect_code(e),
@@ -194,15 +195,19 @@ impl RpcError {
 
 impl From<RpcError> for Status {
     fn from(e: RpcError) -> Status {
-        let message = match &e {
-            RpcError::Detect(DetectError::Unreliable { failure, .. }) => format!(
-                "registration not trustworthy, no path produced: {failure}; check that the scan shows this workpiece"
-            ),
-            RpcError::Detect(DetectError::BadParameter { field, reason }) => format!("params.{field}: {reason}"),
-            RpcError::Detect(DetectError::Cancelled { stage }) => format!("stopped after the {stage} stage"),
-            other => other.to_string(),
-        };
-        Status::new(e.code(), message)
+        Status::new(e.code(), e.to_string())
+    }
+}
+
+/// What a PLC programmer reads for a Detect that gave no path.
+fn detect_message(e: &DetectError) -> String {
+    match e {
+        DetectError::Unreliable { failure, .. } => format!(
+            "registration not trustworthy, no path produced: {failure}; check that the scan shows this workpiece"
+        ),
+        DetectError::BadParameter { field, reason } => format!("params.{field}: {reason}"),
+        DetectError::Cancelled { stage } => format!("stopped after the {stage} stage"),
+        DetectError::Registration(r) => r.to_string(),
     }
 }
 
@@ -214,9 +219,28 @@ fn load_code(e: &LoadError) -> Code {
         | LoadError::Points(_)
         | LoadError::NoFinitePoints { .. } => Code::InvalidArgument,
         LoadError::Parse { source, .. } => cloud_io_code(source),
-        LoadError::OutsideScanDir { .. } | LoadError::Unreadable { .. } => Code::PermissionDenied,
+        LoadError::OutsideScanDir { .. } => Code::PermissionDenied,
+        LoadError::Unreadable { source, .. } if source.kind() == std::io::ErrorKind::PermissionDenied => {
+            Code::PermissionDenied
+        }
+        LoadError::Unreadable { .. } => Code::Internal,
         LoadError::NotFound { .. } => Code::NotFound,
         LoadError::TooManyPoints { .. } => Code::ResourceExhausted,
+    }
+}
+
+fn sphere_fit_code(e: &SphereFitError) -> Code {
+    // Every failed fit is a problem with the cloud or settings the request gave.
+    match e {
+        SphereFitError::BadParameter { .. }
+        | SphereFitError::TooFewPoints { .. }
+        | SphereFitError::Coplanar { .. }
+        | SphereFitError::NoSphereFound { .. }
+        | SphereFitError::TooFewInliers { .. }
+        | SphereFitError::BadRadius { .. }
+        | SphereFitError::CapTooSmall { .. }
+        | SphereFitError::RmsTooHigh { .. }
+        | SphereFitError::RadiusMismatch { .. } => Code::InvalidArgument,
     }
 }
 

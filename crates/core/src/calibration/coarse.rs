@@ -12,7 +12,7 @@ use crate::robot::{base_from_mount, JointParams};
 const MIN_SPREAD_DEG: f64 = 5.0;
 
 /// The frame `P` of three points (paper sec. 3.7 step 2): origin `o`, x towards `a`, z normal
-/// to the plane of `o, a, b`. Returns `frame_to_outer`, or `None` when they are collinear
+/// to the plane of `o, a, b`. Returns `outer_from_frame`, or `None` when they are collinear
 /// (the angle at `o` is below 5°, or two points closer than 1 mm).
 pub fn three_point_frame(o: &Pt3, a: &Pt3, b: &Pt3) -> Option<Iso3> {
     let (oa, ob) = (a - o, b - o);

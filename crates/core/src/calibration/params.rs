@@ -1,4 +1,4 @@
-//! The parameter vector of the detection error model (paper eq. 16) and its evaluation:
+//! The parameter vector of the detection error model (paper eq. 16) and what it computes:
 //! residuals and the analytic Jacobian `[ᴮ₄Tᵢ Pᵢ  Qᵢ Mᵢ]` for every observation.
 //!
 //! Column layout: 6 hand-eye terms `(dx, dy, dz, δx, δy, δz)` (eq. 10, a left-multiplied

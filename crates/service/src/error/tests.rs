@@ -69,6 +69,15 @@ fn cases() -> Vec<(RpcError, Code, &'static str)> {
             "cannot be opened",
         ),
         (
+            load(LoadError::Unreadable {
+                field: f("scan.path"),
+                path: PathBuf::from("/s/x"),
+                source: std::io::Error::other("disk failure"),
+            }),
+            Code::Internal,
+            "disk failure",
+        ),
+        (
             RpcError::store("workpiece")(StoreError::NotFound { kind: "workpiece", id: f("w1") }),
             Code::NotFound,
             "workpiece `w1` not found",
