@@ -50,6 +50,8 @@ fn main() {
     let realistic = std::env::var_os("SWEEP_SCANNER").is_some();
     let with_pits = std::env::var_os("SWEEP_PITS").is_some();
     let mut totals = (0, 0, 0);
+    // Outcome per class of scene: (right, wrong, refused).
+    let mut by_class: std::collections::BTreeMap<String, [usize; 3]> = std::collections::BTreeMap::new();
     for (name, mesh) in &meshes {
         let (mut right, mut wrong, mut refused) = (0, 0, 0);
         for seed in first..first + per_mesh {
@@ -85,11 +87,36 @@ fn main() {
                 println!("{name} {seed}: ridges {:?}", sp.ridges);
             }
             let scene = generate(mesh, &sp);
+            let classes = {
+                let mut c = vec![format!("beads {}", scene.ridges.len())];
+                if sp.table {
+                    c.push("table".into());
+                }
+                if !sp.pits.is_empty() {
+                    c.push("pits".into());
+                }
+                match &sp.scanner {
+                    Some(m) => {
+                        c.push("realistic scanner".into());
+                        if m.fixture {
+                            c.push("fixture".into());
+                        }
+                    }
+                    None => c.push("ideal scanner".into()),
+                }
+                c
+            };
+            let mut tally = |k: usize| {
+                for c in &classes {
+                    by_class.entry(c.clone()).or_default()[k] += 1;
+                }
+            };
             let model = match SampleModel::build(&scene.sample, &params.registration) {
                 Ok(m) => m,
                 Err(e) => {
                     println!("{name} {seed}: sample model failed: {e}");
                     refused += 1;
+                    tally(2);
                     continue;
                 }
             };
@@ -113,6 +140,7 @@ fn main() {
                     };
                     println!("{name} {seed}: refused: {e}{rival}");
                     refused += 1;
+                    tally(2);
                     continue;
                 }
             };
@@ -191,8 +219,10 @@ fn main() {
             let ok = pose <= 0.5 && off.iter().all(|&d| d <= 1.0) && covered.iter().all(|&c| c >= 0.8);
             if ok {
                 right += 1;
+                tally(0);
             } else {
                 wrong += 1;
+                tally(1);
                 for t in &r.targets {
                     let mut kinds = std::collections::BTreeMap::new();
                     for &i in &t.indices {
@@ -232,6 +262,9 @@ fn main() {
         totals.0 += right;
         totals.1 += wrong;
         totals.2 += refused;
+    }
+    for (class, [r, w, f]) in &by_class {
+        println!("== class {class}: {r} right, {w} wrong, {f} refused");
     }
     println!("== all: {} right, {} wrong, {} refused", totals.0, totals.1, totals.2);
 }
