@@ -73,6 +73,7 @@ fn pits_are_never_targets() {
         PitSpec { depth_mm: 1.0, diameter_mm: 5.0 },
         PitSpec { depth_mm: 0.4, diameter_mm: 3.0 },
     ];
+    let mut accepted = 0;
     for seed in [31, 32, 33] {
         // Pits alone, and pits beside a bead.
         for ridges in [vec![], vec![RidgeSpec::default()]] {
@@ -82,6 +83,7 @@ fn pits_are_never_targets() {
             let pit_points = scene.kinds.iter().filter(|k| **k == PointKind::Pit).count();
             assert!(pit_points > 100, "seed {seed}: the pits are in the scan ({pit_points} points)");
             let Some(r) = run(&scene) else { continue };
+            accepted += 1;
             assert_eq!(r.targets.len(), n_ridges, "seed {seed}: {n_ridges} beads, targets {}", r.targets.len());
             for t in &r.targets {
                 let k = kinds_of(&scene, &t.indices);
@@ -89,6 +91,7 @@ fn pits_are_never_targets() {
             }
         }
     }
+    assert!(accepted >= 4, "only {accepted} of 6 scenes with pits accepted");
 }
 
 #[test]

@@ -113,9 +113,8 @@ fn make_scan(
     let mut kinds: Vec<PointKind> =
         excess.iter().map(|&e| if e > 0.0 { PointKind::Ridge } else { PointKind::Part }).collect();
     let mut excess: Vec<f32> = excess.iter().map(|&e| e as f32).collect();
-    let mut vis = vis;
-    sink_pits(&mut vis, &mut kinds, &mut excess, &placed, p, &mut Rng::stream(p.seed, stream::PITS));
     let mut surface = vis;
+    sink_pits(&mut surface, &mut kinds, &mut excess, &placed, p, &mut Rng::stream(p.seed, stream::PITS));
     surface.extend_from_slice(&clutter);
     kinds.extend(clutter.iter().map(|_| PointKind::Clutter));
     excess.extend(clutter.iter().map(|_| 0.0));

@@ -139,13 +139,18 @@ pub(crate) fn dropout(points: &[V3], count: usize, radius_mm: [f64; 2], rng: &mu
 /// row, then column, then range.
 pub(crate) fn organize(points: &[V3], pixel: f64) -> Vec<usize> {
     let pixel = pixel.max(1e-9);
-    let key = |p: &V3| {
-        let z = p[2].max(1e-9);
-        ((p[1] / z / pixel).floor() as i64, (p[0] / z / pixel).floor() as i64)
-    };
+    // (row, column, range) of each point, computed once, not per comparison.
+    let keys: Vec<(i64, i64, f64)> = points
+        .iter()
+        .map(|p| {
+            let z = p[2].max(1e-9);
+            ((p[1] / z / pixel).floor() as i64, (p[0] / z / pixel).floor() as i64, norm(*p))
+        })
+        .collect();
     let mut order: Vec<usize> = (0..points.len()).collect();
     order.sort_by(|&a, &b| {
-        key(&points[a]).cmp(&key(&points[b])).then(norm(points[a]).total_cmp(&norm(points[b]))).then(a.cmp(&b))
+        let (ka, kb) = (keys[a], keys[b]);
+        (ka.0, ka.1).cmp(&(kb.0, kb.1)).then(ka.2.total_cmp(&kb.2)).then(a.cmp(&b))
     });
     order
 }

@@ -104,14 +104,22 @@ pub fn difference(
     let (lo, hi) = model.fine.cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     let lo = [f64::from(lo[0]) - reach, f64::from(lo[1]) - reach, f64::from(lo[2]) - reach];
     let hi = [f64::from(hi[0]) + reach, f64::from(hi[1]) + reach, f64::from(hi[2]) + reach];
+    // Which sample points face the scanner, once per call (the sample is far smaller than a
+    // dense scan, and each scan point asks about several sample points).
     let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(params.viewpoint));
-    let faces_scanner = |s_idx: usize| {
-        params.min_facing_cos <= -1.0
-            || normals.get(s_idx).is_none_or(|n| {
-                let to_eye = eye - to_point(&sample[s_idx]);
+    let facing: Vec<bool> = if params.min_facing_cos <= -1.0 || normals.len() != sample.len() {
+        Vec::new()
+    } else {
+        sample
+            .par_iter()
+            .zip(normals.par_iter())
+            .map(|(s, n)| {
+                let to_eye = eye - to_point(s);
                 to_vec(n).dot(&to_eye) > params.min_facing_cos * to_eye.norm()
             })
+            .collect()
     };
+    let faces_scanner = |s_idx: usize| facing.get(s_idx).copied().unwrap_or(true);
     let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
         let off = to_point(q) - to_point(&sample[s_idx]);
         let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));

@@ -94,7 +94,7 @@ fn the_fixture_stands_beside_the_part() {
 }
 
 #[test]
-fn a_realistic_scan_has_every_effect_and_the_ideal_one_is_unchanged() {
+fn a_realistic_scan_has_every_effect_and_the_ideal_one_none() {
     let part = crate::builtin_part();
     let ideal = SceneParams { table: true, ..SceneParams::with_seed(11) };
     let real = SceneParams { scanner: Some(ScannerModel::default()), ..ideal.clone() };
