@@ -47,7 +47,7 @@ fn off_crest(scene: &Scene, r: &DetectResult, t: usize) -> f64 {
 
 #[test]
 fn three_beads_give_three_targets_on_their_crests() {
-    let spec = |len: f64| RidgeSpec { height_mm: 1.5, width_mm: 3.0, length_mm: len, max_turn_deg: 20.0 };
+    let spec = |len: f64| RidgeSpec { height_mm: 1.5, width_mm: 3.0, length_mm: len, ..RidgeSpec::default() };
     let mut accepted = 0;
     for seed in [21, 22, 23] {
         let scene = generate(

@@ -7,7 +7,7 @@ use super::mesh::TriMesh;
 use super::ridge::{self, Footing, Placed};
 use super::sampling::Sampling;
 use super::scanner;
-use super::scene::{PointKind, Ridge, Scene, SceneParams};
+use super::scene::{Ground, PointKind, Ridge, Scene, SceneParams};
 use super::vec3::{axpy, dist2, dot, norm, sub, V3};
 use super::view::{self, ViewPoint};
 use grindvis_core::cloud::PointCloud;
@@ -29,6 +29,7 @@ mod stream {
     pub const DROPOUT: u64 = 11;
     pub const MIXED: u64 = 12;
     pub const PITS: u64 = 13;
+    pub const MULTIPATH: u64 = 14;
 }
 
 /// Generates a scene of `mesh` (mm, oriented outward, as from [`super::read_stl`] or
@@ -155,6 +156,20 @@ fn make_scan(
         for q in scanner::mixed_pixels(&near, &rays, pixel, m.mixed_pixel_fraction, &background, &mut mrng) {
             points.push(q);
             kinds.push(PointKind::MixedPixel);
+            excess.push(0.0);
+        }
+        let normals: Vec<V3> = surface.iter().map(|v| v.n).collect();
+        let grid = PointGrid::new(&near, 4.0);
+        let echoes = scanner::multipath(
+            &near,
+            &normals,
+            &grid,
+            m.multipath_fraction,
+            &mut Rng::stream(p.seed, stream::MULTIPATH),
+        );
+        for q in echoes {
+            points.push(q);
+            kinds.push(PointKind::Multipath);
             excess.push(0.0);
         }
     }
@@ -304,17 +319,24 @@ fn place_ridges(
             let dir = axpy(e1.map(|x| x * phi.cos()), e2, phi.sin());
             let walk = ridge::Walk {
                 length,
-                turn_rate: rng.range(-1.0, 1.0) * spec.max_turn_deg.abs().to_radians() / length,
+                heading: ridge::Heading::random(spec.shape, length, spec.max_turn_deg.abs().to_radians(), rng),
                 height: h,
                 min_cos,
+                max_bend_per_step_deg: if spec.ground == Ground::Fillet { 25.0 } else { 12.0 },
             };
             let Some(f) = ridge::trace(&tri_grid, posed, v.p, v.n, dir, &walk) else {
                 continue;
             };
-            // Prefer smooth ground: a bead over a tight fillet is kept only if nothing
-            // smoother is as well supported.
+            // On smooth ground a bead over a tight fillet is kept only if nothing smoother is
+            // as well supported; across a fillet the bend is sought; beside an edge, the
+            // share of its length that runs within 2–3 mm of one.
             let max_bend = f.normals.windows(2).map(|n| dot(n[0], n[1]).clamp(-1.0, 1.0).acos()).fold(0.0, f64::max);
-            let score = ridge::support(&f, w, pts, grid, radius, &taken) - 0.5 * max_bend;
+            let support = ridge::support(&f, w, pts, grid, radius, &taken);
+            let score = match spec.ground {
+                Ground::Smooth => support - 0.5 * max_bend,
+                Ground::Fillet => support + 2.0 * f.normals.windows(2).map(|n| 1.0 - dot(n[0], n[1])).sum::<f64>(),
+                Ground::Edge => support - 0.5 * max_bend + ridge::near_edge(&f, w, posed, &tri_grid),
+            };
             if best.as_ref().is_none_or(|b| score > b.0) {
                 best = Some((score, f));
             }

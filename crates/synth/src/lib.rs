@@ -12,7 +12,9 @@
 //!
 //! - [`TriMesh`] with [`read_stl`] / [`read_obj`] / [`read_ply`] / [`load_mesh`], area-weighted
 //!   [`TriMesh::sample`]ing and outward orientation.
-//! - [`builtin_part`]: a procedural cast-like part (no files needed); [`cuboid`].
+//! - [`builtin_part`]: a procedural cast-like part (no files needed); [`cuboid`];
+//!   [`parts`]: machined housings, pocketed blocks, angle blocks, flanges and castings drawn
+//!   from a seed ([`procedural_part`], [`random_part`]).
 //! - [`generate`] a [`Scene`] from [`SceneParams`].
 //! - [`cell`]: a simulated calibration cell (robot, tracker, sphere observations);
 //!   [`sphere`]: simulated scans of the tracker ball.
@@ -35,6 +37,7 @@ mod generate;
 mod grid;
 mod mesh;
 mod meshio;
+pub mod parts;
 mod ridge;
 mod sampling;
 mod scanner;
@@ -50,7 +53,8 @@ mod tests;
 pub use generate::generate;
 pub use mesh::TriMesh;
 pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
+pub use parts::{procedural_part, random_part, PartFamily, ProceduralPart, Symmetry};
 pub use sampling::Sampling;
 pub use scanner::ScannerModel;
-pub use scene::{distance_to_polyline, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
+pub use scene::{distance_to_polyline, BeadShape, Ground, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

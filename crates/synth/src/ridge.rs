@@ -5,13 +5,11 @@ use super::grid::{PointGrid, TriGrid};
 use super::mesh::TriMesh;
 use super::vec3::{add, axpy, cross, dist2, dot, norm, normalize, rotate_about, scale, sub, V3};
 use super::view::{reject, tangent_basis, ViewPoint};
+use crate::scene::BeadShape;
 use grindvis_core::rng::Rng;
 
 /// Arc length between traced crest samples (mm).
 pub(crate) const STEP: f64 = 0.5;
-/// Largest normal change between consecutive samples (degrees): the bead does not run
-/// over sharp edges.
-const MAX_BEND_PER_STEP_DEG: f64 = 12.0;
 
 /// A traced ridge footing: base points on the surface and their unit normals.
 #[derive(Debug, Clone)]
@@ -20,31 +18,91 @@ pub(crate) struct Footing {
     pub normals: Vec<V3>,
 }
 
+/// The heading of a crest (rad, about the surface normal, relative to the start direction)
+/// as a function of the signed arc length `s` from the center (mm).
+#[derive(Debug, Clone)]
+pub(crate) enum Heading {
+    /// `rate · s`: a line (rate 0) or a circular arc.
+    Arc { rate: f64 },
+    /// `amplitude · sin(2π s / period + phase)`.
+    Wave { amplitude: f64, period: f64, phase: f64 },
+    /// Catmull–Rom spline through `knots` spaced `spacing` mm apart, the first at
+    /// `s = -length / 2`.
+    Spline { knots: Vec<f64>, spacing: f64, start: f64 },
+}
+
+impl Heading {
+    /// A heading of `shape` for a crest of `length` mm turning by up to `max_turn` rad.
+    pub(crate) fn random(shape: BeadShape, length: f64, max_turn: f64, rng: &mut Rng) -> Self {
+        match shape {
+            BeadShape::Line => Heading::Arc { rate: 0.0 },
+            BeadShape::Arc => Heading::Arc { rate: rng.range(-1.0, 1.0) * max_turn / length },
+            BeadShape::Wave => Heading::Wave {
+                amplitude: rng.range(0.5, 1.0) * 0.5 * max_turn,
+                period: rng.range(15.0, 35.0),
+                phase: rng.range(0.0, std::f64::consts::TAU),
+            },
+            BeadShape::Spline => {
+                let spacing = rng.range(12.0, 20.0);
+                let n = (length / spacing).ceil() as usize + 3;
+                let knots = (0..n).map(|_| rng.range(-0.5, 0.5) * max_turn).collect();
+                Heading::Spline { knots, spacing, start: -0.5 * length - spacing }
+            }
+        }
+    }
+
+    /// The heading (rad) at signed arc length `s` (mm) from the center.
+    pub(crate) fn at(&self, s: f64) -> f64 {
+        match self {
+            Heading::Arc { rate } => rate * s,
+            Heading::Wave { amplitude, period, phase } => {
+                amplitude * (std::f64::consts::TAU * s / period.max(1e-6) + phase).sin()
+            }
+            Heading::Spline { knots, spacing, start } => {
+                if knots.len() < 4 {
+                    return 0.0;
+                }
+                let u = ((s - start) / spacing.max(1e-6)).clamp(0.0, (knots.len() - 3) as f64 - 1e-9);
+                let i = (u.floor() as usize).min(knots.len() - 4);
+                let t = u - i as f64;
+                let [p0, p1, p2, p3] = [knots[i], knots[i + 1], knots[i + 2], knots[i + 3]];
+                0.5 * (2.0 * p1
+                    + (p2 - p0) * t
+                    + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t * t
+                    + (3.0 * p1 - p0 - 3.0 * p2 + p3) * t * t * t)
+            }
+        }
+    }
+}
+
 /// How to trace a crest curve.
 pub(crate) struct Walk {
     /// Arc length of the curve (mm).
     pub length: f64,
-    /// Turning rate about the surface normal (rad/mm).
-    pub turn_rate: f64,
+    /// The course of the crest.
+    pub heading: Heading,
     /// Crest height (mm), for the crest spacing check.
     pub height: f64,
     /// Smallest cosine of the incidence angle for a base point to count as visible.
     pub min_cos: f64,
+    /// Largest normal change between consecutive samples (degrees): 12 keeps the bead off
+    /// sharp edges and tight fillets; 25 lets it cross the facets of a meshed fillet.
+    pub max_bend_per_step_deg: f64,
 }
 
 /// Traces a curve of arc length `walk.length` (mm) over the surface, centered at `start` (on
 /// the mesh, outward normal `n0`) and leaving it along `dir` (unit, tangent), turning about
-/// the normal at `walk.turn_rate`. Every sample is re-projected onto the mesh (closest
+/// the normal as `walk.heading` says. Every sample is re-projected onto the mesh (closest
 /// point). `None` when the curve leaves the visible surface, crosses a sharp edge or gets
 /// stuck.
 pub(crate) fn trace(grid: &TriGrid, mesh: &TriMesh, start: V3, n0: V3, dir: V3, walk: &Walk) -> Option<Footing> {
-    let Walk { length, turn_rate, height, min_cos } = *walk;
+    let Walk { length, ref heading, height, min_cos, max_bend_per_step_deg } = *walk;
     let half = |sign: f64| -> Option<Vec<(V3, V3)>> {
         let mut out = Vec::new();
         let (mut b, mut n) = (start, n0);
         let mut t = normalize(reject(scale(dir, sign), n))?;
         let mut travelled = 0.0;
-        let cos_bend = MAX_BEND_PER_STEP_DEG.to_radians().cos();
+        let cos_bend = max_bend_per_step_deg.to_radians().cos();
         while travelled < 0.5 * length - 1e-9 {
             let step = STEP.min(0.5 * length - travelled);
             let (q, face, _) = grid.closest(axpy(b, t, step))?;
@@ -58,7 +116,9 @@ pub(crate) fn trace(grid: &TriGrid, mesh: &TriMesh, start: V3, n0: V3, dir: V3, 
                 return None;
             }
             let along = normalize(reject(sub(q, b), nq))?;
-            t = normalize(rotate_about(along, nq, sign * turn_rate * moved))?;
+            // Walking backwards, the reversed tangent turns by the same heading change.
+            let turn = heading.at(sign * (travelled + moved)) - heading.at(sign * travelled);
+            t = normalize(rotate_about(along, nq, turn))?;
             travelled += moved;
             b = q;
             n = nq;
@@ -113,6 +173,26 @@ pub(crate) fn support(
         }
     }
     ok as f64 / probes.max(1) as f64
+}
+
+/// Share of the footing's samples that have a sharp edge of the part 2.5 mm beyond one side
+/// of the footprint: the closest point of the visible surface to a probe there is more than
+/// 0.5 mm away (the face ends) or on a face turned by more than 30°.
+pub(crate) fn near_edge(f: &Footing, width: f64, mesh: &TriMesh, grid: &TriGrid) -> f64 {
+    let cos_turn = 30f64.to_radians().cos();
+    let mut near = 0usize;
+    for i in 0..f.base.len() {
+        let (b, n) = (f.base[i], f.normals[i]);
+        let t = sub(f.base[(i + 1).min(f.base.len() - 1)], f.base[i.saturating_sub(1)]);
+        let Some(side) = normalize(cross(n, t)) else { continue };
+        let edge = [-1.0, 1.0].into_iter().any(|sign| {
+            let probe = axpy(b, side, sign * (0.5 * width + 2.5));
+            grid.closest(probe)
+                .is_none_or(|(q, face, _)| dist2(q, probe) > 0.25 || dot(mesh.face_normal(face as usize), n) < cos_turn)
+        });
+        near += usize::from(edge);
+    }
+    near as f64 / f.base.len().max(1) as f64
 }
 
 /// A placed ridge: footing and cross-section (mm).

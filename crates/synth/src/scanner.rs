@@ -7,6 +7,8 @@
 //! - **Mixed pixels** at depth discontinuities: a pixel straddling a silhouette returns a
 //!   depth between the near surface and what lies behind it (the table, or a few cm of
 //!   nothing), on the ray through the pixel boundary ([`mixed_pixels`]).
+//! - **Multipath** behind concave corners: light reflected off one face of an inner corner
+//!   onto the other returns a range a few millimetres too long ([`multipath`]).
 //! - **Dropout**: patches of missing data (specular spots), each at most a few millimetres
 //!   across, so a bead (≥ 20 mm long) is never lost whole ([`dropout`]).
 //! - **Organized order**: points in the sensor's row/column order ([`organize`]), as a
@@ -14,10 +16,10 @@
 //! - **Clutter**: a fixture block beside the part, seen (and occluding) in the scan only
 //!   ([`fixture_block`]); the table plane is [`super::SceneParams::table`].
 
-use super::grid::RayGrid;
+use super::grid::{PointGrid, RayGrid};
 use super::mesh::TriMesh;
 use super::shapes::cuboid;
-use super::vec3::{axpy, cross, dist2, dot, norm, normalize, scale, V3};
+use super::vec3::{axpy, cross, dist2, dot, norm, normalize, scale, sub, V3};
 use grindvis_core::math::Iso3;
 use grindvis_core::rng::Rng;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
@@ -34,6 +36,9 @@ pub struct ScannerModel {
     pub max_incidence_gain: f64,
     /// Probability that a silhouette pixel returns a mixed depth. Default 0.5.
     pub mixed_pixel_fraction: f64,
+    /// Probability that a point in a concave corner (another face within 4 mm, turned
+    /// ≥ 45° and in front of it) also returns a multipath echo behind it. Default 0.05.
+    pub multipath_fraction: f64,
     /// Dropout patches per scan. Default 3.
     pub dropouts: usize,
     /// Radius range of a dropout patch (mm). Default 1–3.
@@ -51,6 +56,7 @@ impl Default for ScannerModel {
             reference_range_mm: 400.0,
             max_incidence_gain: 4.0,
             mixed_pixel_fraction: 0.5,
+            multipath_fraction: 0.05,
             dropouts: 3,
             dropout_radius_mm: [1.0, 3.0],
             fixture: true,
@@ -110,6 +116,36 @@ pub(crate) fn mixed_pixels(
                 out.push(scale(mid, r + rng.range(0.1, 0.9) * (far - r)));
             }
             break;
+        }
+    }
+    out
+}
+
+/// Multipath echoes: for each surface point (position `points[i]`, unit normal `normals[i]`)
+/// in a concave corner — a point of another face within 4 mm whose normal is turned ≥ 45°
+/// and which lies in front of this point's tangent plane (and this point in front of its) —
+/// with probability `fraction`, a return on the same ray 0.5–4 mm behind the surface: the
+/// light went by the other face, so the path and the triangulated range are too long.
+pub(crate) fn multipath(points: &[V3], normals: &[V3], grid: &PointGrid, fraction: f64, rng: &mut Rng) -> Vec<V3> {
+    let mut out = Vec::new();
+    if fraction <= 0.0 {
+        return out;
+    }
+    let cos_turn = std::f64::consts::FRAC_PI_4.cos();
+    for (i, (&p, &n)) in points.iter().zip(normals).enumerate() {
+        let mut corner = false;
+        grid.for_each_within(points, p, 4.0, |j, _| {
+            if corner || j == i {
+                return;
+            }
+            let (q, m) = (points[j], normals[j]);
+            let d = sub(q, p);
+            corner = dot(n, m) < cos_turn && dot(d, n) > 0.3 && -dot(d, m) > 0.3;
+        });
+        if corner && rng.uniform() < fraction {
+            if let Some(ray) = normalize(p) {
+                out.push(axpy(p, ray, rng.range(0.5, 4.0)));
+            }
         }
     }
     out

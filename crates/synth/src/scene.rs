@@ -5,38 +5,81 @@ use grindvis_core::cloud::PointCloud;
 use grindvis_core::math::Iso3;
 use grindvis_core::rng::Rng;
 
+/// The course of a bead's crest over the surface, as a heading (the direction of travel in
+/// the surface, measured about the normal) along its length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BeadShape {
+    /// Straight: no turn.
+    Line,
+    /// A circular arc: constant turn, up to [`RidgeSpec::max_turn_deg`] in all.
+    Arc,
+    /// A weave: the heading swings sinusoidally by up to ±`max_turn_deg / 2`, 15–35 mm
+    /// per period.
+    Wave,
+    /// A smooth free curve: the heading is a cubic (Catmull–Rom) spline through random knots
+    /// every 12–20 mm, each within ±`max_turn_deg / 2`.
+    Spline,
+}
+
+/// Where on the part a bead is put.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ground {
+    /// On the smoothest well-seen ground (a bead on a face).
+    Smooth,
+    /// Preferably across curved ground: over a fillet or a rounded edge.
+    Fillet,
+    /// Preferably beside a sharp edge of the part (2–3 mm from it), as fillet welds run.
+    Edge,
+}
+
 /// Size and shape of one ridge (weld bead) to put on the scan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RidgeSpec {
-    /// Crest height above the surface (mm; realistic 0.5–3).
+    /// Crest height above the surface (mm; realistic 0.3–3).
     pub height_mm: f64,
     /// Footprint width (mm; realistic 1–4).
     pub width_mm: f64,
     /// Crest length along the surface (mm; realistic 20–80). The rounded ends add
     /// `width / 2` at each end of the footprint.
     pub length_mm: f64,
-    /// Largest total change of direction along the crest (degrees): the curve bends by a
-    /// random amount up to this, at a constant rate.
+    /// Largest total change of direction along the crest (degrees): how far an arc bends,
+    /// twice the swing of a wave or a spline.
     pub max_turn_deg: f64,
+    /// The course of the crest.
+    pub shape: BeadShape,
+    /// Where the bead is put.
+    pub ground: Ground,
 }
 
 impl Default for RidgeSpec {
-    /// 1.5 mm high, 3 mm wide, 50 mm long, up to 20° of bend.
+    /// 1.5 mm high, 3 mm wide, 50 mm long, an arc of up to 20° on smooth ground.
     fn default() -> Self {
-        Self { height_mm: 1.5, width_mm: 3.0, length_mm: 50.0, max_turn_deg: 20.0 }
+        Self {
+            height_mm: 1.5,
+            width_mm: 3.0,
+            length_mm: 50.0,
+            max_turn_deg: 20.0,
+            shape: BeadShape::Arc,
+            ground: Ground::Smooth,
+        }
     }
 }
 
 impl RidgeSpec {
     /// A ridge with height, width and length uniform in the realistic ranges of docs/DESIGN.md
-    /// (0.5–3 mm, 1–4 mm, 20–80 mm) and up to 30° of bend.
+    /// (0.3–3 mm, 1–4 mm, 20–80 mm), any of the four shapes with up to 40° of turn, on smooth
+    /// ground (70 %), across a fillet (15 %) or beside an edge (15 %).
     pub fn random(rng: &mut Rng) -> Self {
-        Self {
-            height_mm: rng.range(0.5, 3.0),
-            width_mm: rng.range(1.0, 4.0),
-            length_mm: rng.range(20.0, 80.0),
-            max_turn_deg: 30.0,
-        }
+        let height_mm = rng.range(0.3, 3.0);
+        let width_mm = rng.range(1.0, 4.0);
+        let length_mm = rng.range(20.0, 80.0);
+        let shape = [BeadShape::Line, BeadShape::Arc, BeadShape::Wave, BeadShape::Spline][rng.below(4)];
+        let ground = match rng.below(20) {
+            0..=13 => Ground::Smooth,
+            14..=16 => Ground::Fillet,
+            _ => Ground::Edge,
+        };
+        Self { height_mm, width_mm, length_mm, max_turn_deg: 40.0, shape, ground }
     }
 }
 
@@ -185,6 +228,8 @@ pub enum PointKind {
     Pit,
     /// A mixed pixel at a silhouette: between the near surface and the background.
     MixedPixel,
+    /// A multipath echo behind a concave corner: a few millimetres behind the surface.
+    Multipath,
 }
 
 /// A generated scene with its ground truth.

@@ -93,7 +93,7 @@ fn default_scene_size_kinds_and_surface_distance() {
                 assert!(d <= e + sigma5 + 0.02, "ridge point {d} mm off, excess {e}");
             }
             PointKind::Table => panic!("no table asked for"),
-            PointKind::Clutter | PointKind::MixedPixel => panic!("no scanner model asked for"),
+            PointKind::Clutter | PointKind::MixedPixel | PointKind::Multipath => panic!("no scanner model asked for"),
             PointKind::Pit => panic!("no pit asked for"),
             PointKind::Outlier => {}
         }
@@ -227,4 +227,104 @@ fn degenerate_inputs_do_not_panic() {
         ..SceneParams::with_seed(3)
     };
     assert!(generate(&cuboid([20.0, 20.0, 20.0]), &long).ridges.is_empty());
+}
+
+/// Headings (rad) of the crest's base polyline, relative to the first segment, in the plane of
+/// a flat face (normal `n`).
+fn headings(r: &Ridge) -> Vec<f64> {
+    let n = r.normals[0];
+    let seg: Vec<V3> = r.base.windows(2).map(|w| sub(w[1], w[0])).collect();
+    let first = seg[0];
+    seg.iter()
+        .map(|d| {
+            let c = super::vec3::cross(first, *d);
+            dot(c, n).atan2(dot(first, *d))
+        })
+        .collect()
+}
+
+#[test]
+fn bead_shapes_follow_their_course() {
+    // The top face of a large plate, seen face on: every bead lies on one flat face.
+    let plate = cuboid([160.0, 160.0, 10.0]);
+    for shape in [BeadShape::Line, BeadShape::Arc, BeadShape::Wave, BeadShape::Spline] {
+        let mut turns = Vec::new();
+        for seed in 0..6 {
+            let params = SceneParams {
+                spacing_mm: 0.6,
+                max_rotation_deg: 0.0,
+                partial: false,
+                ridges: vec![RidgeSpec { length_mm: 60.0, max_turn_deg: 40.0, shape, ..RidgeSpec::default() }],
+                ..SceneParams::with_seed(40 + seed)
+            };
+            let scene = generate(&plate, &params);
+            assert_eq!(scene.ridges.len(), 1, "{shape:?} {seed}");
+            let h = headings(&scene.ridges[0]);
+            let (lo, hi) = h.iter().fold((0.0f64, 0.0f64), |(a, b), x| (a.min(*x), b.max(*x)));
+            // Sign changes of the turn rate: how often the course swings back.
+            let rates: Vec<f64> = h.windows(8).map(|w| w[7] - w[0]).filter(|d| d.abs() > 1e-3).collect();
+            let swings = rates.windows(2).filter(|w| w[0] * w[1] < 0.0).count();
+            turns.push((hi - lo, swings));
+        }
+        let max_turn = turns.iter().map(|t| t.0).fold(0.0, f64::max);
+        let max_swings = turns.iter().map(|t| t.1).max().unwrap_or(0);
+        match shape {
+            BeadShape::Line => assert!(max_turn < 0.02, "a line turns {max_turn} rad"),
+            BeadShape::Arc => {
+                assert!(max_turn > 0.2 && max_turn < 0.72, "arcs turn up to {max_turn} rad");
+                assert_eq!(max_swings, 0, "an arc turns one way");
+            }
+            BeadShape::Wave => assert!(max_swings >= 2 && max_turn < 0.72, "waves: {turns:?}"),
+            BeadShape::Spline => assert!(max_turn > 0.1 && max_turn < 0.72, "splines: {turns:?}"),
+        }
+    }
+}
+
+#[test]
+fn beads_cross_fillets_and_run_beside_edges_when_asked() {
+    let part = parts::procedural_part(PartFamily::Housing, 3).mesh;
+    let bend = |r: &Ridge| r.normals.windows(2).map(|n| dot(n[0], n[1]).clamp(-1.0, 1.0).acos()).sum::<f64>();
+    let (mut smooth, mut fillet, mut edge_gap, mut smooth_gap) = (0.0, 0.0, Vec::new(), Vec::new());
+    for seed in 0..6 {
+        let at = |ground| {
+            let params = SceneParams {
+                spacing_mm: 0.6,
+                ridges: vec![RidgeSpec { length_mm: 30.0, ground, ..RidgeSpec::default() }],
+                ..SceneParams::with_seed(70 + seed)
+            };
+            generate(&part, &params)
+        };
+        let (a, b, c) = (at(Ground::Smooth), at(Ground::Fillet), at(Ground::Edge));
+        smooth += a.ridges.iter().map(bend).sum::<f64>();
+        fillet += b.ridges.iter().map(bend).sum::<f64>();
+        // Distance of the crest's middle to the nearest face turned more than 30° from the
+        // bead's ground.
+        let gap = |s: &Scene| {
+            let r = &s.ridges[0];
+            let mid = r.base[r.base.len() / 2];
+            let n = r.normals[r.base.len() / 2];
+            let pose = s.scan_from_sample;
+            let posed = part.transformed(&pose);
+            (0..posed.triangles.len())
+                .filter(|&t| dot(posed.face_normal(t), n) < 30f64.to_radians().cos())
+                .map(|t| {
+                    let [a, b, c] = posed.corners(t);
+                    norm(sub(super::vec3::closest_point_on_triangle(mid, a, b, c), mid))
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        if !c.ridges.is_empty() {
+            edge_gap.push(gap(&c));
+        }
+        if !a.ridges.is_empty() {
+            smooth_gap.push(gap(&a));
+        }
+    }
+    assert!(fillet > 2.0 * smooth + 0.2, "across fillets {fillet} rad of bend, on smooth ground {smooth}");
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (e, s) = (median(&mut edge_gap), median(&mut smooth_gap));
+    assert!(e < 8.0 && 2.0 * e < s, "beside an edge the crest is {e} mm from one, on smooth ground {s} mm");
 }

@@ -115,3 +115,44 @@ fn a_realistic_scan_has_every_effect_and_the_ideal_one_none() {
     });
     assert!(near.count() * 10 > b.scan.len() * 8, "row order keeps neighbours together");
 }
+
+#[test]
+fn multipath_echoes_lie_behind_inner_corners_only() {
+    // An inner corner opened towards the scanner: a floor facing -x+(-z) and a wall facing
+    // +x+(-z), meeting along the y axis at 400 mm, 0.5 mm grid, each 20 mm wide.
+    let (s, c) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+    let mut points = Vec::new();
+    let mut normals = Vec::new();
+    for i in 1..=40 {
+        let u = f64::from(i) * 0.5;
+        for j in -20..=20 {
+            let y = f64::from(j) * 0.5;
+            points.push([u * c, y, 400.0 - u * s]);
+            normals.push([-s, 0.0, -c]);
+            points.push([-u * c, y, 400.0 - u * s]);
+            normals.push([s, 0.0, -c]);
+        }
+    }
+    let grid = PointGrid::new(&points, 4.0);
+    let echoes = multipath(&points, &normals, &grid, 1.0, &mut Rng::new(2));
+    assert!(!echoes.is_empty(), "the corner gives echoes");
+    for q in &echoes {
+        // On the ray of a corner point, 0.5–4 mm behind it.
+        let src = points
+            .iter()
+            .filter(|p| {
+                let d = normalize(**p).unwrap_or([0.0; 3]);
+                let along = dot(*q, d);
+                norm(sub(*q, scale(d, along))) < 1e-6 && (0.5..=4.0).contains(&(along - norm(**p)))
+            })
+            .count();
+        assert!(src > 0, "{q:?} is not behind a surface point");
+        // Near the corner: within 4 mm of the other face means within about 4 mm of the
+        // corner line.
+        assert!(q[0].abs() < 4.0 * c + 1e-9, "{q:?} far from the corner");
+    }
+    // A flat plate has no inner corner.
+    let flat: Vec<V3> = (0..40).flat_map(|i| (0..40).map(move |j| [i as f64 * 0.5, j as f64 * 0.5, 400.0])).collect();
+    let up = vec![[0.0, 0.0, -1.0]; flat.len()];
+    assert!(multipath(&flat, &up, &PointGrid::new(&flat, 4.0), 1.0, &mut Rng::new(2)).is_empty());
+}
