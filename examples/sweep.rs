@@ -1,270 +1,410 @@
-//! Detect over many synthetic scenes of every mesh, scored against the truth:
-//! `cargo run --release --example sweep -- [SCENES_PER_MESH] [FIRST_SEED]` (default 8, 1000;
-//! `SWEEP_MESH=bunny` for one mesh; `SWEEP_SCANNER=1` measures every scene with the realistic
-//! [`ScannerModel`] — range- and incidence-dependent noise, mixed pixels, 0–3 dropout patches,
-//! a fixture block beside the part in half the scenes, row/column order in half;
-//! `SWEEP_PITS=1` sinks 0–2 random pits, 0.3–2 mm deep, into every scene — a target on one is
-//! wrong).
+//! Detect over many synthetic scenes, scored against the truth:
+//! `cargo run --release --example sweep -- [SCENES_PER_PART] [FIRST_SEED]` (default 8, 1000).
 //!
-//! Each scene draws its own conditions from its seed: 0–2 random ridges (docs/DESIGN.md's
-//! realistic ranges), range noise 0.02–0.05 mm, 0–3 % outliers, a table behind the part in a
-//! third of the scenes, and a random pose. An accepted Detect is **right** when every target's
-//! path lies within 1 mm of a true crest, every placed ridge is covered (≥ 80 % of its crest
-//! within 1 mm of a target path, of the crest the scan saw) and the pose is within 0.5 mm RMS; anything else accepted is
-//! **wrong** — the outcome that destroys a part. A refusal is safe but costs a cycle.
+//! Parts: the builtin cast part, the seven meshes of `tests/data` at the size of a real part
+//! of their kind, and the five procedural families (`grindvis_synth::parts`: a new part per
+//! scene). `SWEEP_PART=name` keeps the parts whose name contains it.
+//!
+//! Each scene draws its own conditions from its seed: 0–3 beads of any course (line, arc,
+//! wave, spline; 0.3–3 mm high, 1–4 mm wide, 20–80 mm long, some across a fillet or beside an
+//! edge), 1–2 pits (0.3–2 mm deep) in a third of the scenes, a table behind the part in a
+//! third, and a random pose. Two thirds are measured with the realistic `ScannerModel` (range-
+//! and incidence-dependent noise along the ray, mixed pixels, multipath, 0–3 dropout patches,
+//! a fixture block beside the part in half of them, row/column order in half), the rest with
+//! the ideal scanner (isotropic range noise 0.02–0.05 mm, 0–3 % outliers);
+//! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal.
+//!
+//! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
+//! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
+//! the pose is within 0.5 mm RMS — or the chosen pose carries the sample onto the same surface
+//! under the scan (a symmetry of the part: ≥ 97 % of the scan's part points on the sample);
+//! anything else accepted is **wrong**, the outcome that destroys a part: a *false target*
+//! (a path away from every crest) or a *missed bead*. A refusal is safe but costs a cycle.
+//!
+//! Over the right scenes: path points against the crest (mean and max per target), the
+//! bead's height (median of the path's excess) and width against the truth.
 
-use grindvis_core::inspect::{detect, DetectParams};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use grindvis_core::inspect::{detect, DetectError, DetectParams};
 use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
 use grindvis_core::rng::Rng;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, load_mesh, PitSpec, PointKind, RidgeSpec, ScannerModel, SceneParams,
-    TriMesh,
+    builtin_part, distance_to_polyline, generate, load_mesh, procedural_part, PartFamily, PitSpec, PointKind,
+    RidgeSpec, ScannerModel, Scene, SceneParams, TriMesh,
 };
-use nalgebra::Vector3;
+use nalgebra::{Point3, Vector3};
 
 fn v(p: &[f64; 3]) -> Vector3<f64> {
     Vector3::new(p[0], p[1], p[2])
 }
 
+fn vf(p: &[f32; 3]) -> Vector3<f64> {
+    Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
+}
+
+/// Where a scene's part comes from.
+enum Source {
+    Mesh(TriMesh),
+    Family(PartFamily),
+}
+
+/// Outcome counts and detect times of one class of scene.
+#[derive(Default)]
+struct Tally {
+    right: usize,
+    wrong: usize,
+    refused: usize,
+    ms: Vec<f64>,
+}
+
+impl Tally {
+    fn add(&mut self, outcome: usize, ms: f64) {
+        match outcome {
+            0 => self.right += 1,
+            1 => self.wrong += 1,
+            _ => self.refused += 1,
+        }
+        self.ms.push(ms);
+    }
+
+    fn row(&self, name: &str) -> String {
+        let n = self.right + self.wrong + self.refused;
+        let mean = self.ms.iter().sum::<f64>() / self.ms.len().max(1) as f64;
+        let max = self.ms.iter().copied().fold(0.0, f64::max);
+        format!(
+            "| {name} | {n} | {} ({:.0} %) | {} | {} | {:.0} | {:.0} |",
+            self.right,
+            100.0 * self.right as f64 / n.max(1) as f64,
+            self.wrong,
+            self.refused,
+            mean,
+            max
+        )
+    }
+}
+
+/// Per-target figures of the right scenes.
+#[derive(Default)]
+struct Accuracy {
+    path_mean: Vec<f64>,
+    path_max: Vec<f64>,
+    height_err: Vec<f64>,
+    width_err: Vec<f64>,
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
+fn scene_params(seed: u64, scanner: Option<bool>) -> SceneParams {
+    let mut rng = Rng::new(seed ^ 0x5eed);
+    let ridges = (0..rng.below(4)).map(|_| RidgeSpec::random(&mut rng)).collect();
+    let realistic = scanner.unwrap_or(rng.below(3) != 0);
+    let sp = SceneParams {
+        seed,
+        noise_mm: rng.range(0.02, 0.05),
+        outlier_fraction: if realistic { 0.0 } else { rng.range(0.0, 0.03) },
+        table: rng.below(3) == 0,
+        ridges,
+        ..SceneParams::default()
+    };
+    let model = ScannerModel {
+        dropouts: rng.below(4),
+        fixture: rng.below(2) == 0,
+        organized: rng.below(2) == 0,
+        ..ScannerModel::default()
+    };
+    let pits =
+        if rng.below(3) == 0 { (0..1 + rng.below(2)).map(|_| PitSpec::random(&mut rng)).collect() } else { Vec::new() };
+    SceneParams { scanner: realistic.then_some(model), pits, ..sp }
+}
+
 fn main() {
     let mut args = std::env::args().skip(1);
-    let per_mesh: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
+    let per_part: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
     let first: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let scanner = match std::env::var("SWEEP_SCANNER").as_deref() {
+        Ok("1") => Some(true),
+        Ok("0") => Some(false),
+        _ => None,
+    };
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     // Each mesh at the size of a real part of its kind (tests/data/README.md).
-    let mut meshes: Vec<(&str, TriMesh)> = vec![("builtin", builtin_part())];
-    for (file, mm) in
-        [("fandisk.obj", 160.0), ("featuretype.STL", 150.0), ("idler_riser.STL", 140.0), ("bunny.ply", 155.0)]
-    {
+    let mut parts: Vec<(String, Source)> = vec![("builtin".into(), Source::Mesh(builtin_part()))];
+    for (file, mm) in [
+        ("fandisk.obj", 160.0),
+        ("featuretype.STL", 150.0),
+        ("idler_riser.STL", 140.0),
+        ("bunny.ply", 155.0),
+        ("angle_block.STL", 110.0),
+        ("plate_holes.STL", 200.0),
+        ("octagonal_pocket.stl", 180.0),
+    ] {
         match load_mesh(&data.join(file)) {
-            Ok(m) => meshes.push((file, m.scaled_to_longest_side(mm))),
+            Ok(m) => parts.push((file.into(), Source::Mesh(m.scaled_to_longest_side(mm)))),
             Err(e) => eprintln!("{file}: {e}"),
         }
     }
-    // SWEEP_MESH=name keeps only the meshes whose name contains it.
-    if let Ok(only) = std::env::var("SWEEP_MESH") {
-        meshes.retain(|(name, _)| name.contains(only.as_str()));
+    for f in PartFamily::ALL {
+        parts.push((format!("procedural {}", f.name()), Source::Family(f)));
+    }
+    if let Ok(only) = std::env::var("SWEEP_PART") {
+        parts.retain(|(name, _)| name.contains(only.as_str()));
     }
     let params = DetectParams::default();
-    let realistic = std::env::var_os("SWEEP_SCANNER").is_some();
-    let with_pits = std::env::var_os("SWEEP_PITS").is_some();
-    let mut totals = (0, 0, 0);
-    // Outcome per class of scene: (right, wrong, refused).
-    let mut by_class: std::collections::BTreeMap<String, [usize; 3]> = std::collections::BTreeMap::new();
-    for (name, mesh) in &meshes {
-        let (mut right, mut wrong, mut refused) = (0, 0, 0);
-        for seed in first..first + per_mesh {
-            let mut rng = Rng::new(seed ^ 0x5eed);
-            let ridges = (0..rng.below(3)).map(|_| RidgeSpec::random(&mut rng)).collect();
-            let sp = SceneParams {
-                seed,
-                noise_mm: rng.range(0.02, 0.05),
-                outlier_fraction: rng.range(0.0, 0.03),
-                table: rng.below(3) == 0,
-                ridges,
-                ..SceneParams::default()
+    let mut classes: BTreeMap<String, Tally> = BTreeMap::new();
+    let mut total = Tally::default();
+    let mut acc = Accuracy::default();
+    let (mut false_targets, mut missed_beads, mut pit_targets) = (0usize, 0usize, 0usize);
+    for (index, (name, source)) in parts.iter().enumerate() {
+        // Every scene its own seed, so no two parts share conditions.
+        for seed in (first..first + per_part).map(|k| k + 1000 * index as u64) {
+            let sp = scene_params(seed, scanner);
+            let (mesh, family_note) = match source {
+                Source::Mesh(m) => (m.clone(), String::new()),
+                Source::Family(f) => {
+                    let p = procedural_part(*f, seed);
+                    (p.mesh, format!(" ({:?})", p.symmetry))
+                }
             };
-            // Drawn after the other conditions, so the ideal and the realistic sweep share them.
-            let sp = SceneParams {
-                scanner: realistic.then(|| ScannerModel {
-                    dropouts: rng.below(4),
-                    fixture: rng.below(2) == 0,
-                    organized: rng.below(2) == 0,
-                    ..ScannerModel::default()
-                }),
-                ..sp
-            };
-            let sp = SceneParams {
-                pits: if with_pits {
-                    (0..rng.below(3)).map(|_| PitSpec::random(&mut rng)).collect()
-                } else {
-                    Vec::new()
-                },
-                ..sp
-            };
-            if std::env::var_os("SWEEP_RIDGES").is_some() {
-                println!("{name} {seed}: ridges {:?}", sp.ridges);
+            let scene = generate(&mesh, &sp);
+            let mut labels = vec![
+                format!("part {name}"),
+                format!("beads {}", scene.ridges.len()),
+                if sp.scanner.is_some() { "scanner realistic".into() } else { "scanner ideal".into() },
+            ];
+            if sp.table {
+                labels.push("clutter: table".into());
             }
-            let scene = generate(mesh, &sp);
-            let classes = {
-                let mut c = vec![format!("beads {}", scene.ridges.len())];
-                if sp.table {
-                    c.push("table".into());
-                }
-                if !sp.pits.is_empty() {
-                    c.push("pits".into());
-                }
-                match &sp.scanner {
-                    Some(m) => {
-                        c.push("realistic scanner".into());
-                        if m.fixture {
-                            c.push("fixture".into());
-                        }
-                    }
-                    None => c.push("ideal scanner".into()),
-                }
-                c
-            };
-            let mut tally = |k: usize| {
-                for c in &classes {
-                    by_class.entry(c.clone()).or_default()[k] += 1;
-                }
-            };
-            let model = match SampleModel::build(&scene.sample, &params.registration) {
-                Ok(m) => m,
+            if sp.scanner.as_ref().is_some_and(|m| m.fixture) {
+                labels.push("clutter: fixture".into());
+            }
+            if !sp.pits.is_empty() {
+                labels.push("pits".into());
+            }
+            for r in sp.ridges.iter().take(scene.ridges.len()) {
+                labels.push(format!("bead {:?}", r.shape).to_lowercase());
+                labels.push(format!("bead ground {:?}", r.ground).to_lowercase());
+            }
+            labels.sort();
+            labels.dedup();
+            let t = Instant::now();
+            let outcome = match SampleModel::build(&scene.sample, &params.registration) {
+                Ok(model) => judge(
+                    name,
+                    &family_note,
+                    seed,
+                    &model,
+                    &scene,
+                    &params,
+                    &mut acc,
+                    &mut [&mut false_targets, &mut missed_beads, &mut pit_targets],
+                ),
                 Err(e) => {
                     println!("{name} {seed}: sample model failed: {e}");
-                    refused += 1;
-                    tally(2);
-                    continue;
+                    2
                 }
             };
-            let r = match detect(&model, &scene.scan, &params) {
-                Ok(r) => r,
-                Err(e) => {
-                    let rival = match &e {
-                        grindvis_core::inspect::DetectError::Unreliable { registration, .. } => {
-                            let q = &registration.quality;
-                            let pose = rms_between(
-                                &scene.sample.points,
-                                &registration.scan_from_sample,
-                                &scene.scan_from_sample,
-                            );
-                            format!(
-                                " [chosen pose {pose:.3} mm off the truth, rmse {:.3} mm, see-through {:.4}; rival rmse {:?} mm]",
-                                q.inlier_rmse_mm, q.see_through, q.runner_up_rmse_mm
-                            )
-                        }
-                        _ => String::new(),
-                    };
-                    println!("{name} {seed}: refused: {e}{rival}");
-                    refused += 1;
-                    tally(2);
-                    continue;
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            total.add(outcome, ms);
+            for l in &labels {
+                classes.entry(l.clone()).or_default().add(outcome, ms);
+            }
+        }
+    }
+    println!();
+    println!("| class | scenes | right | wrong | refused | mean ms | max ms |");
+    println!("|---|---|---|---|---|---|---|");
+    for (class, t) in &classes {
+        println!("{}", t.row(class));
+    }
+    println!("{}", total.row("**all**"));
+    println!();
+    println!("false targets {false_targets}, missed beads {missed_beads}, targets on pits {pit_targets}");
+    println!(
+        "right scenes, per target: path mean from crest median {:.3} / p95 {:.3} / max {:.3} mm; path max median {:.3} / p95 {:.3} / max {:.3} mm",
+        quantile(&acc.path_mean, 0.5),
+        quantile(&acc.path_mean, 0.95),
+        quantile(&acc.path_mean, 1.0),
+        quantile(&acc.path_max, 0.5),
+        quantile(&acc.path_max, 0.95),
+        quantile(&acc.path_max, 1.0)
+    );
+    println!(
+        "bead height error median {:.3} / p95 {:.3} / max {:.3} mm; width error median {:.3} / p95 {:.3} / max {:.3} mm ({} targets)",
+        quantile(&acc.height_err, 0.5),
+        quantile(&acc.height_err, 0.95),
+        quantile(&acc.height_err, 1.0),
+        quantile(&acc.width_err, 0.5),
+        quantile(&acc.width_err, 0.95),
+        quantile(&acc.width_err, 1.0),
+        acc.width_err.len()
+    );
+}
+
+/// Runs Detect on one scene and scores it: 0 right, 1 wrong, 2 refused. `counts` are the
+/// false targets, missed beads and targets on pits so far.
+#[allow(clippy::too_many_arguments)]
+fn judge(
+    name: &str,
+    note: &str,
+    seed: u64,
+    model: &SampleModel,
+    scene: &Scene,
+    params: &DetectParams,
+    acc: &mut Accuracy,
+    counts: &mut [&mut usize; 3],
+) -> usize {
+    let r = match detect(model, &scene.scan, params) {
+        Ok(r) => r,
+        Err(e) => {
+            let detail = match &e {
+                DetectError::Unreliable { registration, .. } => {
+                    let q = &registration.quality;
+                    let pose =
+                        rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
+                    format!(
+                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3}, rmse {:.3} mm, see-through {:.4}; rival rmse {:?} mm]",
+                        q.fitness, q.inlier_rmse_mm, q.see_through, q.runner_up_rmse_mm
+                    )
                 }
+                _ => String::new(),
             };
-            let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
-            let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
-            let off: Vec<f64> = r
-                .targets
-                .iter()
-                .map(|t| {
-                    crests
-                        .iter()
-                        .map(|c| t.path.iter().map(|p| distance_to_polyline(&p.position, c).0).fold(0.0, f64::max))
-                        .fold(f64::INFINITY, f64::min)
-                })
-                .collect();
-            // Only the part of a crest the scan saw can be covered (the view may crop it).
-            let ridge_pts: Vec<Vector3<f64>> = scene
-                .scan
-                .points
-                .iter()
-                .zip(&scene.kinds)
-                .filter(|(_, k)| **k == PointKind::Ridge)
-                .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-                .collect();
-            let paths: Vec<Vec<Vector3<f64>>> =
-                r.targets.iter().map(|t| t.path.iter().map(|p| p.position).collect()).collect();
-            let covered: Vec<f64> = crests
-                .iter()
-                .map(|c| {
-                    let seen: Vec<&Vector3<f64>> =
-                        c.iter().filter(|q| ridge_pts.iter().any(|p| (p - *q).norm() <= 1.0)).collect();
-                    let near =
-                        seen.iter().filter(|q| paths.iter().any(|line| distance_to_polyline(q, line).0 <= 1.0)).count();
-                    if seen.is_empty() {
-                        1.0
-                    } else {
-                        near as f64 / seen.len() as f64
-                    }
-                })
-                .collect();
-            if pose > 0.5 {
-                // How the truth would have scored, and whether the chosen pose is merely a
-                // symmetry of the part (the scan's part points on the sample surface anyway).
-                let truth = grindvis_core::registration::RegistrationParams {
-                    initial: Some(scene.scan_from_sample),
-                    ..params.registration.clone()
-                };
-                let at_truth = grindvis_core::registration::register(&model, &scene.scan, &truth);
-                let inv = r.registration.scan_from_sample.inverse();
-                let part: Vec<&[f32; 3]> = scene
-                    .scan
-                    .points
-                    .iter()
-                    .zip(&scene.kinds)
-                    .filter(|(_, k)| **k == PointKind::Part)
-                    .map(|(p, _)| p)
-                    .collect();
-                let on = part
-                    .iter()
-                    .filter(|q| {
-                        let p = inv.transform_point(&nalgebra::Point3::new(
-                            f64::from(q[0]),
-                            f64::from(q[1]),
-                            f64::from(q[2]),
-                        ));
-                        let p = [p.x as f32, p.y as f32, p.z as f32];
-                        model.fine.grid.nearest(&p).is_some_and(|nb| nb.distance <= 0.3)
-                    })
-                    .count();
+            println!("{name}{note} {seed}: refused: {e}{detail}");
+            return 2;
+        }
+    };
+    let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+    // A symmetry of the part: the scan's part points lie on the sample at the chosen pose.
+    let on_sample = {
+        let inv = r.registration.scan_from_sample.inverse();
+        let part: Vec<&[f32; 3]> = scene
+            .scan
+            .points
+            .iter()
+            .zip(&scene.kinds)
+            .filter(|(_, k)| **k == PointKind::Part)
+            .map(|(p, _)| p)
+            .collect();
+        let on = part
+            .iter()
+            .filter(|q| {
+                let p = inv.transform_point(&Point3::from(vf(q)));
+                model.fine.grid.nearest(&[p.x as f32, p.y as f32, p.z as f32]).is_some_and(|nb| nb.distance <= 0.3)
+            })
+            .count();
+        on as f64 / part.len().max(1) as f64
+    };
+    let pose_ok = pose <= 0.5 || on_sample >= 0.97;
+    let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
+    // Each target: the nearest crest and the path's distances to it.
+    let mut target_ok = Vec::new();
+    for t in &r.targets {
+        let best = crests
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let d: Vec<f64> = t.path.iter().map(|p| distance_to_polyline(&p.position, c).0).collect();
+                (k, d.iter().copied().fold(0.0, f64::max), d)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        let pit = t.indices.iter().filter(|&&i| scene.kinds[i] == PointKind::Pit).count() * 2 > t.indices.len();
+        match best {
+            Some((k, max, d)) if max <= 1.0 => target_ok.push(Some((k, max, d))),
+            _ => {
+                *counts[0] += 1;
+                if pit {
+                    *counts[2] += 1;
+                }
+                target_ok.push(None);
+            }
+        }
+    }
+    // Coverage: only the part of a crest the scan saw can be covered.
+    let ridge_pts: Vec<Vector3<f64>> = scene
+        .scan
+        .points
+        .iter()
+        .zip(&scene.kinds)
+        .filter(|(_, k)| **k == PointKind::Ridge)
+        .map(|(p, _)| vf(p))
+        .collect();
+    let paths: Vec<Vec<Vector3<f64>>> = r.targets.iter().map(|t| t.path.iter().map(|p| p.position).collect()).collect();
+    let covered: Vec<f64> = crests
+        .iter()
+        .map(|c| {
+            let seen: Vec<&Vector3<f64>> =
+                c.iter().filter(|q| ridge_pts.iter().any(|p| (p - *q).norm() <= 1.0)).collect();
+            let near = seen.iter().filter(|q| paths.iter().any(|line| distance_to_polyline(q, line).0 <= 1.0)).count();
+            if seen.is_empty() {
+                1.0
+            } else {
+                near as f64 / seen.len() as f64
+            }
+        })
+        .collect();
+    let missed = covered.iter().filter(|&&c| c < 0.8).count();
+    *counts[1] += missed;
+    let ok = pose_ok && target_ok.iter().all(Option::is_some) && missed == 0;
+    if ok {
+        for (t, m) in r.targets.iter().zip(&target_ok) {
+            let Some((k, max, d)) = m else { continue };
+            let truth = &scene.ridges[*k];
+            acc.path_mean.push(d.iter().sum::<f64>() / d.len().max(1) as f64);
+            acc.path_max.push(*max);
+            let mut ex: Vec<f64> = t.path.iter().map(|p| p.excess_mm).collect();
+            ex.sort_by(f64::total_cmp);
+            if let Some(h) = ex.get(ex.len() / 2) {
+                acc.height_err.push((h - truth.height_mm).abs());
+            }
+            if t.width_mm > 0.0 {
+                acc.width_err.push((t.width_mm - truth.width_mm).abs());
+            }
+            if std::env::var_os("SWEEP_VERBOSE").is_some() {
                 println!(
-                    "    at the true pose: {:?}; part points on the sample surface at the chosen pose: {:.3}",
-                    at_truth.map(|g| (g.quality.fitness, g.quality.inlier_rmse_mm)),
-                    on as f64 / part.len().max(1) as f64
+                    "    target: height {:.3} (truth {:.3}) mm, width {:.2} (truth {:.2}) mm, path mean {:.3} max {max:.3} mm",
+                    ex.get(ex.len() / 2).copied().unwrap_or(f64::NAN),
+                    truth.height_mm,
+                    t.width_mm,
+                    truth.width_mm,
+                    d.iter().sum::<f64>() / d.len().max(1) as f64
                 );
             }
-            let ok = pose <= 0.5 && off.iter().all(|&d| d <= 1.0) && covered.iter().all(|&c| c >= 0.8);
-            if ok {
-                right += 1;
-                tally(0);
-            } else {
-                wrong += 1;
-                tally(1);
-                for t in &r.targets {
-                    let mut kinds = std::collections::BTreeMap::new();
-                    for &i in &t.indices {
-                        *kinds.entry(format!("{:?}", scene.kinds[i])).or_insert(0usize) += 1;
-                    }
-                    let offs: Vec<String> = t
-                        .path
-                        .iter()
-                        .map(|p| {
-                            let d = crests
-                                .iter()
-                                .map(|c| distance_to_polyline(&p.position, c).0)
-                                .fold(f64::INFINITY, f64::min);
-                            format!("{d:.2}")
-                        })
-                        .collect();
-                    println!(
-                        "    target: {} points, max excess {:.2} mm, length {:.1} mm, scan points by truth {kinds:?}, path points off crest {}",
-                        t.points, t.max_excess_mm, t.length_mm, offs.join(" ")
-                    );
-                }
+        }
+    } else {
+        for (t, m) in r.targets.iter().zip(&target_ok) {
+            let mut kinds = BTreeMap::new();
+            for &i in &t.indices {
+                *kinds.entry(format!("{:?}", scene.kinds[i])).or_insert(0usize) += 1;
             }
-            let inside = r.missing_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64;
             println!(
-                "{name} {seed}: {} — pose {pose:.3} mm, see-through {:.4}, missing {inside:.4}, extra {:.4}, fitness {:.3}, {} ridges, {} targets, path off crest {:?} mm, crest covered {:?}",
-                if ok { "right" } else { "WRONG" },
-                r.registration.quality.see_through,
-                r.difference_points as f64 / (scene.scan.len() - r.outside_points).max(1) as f64,
-                r.registration.quality.fitness,
-                scene.ridges.len(),
-                r.targets.len(),
-                off.iter().map(|d| (d * 100.0).round() / 100.0).collect::<Vec<_>>(),
-                covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                "    target: {} points, max excess {:.2} mm, length {:.1} mm, {}, scan points by truth {kinds:?}",
+                t.points,
+                t.max_excess_mm,
+                t.length_mm,
+                if m.is_some() { "on a crest" } else { "FALSE" }
             );
         }
-        println!("== {name}: {right} right, {wrong} wrong, {refused} refused of {per_mesh}");
-        totals.0 += right;
-        totals.1 += wrong;
-        totals.2 += refused;
     }
-    for (class, [r, w, f]) in &by_class {
-        println!("== class {class}: {r} right, {w} wrong, {f} refused");
+    println!(
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3}, {} beads, {} targets, crest covered {:?}",
+        if ok { "right" } else { "WRONG" },
+        r.registration.quality.fitness,
+        scene.ridges.len(),
+        r.targets.len(),
+        covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
+    );
+    if ok {
+        0
+    } else {
+        1
     }
-    println!("== all: {} right, {} wrong, {} refused", totals.0, totals.1, totals.2);
 }

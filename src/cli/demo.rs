@@ -53,8 +53,8 @@ fn demo(seed: u64, report: &Path) -> anyhow::Result<ExitCode> {
     ));
     for (t, target) in result.targets.iter().enumerate() {
         line(&format!(
-            "target {t}: {} points, length {:.1} mm, max excess {:.2} mm",
-            target.points, target.length_mm, target.max_excess_mm
+            "target {t}: {} points, length {:.1} mm, width {:.1} mm, max excess {:.2} mm",
+            target.points, target.length_mm, target.width_mm, target.max_excess_mm
         ));
         line(&format!("  {:>3} {:>28} {:>24} {:>8} {:>10}", "#", "position (mm)", "normal", "excess", "to crest"));
         for (k, p) in target.path.iter().enumerate() {

@@ -10,8 +10,8 @@ use crate::math::{to_point, to_vec};
 use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
 
 use super::{
-    difference, euclidean_clusters, extract_path, min_volume_obb, ClusterParams, DifferenceParams, PathMode, PathPoint,
-    PointClass, TargetPoints,
+    bead_width, difference, euclidean_clusters, extract_path, min_volume_obb, ClusterParams, DifferenceParams,
+    PathMode, PathPoint, PointClass, TargetPoints,
 };
 
 /// Detect parameters. `None` values are derived from the data; [`DetectResult::scales`]
@@ -100,6 +100,9 @@ pub struct MachiningTarget {
     pub max_excess_mm: f64,
     /// Longest side of the target's box (mm).
     pub length_mm: f64,
+    /// Width of the bead at its toes (mm), from a cross-section fitted across the path
+    /// ([`super::path::bead_width`]); 0 when the target is too small to fit one.
+    pub width_mm: f64,
     /// Indices of the target's scan points (into the input scan).
     pub indices: Vec<usize>,
 }
@@ -268,13 +271,16 @@ pub fn detect_cancellable(
                 }
             })
             .collect();
-        let path = extract_path(&TargetPoints { points: &points, excess: &excess, normals: &normals }, params.path);
+        let target_points = TargetPoints { points: &points, excess: &excess, normals: &normals };
+        let path = extract_path(&target_points, params.path);
+        let width_mm = bead_width(&target_points, &path, scales.difference_threshold_mm).unwrap_or(0.0);
         let max_excess = excess.iter().copied().fold(0.0, f64::max);
         targets.push(MachiningTarget {
             path,
             points: indices.len(),
             max_excess_mm: max_excess,
             length_mm: length,
+            width_mm,
             indices,
         });
     }

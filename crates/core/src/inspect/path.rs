@@ -160,6 +160,191 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         .collect()
 }
 
+/// Width of a bead at its toes (mm): the footprint `w` of the smooth-toed cross-section
+/// `e(d) = c · h · cos²(π d / w)` (0 beyond `|d| = w / 2`) fitted to the target's points by
+/// least squares. `d` is a point's distance across the bead from its center line (through each
+/// path station's height-weighted mean offset of the points around it), measured at the
+/// points' feet on the sample surface; `h` is the path's crest height there and `c` the
+/// crest's level in those units (the median of the central quarter: a path height is the
+/// mean of its highest neighbours, a little above the crest). The difference stage keeps
+/// only points above `threshold_mm`, so near the toes only the points noise lifted are
+/// seen: the fit is censored at 1.5 × the threshold (points below left out, the model
+/// clamped up to it), and `w` comes from a golden-section search.
+///
+/// The toes themselves lie below the threshold, so the profile's shape there is assumed,
+/// not measured: a free exponent (`cos^p`) fits the flanks as well with a sharper crest and
+/// a narrower foot, and drifts. A sharp-toed bead (parabolic or circular cross-section)
+/// reads about 40 % wide (up to 75 % when it barely clears the threshold) — on the side of
+/// grinding a little more, never less. Points
+/// whose foot lies beyond the end stations (the rounded ends) are left out. `None` with fewer
+/// than two path points or ten usable points.
+pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -> Option<f64> {
+    if path.len() < 2 {
+        return None;
+    }
+    // Everything is measured on the sample surface, at the feet of the points (a point less
+    // its excess along the path's normal): otherwise the crest's height would leak into the
+    // offsets across the bead wherever a normal is a few degrees off.
+    let base: Vec<Vector3<f64>> = path.iter().map(|q| q.position - q.normal * q.excess_mm).collect();
+    // (path segment, position along it 0–1, signed offset across it, e / h, h) per usable
+    // point.
+    let mut across_path: Vec<(usize, f64, f64, f64, f64)> = Vec::with_capacity(t.points.len());
+    for (p, &e) in t.points.iter().zip(t.excess) {
+        // The nearest segment of the crest line, then the point's foot along the path's
+        // normal there.
+        let mut best: Option<(f64, usize)> = None;
+        for k in 0..path.len() - 1 {
+            let (a, b) = (path[k].position, path[k + 1].position);
+            let ab = b - a;
+            let l2 = ab.norm_squared();
+            let s = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+            let d2 = (p - (a + ab * s)).norm_squared();
+            if best.is_none_or(|x| d2 < x.0) {
+                best = Some((d2, k));
+            }
+        }
+        let Some((_, k)) = best else { continue };
+        let (a, b) = (&path[k], &path[k + 1]);
+        let n = (a.normal + b.normal).try_normalize(1e-12).unwrap_or(a.normal);
+        let p = p - n * e;
+        let ab = base[k + 1] - base[k];
+        let l2 = ab.norm_squared();
+        let s = if l2 > 0.0 { (p - base[k]).dot(&ab) / l2 } else { 0.0 };
+        if (k == 0 && s < 0.0) || (k == path.len() - 2 && s > 1.0) {
+            continue;
+        }
+        let s = s.clamp(0.0, 1.0);
+        let foot = base[k] + ab * s;
+        let along = (ab - n * ab.dot(&n)).try_normalize(1e-12).unwrap_or(a.tangent);
+        let h = a.excess_mm * (1.0 - s) + b.excess_mm * s;
+        if h <= 0.0 || e <= 0.0 {
+            continue;
+        }
+        across_path.push((k, s, (p - foot).dot(&n.cross(&along)), e / h, h));
+    }
+    // The path's stations are scan points, a noise's width off the crest line, so the
+    // segments between them stray across the bead. The center line is rebuilt through each
+    // station's own center: the height-weighted mean offset of the points within half a
+    // segment of it (the cross-section is symmetric); distances are taken from it.
+    let mut sums = vec![(0.0f64, 0.0f64); path.len()];
+    for &(k, s, y, r, _) in &across_path {
+        let node = if s < 0.5 { k } else { k + 1 };
+        sums[node].0 += r * r * y;
+        sums[node].1 += r * r;
+    }
+    let center: Vec<f64> = sums.iter().map(|&(wy, w)| if w > 0.0 { wy / w } else { 0.0 }).collect();
+    let samples: Vec<(f64, f64, f64)> = across_path
+        .iter()
+        .map(|&(k, s, y, r, h)| ((y - center[k] * (1.0 - s) - center[k + 1] * s).abs(), r, h))
+        .collect();
+    if samples.len() < 10 {
+        return None;
+    }
+    // How far across the bead its points reach: the 95th percentile (a stray point beside
+    // the bead must not set it).
+    let mut across: Vec<f64> = samples.iter().map(|s| s.0).collect();
+    across.sort_by(f64::total_cmp);
+    let reach = across[(across.len() - 1) * 95 / 100];
+    if reach <= 0.0 {
+        return None;
+    }
+    // The crest's level in units of the path's heights (those are the mean of the highest
+    // points, a little above it): the median over the central quarter.
+    let mut top: Vec<f64> = samples.iter().filter(|s| s.0 <= 0.25 * reach).map(|s| s.1).collect();
+    top.sort_by(f64::total_cmp);
+    let scale = top.get(top.len() / 2).copied().unwrap_or(1.0);
+    // Only points above the difference threshold are in the target: near the toe only those
+    // that noise lifted survive. The fit is censored there: points below `cut` (1.5 ×
+    // the threshold) are left out, and the model is never asked to go below it.
+    let cut = 1.5 * threshold_mm.max(0.0);
+    let samples: Vec<(f64, f64, f64)> = samples
+        .into_iter()
+        .filter_map(|(d, r, h)| {
+            let c = cut / h;
+            (r >= c).then_some((d, r, c))
+        })
+        .collect();
+    if samples.len() < 10 {
+        return None;
+    }
+    let residual = |a: f64| -> f64 {
+        samples
+            .iter()
+            .map(|&(d, r, c)| {
+                let f = if d < a { scale * (0.5 * std::f64::consts::PI * d / a).cos().powi(2) } else { 0.0 };
+                (f.max(c) - r).powi(2)
+            })
+            .sum()
+    };
+    let (mut lo, mut hi) = (0.5 * reach, 3.0 * reach);
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+    let (mut f1, mut f2) = (residual(x1), residual(x2));
+    for _ in 0..40 {
+        if f1 < f2 {
+            hi = x2;
+            (x2, f2) = (x1, f1);
+            x1 = hi - g * (hi - lo);
+            f1 = residual(x1);
+        } else {
+            lo = x1;
+            (x1, f1) = (x2, f2);
+            x2 = lo + g * (hi - lo);
+            f2 = residual(x2);
+        }
+    }
+    Some(2.0 * if f1 < f2 { x1 } else { x2 })
+}
+
 fn nearest(points: &[Vector3<f64>], c: Vector3<f64>) -> Option<usize> {
     (0..points.len()).min_by(|&a, &b| (points[a] - c).norm_squared().total_cmp(&(points[b] - c).norm_squared()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// Points of a straight bead along x on the plane z = 0 (normal +z), cross-section
+    /// `h · profile(2|y| / w)`, 0.3 mm grid, height noise `sigma`, only the points above
+    /// `threshold` (as the difference stage keeps them).
+    fn bead(h: f64, w: f64, profile: impl Fn(f64) -> f64, sigma: f64, threshold: f64) -> (Vec<Vector3<f64>>, Vec<f64>) {
+        let mut rng = Rng::new(4);
+        let (mut points, mut excess) = (Vec::new(), Vec::new());
+        for i in -100..=100 {
+            for j in -20..=20 {
+                let (x, y) = (f64::from(i) * 0.3, f64::from(j) * 0.3 * w / 4.0);
+                let t = 2.0 * y.abs() / w;
+                let e = if t < 1.0 { h * profile(t) } else { 0.0 } + sigma * rng.gaussian();
+                if e > threshold {
+                    points.push(Vector3::new(x, y, e));
+                    excess.push(e);
+                }
+            }
+        }
+        (points, excess)
+    }
+
+    #[test]
+    fn the_width_of_smooth_and_sharp_toed_beads() {
+        let cos2 = |t: f64| (0.5 * std::f64::consts::PI * t).cos().powi(2);
+        let parabola = |t: f64| 1.0 - t * t;
+        // A circular segment, its center 0.44 radii below the base.
+        let circle = |t: f64| ((1.0 - (0.9 * t).powi(2)).sqrt() - 0.19f64.sqrt()) / (1.0 - 0.19f64.sqrt());
+        for (h, w) in [(1.5, 3.0), (1.0, 1.5), (3.0, 4.0), (0.8, 3.5), (0.4, 1.2)] {
+            let width = |profile: &dyn Fn(f64) -> f64| {
+                let (points, excess) = bead(h, w, profile, 0.03, 0.12);
+                let normals = vec![Vector3::z(); points.len()];
+                let t = TargetPoints { points: &points, excess: &excess, normals: &normals };
+                let path = extract_path(&t, PathMode::Refined { spacing_mm: 2.5 });
+                bead_width(&t, &path, 0.12).expect("a bead this size has a width")
+            };
+            let smooth = width(&cos2);
+            assert!((smooth - w).abs() <= 0.15 * w, "cos² {h} × {w}: width {smooth:.3} mm");
+            // Sharp toes: read wide, never narrow.
+            for (kind, got) in [("parabola", width(&parabola)), ("circular segment", width(&circle))] {
+                assert!(got >= w - 0.1 && got <= 1.75 * w, "{kind} {h} × {w}: width {got:.3} mm");
+            }
+        }
+    }
 }

@@ -147,6 +147,7 @@ fn target(t: &MachiningTarget) -> proto::MachiningTarget {
         points: t.points as u64,
         max_excess_mm: t.max_excess_mm,
         length_mm: t.length_mm,
+        width_mm: t.width_mm,
     }
 }
 

@@ -9,7 +9,13 @@ fn data(name: &str) -> Vec<u8> {
 
 #[test]
 fn reads_the_trimesh_stl_parts() {
-    for (name, verts, tris) in [("idler_riser.STL", 782, 1572), ("featuretype.STL", 1722, 3476)] {
+    for (name, verts, tris) in [
+        ("idler_riser.STL", 782, 1572),
+        ("featuretype.STL", 1722, 3476),
+        ("angle_block.STL", 352, 704),
+        ("plate_holes.STL", 618, 1252),
+        ("octagonal_pocket.stl", 1631, 3262),
+    ] {
         let mesh = read_stl(&data(name)).unwrap();
         assert_eq!(mesh.vertices.len(), verts, "{name}");
         assert_eq!(mesh.triangles.len(), tris, "{name}");
