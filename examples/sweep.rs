@@ -17,7 +17,8 @@
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
 //! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
 //! the pose is within 0.5 mm RMS — or the chosen pose carries the sample onto the same surface
-//! under the scan (a symmetry of the part: ≥ 97 % of the scan's part points on the sample);
+//! under the scan (a symmetry of the part: as many of the scan's part points on the sample as
+//! at the true pose, to 1 %);
 //! anything else accepted is **wrong**, the outcome that destroys a part: a *false target*
 //! (a path away from every crest) or a *missed bead*. A refusal is safe but costs a cycle.
 //!
@@ -156,17 +157,19 @@ fn main() {
     for f in PartFamily::ALL {
         parts.push((format!("procedural {}", f.name()), Source::Family(f)));
     }
+    // Seeds follow a part's place in the full list, so a filtered run repeats its scenes.
+    let mut parts: Vec<(usize, String, Source)> = parts.into_iter().enumerate().map(|(i, (n, s))| (i, n, s)).collect();
     if let Ok(only) = std::env::var("SWEEP_PART") {
-        parts.retain(|(name, _)| name.contains(only.as_str()));
+        parts.retain(|(_, name, _)| name.contains(only.as_str()));
     }
     let params = DetectParams::default();
     let mut classes: BTreeMap<String, Tally> = BTreeMap::new();
     let mut total = Tally::default();
     let mut acc = Accuracy::default();
     let (mut false_targets, mut missed_beads, mut pit_targets) = (0usize, 0usize, 0usize);
-    for (index, (name, source)) in parts.iter().enumerate() {
+    for (index, name, source) in &parts {
         // Every scene its own seed, so no two parts share conditions.
-        for seed in (first..first + per_part).map(|k| k + 1000 * index as u64) {
+        for seed in (first..first + per_part).map(|k| k + 1000 * *index as u64) {
             let sp = scene_params(seed, scanner);
             let (mesh, family_note) = match source {
                 Source::Mesh(m) => (m.clone(), String::new()),
@@ -283,17 +286,12 @@ fn judge(
         }
     };
     let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
-    // A symmetry of the part: the scan's part points lie on the sample at the chosen pose.
-    let on_sample = {
-        let inv = r.registration.scan_from_sample.inverse();
-        let part: Vec<&[f32; 3]> = scene
-            .scan
-            .points
-            .iter()
-            .zip(&scene.kinds)
-            .filter(|(_, k)| **k == PointKind::Part)
-            .map(|(p, _)| p)
-            .collect();
+    // A symmetry of the part: the scan's part points lie on the sample at the chosen pose as
+    // well as at the true one.
+    let part: Vec<&[f32; 3]> =
+        scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect();
+    let on_sample_at = |pose: &grindvis_core::math::Iso3| {
+        let inv = pose.inverse();
         let on = part
             .iter()
             .filter(|q| {
@@ -303,7 +301,8 @@ fn judge(
             .count();
         on as f64 / part.len().max(1) as f64
     };
-    let pose_ok = pose <= 0.5 || on_sample >= 0.97;
+    let on_sample = on_sample_at(&r.registration.scan_from_sample);
+    let pose_ok = pose <= 0.5 || on_sample >= on_sample_at(&scene.scan_from_sample) - 0.01;
     let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
     // Each target: the nearest crest and the path's distances to it.
     let mut target_ok = Vec::new();
@@ -380,6 +379,31 @@ fn judge(
             }
         }
     } else {
+        // Each bead: how much of it the scan saw and how much stood above the threshold.
+        let thr = r.scales.difference_threshold_mm as f32;
+        for (k, (ridge, c)) in scene.ridges.iter().zip(&crests).enumerate() {
+            let (mut seen, mut above) = (0usize, 0usize);
+            let mut in_target = vec![0usize; r.targets.len()];
+            let member: std::collections::HashMap<usize, usize> =
+                r.targets.iter().enumerate().flat_map(|(t, x)| x.indices.iter().map(move |&i| (i, t))).collect();
+            for (i, p) in scene.scan.points.iter().enumerate() {
+                if scene.kinds[i] == PointKind::Ridge
+                    && distance_to_polyline(&vf(p), c).0 <= ridge.width_mm + ridge.height_mm
+                {
+                    seen += 1;
+                    if r.height_mm[i] > thr {
+                        above += 1;
+                    }
+                    if let Some(&t) = member.get(&i) {
+                        in_target[t] += 1;
+                    }
+                }
+            }
+            println!(
+                "    bead {k}: {:.2} mm high, {:.2} wide, {:.0} long, {:?}; {seen} scan points, {above} above the {thr:.3} mm threshold, in targets {in_target:?}, covered {:.2}",
+                ridge.height_mm, ridge.width_mm, ridge.length_mm, scene.params.ridges.get(k).map(|s| (s.shape, s.ground)), covered[k]
+            );
+        }
         for (t, m) in r.targets.iter().zip(&target_ok) {
             let mut kinds = BTreeMap::new();
             for &i in &t.indices {
@@ -395,9 +419,14 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3}, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, rival {:?}, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
         r.registration.quality.fitness,
+        r.registration.quality.local_fitness,
+        r.registration.quality.inlier_rmse_mm,
+        r.registration.quality.noise_mm,
+        r.registration.quality.see_through,
+        r.registration.quality.runner_up_exclusive,
         scene.ridges.len(),
         r.targets.len(),
         covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),

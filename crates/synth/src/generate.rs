@@ -287,7 +287,8 @@ fn make_sample(mesh: &TriMesh, p: &SceneParams, min_cos: f64) -> PointCloud {
 }
 
 /// Places each requested ridge: 32 random candidates (center on a visible point, random
-/// tangent direction and bend), keeping the traceable one with the best visible support
+/// tangent direction and bend), footprints at least 2 mm clear of the ridges placed before,
+/// keeping the traceable one with the best visible support
 /// (center line and both footprint edges covered by scan points — so away from the crop
 /// edge and the silhouette — clear of earlier ridges), less a penalty for sharp bends of
 /// the ground under it.
@@ -327,6 +328,14 @@ fn place_ridges(
             let Some(f) = ridge::trace(&tri_grid, posed, v.p, v.n, dir, &walk) else {
                 continue;
             };
+            // Beads never overlap: footprints at least 2 mm apart (one target per bead).
+            let clear = taken.iter().all(|(g, hw)| {
+                let keep_out = (hw + 0.5 * w + 2.0).powi(2);
+                f.base.iter().all(|b| g.base.iter().all(|q| dist2(*q, *b) > keep_out))
+            });
+            if !clear {
+                continue;
+            }
             // On smooth ground a bead over a tight fillet is kept only if nothing smoother is
             // as well supported; across a fillet the bend is sought; beside an edge, the
             // share of its length that runs within 2–3 mm of one.

@@ -20,9 +20,12 @@ use super::{
 pub struct DetectParams {
     /// Registration (and gate) settings.
     pub registration: RegistrationParams,
-    /// Height above the sample surface (mm) that counts as extra material.
-    /// Default: 4 × the registration's inlier RMSE (noise of both clouds plus registration
-    /// error), at least 0.05 mm.
+    /// Height above the sample surface (mm) that counts as extra material, everywhere.
+    /// Default: 4 × the registration's noise floor ([`Quality::noise_mm`](crate::registration::Quality::noise_mm):
+    /// noise of both clouds plus registration error, on a surface facing the scanner), at
+    /// least 0.05 mm, grown with the incidence as the sensor's error grows (up to
+    /// [`INCIDENCE_GAIN`](crate::registration::INCIDENCE_GAIN) ×, see
+    /// [`DifferenceParams::incidence_gain`]); without a noise floor, 4 × the inlier RMSE.
     pub difference_threshold_mm: Option<f64>,
     /// Lateral margin (mm) beyond the sample's support. Default 3 × the fine voxel.
     pub support_margin_mm: Option<f64>,
@@ -202,9 +205,10 @@ pub fn detect_cancellable(
     }
     let spacing = registration.scan_spacing_mm.max(1e-3);
     let scales = InspectScales {
-        difference_threshold_mm: params
-            .difference_threshold_mm
-            .unwrap_or((4.0 * registration.quality.inlier_rmse_mm).max(0.05)),
+        difference_threshold_mm: params.difference_threshold_mm.unwrap_or_else(|| {
+            let q = &registration.quality;
+            (4.0 * if q.noise_mm > 0.0 { q.noise_mm } else { q.inlier_rmse_mm }).max(0.05)
+        }),
         support_margin_mm: params.support_margin_mm.unwrap_or(3.0 * model.scales.fine_voxel_mm),
         cluster_distance_mm: params.cluster_distance_mm.unwrap_or((3.0 * spacing).max(0.5)),
         min_cluster_points: params.min_cluster_points.unwrap_or(((4.0 / (spacing * spacing)).ceil() as usize).max(10)),
@@ -217,6 +221,11 @@ pub fn detect_cancellable(
         &registration.scan_from_sample,
         &DifferenceParams {
             threshold_mm: scales.difference_threshold_mm,
+            incidence_gain: match params.difference_threshold_mm {
+                Some(_) => 1.0,
+                None if registration.quality.noise_mm > 0.0 => crate::registration::INCIDENCE_GAIN,
+                None => 1.0,
+            },
             support_margin_mm: scales.support_margin_mm,
             max_height_mm: params.max_height_mm,
             viewpoint: params.registration.viewpoint,
@@ -234,7 +243,11 @@ pub fn detect_cancellable(
         &extra_pts,
         &ClusterParams { distance_mm: scales.cluster_distance_mm, min_points: scales.min_cluster_points },
     );
-    let clutter = ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm);
+    // A surface crossing a voxel holds about (edge / spacing)² points: half of that marks
+    // one; silhouette returns are a point or two per voxel.
+    let surface_count = (scales.cluster_distance_mm / spacing).powi(2);
+    let clutter =
+        ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm, (0.5 * surface_count).ceil().max(3.0) as u32);
     let rot = registration.scan_from_sample.rotation;
     let vp = Vector3::from(params.registration.viewpoint);
     let mut targets = Vec::new();
@@ -297,14 +310,16 @@ pub fn detect_cancellable(
     })
 }
 
-/// Voxels (edge = cluster distance) holding at least 3 out-of-support scan points.
+/// Voxels (edge = cluster distance) holding at least `min_count` out-of-support scan points:
+/// where a surface the sample does not explain (a table, a fixture) lies, not the sparse
+/// mixed pixels and multipath returns along the part's silhouettes and corners.
 struct ClutterGrid {
     cells: FastMap<u64, u32>,
     inv: f64,
 }
 
 impl ClutterGrid {
-    fn new(scan: &PointCloud, class: &[PointClass], cell_mm: f64) -> Self {
+    fn new(scan: &PointCloud, class: &[PointClass], cell_mm: f64, min_count: u32) -> Self {
         let inv = 1.0 / cell_mm.max(1e-6);
         let maps: Vec<FastMap<u64, u32>> = scan
             .points
@@ -326,7 +341,7 @@ impl ClutterGrid {
                 *cells.entry(k).or_default() += n;
             }
         }
-        cells.retain(|_, n| *n >= 3);
+        cells.retain(|_, n| *n >= min_count);
         Self { cells, inv }
     }
 

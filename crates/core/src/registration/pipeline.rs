@@ -60,8 +60,9 @@ pub fn register(
     // Refine the strongest other hypotheses too: a better one replaces the choice, and one
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
-    // (fitness, offset from the chosen pose, RMSE) of the strongest other pose.
-    let mut rival: Option<(f64, f64, f64)> = None;
+    // (fitness, offset from the chosen pose, RMSE, points told apart) of the strongest
+    // other pose.
+    let mut rival: Option<(f64, f64, f64, quality::Exclusive)> = None;
     let coarse_target = icp::Target {
         points: &model.feature_level.cloud.points,
         normals: model.feature_level.normals(),
@@ -85,6 +86,8 @@ pub fn register(
     let subset = &feats.icp_source;
     let d_in = feats.inlier_distance_mm;
     let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
+    let noise_of = |pose: &Iso3| quality::noise_floor(model, subset, pose, params.viewpoint, d_in);
+    let mut chosen_noise = noise_of(&fine.scan_from_sample);
     let mut candidates: Vec<Iso3> = coarse
         .alternatives
         .iter()
@@ -121,21 +124,35 @@ pub fn register(
         let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
         // A rival wins when it explains more of the scan as precisely, or about as much of it
         // markedly more precisely (the chosen pose then fails the ambiguity test as a rival).
+        // At the noise floor, the points each pose explains and the other does not decide
+        // first: a rival explaining clearly more wins, one explaining clearly less never.
+        let apart = quality::exclusive_inliers(
+            model,
+            subset,
+            &fine.scan_from_sample,
+            &r.scan_from_sample,
+            params.viewpoint,
+            d_in,
+            chosen_noise,
+        );
         let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
         let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
             && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
-        if more || tighter {
-            rival = Some((quality.fitness, offset, quality.inlier_rmse_mm));
+        if apart.rival_clearly_better() || ((more || tighter) && !apart.chosen_clearly_better()) {
+            let swapped = quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
+            rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped));
             quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
             chosen_sub = q;
-        } else if rival.is_none_or(|(f, _, _)| q_fitness > f) {
-            rival = Some((q_fitness, offset, q_rmse));
+            chosen_noise = noise_of(&fine.scan_from_sample);
+        } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
+            rival = Some((q_fitness, offset, q_rmse, apart));
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
     quality.runner_up_rmse_mm = rival.map(|r| r.2);
+    quality.runner_up_exclusive = rival.map(|r| r.3);
     timings.icp_ms += ms(t);
     let t = Instant::now();
     quality.see_through = visibility::see_through(
@@ -147,6 +164,13 @@ pub fn register(
         2.0 * model.scales.voxel_mm,
     )
     .fraction();
+    quality.noise_mm = quality::noise_floor(
+        model,
+        &feats.fine.points,
+        &fine.scan_from_sample,
+        params.viewpoint,
+        feats.inlier_distance_mm,
+    );
     timings.quality_ms = ms(t);
     timings.total_ms = ms(t0);
 

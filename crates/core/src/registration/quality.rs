@@ -13,6 +13,10 @@ pub struct Quality {
     /// inlier distance. The scan is the partial view, so a correct registration of a clean
     /// scan is near 1.
     pub fitness: f64,
+    /// Fitness over the scan points near the registered sample only (a sample point within
+    /// [`NEAR_SAMPLE_MM`]): a table or a fixture in view lowers [`Quality::fitness`] with the
+    /// pose right, not this. 0 when nothing is near.
+    pub local_fitness: f64,
     /// RMS point-to-plane distance (mm) of the inliers to the sample surface — at the noise
     /// floor when the registration is right.
     pub inlier_rmse_mm: f64,
@@ -30,9 +34,72 @@ pub struct Quality {
     pub runner_up_offset_mm: Option<f64>,
     /// Inlier RMSE (mm) of that pose, on the chosen pose's scale.
     pub runner_up_rmse_mm: Option<f64>,
+    /// The scan points that pose and the chosen one explain apart at the noise floor
+    /// ([`exclusive_inliers`]).
+    pub runner_up_exclusive: Option<Exclusive>,
     /// Fraction of the judged scan points that lie behind the registered sample's visible
     /// surface (a scanner cannot see through material; see `visibility`). 0 when not measured.
     pub see_through: f64,
+    /// Noise floor of the fit (mm): a robust σ (1.4826 × the median absolute point-to-plane
+    /// residual) of the inliers, each residual scaled to a surface facing the scanner — a
+    /// triangulating sensor's range error grows as 1 / cos θ with the incidence θ, capped at
+    /// [`INCIDENCE_GAIN`] — so weld-bead flanks, mixed pixels and grazing faces within the
+    /// inlier distance do not inflate it as they do the RMSE. 0 when not measured.
+    pub noise_mm: f64,
+}
+
+/// Reach (mm) of [`Quality::local_fitness`]: scan points farther than this from every
+/// registered sample point are clutter, whatever the pose.
+pub const NEAR_SAMPLE_MM: f64 = 5.0;
+
+/// Largest growth of a scan point's expected range error with incidence (the 1 / cos θ
+/// factor is capped here, at θ ≈ 76°).
+pub const INCIDENCE_GAIN: f64 = 4.0;
+
+/// The incidence factor `min(1 / cos θ, INCIDENCE_GAIN)` of a surface with unit normal `n`
+/// at `p`, seen from `eye`.
+pub fn incidence_factor(n: &crate::math::Vec3, p: &crate::math::Pt3, eye: &crate::math::Pt3) -> f64 {
+    let to_eye = eye - p;
+    let cos = n.dot(&to_eye).abs() / to_eye.norm().max(1e-12);
+    1.0 / cos.max(1.0 / INCIDENCE_GAIN)
+}
+
+/// Measures [`Quality::noise_mm`] of `scan_from_sample` over `scan_fine` (scan frame): the
+/// robust σ of the facing-normalised point-to-plane residuals of the points with a sample
+/// point within `inlier_distance_mm`, the scanner at `viewpoint` (scan frame). 0 without
+/// inliers or normals.
+pub fn noise_floor(
+    model: &SampleModel,
+    scan_fine: &[[f32; 3]],
+    scan_from_sample: &Iso3,
+    viewpoint: [f64; 3],
+    inlier_distance_mm: f64,
+) -> f64 {
+    let normals = model.fine.normals();
+    if normals.is_empty() {
+        return 0.0;
+    }
+    let sample_from_scan = scan_from_sample.inverse();
+    let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(viewpoint));
+    let d_in = inlier_distance_mm as f32;
+    let mut r: Vec<f32> = scan_fine
+        .par_chunks(4096)
+        .flat_map_iter(|chunk| {
+            chunk.iter().filter_map(move |q| {
+                let p = sample_from_scan.transform_point(&to_point(q));
+                let nb = model.fine.grid.nearest_within(&to_f32(&p), d_in)?;
+                let n = to_vec(normals.get(nb.index)?);
+                let s = to_point(&model.fine.cloud.points[nb.index]);
+                Some((n.dot(&(p - s)).abs() / incidence_factor(&n, &s, &eye)) as f32)
+            })
+        })
+        .collect();
+    if r.is_empty() {
+        return 0.0;
+    }
+    let mid = r.len() / 2;
+    let (_, m, _) = r.select_nth_unstable_by(mid, f32::total_cmp);
+    1.4826 * f64::from(*m)
 }
 
 /// Measures `scan_from_sample` over scan points (the fine level, or an even subset of it)
@@ -46,15 +113,21 @@ pub fn measure(
     let sample_from_scan = scan_from_sample.inverse();
     let normals = model.fine.normals();
     let d_in = inlier_distance_mm as f32;
+    let near = NEAR_SAMPLE_MM.max(inlier_distance_mm) as f32;
     // Fixed chunks, summed in order: identical at any thread count.
-    let parts: Vec<(usize, f64, f64)> = scan_fine
+    let parts: Vec<(usize, f64, f64, usize)> = scan_fine
         .par_chunks(4096)
         .map(|chunk| {
-            let (mut n, mut s_plane, mut s_point) = (0usize, 0.0f64, 0.0f64);
+            let (mut n, mut s_plane, mut s_point, mut nearby) = (0usize, 0.0f64, 0.0f64, 0usize);
             for q in chunk {
                 let p = sample_from_scan.transform_point(&to_point(q));
                 let pf = to_f32(&p);
-                if let Some(nb) = model.fine.grid.nearest_within(&pf, d_in) {
+                let inlier = model.fine.grid.nearest_within(&pf, d_in);
+                // Near the sample: asked of the coarse feature level, cheap at 5 mm.
+                if inlier.is_some() || model.feature_level.grid.nearest_within(&pf, near).is_some() {
+                    nearby += 1;
+                }
+                if let Some(nb) = inlier {
                     {
                         let s = to_point(&model.fine.cloud.points[nb.index]);
                         let r = normals.get(nb.index).map_or(f64::from(nb.distance), |nrm| to_vec(nrm).dot(&(p - s)));
@@ -64,13 +137,14 @@ pub fn measure(
                     }
                 }
             }
-            (n, s_plane, s_point)
+            (n, s_plane, s_point, nearby)
         })
         .collect();
-    let (n, sp, spt) = parts.iter().fold((0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let (n, sp, spt, nearby) = parts.iter().fold((0, 0.0, 0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3));
     let total = scan_fine.len();
     Quality {
         fitness: if total > 0 { n as f64 / total as f64 } else { 0.0 },
+        local_fitness: if nearby > 0 { n as f64 / nearby as f64 } else { 0.0 },
         inlier_rmse_mm: if n > 0 { (sp / n as f64).sqrt() } else { f64::INFINITY },
         point_rmse_mm: if n > 0 { (spt / n as f64).sqrt() } else { f64::INFINITY },
         inliers: n,
@@ -79,7 +153,89 @@ pub fn measure(
         runner_up_fitness: None,
         runner_up_offset_mm: None,
         runner_up_rmse_mm: None,
+        runner_up_exclusive: None,
         see_through: 0.0,
+        noise_mm: 0.0,
+    }
+}
+
+/// Counts the points of `scan_fine` (scan frame) that the sample explains at the noise
+/// floor under pose `a` (the chosen one) and not under `b` (a rival), and the other way: a point is explained
+/// when a sample point lies within `inlier_distance_mm` and its point-to-plane residual,
+/// scaled to a facing surface ([`incidence_factor`]), is at most 3 × `noise_mm`. Two poses
+/// that differ by a symmetry of the sample put the same surface under the scan and explain
+/// the same points; a rival that is really different explains points of its own.
+pub fn exclusive_inliers(
+    model: &SampleModel,
+    scan_fine: &[[f32; 3]],
+    a: &Iso3,
+    b: &Iso3,
+    viewpoint: [f64; 3],
+    inlier_distance_mm: f64,
+    noise_mm: f64,
+) -> Exclusive {
+    let normals = model.fine.normals();
+    let d_in = inlier_distance_mm as f32;
+    let tight = 3.0 * noise_mm.max(1e-3);
+    let explains = |pose: &Iso3| {
+        let inv = pose.inverse();
+        let eye = inv.transform_point(&crate::math::Pt3::from(viewpoint));
+        move |q: &[f32; 3]| -> bool {
+            let p = inv.transform_point(&to_point(q));
+            let Some(nb) = model.fine.grid.nearest_within(&to_f32(&p), d_in) else { return false };
+            let Some(n) = normals.get(nb.index).map(to_vec) else { return true };
+            let s = to_point(&model.fine.cloud.points[nb.index]);
+            n.dot(&(p - s)).abs() <= tight * incidence_factor(&n, &s, &eye)
+        }
+    };
+    let (in_a, in_b) = (explains(a), explains(b));
+    let parts: Vec<(usize, usize)> = scan_fine
+        .par_chunks(4096)
+        .map(|chunk| {
+            chunk.iter().fold((0, 0), |(x, y), q| match (in_a(q), in_b(q)) {
+                (true, false) => (x + 1, y),
+                (false, true) => (x, y + 1),
+                _ => (x, y),
+            })
+        })
+        .collect();
+    let (chosen_only, rival_only) = parts.iter().fold((0, 0), |s, p| (s.0 + p.0, s.1 + p.1));
+    Exclusive { chosen_only, rival_only, compared: scan_fine.len() }
+}
+
+/// Scan points two poses explain apart at the noise floor ([`exclusive_inliers`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exclusive {
+    /// Points the chosen pose explains and the rival does not.
+    pub chosen_only: usize,
+    /// Points the rival explains and the chosen pose does not.
+    pub rival_only: usize,
+    /// Points compared.
+    pub compared: usize,
+}
+
+impl Exclusive {
+    /// Points a pose must explain beyond another's to be told apart from it: 0.3 % of those
+    /// compared, at least 30 (a small target's worth).
+    pub fn distinct(&self) -> usize {
+        (3 * self.compared / 1000).max(30)
+    }
+
+    /// Both poses explain the same points: the same surface under the scan, so the same
+    /// difference cloud and the same paths.
+    pub fn same_surface(&self) -> bool {
+        self.chosen_only + self.rival_only <= self.distinct()
+    }
+
+    /// The chosen pose explains clearly more: at least twice the rival's own points and a
+    /// target's worth beyond.
+    pub fn chosen_clearly_better(&self) -> bool {
+        self.chosen_only >= 2 * self.rival_only + self.distinct()
+    }
+
+    /// The rival explains clearly more (it should be chosen instead).
+    pub fn rival_clearly_better(&self) -> bool {
+        self.rival_only >= 2 * self.chosen_only + self.distinct()
     }
 }
 
@@ -108,6 +264,9 @@ pub struct QualityGate {
     /// and had passed every other test.
     pub max_see_through: f64,
 }
+
+/// Least fitness over the whole scan, clutter included, with any local fitness.
+pub const MIN_SCAN_FITNESS: f64 = 0.1;
 
 /// A rival pose makes a view ambiguous only if its inlier RMSE is within this factor of the
 /// chosen pose's. Under a true symmetry both put the scan on the surface at the noise floor;
@@ -185,15 +344,22 @@ impl QualityGate {
         if q.inliers < self.min_inliers {
             return Err(GateFailure::FewInliers { inliers: q.inliers, min: self.min_inliers });
         }
-        if q.fitness.is_nan() || q.fitness < self.min_fitness {
-            return Err(GateFailure::LowFitness { fitness: q.fitness, min: self.min_fitness });
+        // Clutter in view (a table, a fixture) is not the sample's to explain: the fitness
+        // that counts is over the scan near the registered sample, with a floor on the whole.
+        let fitness = if q.local_fitness > 0.0 { q.local_fitness } else { q.fitness };
+        if q.fitness.is_nan() || fitness.is_nan() || fitness < self.min_fitness || q.fitness < MIN_SCAN_FITNESS {
+            return Err(GateFailure::LowFitness { fitness: q.fitness.min(fitness), min: self.min_fitness });
         }
         if q.see_through > self.max_see_through {
             return Err(GateFailure::SeesThrough { fraction: q.see_through, max: self.max_see_through });
         }
         if let (Some(rival), Some(offset_mm)) = (q.runner_up_fitness, q.runner_up_offset_mm) {
             let as_precise = q.runner_up_rmse_mm.is_none_or(|r| r <= AMBIGUOUS_RMSE_RATIO * q.inlier_rmse_mm);
-            if rival >= q.fitness - self.ambiguity_margin && as_precise {
+            // At the noise floor: the same surface under the scan (a symmetry of the part:
+            // the same difference, the same path), or the chosen pose explaining clearly more
+            // of it, is no ambiguity.
+            let told_apart = q.runner_up_exclusive.is_some_and(|e| e.same_surface() || e.chosen_clearly_better());
+            if rival >= q.fitness - self.ambiguity_margin && as_precise && !told_apart {
                 return Err(GateFailure::Ambiguous { fitness: q.fitness, rival, offset_mm });
             }
         }
@@ -220,7 +386,10 @@ mod tests {
             runner_up_fitness: Some(rival_fitness),
             runner_up_offset_mm: Some(20.0),
             runner_up_rmse_mm: rival_rmse,
+            runner_up_exclusive: None,
             see_through: 0.0,
+            local_fitness: 0.0,
+            noise_mm: 0.0,
         }
     }
 
@@ -234,6 +403,36 @@ mod tests {
         assert!(matches!(gate.check(&quality(0.88, None)), Err(GateFailure::Ambiguous { .. })));
         assert_eq!(gate.check(&quality(0.88, Some(0.16))), Ok(()));
         assert_eq!(gate.check(&quality(0.80, Some(0.08))), Ok(()));
+    }
+
+    /// At the noise floor: a rival that explains the same points (a symmetry of the part)
+    /// or clearly fewer of its own is no ambiguity; one with as many of its own is.
+    #[test]
+    fn rivals_told_apart_at_the_noise_floor_are_no_ambiguity() {
+        let gate = QualityGate::default();
+        let mut q = quality(0.89, Some(0.08));
+        let apart = |chosen_only, rival_only| Some(Exclusive { chosen_only, rival_only, compared: 10_000 });
+        q.runner_up_exclusive = apart(12, 9);
+        assert_eq!(gate.check(&q), Ok(()), "the same surface under the scan");
+        q.runner_up_exclusive = apart(400, 40);
+        assert_eq!(gate.check(&q), Ok(()), "the chosen pose explains a feature the rival does not");
+        q.runner_up_exclusive = apart(400, 300);
+        assert!(matches!(gate.check(&q), Err(GateFailure::Ambiguous { .. })), "each explains its own part");
+        let e = apart(40, 400).unwrap();
+        assert!(e.rival_clearly_better() && !e.chosen_clearly_better() && !e.same_surface());
+    }
+
+    /// Clutter lowers the fitness over the whole scan, not over the scan near the sample.
+    #[test]
+    fn the_fitness_that_counts_is_near_the_sample() {
+        let gate = QualityGate::default();
+        let mut q = quality(0.3, Some(0.2));
+        q.fitness = 0.25;
+        assert!(matches!(gate.check(&q), Err(GateFailure::LowFitness { .. })));
+        q.local_fitness = 0.9;
+        assert_eq!(gate.check(&q), Ok(()));
+        q.fitness = 0.05;
+        assert!(matches!(gate.check(&q), Err(GateFailure::LowFitness { .. })), "below the floor on the whole");
     }
 
     #[test]
