@@ -122,7 +122,6 @@ fn main() {
         let (t_detect, det) = best_ms(runs, || detect(&model, scan, &dparams).expect("detect"));
         let diff_params = DifferenceParams {
             threshold_mm: det.scales.difference_threshold_mm,
-            incidence_gain: grindvis_core::registration::INCIDENCE_GAIN,
             support_margin_mm: det.scales.support_margin_mm,
             max_height_mm: dparams.max_height_mm,
             viewpoint: dparams.registration.viewpoint,

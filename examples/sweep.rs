@@ -275,8 +275,8 @@ fn judge(
                     let pose =
                         rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
                     format!(
-                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3}, rmse {:.3} mm, see-through {:.4}; rival rmse {:?} mm]",
-                        q.fitness, q.inlier_rmse_mm, q.see_through, q.runner_up_rmse_mm
+                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4}, support {:.3}; rival rmse {:?} mm]",
+                        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.support, q.runner_up_rmse_mm
                     )
                 }
                 _ => String::new(),
@@ -419,13 +419,14 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, rival {:?}, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, support {:.3}, rival {:?}, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
         r.registration.quality.fitness,
         r.registration.quality.local_fitness,
         r.registration.quality.inlier_rmse_mm,
         r.registration.quality.noise_mm,
         r.registration.quality.see_through,
+        r.registration.quality.support,
         r.registration.quality.runner_up_exclusive,
         scene.ridges.len(),
         r.targets.len(),

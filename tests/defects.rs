@@ -1,13 +1,15 @@
 //! Detect on scenes with several beads, with pits, and measured by the realistic scanner
-//! model next to a fixture block: one target per bead, none on a pit, on the clutter or on
-//! mixed pixels. (A table under the part is covered by `tests/detect.rs`.)
+//! model next to a fixture block and on a table: one target per bead, none on a pit, on the
+//! clutter or on mixed pixels; paths on the crest, bead height and width against the truth;
+//! procedural machined parts and castings, exactly symmetric ones included.
 
 use std::collections::BTreeMap;
 
 use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
 use grindvis_core::registration::SampleModel;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, PitSpec, PointKind, RidgeSpec, ScannerModel, Scene, SceneParams,
+    builtin_part, distance_to_polyline, generate, procedural_part, BeadShape, PartFamily, PitSpec, PointKind,
+    RidgeSpec, ScannerModel, Scene, SceneParams, Symmetry,
 };
 use nalgebra::Vector3;
 
@@ -95,16 +97,16 @@ fn pits_are_never_targets() {
 }
 
 #[test]
-fn no_target_on_the_fixture_or_mixed_pixels() {
+fn no_target_on_the_table_the_fixture_or_mixed_pixels() {
     let mut accepted = 0;
     for seed in [41, 42, 43, 44] {
         let scanner = ScannerModel { fixture: true, ..ScannerModel::default() };
         let scene = generate(
             &builtin_part(),
-            &SceneParams { table: false, scanner: Some(scanner), ..SceneParams::with_seed(seed) },
+            &SceneParams { table: true, scanner: Some(scanner), ..SceneParams::with_seed(seed) },
         );
         let count = |k: PointKind| scene.kinds.iter().filter(|x| **x == k).count();
-        assert!(count(PointKind::Clutter) > 0 && count(PointKind::MixedPixel) > 0);
+        assert!(count(PointKind::Clutter) > 0 && count(PointKind::MixedPixel) > 0 && count(PointKind::Table) > 0);
         let Some(r) = run(&scene) else { continue };
         accepted += 1;
         assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
@@ -116,5 +118,146 @@ fn no_target_on_the_fixture_or_mixed_pixels() {
             assert!(off <= 1.0, "seed {seed}: target {t} path {off} mm off the crest");
         }
     }
-    assert!(accepted >= 2, "only {accepted} of 4 cluttered scenes accepted");
+    assert!(accepted >= 3, "only {accepted} of 4 cluttered scenes accepted");
+}
+
+/// Each target matched to the bead whose crest its path follows: (target, bead, path mean,
+/// path max) in mm.
+fn matched(scene: &Scene, r: &DetectResult) -> Vec<(usize, usize, f64, f64)> {
+    (0..r.targets.len())
+        .filter_map(|t| {
+            (0..scene.ridges.len())
+                .map(|k| {
+                    let crest: Vec<Vector3<f64>> = scene.ridges[k].crest.iter().map(|p| Vector3::from(*p)).collect();
+                    let d: Vec<f64> =
+                        r.targets[t].path.iter().map(|p| distance_to_polyline(&p.position, &crest).0).collect();
+                    (t, k, d.iter().sum::<f64>() / d.len().max(1) as f64, d.iter().copied().fold(0.0, f64::max))
+                })
+                .min_by(|a, b| a.3.total_cmp(&b.3))
+        })
+        .collect()
+}
+
+/// Realistic scans of procedural parts with 1–3 beads of every course: one target per bead,
+/// paths on the crest, each bead's height within 0.1 mm and width within 0.3 mm of the
+/// truth.
+#[test]
+fn beads_on_machined_parts_and_castings_are_found_measured_and_followed() {
+    let shapes = [BeadShape::Line, BeadShape::Arc, BeadShape::Wave, BeadShape::Spline];
+    let (mut accepted, mut scenes) = (0, 0);
+    for (k, family) in [PartFamily::PocketedBlock, PartFamily::AngleBlock, PartFamily::Casting].into_iter().enumerate()
+    {
+        for seed in 0..2u64 {
+            let part = procedural_part(family, 50 + seed);
+            let n = 1 + (seed as usize + k) % 3;
+            let ridges = (0..n)
+                .map(|i| RidgeSpec {
+                    height_mm: 0.6 + 0.7 * i as f64,
+                    width_mm: 2.0 + 0.6 * i as f64,
+                    length_mm: 35.0,
+                    max_turn_deg: 30.0,
+                    shape: shapes[(i + k + seed as usize) % 4],
+                    ..RidgeSpec::default()
+                })
+                .collect();
+            let scanner = ScannerModel { fixture: seed == 1, ..ScannerModel::default() };
+            let scene = generate(
+                &part.mesh,
+                &SceneParams { ridges, scanner: Some(scanner), ..SceneParams::with_seed(60 + 10 * k as u64 + seed) },
+            );
+            scenes += 1;
+            let Some(r) = run(&scene) else { continue };
+            accepted += 1;
+            let name = format!("{} {seed}", family.name());
+            assert_eq!(r.targets.len(), scene.ridges.len(), "{name}: one target per bead");
+            let m = matched(&scene, &r);
+            let mut beads: Vec<usize> = m.iter().map(|x| x.1).collect();
+            beads.sort_unstable();
+            beads.dedup();
+            assert_eq!(beads.len(), scene.ridges.len(), "{name}: every bead has its target");
+            for (t, b, mean, max) in m {
+                let (target, truth) = (&r.targets[t], &scene.ridges[b]);
+                assert!(mean <= 0.3 && max <= 1.0, "{name}: path {mean:.3} / {max:.3} mm off the crest");
+                let mut ex: Vec<f64> = target.path.iter().map(|p| p.excess_mm).collect();
+                ex.sort_by(f64::total_cmp);
+                let h = ex[ex.len() / 2];
+                assert!((h - truth.height_mm).abs() <= 0.1, "{name}: height {h:.3}, truth {:.3}", truth.height_mm);
+                assert!(
+                    (target.width_mm - truth.width_mm).abs() <= 0.3,
+                    "{name}: width {:.3}, truth {:.3}",
+                    target.width_mm,
+                    truth.width_mm
+                );
+            }
+        }
+    }
+    assert!(accepted * 6 >= scenes * 5, "only {accepted} of {scenes} scans of procedural parts accepted");
+}
+
+/// An exactly symmetric part (a flange's bolt circle, a housing's half turn): the twin
+/// poses put the same surface under the scan, so Detect answers, with paths on the crest;
+/// a clean scan of one gives no target.
+#[test]
+fn symmetric_parts_are_answered_not_refused() {
+    let mut accepted = 0;
+    let mut tried = 0;
+    for (family, seed) in
+        [(PartFamily::Flange, 0u64), (PartFamily::Flange, 1), (PartFamily::Housing, 0), (PartFamily::Housing, 2)]
+    {
+        let part = procedural_part(family, seed);
+        if !matches!(part.symmetry, Symmetry::Rotational(_)) {
+            continue;
+        }
+        for ridges in [vec![], vec![RidgeSpec { length_mm: 30.0, ..RidgeSpec::default() }]] {
+            tried += 1;
+            let n = ridges.len();
+            let scene = generate(&part.mesh, &SceneParams { ridges, ..SceneParams::with_seed(90 + seed) });
+            let Some(r) = run(&scene) else { continue };
+            accepted += 1;
+            assert_eq!(r.targets.len(), n, "{} {seed}: {n} beads", family.name());
+            for (_, _, mean, max) in matched(&scene, &r) {
+                assert!(mean <= 0.3 && max <= 1.0, "{} {seed}: path {mean:.3} / {max:.3} mm off", family.name());
+            }
+        }
+    }
+    assert!(tried >= 4, "only {tried} symmetric scenes");
+    assert!(accepted * 4 >= tried * 3, "only {accepted} of {tried} scans of symmetric parts answered");
+}
+
+/// Multipath echoes behind inner corners (pockets, the inside of an angle) never become
+/// targets: a clean scan registered right gives none, and no target anywhere is made of
+/// echoes.
+#[test]
+fn multipath_echoes_are_no_targets() {
+    let mut right = 0;
+    for (family, seed) in [(PartFamily::PocketedBlock, 7), (PartFamily::AngleBlock, 8), (PartFamily::PocketedBlock, 9)]
+    {
+        let part = procedural_part(family, seed);
+        let scene = generate(
+            &part.mesh,
+            &SceneParams {
+                ridges: vec![],
+                scanner: Some(ScannerModel { multipath_fraction: 0.2, fixture: false, ..ScannerModel::default() }),
+                ..SceneParams::with_seed(seed)
+            },
+        );
+        let echoes = scene.kinds.iter().filter(|k| **k == PointKind::Multipath).count();
+        assert!(echoes > 20, "seed {seed}: the pocket's corners give echoes ({echoes})");
+        let Some(r) = run(&scene) else { continue };
+        let kinds: Vec<_> = r.targets.iter().map(|t| kinds_of(&scene, &t.indices)).collect();
+        for k in &kinds {
+            let n: usize = k.values().sum();
+            assert!(k.get("Multipath").copied().unwrap_or(0) * 10 < n, "seed {seed}: a target of echoes {k:?}");
+        }
+        let pose = grindvis_core::math::rms_between(
+            &scene.sample.points,
+            &r.registration.scan_from_sample,
+            &scene.scan_from_sample,
+        );
+        if pose < 0.5 {
+            right += 1;
+            assert!(r.targets.is_empty(), "seed {seed}: targets on a clean part: {kinds:?}");
+        }
+    }
+    assert!(right >= 2, "only {right} of 3 clean scans registered right");
 }

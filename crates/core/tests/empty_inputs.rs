@@ -127,7 +127,6 @@ fn difference_of_an_empty_scan_is_empty() {
     let model = SampleModel::build(&patch(0.0), &params).unwrap();
     let dp = DifferenceParams {
         threshold_mm: 0.1,
-        incidence_gain: 1.0,
         support_margin_mm: 1.0,
         max_height_mm: 5.0,
         viewpoint: [0.0; 3],

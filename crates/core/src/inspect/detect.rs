@@ -14,18 +14,22 @@ use super::{
     PathMode, PathPoint, PointClass, TargetPoints,
 };
 
+/// Least default difference threshold (mm). Below the noise the residuals still have
+/// tails — facets and creases of CAD parts, voxels straddling an edge — and over 312 random
+/// scenes (`examples/sweep.rs -- 24 1000`) a 0.05 mm floor let 17 clusters of them, 0.10–0.14
+/// mm high, 25–49 points each, through as targets.
+pub const MIN_DIFFERENCE_MM: f64 = 0.15;
+
 /// Detect parameters. `None` values are derived from the data; [`DetectResult::scales`]
 /// reports what was used.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DetectParams {
     /// Registration (and gate) settings.
     pub registration: RegistrationParams,
-    /// Height above the sample surface (mm) that counts as extra material, everywhere.
+    /// Height above the sample surface (mm) that counts as extra material.
     /// Default: 4 × the registration's noise floor ([`Quality::noise_mm`](crate::registration::Quality::noise_mm):
-    /// noise of both clouds plus registration error, on a surface facing the scanner), at
-    /// least 0.05 mm, grown with the incidence as the sensor's error grows (up to
-    /// [`INCIDENCE_GAIN`](crate::registration::INCIDENCE_GAIN) ×, see
-    /// [`DifferenceParams::incidence_gain`]); without a noise floor, 4 × the inlier RMSE.
+    /// noise of both clouds plus registration error, robust to bead flanks and mixed pixels),
+    /// at least [`MIN_DIFFERENCE_MM`]; without a noise floor, 4 × the inlier RMSE.
     pub difference_threshold_mm: Option<f64>,
     /// Lateral margin (mm) beyond the sample's support. Default 3 × the fine voxel.
     pub support_margin_mm: Option<f64>,
@@ -207,7 +211,7 @@ pub fn detect_cancellable(
     let scales = InspectScales {
         difference_threshold_mm: params.difference_threshold_mm.unwrap_or_else(|| {
             let q = &registration.quality;
-            (4.0 * if q.noise_mm > 0.0 { q.noise_mm } else { q.inlier_rmse_mm }).max(0.05)
+            (4.0 * if q.noise_mm > 0.0 { q.noise_mm } else { q.inlier_rmse_mm }).max(MIN_DIFFERENCE_MM)
         }),
         support_margin_mm: params.support_margin_mm.unwrap_or(3.0 * model.scales.fine_voxel_mm),
         cluster_distance_mm: params.cluster_distance_mm.unwrap_or((3.0 * spacing).max(0.5)),
@@ -221,11 +225,6 @@ pub fn detect_cancellable(
         &registration.scan_from_sample,
         &DifferenceParams {
             threshold_mm: scales.difference_threshold_mm,
-            incidence_gain: match params.difference_threshold_mm {
-                Some(_) => 1.0,
-                None if registration.quality.noise_mm > 0.0 => crate::registration::INCIDENCE_GAIN,
-                None => 1.0,
-            },
             support_margin_mm: scales.support_margin_mm,
             max_height_mm: params.max_height_mm,
             viewpoint: params.registration.viewpoint,

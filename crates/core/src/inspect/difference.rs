@@ -42,13 +42,8 @@ pub enum PointClass {
 /// Settings of [`difference`] (mm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DifferenceParams {
-    /// |d| above this is a difference, on a sample surface facing the scanner; see
-    /// `incidence_gain`.
+    /// |d| above this is a difference.
     pub threshold_mm: f64,
-    /// Largest growth of the threshold with the incidence θ of the sample surface under a
-    /// point: the threshold there is `threshold_mm · min(1 / cos θ, incidence_gain)`, as a
-    /// triangulating sensor's range error grows. 1 keeps it constant.
-    pub incidence_gain: f64,
     /// Largest lateral offset of a point's foot from its nearest sample point.
     pub support_margin_mm: f64,
     /// Heights beyond this are clutter, not material.
@@ -125,23 +120,11 @@ pub fn difference(
             .collect()
     };
     let faces_scanner = |s_idx: usize| facing.get(s_idx).copied().unwrap_or(true);
-    // The threshold over each sample point: grown with the incidence there.
-    let gain = if params.incidence_gain.is_finite() { params.incidence_gain.max(1.0) } else { 1.0 };
-    let thresholds: Vec<f64> = if gain <= 1.0 || normals.len() != sample.len() {
-        Vec::new()
-    } else {
-        sample
-            .par_iter()
-            .zip(normals.par_iter())
-            .map(|(s, n)| thr * crate::registration::incidence_factor(&to_vec(n), &to_point(s), &eye).min(gain))
-            .collect()
-    };
-    let threshold_at = |s_idx: usize| thresholds.get(s_idx).copied().unwrap_or(thr);
+
     let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
         let off = to_point(q) - to_point(&sample[s_idx]);
         let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
         let lateral2 = (off.norm_squared() - d * d).max(0.0);
-        let thr = threshold_at(s_idx);
         if off.norm() > reach || lateral2 > margin2 || d.abs() > params.max_height_mm || !faces_scanner(s_idx) {
             (0.0, PointClass::Outside)
         } else if d > thr {
@@ -314,7 +297,6 @@ mod tests {
         let extra_from = |viewpoint: [f64; 3]| {
             let params = DifferenceParams {
                 threshold_mm: 0.1,
-                incidence_gain: 1.0,
                 support_margin_mm: 1.5,
                 max_height_mm: 10.0,
                 viewpoint,
@@ -358,7 +340,6 @@ mod tests {
         scan.push([500.0, 500.0, 500.0]);
         let params = DifferenceParams {
             threshold_mm: 0.2,
-            incidence_gain: 1.0,
             support_margin_mm: 1.5,
             max_height_mm: 10.0,
             viewpoint: [0.0; 3],
@@ -415,7 +396,6 @@ mod tests {
             .collect();
         let params = DifferenceParams {
             threshold_mm: 0.1,
-            incidence_gain: 1.0,
             support_margin_mm: 1.5,
             max_height_mm: 10.0,
             viewpoint: [0.0; 3],

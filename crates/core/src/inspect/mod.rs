@@ -16,6 +16,7 @@ mod path;
 pub use cluster::{euclidean_clusters, ClusterParams};
 pub use detect::{
     detect, detect_cancellable, DetectError, DetectParams, DetectResult, DetectTimings, InspectScales, MachiningTarget,
+    MIN_DIFFERENCE_MM,
 };
 pub use difference::{difference, Difference, DifferenceParams, PointClass};
 pub use obb::{min_volume_obb, pca_obb, Obb};

@@ -18,6 +18,9 @@ use crate::math::{self, Iso3};
 /// that view passed the gate wrong.
 const ALTERNATIVES: usize = 8;
 
+/// Scan points the noise floor is measured on.
+const NOISE_POINTS: usize = 20_000;
+
 /// Least coarse fitness of a runner-up, relative to the best hypothesis.
 const ALTERNATIVE_FITNESS: f64 = 0.6;
 
@@ -86,7 +89,7 @@ pub fn register(
     let subset = &feats.icp_source;
     let d_in = feats.inlier_distance_mm;
     let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
-    let noise_of = |pose: &Iso3| quality::noise_floor(model, subset, pose, params.viewpoint, d_in);
+    let noise_of = |pose: &Iso3| quality::noise_floor(model, subset, pose, d_in);
     let mut chosen_noise = noise_of(&fine.scan_from_sample);
     let mut candidates: Vec<Iso3> = coarse
         .alternatives
@@ -126,15 +129,8 @@ pub fn register(
         // markedly more precisely (the chosen pose then fails the ambiguity test as a rival).
         // At the noise floor, the points each pose explains and the other does not decide
         // first: a rival explaining clearly more wins, one explaining clearly less never.
-        let apart = quality::exclusive_inliers(
-            model,
-            subset,
-            &fine.scan_from_sample,
-            &r.scan_from_sample,
-            params.viewpoint,
-            d_in,
-            chosen_noise,
-        );
+        let apart =
+            quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &r.scan_from_sample, d_in, chosen_noise);
         let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
         let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
             && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
@@ -155,22 +151,21 @@ pub fn register(
     quality.runner_up_exclusive = rival.map(|r| r.3);
     timings.icp_ms += ms(t);
     let t = Instant::now();
-    quality.see_through = visibility::see_through(
-        model,
-        &feats.icp_source,
-        &fine.scan_from_sample,
-        params.viewpoint,
-        2.0 * model.scales.fine_voxel_mm,
-        2.0 * model.scales.voxel_mm,
-    )
-    .fraction();
-    quality.noise_mm = quality::noise_floor(
+    let view = visibility::see_through(
         model,
         &feats.fine.points,
         &fine.scan_from_sample,
         params.viewpoint,
-        feats.inlier_distance_mm,
+        2.0 * model.scales.fine_voxel_mm,
+        2.0 * model.scales.voxel_mm,
     );
+    quality.see_through = view.fraction();
+    quality.support = view.support();
+    // The noise floor of single measurements, as the difference stage judges them (the fine
+    // level averages points per voxel and would understate it): an even subset of the scan.
+    let stride = scan.points.len().div_ceil(NOISE_POINTS).max(1);
+    let raw: Vec<[f32; 3]> = scan.points.iter().step_by(stride).copied().collect();
+    quality.noise_mm = quality::noise_floor(model, &raw, &fine.scan_from_sample, feats.inlier_distance_mm);
     timings.quality_ms = ms(t);
     timings.total_ms = ms(t0);
 

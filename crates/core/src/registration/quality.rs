@@ -40,11 +40,15 @@ pub struct Quality {
     /// Fraction of the judged scan points that lie behind the registered sample's visible
     /// surface (a scanner cannot see through material; see `visibility`). 0 when not measured.
     pub see_through: f64,
+    /// Share of the registered sample's visible surface (angular bins, see `visibility`) the
+    /// scan covers. 1 when not measured.
+    pub support: f64,
     /// Noise floor of the fit (mm): a robust σ (1.4826 × the median absolute point-to-plane
-    /// residual) of the inliers, each residual scaled to a surface facing the scanner — a
-    /// triangulating sensor's range error grows as 1 / cos θ with the incidence θ, capped at
-    /// [`INCIDENCE_GAIN`] — so weld-bead flanks, mixed pixels and grazing faces within the
-    /// inlier distance do not inflate it as they do the RMSE. 0 when not measured.
+    /// residual) of the inliers among single scan points, so that weld-bead flanks and mixed
+    /// pixels within the inlier distance do not inflate it as they do the RMSE. (Heights are
+    /// measured along the sample normal: a triangulating sensor's range error grows as
+    /// 1 / cos θ with the incidence, its component along the normal does not.) 0 when not
+    /// measured.
     pub noise_mm: f64,
 }
 
@@ -52,37 +56,17 @@ pub struct Quality {
 /// registered sample point are clutter, whatever the pose.
 pub const NEAR_SAMPLE_MM: f64 = 5.0;
 
-/// Largest growth of a scan point's expected range error with incidence (the 1 / cos θ
-/// factor is capped here, at θ ≈ 76°).
-pub const INCIDENCE_GAIN: f64 = 4.0;
-
-/// The incidence factor `min(1 / cos θ, INCIDENCE_GAIN)` of a surface with unit normal `n`
-/// at `p`, seen from `eye`.
-pub fn incidence_factor(n: &crate::math::Vec3, p: &crate::math::Pt3, eye: &crate::math::Pt3) -> f64 {
-    let to_eye = eye - p;
-    let cos = n.dot(&to_eye).abs() / to_eye.norm().max(1e-12);
-    1.0 / cos.max(1.0 / INCIDENCE_GAIN)
-}
-
-/// Measures [`Quality::noise_mm`] of `scan_from_sample` over `scan_fine` (scan frame): the
-/// robust σ of the facing-normalised point-to-plane residuals of the points with a sample
-/// point within `inlier_distance_mm`, the scanner at `viewpoint` (scan frame). 0 without
-/// inliers or normals.
-pub fn noise_floor(
-    model: &SampleModel,
-    scan_fine: &[[f32; 3]],
-    scan_from_sample: &Iso3,
-    viewpoint: [f64; 3],
-    inlier_distance_mm: f64,
-) -> f64 {
+/// Measures [`Quality::noise_mm`] of `scan_from_sample` over `scan` (scan frame): the robust
+/// σ of the point-to-plane residuals of the points with a sample point within
+/// `inlier_distance_mm`. 0 without inliers or normals.
+pub fn noise_floor(model: &SampleModel, scan: &[[f32; 3]], scan_from_sample: &Iso3, inlier_distance_mm: f64) -> f64 {
     let normals = model.fine.normals();
     if normals.is_empty() {
         return 0.0;
     }
     let sample_from_scan = scan_from_sample.inverse();
-    let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(viewpoint));
     let d_in = inlier_distance_mm as f32;
-    let mut r: Vec<f32> = scan_fine
+    let mut r: Vec<f32> = scan
         .par_chunks(4096)
         .flat_map_iter(|chunk| {
             chunk.iter().filter_map(move |q| {
@@ -90,7 +74,7 @@ pub fn noise_floor(
                 let nb = model.fine.grid.nearest_within(&to_f32(&p), d_in)?;
                 let n = to_vec(normals.get(nb.index)?);
                 let s = to_point(&model.fine.cloud.points[nb.index]);
-                Some((n.dot(&(p - s)).abs() / incidence_factor(&n, &s, &eye)) as f32)
+                Some(n.dot(&(p - s)).abs() as f32)
             })
         })
         .collect();
@@ -155,14 +139,15 @@ pub fn measure(
         runner_up_rmse_mm: None,
         runner_up_exclusive: None,
         see_through: 0.0,
+        support: 1.0,
         noise_mm: 0.0,
     }
 }
 
 /// Counts the points of `scan_fine` (scan frame) that the sample explains at the noise
 /// floor under pose `a` (the chosen one) and not under `b` (a rival), and the other way: a point is explained
-/// when a sample point lies within `inlier_distance_mm` and its point-to-plane residual,
-/// scaled to a facing surface ([`incidence_factor`]), is at most 3 × `noise_mm`. Two poses
+/// when a sample point lies within `inlier_distance_mm` and its point-to-plane residual is at
+/// most 3 × `noise_mm` (at least a tenth of the inlier distance). Two poses
 /// that differ by a symmetry of the sample put the same surface under the scan and explain
 /// the same points; a rival that is really different explains points of its own.
 pub fn exclusive_inliers(
@@ -170,22 +155,22 @@ pub fn exclusive_inliers(
     scan_fine: &[[f32; 3]],
     a: &Iso3,
     b: &Iso3,
-    viewpoint: [f64; 3],
     inlier_distance_mm: f64,
     noise_mm: f64,
 ) -> Exclusive {
     let normals = model.fine.normals();
     let d_in = inlier_distance_mm as f32;
-    let tight = 3.0 * noise_mm.max(1e-3);
+    // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
+    // level averages points per voxel) differs between two poses by a few hundredths of a mm.
+    let tight = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);
     let explains = |pose: &Iso3| {
         let inv = pose.inverse();
-        let eye = inv.transform_point(&crate::math::Pt3::from(viewpoint));
         move |q: &[f32; 3]| -> bool {
             let p = inv.transform_point(&to_point(q));
             let Some(nb) = model.fine.grid.nearest_within(&to_f32(&p), d_in) else { return false };
             let Some(n) = normals.get(nb.index).map(to_vec) else { return true };
             let s = to_point(&model.fine.cloud.points[nb.index]);
-            n.dot(&(p - s)).abs() <= tight * incidence_factor(&n, &s, &eye)
+            n.dot(&(p - s)).abs() <= tight
         }
     };
     let (in_a, in_b) = (explains(a), explains(b));
@@ -263,6 +248,12 @@ pub struct QualityGate {
     /// 0.03, and wrong ones 0.16–1.0 — one, 68 mm off at fitness 0.433, measured 0.996
     /// and had passed every other test.
     pub max_see_through: f64,
+    /// Refuse when the scan covers less than this share of the registered sample's visible
+    /// surface ([`Quality::support`]). Default 0.55: over 78 random scenes
+    /// (`examples/sweep.rs -- 6 1000`, clutter, crops of 10–30 % and dropout included) right
+    /// poses measured 0.66 and more; a sample set on a fixture block 164 mm from the truth
+    /// measured 0.42 and had passed every other test.
+    pub min_support: f64,
 }
 
 /// Least fitness over the whole scan, clutter included, with any local fitness.
@@ -279,7 +270,14 @@ pub const AMBIGUOUS_RMSE_RATIO: f64 = 1.5;
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self { min_fitness: 0.4, max_rmse_mm: None, min_inliers: 200, ambiguity_margin: 0.05, max_see_through: 0.2 }
+        Self {
+            min_fitness: 0.4,
+            max_rmse_mm: None,
+            min_inliers: 200,
+            ambiguity_margin: 0.05,
+            max_see_through: 0.2,
+            min_support: 0.55,
+        }
     }
 }
 
@@ -320,6 +318,15 @@ pub enum GateFailure {
         /// Allowed fraction.
         max: f64,
     },
+    /// Most of the registered sample's visible surface has no scan points: the sample set on
+    /// something else (a fixture, the table), or the part hidden.
+    #[error("registration contradicts the scan: only {:.0} % of the registered sample's visible surface has scan points (at least {:.0} % expected); the pose is wrong — set on a fixture or the table? — or the part is hidden: is this the right workpiece, and is it in view?", support * 100.0, min * 100.0)]
+    Unsupported {
+        /// Measured share.
+        support: f64,
+        /// Required share.
+        min: f64,
+    },
     /// Too few inliers to trust anything.
     #[error("registration unreliable: only {inliers} inlier points (need {min})")]
     FewInliers {
@@ -352,6 +359,9 @@ impl QualityGate {
         }
         if q.see_through > self.max_see_through {
             return Err(GateFailure::SeesThrough { fraction: q.see_through, max: self.max_see_through });
+        }
+        if q.support.is_nan() || q.support < self.min_support {
+            return Err(GateFailure::Unsupported { support: q.support, min: self.min_support });
         }
         if let (Some(rival), Some(offset_mm)) = (q.runner_up_fitness, q.runner_up_offset_mm) {
             let as_precise = q.runner_up_rmse_mm.is_none_or(|r| r <= AMBIGUOUS_RMSE_RATIO * q.inlier_rmse_mm);
@@ -388,6 +398,7 @@ mod tests {
             runner_up_rmse_mm: rival_rmse,
             runner_up_exclusive: None,
             see_through: 0.0,
+            support: 1.0,
             local_fitness: 0.0,
             noise_mm: 0.0,
         }

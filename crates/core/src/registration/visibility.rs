@@ -23,9 +23,25 @@ pub struct SeeThrough {
     pub judged: usize,
     /// Of those, points more than the tolerance behind the surface.
     pub behind: usize,
+    /// Angular bins of the registered sample's visible surface.
+    pub surface_bins: usize,
+    /// Of those, bins holding no scan point at or in front of the surface: sample surface the
+    /// scanner should have seen and did not (a wrong pose set on clutter leaves most of the
+    /// sample in empty space; a right one only the cropped or dropped-out part of the view).
+    pub empty_bins: usize,
 }
 
 impl SeeThrough {
+    /// Share of the sample's visible surface bins that the scan covers (1 when nothing was
+    /// rendered).
+    pub fn support(&self) -> f64 {
+        if self.surface_bins == 0 {
+            1.0
+        } else {
+            1.0 - self.empty_bins as f64 / self.surface_bins as f64
+        }
+    }
+
     /// `behind / judged` (0 when nothing could be judged).
     pub fn fraction(&self) -> f64 {
         if self.judged == 0 {
@@ -81,13 +97,17 @@ pub fn see_through(
         let (i, j) = bin(u, v);
         near.entry(key(i, j)).and_modify(|d| *d = d.min(r)).or_insert(r);
     }
-    let mut out = SeeThrough::default();
+    let mut out = SeeThrough { surface_bins: near.len(), ..SeeThrough::default() };
+    let mut seen: FastMap<u64, ()> = FastMap::default();
     'points: for q in scan {
         let d = to_point(q) - vp;
         if d.z <= 0.0 {
             continue;
         }
         let (i, j) = bin(d.x / d.z, d.y / d.z);
+        if near.get(&key(i, j)).is_some_and(|&r| d.norm() <= r + tolerance_mm) {
+            seen.insert(key(i, j), ());
+        }
         let mut farthest = f64::NEG_INFINITY;
         for di in -1..=1 {
             for dj in -1..=1 {
@@ -102,6 +122,7 @@ pub fn see_through(
             out.behind += 1;
         }
     }
+    out.empty_bins = out.surface_bins - seen.len();
     out
 }
 

@@ -80,6 +80,9 @@ pub fn detect_params(p: &proto::DetectParams, prefix: &str) -> Result<DetectPara
     if let Some(m) = fraction(&f("maxSeeThrough"), p.max_see_through)? {
         r.gate.max_see_through = m;
     }
+    if let Some(m) = fraction(&f("minSupport"), p.min_support)? {
+        r.gate.min_support = m;
+    }
     if p.max_iterations != 0 {
         r.max_iterations = p.max_iterations as usize;
         r.sac_ia.iterations = p.max_iterations as usize;
@@ -189,6 +192,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         min_fitness: params.registration.gate.min_fitness,
         max_rmse_mm: params.registration.gate.max_rmse_for(&reg.quality),
         max_see_through: params.registration.gate.max_see_through,
+        min_support: params.registration.gate.min_support,
         min_facing_cos: params.min_facing_cos,
         max_iterations: params.registration.max_iterations as u32,
         support_margin_mm: r.scales.support_margin_mm,
@@ -208,6 +212,10 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
             correspondences: reg.quality.inliers as u64,
             coarse_fitness: reg.coarse.fitness,
             coarse_rmse_mm: reg.coarse.rmse_mm,
+            local_fitness: reg.quality.local_fitness,
+            noise_mm: reg.quality.noise_mm,
+            support: reg.quality.support,
+            see_through: reg.quality.see_through,
         }),
         targets: r.targets.iter().map(target).collect(),
         difference_points: r.difference_points as u64,
