@@ -19,7 +19,9 @@ use crate::proto;
 use crate::wire::{self, FieldError};
 
 enum SampleSource {
-    Stored(StoredWorkpiece<proto::Workpiece>),
+    /// Boxed: a stored workpiece carries its default parameters and is far larger than a
+    /// cloud's handle.
+    Stored(Box<StoredWorkpiece<proto::Workpiece>>),
     AdHoc(proto::PointCloud),
 }
 
@@ -27,9 +29,9 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
     let bad = |field: &str, reason: &str| RpcError::Field(FieldError { field: field.into(), reason: reason.into() });
     // Everything cheap is checked before any compute is spent.
     let source = match (req.workpiece.is_empty(), req.sample.take()) {
-        (false, None) => {
-            SampleSource::Stored(call.state.workpieces.get(&req.workpiece).map_err(RpcError::store("workpiece"))?)
-        }
+        (false, None) => SampleSource::Stored(Box::new(
+            call.state.workpieces.get(&req.workpiece).map_err(RpcError::store("workpiece"))?,
+        )),
         (true, Some(s)) => SampleSource::AdHoc(s),
         (false, Some(_)) => return Err(bad("workpiece and sample", "give one of them, not both")),
         (true, None) => {
