@@ -232,23 +232,19 @@ fn main() {
     println!("{}", total.row("**all**"));
     println!();
     println!("false targets {false_targets}, missed beads {missed_beads}, targets on pits {pit_targets}");
+    // "median / p95 / max" of a figure.
+    let spread = |v: &[f64]| {
+        format!("median {:.3} / p95 {:.3} / max {:.3}", quantile(v, 0.5), quantile(v, 0.95), quantile(v, 1.0))
+    };
     println!(
-        "right scenes, per target: path mean from crest median {:.3} / p95 {:.3} / max {:.3} mm; path max median {:.3} / p95 {:.3} / max {:.3} mm",
-        quantile(&acc.path_mean, 0.5),
-        quantile(&acc.path_mean, 0.95),
-        quantile(&acc.path_mean, 1.0),
-        quantile(&acc.path_max, 0.5),
-        quantile(&acc.path_max, 0.95),
-        quantile(&acc.path_max, 1.0)
+        "right scenes, per target: path mean from crest {} mm; path max {} mm",
+        spread(&acc.path_mean),
+        spread(&acc.path_max)
     );
     println!(
-        "bead height error median {:.3} / p95 {:.3} / max {:.3} mm; width error median {:.3} / p95 {:.3} / max {:.3} mm ({} targets)",
-        quantile(&acc.height_err, 0.5),
-        quantile(&acc.height_err, 0.95),
-        quantile(&acc.height_err, 1.0),
-        quantile(&acc.width_err, 0.5),
-        quantile(&acc.width_err, 0.95),
-        quantile(&acc.width_err, 1.0),
+        "bead height error {} mm; width error {} mm ({} targets)",
+        spread(&acc.height_err),
+        spread(&acc.width_err),
         acc.width_err.len()
     );
 }
