@@ -67,8 +67,9 @@ pub enum Symmetry {
     None,
     /// `n`-fold rotation about the part's z axis through its bounding-box center (n ≥ 2).
     Rotational(u32),
-    /// Symmetric but for one small feature: one pose is right, its twins are nearly as good.
-    AlmostSymmetric,
+    /// `n`-fold symmetric about the z axis but for one small feature: one pose is right, its
+    /// twins are nearly as good.
+    AlmostSymmetric(u32),
 }
 
 /// A generated part: its mesh (mm, outward, closed) and what it is.
@@ -85,14 +86,7 @@ pub struct ProceduralPart {
 /// The part of `family` drawn from `seed` (deterministic), meshed on a grid of about
 /// 1/140 of its longest side (≈ 1 mm for a 140 mm part).
 pub fn procedural_part(family: PartFamily, seed: u64) -> ProceduralPart {
-    let mut rng = Rng::stream(seed, 0x9a27 + family as u64);
-    let (solid, lo, hi, symmetry) = match family {
-        PartFamily::Housing => housing(&mut rng),
-        PartFamily::PocketedBlock => pocketed_block(&mut rng),
-        PartFamily::AngleBlock => angle_block(&mut rng),
-        PartFamily::Flange => flange(&mut rng),
-        PartFamily::Casting => casting(&mut rng),
-    };
+    let (solid, lo, hi, symmetry) = build(family, seed);
     let longest = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
     let mut mesh = nets::mesh_solid(&solid, lo, hi, (longest / 140.0).max(0.3));
     if symmetry == Symmetry::None {
@@ -100,6 +94,18 @@ pub fn procedural_part(family: PartFamily, seed: u64) -> ProceduralPart {
         mesh = mesh.transformed(&grindvis_core::math::Iso3::translation(-c[0], -c[1], -c[2]));
     }
     ProceduralPart { family, symmetry, mesh }
+}
+
+/// The solid of `family` drawn from `seed`, its bounds and symmetry.
+fn build(family: PartFamily, seed: u64) -> Built {
+    let mut rng = Rng::stream(seed, 0x9a27 + family as u64);
+    match family {
+        PartFamily::Housing => housing(&mut rng),
+        PartFamily::PocketedBlock => pocketed_block(&mut rng),
+        PartFamily::AngleBlock => angle_block(&mut rng),
+        PartFamily::Flange => flange(&mut rng),
+        PartFamily::Casting => casting(&mut rng),
+    }
 }
 
 /// A part of a family chosen by `seed` (each family equally often over consecutive seeds).
@@ -173,7 +179,7 @@ fn housing(rng: &mut Rng) -> Built {
             height: 8.0,
         };
         solid = Solid::Union(vec![solid, boss], 1.5);
-        Symmetry::AlmostSymmetric
+        Symmetry::AlmostSymmetric(2)
     };
     let (lo, hi) = centered([hl + 1.0, hw + 1.0, hh + 1.0]);
     (solid, lo, hi, symmetry)
@@ -284,7 +290,7 @@ fn flange(rng: &mut Rng) -> Built {
         let depth = rng.range(3.0, 0.5 * (r - circle - bolt).max(3.5));
         // The cut is the half-space beyond `r − depth` along the direction `a`.
         cuts.push(Solid::HalfSpace { n: [-a.cos(), -a.sin(), 0.0], offset: -(r - depth) });
-        Symmetry::AlmostSymmetric
+        Symmetry::AlmostSymmetric(n)
     };
     let solid = Solid::Difference(Box::new(body), cuts, 0.0);
     let (lo, hi) = centered([r + 1.0, r + 1.0, 0.5 * total + 1.0]);

@@ -1,17 +1,5 @@
 use super::*;
 
-/// The builder's solid for `family` and `seed`, as [`procedural_part`] draws it.
-fn built(family: PartFamily, seed: u64) -> Built {
-    let mut rng = Rng::stream(seed, 0x9a27 + family as u64);
-    match family {
-        PartFamily::Housing => housing(&mut rng),
-        PartFamily::PocketedBlock => pocketed_block(&mut rng),
-        PartFamily::AngleBlock => angle_block(&mut rng),
-        PartFamily::Flange => flange(&mut rng),
-        PartFamily::Casting => casting(&mut rng),
-    }
-}
-
 #[test]
 fn every_family_gives_closed_outward_parts_of_a_real_size() {
     for family in PartFamily::ALL {
@@ -36,7 +24,7 @@ fn the_mesh_lies_on_the_solid_and_symmetries_are_what_they_claim() {
         let (mut exact, mut broken) = (0, 0);
         for seed in 0..6 {
             let part = procedural_part(family, seed);
-            let (solid, ..) = built(family, seed);
+            let (solid, ..) = build(family, seed);
             // Every vertex on the surface but where a sharp edge is cut (within a cell).
             let off_solid: Vec<f64> = part.mesh.vertices.iter().map(|p| solid.distance(*p).abs()).collect();
             let cut = off_solid.iter().filter(|&&d| d > 1e-3).count();
@@ -46,16 +34,10 @@ fn the_mesh_lies_on_the_solid_and_symmetries_are_what_they_claim() {
                 "{} {seed}: {cut} vertices off, by up to {worst} mm",
                 family.name()
             );
+            // The turn that carries the part (all but one feature of it) onto itself.
             let n = match part.symmetry {
-                Symmetry::Rotational(n) => n,
-                _ => [2, 4, 6, 8]
-                    .into_iter()
-                    .find(|n| {
-                        // The twin of an almost symmetric part: the turn that carries all but one
-                        // feature onto itself.
-                        family == PartFamily::Housing && *n == 2 || family == PartFamily::Flange && *n > 2
-                    })
-                    .unwrap_or(2),
+                Symmetry::Rotational(n) | Symmetry::AlmostSymmetric(n) => n,
+                Symmetry::None => panic!("{} {seed}: no symmetry recorded", family.name()),
             };
             let a = std::f64::consts::TAU / f64::from(n);
             let (s, c) = a.sin_cos();
@@ -71,7 +53,7 @@ fn the_mesh_lies_on_the_solid_and_symmetries_are_what_they_claim() {
                     assert!(off < 1e-3, "{} {seed}: the {n}-fold turn moves a vertex {off} mm", family.name());
                     exact += 1;
                 }
-                Symmetry::AlmostSymmetric => {
+                Symmetry::AlmostSymmetric(_) => {
                     assert!(off > 2.0, "{} {seed}: the feature that breaks the symmetry is missing", family.name());
                     broken += 1;
                 }
