@@ -480,7 +480,10 @@ impl CellGrid {
                 // row) the tree is cheaper than a widening block.
                 let limit = if matches!(self.cells, Cells::Dense { .. }) { 4 } else { 1 };
                 if to >= limit {
-                    return kd.nearest(q).filter(|nb| nb.distance <= radius);
+                    // Bounded: nothing lies within the block already searched, so the ball
+                    // holds few points, where an unbounded search from a point far off a
+                    // dense surface (clutter, a wrong pose) visits many leaves.
+                    return kd.nearest_within(q, radius);
                 }
             }
             from = to + 1;
