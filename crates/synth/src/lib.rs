@@ -53,7 +53,7 @@ mod tests;
 pub use generate::generate;
 pub use mesh::TriMesh;
 pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
-pub use parts::{procedural_part, random_part, PartFamily, ProceduralPart, Symmetry};
+pub use parts::{boss_box, procedural_part, random_part, PartFamily, ProceduralPart, Symmetry};
 pub use sampling::Sampling;
 pub use scanner::ScannerModel;
 pub use scene::{distance_to_polyline, BeadShape, Ground, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};

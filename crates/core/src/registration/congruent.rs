@@ -1,12 +1,187 @@
-//! The congruent-copy search: the other poses a symmetric view allows, found on the sample
-//! itself, for the runner-up screen of [`super::register`].
+//! The sample's own symmetries ([`self_symmetries`], once per model) and the congruent-copy
+//! search of one view ([`congruent_alternatives`]): the other poses a symmetric part or view
+//! allows, found on the sample itself, for the runner-up screen of [`super::register`].
 
-use super::{model, ransac, RegistrationParams, SampleModel, ScanFeatures};
+use super::{clique, icp, model, ransac, RegistrationParams, SampleModel, ScanFeatures};
 use crate::cloud::PointCloud;
 use crate::math::{self, Iso3};
 
+/// A rigid motion that carries the sample (nearly) onto itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleSymmetry {
+    /// The motion, sample frame to sample frame.
+    pub motion: Iso3,
+    /// Share of the sample's fine-level points that the motion puts on the sample's surface
+    /// (within 1.5 fine voxels, normals alike): 1 for an exact symmetry, less for a part that is
+    /// symmetric but for a feature or two.
+    pub fitness: f64,
+}
+
+impl SampleSymmetry {
+    /// The motion carries the whole sample onto itself to the sampling of the surface: no
+    /// view of the part can tell the two poses apart.
+    pub fn is_exact(&self) -> bool {
+        self.fitness >= EXACT_SYMMETRY
+    }
+}
+
+/// Self-fitness of an exact symmetry ([`SampleSymmetry::is_exact`]): the exactly symmetric
+/// parts measure 0.999–1, a housing symmetric but for one boss 0.98, a flange but for a
+/// flat on its rim 0.96.
+pub const EXACT_SYMMETRY: f64 = 0.99;
+
+/// Least self-fitness of a symmetry worth trying on every scan (a housing symmetric but for
+/// one boss measures 0.9 and more; a part with no symmetry stays below 0.5).
+const MIN_SYMMETRY: f64 = 0.7;
+
+/// Symmetries kept at most.
+const SYMMETRIES: usize = 8;
+
+/// The rigid motions that carry the sample onto itself, best first (none for most parts):
+/// self-registration of the model. Every feature-level point is matched, by FPFH, to the most
+/// similar sample point more than a feature radius away; RANSAC and the consistency graph
+/// propose motions from these matches; each is refined by ICP of the sample onto itself and
+/// kept when it puts at least [`MIN_SYMMETRY`] of the sample on its own surface and moves
+/// the sample by more than two feature radii. Deterministic (seeded by `params.seed`).
+pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<SampleSymmetry> {
+    let pts = &model.feature_level.cloud.points;
+    let normals = model.feature_level.normals();
+    if pts.len() < 30 || normals.len() != pts.len() {
+        return Vec::new();
+    }
+    let whole = region_features(model, (0..pts.len()).collect(), model.scales.sample_spacing_mm, 0.0);
+    let apart = model.scales.feature_radius_mm as f32;
+    let matches = matches_apart(model, &whole, apart);
+    if matches.len() < 3 {
+        return Vec::new();
+    }
+    let search = RegistrationParams { max_iterations: params.max_iterations.min(CONGRUENT_DRAWS), ..params.clone() };
+    let found = ransac::ransac_over(model, &whole, &matches, &search);
+    let mut proposals: Vec<Iso3> = std::iter::once(found.scan_from_sample)
+        .chain(found.alternatives.iter().map(|a| a.0))
+        .chain(clique::clique_hypotheses(model, &whole, &matches).into_iter().map(|c| c.0))
+        .collect();
+    proposals.truncate(2 * SYMMETRIES);
+    let target =
+        icp::Target { points: pts, normals, index: &model.feature_level.grid, spacing_mm: model.scales.voxel_mm };
+    let settings = icp::IcpSettings {
+        method: params.icp,
+        max_distance_mm: model.scales.icp_max_distance_mm,
+        max_iterations: 15,
+        tolerance: 1e-4,
+    };
+    use rayon::prelude::*;
+    // The feature level proposes: a short ICP of an even subset, scored on all of it.
+    let coarse_stride = pts.len().div_ceil(SELF_COARSE_POINTS).max(1);
+    let coarse_subset: Vec<[f32; 3]> = pts.iter().step_by(coarse_stride).copied().collect();
+    let mut coarse: Vec<(Iso3, f64)> = proposals
+        .par_iter()
+        .map(|m| {
+            let motion = icp::icp(&coarse_subset, &target, *m, &settings).scan_from_sample;
+            (motion, ransac::evaluate(model, &whole, motion).fitness)
+        })
+        .collect();
+    coarse.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let mut distinct: Vec<Iso3> = Vec::new();
+    for (m, f) in coarse {
+        if f < MIN_SYMMETRY || distinct.len() == SYMMETRIES {
+            break;
+        }
+        if math::rms_between(pts, &m, &Iso3::identity()) > 2.0 * f64::from(apart)
+            && distinct.iter().all(|o| math::rms_between(pts, &m, o) > f64::from(apart))
+        {
+            distinct.push(m);
+        }
+    }
+    // The fine level decides, since a motion that moves a hole by a voxel still fits the
+    // coarse voxels: fine ICP over an even subset, then the share of that subset the motion
+    // puts on the fine surface.
+    let fine_pts = &model.fine.cloud.points;
+    let stride = fine_pts.len().div_ceil(SELF_FINE_POINTS).max(1);
+    let fine_subset: Vec<[f32; 3]> = fine_pts.iter().step_by(stride).copied().collect();
+    let fine_target = icp::Target {
+        points: fine_pts,
+        normals: model.fine.normals(),
+        index: &model.fine.grid,
+        spacing_mm: model.scales.fine_voxel_mm,
+    };
+    let fine_settings =
+        icp::IcpSettings { max_distance_mm: 3.0 * model.scales.fine_voxel_mm, max_iterations: 10, ..settings };
+    let mut out: Vec<SampleSymmetry> = distinct
+        .par_iter()
+        .map(|m| {
+            let motion = icp::icp(&fine_subset, &fine_target, *m, &fine_settings).scan_from_sample;
+            SampleSymmetry { motion, fitness: fine_self_fitness(model, &fine_subset, stride, &motion) }
+        })
+        .filter(|s| s.fitness >= MIN_SYMMETRY)
+        .collect();
+    out.sort_by(|a, b| b.fitness.total_cmp(&a.fitness));
+    out
+}
+
+/// Feature-level points of the proposals' ICP.
+const SELF_COARSE_POINTS: usize = 2_000;
+
+/// Fine-level points of the self-fitness of a symmetry.
+const SELF_FINE_POINTS: usize = 8_000;
+
+/// Share of `points` (every `stride`-th fine-level point, sample frame) that `motion` puts
+/// within 1.5 fine voxels of the fine level with the normals alike.
+fn fine_self_fitness(model: &SampleModel, points: &[[f32; 3]], stride: usize, motion: &Iso3) -> f64 {
+    let normals = model.fine.normals();
+    let reach = (1.5 * model.scales.fine_voxel_mm) as f32;
+    let hits = points
+        .iter()
+        .enumerate()
+        .filter(|(k, p)| {
+            let q = math::to_f32(&motion.transform_point(&math::to_point(p)));
+            model.fine.grid.nearest_within(&q, reach).is_some_and(|nb| {
+                match (normals.get(k * stride), normals.get(nb.index)) {
+                    (Some(a), Some(b)) => (motion.rotation * math::to_vec(a)).dot(&math::to_vec(b)) > 0.0,
+                    _ => true,
+                }
+            })
+        })
+        .count();
+    hits as f64 / points.len().max(1) as f64
+}
+
+/// The feature-level sample points `indices` as the scan side of a registration of the sample
+/// onto itself.
+fn region_features(model: &SampleModel, indices: Vec<usize>, spacing_mm: f64, inlier_distance_mm: f64) -> ScanFeatures {
+    let pts = &model.feature_level.cloud.points;
+    let normals = model.feature_level.normals();
+    let region = PointCloud::with_normals(
+        indices.iter().map(|&j| pts[j]).collect(),
+        indices.iter().map(|&j| normals[j]).collect(),
+    );
+    ScanFeatures {
+        spacing_mm,
+        feature_level: model::Level::new(region, model.scales.voxel_mm),
+        features: indices.iter().map(|&j| model.features[j]).collect(),
+        projected: indices.iter().map(|&j| model.projected[j]).collect(),
+        fine: PointCloud::default(),
+        icp_source: Vec::new(),
+        inlier_distance_mm,
+    }
+}
+
+/// Every [`QUERY_STRIDE`]-th region point matched, by FPFH, to the most similar sample point
+/// more than `apart_mm` away: `(sample index, region index)`.
+fn matches_apart(model: &SampleModel, region: &ScanFeatures, apart_mm: f32) -> Vec<ransac::Match> {
+    let q_feats: Vec<_> = region.projected.iter().step_by(QUERY_STRIDE).copied().collect();
+    let q_pts: Vec<[f32; 3]> = region.feature_level.cloud.points.iter().step_by(QUERY_STRIDE).copied().collect();
+    let near =
+        crate::features::nearest_apart(&q_feats, &q_pts, &model.projected, &model.feature_level.cloud.points, apart_mm);
+    near.iter().enumerate().filter_map(|(i, m)| m.map(|(j, _)| (j, i * QUERY_STRIDE))).collect()
+}
+
+/// Region points that ask for a match: a few hundred matches are plenty for RANSAC, and the
+/// distance matrix shrinks by the stride.
+const QUERY_STRIDE: usize = 4;
+
 /// Distinct congruent-copy poses (see [`congruent_alternatives`]) screened as runners-up.
-const CONGRUENT: usize = 2;
+const CONGRUENT: usize = 4;
 
 /// RANSAC draws of the congruent-copy search.
 const CONGRUENT_DRAWS: usize = 4096;
@@ -44,28 +219,9 @@ pub(super) fn congruent_alternatives(
     if covered.len() < 30 {
         return Vec::new();
     }
-    let region = PointCloud::with_normals(
-        covered.iter().map(|&j| pts[j]).collect(),
-        covered.iter().map(|&j| normals[j]).collect(),
-    );
-    let region = ScanFeatures {
-        spacing_mm: feats.spacing_mm,
-        feature_level: model::Level::new(region, voxel),
-        features: covered.iter().map(|&j| model.features[j]).collect(),
-        projected: covered.iter().map(|&j| model.projected[j]).collect(),
-        fine: PointCloud::default(),
-        icp_source: Vec::new(),
-        inlier_distance_mm: feats.inlier_distance_mm,
-    };
+    let region = region_features(model, covered, feats.spacing_mm, feats.inlier_distance_mm);
     let apart = model.scales.feature_radius_mm as f32;
-    // Every QUERY_STRIDE-th region point asks for its match: a few hundred matches are plenty
-    // for RANSAC, and the distance matrix shrinks by the stride.
-    const QUERY_STRIDE: usize = 4;
-    let q_feats: Vec<_> = region.projected.iter().step_by(QUERY_STRIDE).copied().collect();
-    let q_pts: Vec<[f32; 3]> = region.feature_level.cloud.points.iter().step_by(QUERY_STRIDE).copied().collect();
-    let near = crate::features::nearest_apart(&q_feats, &q_pts, &model.projected, pts, apart);
-    let matches: Vec<ransac::Match> =
-        near.iter().enumerate().filter_map(|(i, m)| m.map(|(j, _)| (j, i * QUERY_STRIDE))).collect();
+    let matches = matches_apart(model, &region, apart);
     if matches.len() < 3 {
         return Vec::new();
     }

@@ -7,6 +7,8 @@
 //! - [`ransac`]: the default coarse method — mutual FPFH matches, RANSAC with edge-length
 //!   prerejection, confidence-based early stop, refit on all inliers, top hypotheses
 //!   verified by geometric fitness.
+//! - `clique`: the second road to the pose — maximal consistent sets of the matches
+//!   (k-core pruned cliques, as TEASER++ and KISS-Matcher), each fitted by GNC-TLS.
 //! - [`sac_ia`]: the paper's SAC-IA (sec. 3.3, Huber eq. 6) + Levenberg–Marquardt.
 //! - [`icp`]: point-to-point (sec. 3.4) and point-to-plane with a robust kernel.
 //! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
@@ -18,11 +20,13 @@
 //! |---|---|
 //! | `types.rs` | [`RegistrationParams`], [`Registration`], [`CoarseResult`], [`RegistrationError`] |
 //! | `pipeline.rs` | [`register`]: coarse stage → ICP → runner-up screen → quality |
-//! | `congruent.rs` | the congruent-copy search of symmetric views |
+//! | `congruent.rs` | the sample's own symmetries; the congruent-copy search of symmetric views |
+//! | `clique.rs` | the consistency-graph solver: k-core cliques of the matches, GNC-TLS fit |
 //! | `model.rs` | [`SampleModel`] (once per workpiece) and [`ScanFeatures`] (once per scan) |
 //! | `ransac.rs`, `sac_ia.rs`, `icp.rs`, `kabsch.rs` | the algorithms |
 //! | `quality.rs`, `visibility.rs`, `scale.rs` | measures, the gate, derived scales |
 
+mod clique;
 pub mod icp;
 pub mod kabsch;
 mod model;
@@ -32,10 +36,11 @@ pub mod sac_ia;
 mod scale;
 pub mod visibility;
 
-mod congruent;
+pub mod congruent;
 mod pipeline;
 mod types;
 
+pub use congruent::{SampleSymmetry, EXACT_SYMMETRY};
 pub use kabsch::rigid_fit;
 pub use model::{ModelScales, SampleModel, ScanFeatures};
 pub use pipeline::register;

@@ -9,6 +9,7 @@ use crate::cloud::{
 use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhParams, PROJECTED_DIMS};
 
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
+use crate::math::Iso3;
 
 /// Scales the model was built with (mm); reported back to the user.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -70,6 +71,14 @@ pub struct SampleModel {
     pub full_points: usize,
     /// Did the sample carry its own normals?
     pub had_normals: bool,
+    /// The rigid motions that carry the sample (nearly) onto itself, best first; empty for
+    /// most parts ([`super::congruent::self_symmetries`]).
+    pub symmetries: Vec<super::SampleSymmetry>,
+    /// Half turns of the sample about its three principal axes through the median of its
+    /// points in those axes: the other faces a prismatic part (a plate, a box, a
+    /// housing) offers a view of one face. Tried from every chosen pose, since feature
+    /// matches on flat faces cannot propose them.
+    pub half_turns: Vec<Iso3>,
 }
 
 /// Points of the scan's fine level used by ICP.
@@ -137,7 +146,7 @@ impl SampleModel {
         let feature_index = FeatureIndex::new(&features);
         let projection = FeatureProjection::fit(&features);
         let projected = features.iter().map(|f| projection.project(f)).collect();
-        Ok(Self {
+        let mut model = Self {
             projection,
             projected,
             scales,
@@ -147,8 +156,51 @@ impl SampleModel {
             fine: Level::new(fine, fine_voxel),
             full_points: sample.len(),
             had_normals,
-        })
+            symmetries: Vec::new(),
+            half_turns: Vec::new(),
+        };
+        model.half_turns = principal_half_turns(&model.fine.cloud.points);
+        model.symmetries = super::congruent::self_symmetries(&model, params);
+        Ok(model)
     }
+}
+
+/// Half turns about the principal axes of `points` through their median in those axes (none
+/// for fewer than 3 points).
+fn principal_half_turns(points: &[[f32; 3]]) -> Vec<Iso3> {
+    use nalgebra::{Matrix3, Point3, Rotation3, Unit, UnitQuaternion, Vector3};
+    if points.len() < 3 {
+        return Vec::new();
+    }
+    let n = points.len() as f64;
+    let mean = points.iter().fold(Vector3::zeros(), |a, p| a + crate::math::to_vec(p)) / n;
+    let cov = points.iter().fold(Matrix3::zeros(), |a, p| {
+        let d = crate::math::to_vec(p) - mean;
+        a + d * d.transpose()
+    }) / n;
+    let axes = cov.symmetric_eigen().eigenvectors;
+    // The median in each axis rather than the middle of the extent: a boss or a flange on
+    // one face shifts the extent, not the median of a surface that is mostly opposite faces.
+    let mut local: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    for p in points {
+        let l = axes.transpose() * (crate::math::to_vec(p) - mean);
+        for k in 0..3 {
+            local[k].push(l[k]);
+        }
+    }
+    let mid = local.map(|mut v| {
+        let m = v.len() / 2;
+        *v.select_nth_unstable_by(m, f64::total_cmp).1
+    });
+    let center = Point3::from(mean + axes * Vector3::new(mid[0], mid[1], mid[2]));
+    (0..3)
+        .map(|k| {
+            let axis = Unit::new_normalize(axes.column(k).into_owned());
+            let turn = UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&axis, std::f64::consts::PI));
+            // A half turn about the line through `center`: p ↦ c + R (p − c).
+            Iso3::from_parts((center.coords - turn * center.coords).into(), turn)
+        })
+        .collect()
 }
 
 fn check_scale(field: &'static str, v: Option<f64>) -> Result<(), RegistrationError> {

@@ -3,6 +3,8 @@
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use super::congruent::congruent_alternatives;
 use super::{
     icp, quality, ransac, sac_ia, visibility, CoarseMethod, Registration, RegistrationError, RegistrationParams,
@@ -17,6 +19,9 @@ use crate::math::{self, Iso3};
 /// truth refines to fitness 0.98, the first choice to 0.93 at 102 mm off); with 2 at 0.8
 /// that view passed the gate wrong.
 const ALTERNATIVES: usize = 8;
+
+/// Runner-up hypotheses taken through the fine ICP at most, strongest first.
+const REFINED: usize = 8;
 
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
@@ -98,29 +103,86 @@ pub fn register(
         .take_while(|(_, f)| *f >= ALTERNATIVE_FITNESS * coarse.fitness)
         .map(|(t, _)| *t)
         .collect();
+    // The coarse stage's own hypotheses are verified poses, screened as they are first; the
+    // ones built from motions of the sample land a few mm off and need their ICP first.
+    let verified = candidates.len();
     if params.initial.is_none() {
         candidates.extend(congruent_alternatives(model, &feats, &fine.scan_from_sample, params));
+        // The part's own symmetries: the twin poses of the choice are always tried, since
+        // the coarse stage may have found only one of them (and maybe not the one the scan's
+        // asymmetric feature picks).
+        candidates.extend(model.symmetries.iter().map(|s| fine.scan_from_sample * s.motion));
+        candidates.extend(model.half_turns.iter().map(|m| fine.scan_from_sample * m));
     }
-    for alt in &candidates {
-        // Cheap screens first: the pose as it is, then after one short ICP at the feature
-        // level, scored there.
-        if ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
-            continue;
-        }
-        let screened = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
-        if ransac::evaluate(model, &feats, screened).fitness < main_screen - 0.05 {
-            continue;
-        }
+    // The free-space check of a pose: a pose that contradicts the scan cannot be the answer,
+    // so it neither rivals the choice nor is kept as it.
+    let view_of = |pose: &Iso3| {
+        visibility::see_through(
+            model,
+            &feats.fine.points,
+            pose,
+            params.viewpoint,
+            2.0 * model.scales.fine_voxel_mm,
+            2.0 * model.scales.voxel_mm,
+        )
+    };
+    let contradicts = |v: &visibility::SeeThrough| {
+        v.fraction() > params.gate.max_see_through || v.support() < params.gate.min_support
+    };
+    let mut chosen_view = view_of(&fine.scan_from_sample);
+    let twin_radius = model.scales.feature_radius_mm;
+    let mut twin: Option<f64> = None;
+    // Every candidate through the cheap screens (in parallel, each on its own): the pose as
+    // it is (the coarse stage's own), then after one short ICP at the feature level, scored
+    // there. The strongest go on first and at most REFINED of them through the fine ICP: one
+    // that screens weaker cannot win, and the count, not a clock, bounds the cost of a scan
+    // with many rivals, so the answer stays the same on any machine.
+    let mut screened: Vec<(usize, Iso3, f64)> = candidates
+        .par_iter()
+        .enumerate()
+        .filter_map(|(k, alt)| {
+            if k < verified && ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
+                return None;
+            }
+            let pose = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
+            let f = ransac::evaluate(model, &feats, pose).fitness;
+            (f >= main_screen - 0.05).then_some((k, pose, f))
+        })
+        .collect();
+    screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
+    let mut refined: Vec<Iso3> = Vec::new();
+    for (_, screened, _) in screened {
+        let fpts = &model.feature_level.cloud.points;
         // Already in the chosen pose's basin (the feature-level ICP lands within a few
-        // hundredths of a mm of it): the fine refinement would only confirm that.
-        if math::rms_between(&model.feature_level.cloud.points, &screened, &fine.scan_from_sample) <= d_in {
+        // hundredths of a mm of it), or in one refined before: the fine refinement would only
+        // confirm that.
+        if math::rms_between(fpts, &screened, &fine.scan_from_sample) <= d_in
+            || refined.iter().any(|r| math::rms_between(fpts, &screened, r) <= d_in)
+        {
             continue;
         }
+        if refined.len() == REFINED {
+            break;
+        }
+        refined.push(screened);
         let r = icp::refine_fine(model, &feats, screened, params, 15);
         let offset = math::rms_between(&model.feature_level.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
         if offset <= d_in {
             continue; // the same pose, reached from elsewhere
         }
+        let rival_view = view_of(&r.scan_from_sample);
+        if contradicts(&rival_view) {
+            continue;
+        }
+        let twin_by = model.symmetries.iter().find(|s| {
+            math::rms_between(
+                &model.feature_level.cloud.points,
+                &r.scan_from_sample,
+                &(fine.scan_from_sample * s.motion),
+            ) <= twin_radius
+        });
+        let is_twin = twin_by.is_some();
+        let twin_fitness = twin_by.map(|s| s.fitness);
         let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
         // The rival's fitness and RMSE on the chosen pose's full-level scale.
         let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
@@ -134,31 +196,37 @@ pub fn register(
         let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
         let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
             && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
-        if apart.rival_clearly_better() || ((more || tighter) && !apart.chosen_clearly_better()) {
+        // A rival consistent with the free space replaces a choice that is not.
+        let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
+        // Between twins everything but the feature that breaks the symmetry is the same
+        // surface, so the few points only one of them explains decide.
+        let twin_better = is_twin && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
+        if freer || twin_better || apart.rival_clearly_better() || ((more || tighter) && !apart.chosen_clearly_better())
+        {
             let swapped = quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
-            rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped));
+            // A choice that contradicts the scan is no rival of its replacement.
+            if !contradicts(&chosen_view) {
+                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped));
+                twin = twin_fitness;
+            }
             quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
             chosen_sub = q;
             chosen_noise = noise_of(&fine.scan_from_sample);
+            chosen_view = rival_view;
         } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
             rival = Some((q_fitness, offset, q_rmse, apart));
+            twin = twin_fitness;
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
     quality.runner_up_rmse_mm = rival.map(|r| r.2);
     quality.runner_up_exclusive = rival.map(|r| r.3);
+    quality.runner_up_twin = rival.and(twin);
     timings.icp_ms += ms(t);
     let t = Instant::now();
-    let view = visibility::see_through(
-        model,
-        &feats.fine.points,
-        &fine.scan_from_sample,
-        params.viewpoint,
-        2.0 * model.scales.fine_voxel_mm,
-        2.0 * model.scales.voxel_mm,
-    );
+    let view = chosen_view;
     quality.see_through = view.fraction();
     quality.support = view.support();
     // The noise floor of single measurements, as the difference stage judges them (the fine
@@ -178,5 +246,6 @@ pub fn register(
         scales: model.scales,
         scan_spacing_mm: feats.spacing_mm,
         timings,
+        symmetries: model.symmetries.clone(),
     })
 }

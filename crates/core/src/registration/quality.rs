@@ -37,6 +37,11 @@ pub struct Quality {
     /// The scan points that pose and the chosen one explain apart at the noise floor
     /// ([`exclusive_inliers`]).
     pub runner_up_exclusive: Option<Exclusive>,
+    /// When that pose differs from the chosen one by a symmetry of the sample
+    /// ([`super::SampleSymmetry`]), the symmetry's self-fitness: at
+    /// [`super::EXACT_SYMMETRY`] or more no scan can tell the two apart (one answer); below,
+    /// only the feature that breaks the symmetry can, where the scan shows it.
+    pub runner_up_twin: Option<f64>,
     /// Fraction of the judged scan points that lie behind the registered sample's visible
     /// surface (a scanner cannot see through material; see `visibility`). 0 when not measured.
     pub see_through: f64,
@@ -51,6 +56,23 @@ pub struct Quality {
     /// measured.
     pub noise_mm: f64,
 }
+
+impl Quality {
+    /// Share of the scan points farther than [`NEAR_SAMPLE_MM`] from the registered sample:
+    /// the table, a fixture, other objects — what the part cannot explain at any pose.
+    pub fn clutter(&self) -> f64 {
+        if self.local_fitness > 0.0 {
+            (1.0 - self.fitness / self.local_fitness).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Points (of the ICP subset of the scan) that one of two twin poses must explain beyond twice
+/// the other's own to be told apart from it: a boss that breaks a housing's half-turn symmetry
+/// showed as 7.
+pub const TWIN_POINTS: usize = 5;
 
 /// Reach (mm) of [`Quality::local_fitness`]: scan points farther than this from every
 /// registered sample point are clutter, whatever the pose.
@@ -138,6 +160,7 @@ pub fn measure(
         runner_up_offset_mm: None,
         runner_up_rmse_mm: None,
         runner_up_exclusive: None,
+        runner_up_twin: None,
         see_through: 0.0,
         support: 1.0,
         noise_mm: 0.0,
@@ -210,6 +233,13 @@ impl Exclusive {
     /// difference cloud and the same paths.
     pub fn same_surface(&self) -> bool {
         self.chosen_only + self.rival_only <= self.distinct()
+    }
+
+    /// Nearly the same points: at most 2 % of them explained by one pose alone. Between two
+    /// poses a symmetry of the sample relates, that is the sampling of the two surfaces, not
+    /// a feature of the part.
+    pub fn nearly_same_surface(&self) -> bool {
+        self.chosen_only + self.rival_only <= (self.compared / 50).max(self.distinct())
     }
 
     /// The chosen pose explains clearly more: at least twice the rival's own points and a
@@ -310,6 +340,15 @@ pub enum GateFailure {
         /// RMS offset between the two poses (mm).
         offset_mm: f64,
     },
+    /// The part is symmetric but for a feature the scan does not show: a twin pose, by a near
+    /// symmetry of the sample, explains the scan as well.
+    #[error("registration ambiguous: the part is symmetric but for a feature this view does not show (a motion carries {:.1} % of the sample onto itself), so a pose {offset_mm:.1} mm away explains the scan as well — scan the side with the feature that breaks the symmetry", symmetry_fitness * 100.0)]
+    HiddenAsymmetry {
+        /// RMS offset between the two poses (mm).
+        offset_mm: f64,
+        /// Self-fitness of the symmetry relating them.
+        symmetry_fitness: f64,
+    },
     /// The scan sees through the registered sample: a wrong pose.
     #[error("registration contradicts the scan: {:.0} % of the scan points lie behind the registered sample's surface (at most {:.0} % allowed), which a scanner cannot see; the pose is wrong — is this the right workpiece?", fraction * 100.0, max * 100.0)]
     SeesThrough {
@@ -368,9 +407,21 @@ impl QualityGate {
             // At the noise floor: the same surface under the scan (a symmetry of the part:
             // the same difference, the same path), or the chosen pose explaining clearly more
             // of it, is no ambiguity.
-            let told_apart = q.runner_up_exclusive.is_some_and(|e| e.same_surface() || e.chosen_clearly_better());
+            // A twin by an exact symmetry of the sample is the same answer when the two
+            // differ only by the sampling of their surfaces; a twin by a near symmetry is told
+            // apart only by the feature that breaks it.
+            let told_apart = q.runner_up_exclusive.is_some_and(|e| match q.runner_up_twin {
+                Some(f) if f >= super::EXACT_SYMMETRY => {
+                    e.same_surface() || e.nearly_same_surface() || e.chosen_clearly_better()
+                }
+                Some(_) => e.chosen_only >= 2 * e.rival_only + TWIN_POINTS,
+                None => e.same_surface() || e.chosen_clearly_better(),
+            });
             if rival >= q.fitness - self.ambiguity_margin && as_precise && !told_apart {
-                return Err(GateFailure::Ambiguous { fitness: q.fitness, rival, offset_mm });
+                return Err(match q.runner_up_twin.filter(|f| *f < super::EXACT_SYMMETRY) {
+                    Some(symmetry_fitness) => GateFailure::HiddenAsymmetry { offset_mm, symmetry_fitness },
+                    None => GateFailure::Ambiguous { fitness: q.fitness, rival, offset_mm },
+                });
             }
         }
         let max = self.max_rmse_for(q);
@@ -397,6 +448,7 @@ mod tests {
             runner_up_offset_mm: Some(20.0),
             runner_up_rmse_mm: rival_rmse,
             runner_up_exclusive: None,
+            runner_up_twin: None,
             see_through: 0.0,
             support: 1.0,
             local_fitness: 0.0,

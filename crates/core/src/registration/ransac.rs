@@ -32,22 +32,47 @@ pub type Match = (usize, usize);
 /// the one-way matches when fewer than 30 are mutual. Points with an empty histogram match
 /// nothing.
 pub fn feature_matches(model: &SampleModel, feats: &ScanFeatures) -> Vec<Match> {
-    let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
-    // Index maps, not poses: the nearest sample feature of each scan point, and back.
-    let (nearest_sample, nearest_scan) = mutual_nearest(&feats.projected, &model.projected);
-    let one_way: Vec<Match> = nearest_sample
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| usable(&feats.features[*i]))
-        .filter_map(|(i, m)| m.map(|(j, _)| (j, i)))
-        .filter(|&(j, _)| usable(&model.features[j]))
-        .collect();
-    let mutual: Vec<Match> =
-        one_way.iter().copied().filter(|&(j, i)| nearest_scan[j].is_some_and(|(back, _)| back == i)).collect();
-    if mutual.len() >= 30 {
-        mutual
-    } else {
-        one_way
+    MatchSets::new(model, feats).for_ransac()
+}
+
+/// The one-way FPFH matches of every scan point, each with its descriptor distance and
+/// whether it is mutual.
+struct MatchSets {
+    one_way: Vec<(Match, f32, bool)>,
+}
+
+impl MatchSets {
+    fn new(model: &SampleModel, feats: &ScanFeatures) -> Self {
+        let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
+        // Index maps, not poses: the nearest sample feature of each scan point, and back.
+        let (nearest_sample, nearest_scan) = mutual_nearest(&feats.projected, &model.projected);
+        let one_way = nearest_sample
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| usable(&feats.features[*i]))
+            .filter_map(|(i, m)| m.map(|(j, d)| ((j, i), d)))
+            .filter(|&((j, _), _)| usable(&model.features[j]))
+            .map(|((j, i), d)| ((j, i), d, nearest_scan[j].is_some_and(|(back, _)| back == i)))
+            .collect();
+        Self { one_way }
+    }
+
+    /// RANSAC's matches: the mutual ones, or all when fewer than 30 are mutual.
+    fn for_ransac(&self) -> Vec<Match> {
+        let mutual: Vec<Match> = self.one_way.iter().filter(|m| m.2).map(|m| m.0).collect();
+        if mutual.len() >= 30 {
+            mutual
+        } else {
+            self.one_way.iter().map(|m| m.0).collect()
+        }
+    }
+
+    /// Every match, the mutual ones first, each group by descriptor distance (then scan
+    /// index): the consistency graph takes the head of this list.
+    fn ranked(&self) -> Vec<Match> {
+        let mut all: Vec<&(Match, f32, bool)> = self.one_way.iter().collect();
+        all.sort_by(|a, b| b.2.cmp(&a.2).then(a.1.total_cmp(&b.1)).then(a.0 .1.cmp(&b.0 .1)));
+        all.into_iter().map(|m| m.0).collect()
     }
 }
 
@@ -59,21 +84,72 @@ struct Hypothesis {
     scan_from_sample: Iso3,
 }
 
-fn quick_score(model: &SampleModel, probe: &[Pt3], scan_from_sample: &Iso3, eps: f32) -> f64 {
+fn quick_score(model: &SampleModel, probe: &[(Pt3, Vec3)], scan_from_sample: &Iso3, eps: f32) -> f64 {
     let inv = scan_from_sample.inverse();
-    let hits =
-        probe.iter().filter(|q| model.feature_level.grid.nearest_within(&to_f32(&(inv * *q)), eps).is_some()).count();
+    let normals = model.feature_level.normals();
+    let hits = probe
+        .iter()
+        .filter(|(q, n)| {
+            model
+                .feature_level
+                .grid
+                .nearest_within(&to_f32(&(inv * q)), eps)
+                .is_some_and(|nb| faces_alike(normals.get(nb.index), &(inv.rotation * n)))
+        })
+        .count();
     hits as f64 / probe.len().max(1) as f64
+}
+
+/// Does a scan point's normal (moved into the sample frame) face the same side as the sample
+/// point it lies on? A pose that lays the scan on the inside of the sample's surface — the
+/// part turned inside out, the scan on its back faces — puts every point on the surface with
+/// the normals opposed; counting such points made a flipped pose look as good as the right
+/// one. A sample without normals accepts every point.
+fn faces_alike(sample_normal: Option<&[f32; 3]>, scan_normal: &Vec3) -> bool {
+    sample_normal.is_none_or(|n| to_vec(n).dot(scan_normal) > 0.0)
 }
 
 fn count_inliers(t: &Iso3, pairs: &[(Pt3, Pt3)], eps2: f64) -> usize {
     pairs.iter().filter(|(s, q)| (t * s - q).norm_squared() <= eps2).count()
 }
 
-/// Runs the default coarse registration. Never fails: with no usable matches it returns the
-/// identity with zero fitness, which the quality gate then refuses.
+/// Runs the default coarse registration: RANSAC over the mutual matches, and the
+/// consistency-graph solver ([`super::clique`]) over the best of all matches; every
+/// hypothesis of either is verified by the same geometric fitness, the best first. Never
+/// fails: with no usable matches it returns the identity with zero fitness, which the quality
+/// gate then refuses.
 pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &RegistrationParams) -> CoarseResult {
-    ransac_over(model, feats, &feature_matches(model, feats), params)
+    let sets = MatchSets::new(model, feats);
+    let mut result = ransac_over(model, feats, &sets.for_ransac(), params);
+    let graph = super::clique::clique_hypotheses(model, feats, &sets.ranked());
+    let voxel = model.scales.voxel_mm;
+    let known: Vec<Iso3> =
+        std::iter::once(result.scan_from_sample).chain(result.alternatives.iter().map(|a| a.0)).collect();
+    let fresh: Vec<(Iso3, usize)> = graph
+        .into_iter()
+        .filter(|(pose, _)| {
+            known.iter().all(|k| {
+                let delta = k.inverse() * pose;
+                delta.translation.vector.norm() >= voxel || delta.rotation.angle() >= 0.05
+            })
+        })
+        .collect();
+    let scored: Vec<(CoarseResult, usize)> =
+        fresh.into_par_iter().map(|(pose, size)| (evaluate(model, feats, pose), size)).collect();
+    for (r, size) in scored {
+        if r.fitness > result.fitness {
+            let previous = (result.scan_from_sample, result.fitness);
+            result.alternatives.insert(0, previous);
+            result.scan_from_sample = r.scan_from_sample;
+            result.fitness = r.fitness;
+            result.rmse_mm = r.rmse_mm;
+            result.inliers = size;
+        } else {
+            let at = result.alternatives.partition_point(|a| a.1 >= r.fitness);
+            result.alternatives.insert(at, (r.scan_from_sample, r.fitness));
+        }
+    }
+    result
 }
 
 /// [`coarse_ransac`] over given matches `(sample index, scan index)` into the two feature
@@ -105,7 +181,15 @@ pub fn ransac_over(
     // not by how many feature matches agree: on smooth parts a wrong pose can gather as many
     // agreeing matches as the right one, but not as much of the surface.
     let probe_stride = feats.feature_level.cloud.len().div_ceil(256).max(1);
-    let probe: Vec<Pt3> = feats.feature_level.cloud.points.iter().step_by(probe_stride).map(to_point).collect();
+    let probe: Vec<(Pt3, Vec3)> = feats
+        .feature_level
+        .cloud
+        .points
+        .iter()
+        .zip(feats.feature_level.normals())
+        .step_by(probe_stride)
+        .map(|(p, n)| (to_point(p), to_vec(n)))
+        .collect();
     let mut best: Vec<Hypothesis> = Vec::new();
     let mut needed = params.max_iterations;
     let mut drawn = 0;
@@ -221,23 +305,29 @@ pub fn ransac_over(
 }
 
 /// Geometric fitness and RMSE of `scan_from_sample` at the feature level: the fraction of
-/// scan feature-level points with a sample feature-level point within 1.5 voxels.
+/// scan feature-level points with a sample feature-level point within 1.5 voxels whose normal
+/// faces the same side.
 pub fn evaluate(model: &SampleModel, feats: &ScanFeatures, scan_from_sample: Iso3) -> CoarseResult {
     let inv = scan_from_sample.inverse();
     let d_max = (1.5 * model.scales.voxel_mm) as f32;
     let pts = &feats.feature_level.cloud.points;
+    let scan_normals = feats.feature_level.normals();
+    let sample_normals = model.feature_level.normals();
     let parts: Vec<(usize, f64)> = pts
         .par_chunks(1024)
-        .map(|c| {
+        .enumerate()
+        .map(|(c, chunk)| {
             let mut n = 0;
             let mut s = 0.0;
-            for q in c {
+            for (k, q) in chunk.iter().enumerate() {
                 let p = to_f32(&inv.transform_point(&to_point(q)));
-                if let Some(nb) = model.feature_level.grid.nearest_within(&p, d_max) {
-                    {
-                        n += 1;
-                        s += f64::from(nb.distance).powi(2);
-                    }
+                let Some(nb) = model.feature_level.grid.nearest_within(&p, d_max) else { continue };
+                let alike = scan_normals
+                    .get(c * 1024 + k)
+                    .is_none_or(|nq| faces_alike(sample_normals.get(nb.index), &(inv.rotation * to_vec(nq))));
+                if alike {
+                    n += 1;
+                    s += f64::from(nb.distance).powi(2);
                 }
             }
             (n, s)

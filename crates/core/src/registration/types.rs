@@ -122,10 +122,10 @@ pub struct RegistrationTimings {
     pub features_ms: f64,
     /// Coarse registration.
     pub coarse_ms: f64,
-    /// ICP, all levels.
+    /// ICP, all levels, and the runner-up screen (each rival's ICP, fitness, RMSE and
+    /// free-space check).
     pub icp_ms: f64,
-    /// The free-space check of the chosen pose (`visibility`); fitness and RMSE of the
-    /// poses are in `icp_ms`.
+    /// The noise floor of the chosen pose.
     pub quality_ms: f64,
     /// Everything.
     pub total_ms: f64,
@@ -169,4 +169,7 @@ pub struct Registration {
     pub scan_spacing_mm: f64,
     /// Stage timings.
     pub timings: RegistrationTimings,
+    /// The sample's own symmetries ([`super::SampleModel::symmetries`]): poses that differ by an
+    /// exact one cannot be told apart by any scan.
+    pub symmetries: Vec<super::SampleSymmetry>,
 }

@@ -23,7 +23,8 @@ pub struct SeeThrough {
     pub judged: usize,
     /// Of those, points more than the tolerance behind the surface.
     pub behind: usize,
-    /// Angular bins of the registered sample's visible surface.
+    /// Angular bins of the registered sample's visible surface within the scan's field of
+    /// view (the extent of the scan's viewing directions).
     pub surface_bins: usize,
     /// Of those, bins holding no scan point at or in front of the surface: sample surface the
     /// scanner should have seen and did not (a wrong pose set on clutter leaves most of the
@@ -97,7 +98,39 @@ pub fn see_through(
         let (i, j) = bin(u, v);
         near.entry(key(i, j)).and_modify(|d| *d = d.min(r)).or_insert(r);
     }
-    let mut out = SeeThrough { surface_bins: near.len(), ..SeeThrough::default() };
+    // The scanner's field of view, as the scan's own extent in viewing directions (2nd to
+    // 98th percentile in each, so that a few outliers do not widen it): sample surface outside
+    // it was never in view (a narrow window onto a large part), so it neither supports nor
+    // contradicts the pose.
+    let (mut is, mut js): (Vec<i64>, Vec<i64>) = scan
+        .iter()
+        .filter_map(|q| {
+            let d = to_point(q) - vp;
+            (d.z > 0.0).then(|| bin(d.x / d.z, d.y / d.z))
+        })
+        .unzip();
+    let extent = |v: &mut Vec<i64>| -> (i64, i64) {
+        if v.is_empty() {
+            return (i64::MIN, i64::MAX);
+        }
+        let n = v.len();
+        let lo = *v.select_nth_unstable(n / 50).1;
+        let hi = *v.select_nth_unstable(n - 1 - n / 50).1;
+        (lo, hi)
+    };
+    let (ilo, ihi) = extent(&mut is);
+    let (jlo, jhi) = extent(&mut js);
+    let (lo, hi) = ((ilo, jlo), (ihi, jhi));
+    let in_view = |i: i64, j: i64| i >= lo.0 && i <= hi.0 && j >= lo.1 && j <= hi.1;
+    let mut surface_in_view: FastMap<u64, ()> = FastMap::default();
+    for &(u, v, _) in &front {
+        let (i, j) = bin(u, v);
+        if in_view(i, j) {
+            surface_in_view.insert(key(i, j), ());
+        }
+    }
+    let surface_in_view = surface_in_view.len();
+    let mut out = SeeThrough { surface_bins: surface_in_view, ..SeeThrough::default() };
     let mut seen: FastMap<u64, ()> = FastMap::default();
     'points: for q in scan {
         let d = to_point(q) - vp;
@@ -105,7 +138,7 @@ pub fn see_through(
             continue;
         }
         let (i, j) = bin(d.x / d.z, d.y / d.z);
-        if near.get(&key(i, j)).is_some_and(|&r| d.norm() <= r + tolerance_mm) {
+        if in_view(i, j) && near.get(&key(i, j)).is_some_and(|&r| d.norm() <= r + tolerance_mm) {
             seen.insert(key(i, j), ());
         }
         let mut farthest = f64::NEG_INFINITY;
@@ -122,7 +155,7 @@ pub fn see_through(
             out.behind += 1;
         }
     }
-    out.empty_bins = out.surface_bins - seen.len();
+    out.empty_bins = out.surface_bins.saturating_sub(seen.len());
     out
 }
 

@@ -216,6 +216,17 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
             noise_mm: reg.quality.noise_mm,
             support: reg.quality.support,
             see_through: reg.quality.see_through,
+            symmetric: reg.symmetries.iter().any(|s| s.is_exact()),
+            symmetries: reg
+                .symmetries
+                .iter()
+                .map(|s| proto::SampleSymmetry {
+                    motion: iso_to_row_major(&s.motion).to_vec(),
+                    fitness: s.fitness,
+                    exact: s.is_exact(),
+                })
+                .collect(),
+            clutter: reg.quality.clutter(),
         }),
         targets: r.targets.iter().map(target).collect(),
         difference_points: r.difference_points as u64,

@@ -108,6 +108,27 @@ fn build(family: PartFamily, seed: u64) -> Built {
     }
 }
 
+/// A part whose symmetry is known by construction: a 120 × 70 × 30 mm box (edges rounded by
+/// 2 mm) with a Ø30 × 12 mm boss in the middle of its top face (+z) — exactly symmetric under
+/// a half turn about z — and, with `hole`, a blind Ø8 × 10 mm hole in the top face 35 mm off
+/// centre, which breaks that symmetry where a scan sees the top. Meshed like
+/// [`procedural_part`]; the box's center is the origin.
+pub fn boss_box(hole: bool) -> ProceduralPart {
+    let body = boxed([0.0; 3], [60.0, 35.0, 15.0], 2.0);
+    let boss = Solid::CylinderZ { center: [0.0, 0.0, 20.5], radius: 15.0, height: 13.0 };
+    let mut solid = Solid::Union(vec![body, boss], 1.0);
+    let symmetry = if hole {
+        let bore = Solid::CylinderZ { center: [35.0, 15.0, 15.0], radius: 4.0, height: 20.0 };
+        solid = Solid::Difference(Box::new(solid), vec![bore], 0.0);
+        Symmetry::AlmostSymmetric(2)
+    } else {
+        Symmetry::Rotational(2)
+    };
+    let (lo, hi) = ([-61.0, -36.0, -16.0], [61.0, 36.0, 28.0]);
+    let mesh = nets::mesh_solid(&solid, lo, hi, 122.0 / 140.0);
+    ProceduralPart { family: PartFamily::Housing, symmetry, mesh }
+}
+
 /// A part of a family chosen by `seed` (each family equally often over consecutive seeds).
 pub fn random_part(seed: u64) -> ProceduralPart {
     procedural_part(PartFamily::ALL[(seed % PartFamily::ALL.len() as u64) as usize], seed)

@@ -1,0 +1,195 @@
+//! Symmetric parts: the sample's own symmetries are found when its model is built; twin
+//! poses by an exact symmetry put the same surface under the scan and are one answer; a
+//! feature that breaks a symmetry decides the pose where the scan shows it, and where it does
+//! not, Detect refuses and says why. A narrow view with outliers, and a table with a second
+//! object beside the part, still register.
+
+use std::f64::consts::PI;
+
+use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
+use grindvis_core::math::{rms_between, Iso3};
+use grindvis_core::registration::{register, GateFailure, RegistrationParams, SampleModel, SampleSymmetry};
+use grindvis_synth::{
+    boss_box, builtin_part, distance_to_polyline, generate, RidgeSpec, ScannerModel, Scene, SceneParams, TriMesh,
+};
+use nalgebra::Vector3;
+
+/// The part turned so that its top face (+z, with the boss) faces the scanner.
+fn top_up(mesh: &TriMesh) -> TriMesh {
+    mesh.transformed(&Iso3::rotation(Vector3::x() * PI))
+}
+
+/// A scene of `mesh` nearly in its own orientation (the scanner looks along +z, so it sees
+/// the mesh's −z side), with `beads` beads of 30 mm.
+fn scene(mesh: &TriMesh, seed: u64, beads: usize) -> Scene {
+    let ridges = vec![RidgeSpec { length_mm: 30.0, ..RidgeSpec::default() }; beads];
+    generate(mesh, &SceneParams { ridges, max_rotation_deg: 20.0, ..SceneParams::with_seed(seed) })
+}
+
+/// The half turn about the part's z axis among `symmetries`.
+fn half_turn(symmetries: &[SampleSymmetry]) -> Option<&SampleSymmetry> {
+    symmetries.iter().find(|s| {
+        let axis = s.motion.rotation.axis().map_or(0.0, |a| a.z.abs());
+        axis > 0.99 && (s.motion.rotation.angle() - PI).abs() < 2f64.to_radians()
+    })
+}
+
+/// RMS distance (mm) of the sample between the chosen pose and the truth, or the truth moved
+/// by any of `symmetries`, whichever is nearest.
+fn pose_error_up_to(scene: &Scene, chosen: &Iso3, symmetries: &[SampleSymmetry]) -> f64 {
+    let pts = &scene.sample.points;
+    std::iter::once(Iso3::identity())
+        .chain(symmetries.iter().map(|s| s.motion))
+        .map(|m| rms_between(pts, chosen, &(scene.scan_from_sample * m)))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Largest and mean distance (mm) of the target's path from the nearest true crest.
+fn off_crest(scene: &Scene, r: &DetectResult, t: usize) -> (f64, f64) {
+    let crests: Vec<Vec<Vector3<f64>>> =
+        scene.ridges.iter().map(|r| r.crest.iter().map(|p| Vector3::from(*p)).collect()).collect();
+    let d: Vec<f64> = r.targets[t]
+        .path
+        .iter()
+        .map(|p| crests.iter().map(|c| distance_to_polyline(&p.position, c).0).fold(f64::INFINITY, f64::min))
+        .collect();
+    (d.iter().copied().fold(0.0, f64::max), d.iter().sum::<f64>() / d.len().max(1) as f64)
+}
+
+#[test]
+fn an_exactly_symmetric_box_is_flagged_and_answered_with_its_path() {
+    let mesh = top_up(&boss_box(false).mesh);
+    let params = DetectParams::default();
+    for seed in [1u64, 2, 3] {
+        let scene = scene(&mesh, seed, 1);
+        let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+        let turn = half_turn(&model.symmetries).unwrap_or_else(|| panic!("seed {seed}: {:?}", model.symmetries));
+        assert!(turn.is_exact(), "seed {seed}: the half turn carries only {:.3} of the box onto itself", turn.fitness);
+        let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(r.registration.symmetries.iter().any(SampleSymmetry::is_exact), "seed {seed}: not flagged");
+        let err = pose_error_up_to(&scene, &r.registration.scan_from_sample, &model.symmetries);
+        assert!(err <= 0.1, "seed {seed}: pose {err:.3} mm from the truth and its twins");
+        assert_eq!(r.targets.len(), 1, "seed {seed}: one bead");
+        let (max, mean) = off_crest(&scene, &r, 0);
+        assert!(mean <= 0.3 && max <= 1.0, "seed {seed}: path {mean:.3} / {max:.3} mm off the crest");
+    }
+}
+
+#[test]
+fn a_hole_that_breaks_the_symmetry_decides_where_it_is_seen_and_refuses_where_not() {
+    let part = boss_box(true);
+    let params = DetectParams::default();
+    // The top faces the scanner: the hole is in view, and only the true pose explains it.
+    let mesh = top_up(&part.mesh);
+    for seed in [4u64, 5] {
+        let scene = scene(&mesh, seed, 0);
+        let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+        let turn = half_turn(&model.symmetries).unwrap_or_else(|| panic!("seed {seed}: {:?}", model.symmetries));
+        assert!(!turn.is_exact() && turn.fitness > 0.9, "seed {seed}: half turn self-fitness {:.3}", turn.fitness);
+        let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let err = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+        assert!(err <= 0.1, "seed {seed}: pose {err:.3} mm off");
+        assert!(r.targets.is_empty(), "seed {seed}: {} targets on a clean part", r.targets.len());
+    }
+    // The bottom faces the scanner: nothing in view tells the half turn apart.
+    for seed in [6u64, 7] {
+        let scene = scene(&part.mesh, seed, 0);
+        let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+        match detect(&model, &scene.scan, &params) {
+            Err(DetectError::Unreliable { failure, .. }) => assert!(
+                matches!(failure, GateFailure::HiddenAsymmetry { .. } | GateFailure::Ambiguous { .. }),
+                "seed {seed}: refused for another reason: {failure}"
+            ),
+            Err(e) => panic!("seed {seed}: {e}"),
+            Ok(r) => panic!(
+                "seed {seed}: answered a view that cannot tell the pose, {:.3} mm off ({:?}; symmetries {:?})",
+                rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample),
+                r.registration.quality,
+                model.symmetries.iter().map(|s| s.fitness).collect::<Vec<_>>()
+            ),
+        }
+    }
+}
+
+/// A window of about 13 % of the sample's surface, with 2 % outliers: registered right, or
+/// refused where the window shows too little to fix the pose — never accepted wrong.
+#[test]
+fn a_narrow_view_with_outliers_registers() {
+    let mesh = builtin_part();
+    let mut registered = 0;
+    let seeds = [11u64, 12, 13, 14, 15];
+    for seed in seeds {
+        let mut scene = generate(&mesh, &SceneParams { ridges: vec![], ..SceneParams::with_seed(seed) });
+        // A narrower field of view: keep the scan points whose viewing direction lies in a
+        // square window around one point's, sized to 13 % of the sample's points (both are
+        // sampled at the same spacing).
+        let keep = (0.13 * scene.sample.points.len() as f64) as usize;
+        let dir = |p: &[f32; 3]| (p[0] / p[2], p[1] / p[2]);
+        let center = dir(&scene.scan.points[scene.scan.points.len() / 3]);
+        let off = |p: &[f32; 3]| {
+            let (u, v) = dir(p);
+            (u - center.0).abs().max((v - center.1).abs())
+        };
+        let mut by_distance: Vec<[f32; 3]> = scene.scan.points.clone();
+        by_distance.sort_by(|a, b| off(a).total_cmp(&off(b)));
+        by_distance.truncate(keep.min(by_distance.len()));
+        let (lo, hi) = by_distance.iter().fold(([f32::MAX; 3], [f32::MIN; 3]), |(lo, hi), p| {
+            ([0, 1, 2].map(|k| lo[k].min(p[k])), [0, 1, 2].map(|k| hi[k].max(p[k])))
+        });
+        let mut rng = grindvis_core::rng::Rng::new(seed);
+        let outliers = by_distance.len() / 50;
+        for _ in 0..outliers {
+            by_distance.push([0, 1, 2].map(|k| rng.range(f64::from(lo[k]) - 10.0, f64::from(hi[k]) + 10.0) as f32));
+        }
+        scene.scan = grindvis_core::cloud::PointCloud::from_points(by_distance);
+        let params = RegistrationParams::default();
+        let model = SampleModel::build(&scene.sample, &params).unwrap();
+        let reg = register(&model, &scene.scan, &params).unwrap();
+        let err = rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
+        let verdict = params.gate.check(&reg.quality);
+        eprintln!("seed {seed}: pose {err:.3} mm off, verdict {verdict:?}");
+        if verdict.is_ok() {
+            // A window onto a smooth stretch may not determine the pose (a refusal), but an
+            // accepted pose must be right.
+            assert!(err <= 0.1, "seed {seed}: a narrow view passed the gate {err:.3} mm off");
+            registered += 1;
+        }
+    }
+    assert!(registered >= 4, "narrow views registered right: {registered} of {}", seeds.len());
+}
+
+/// A table under the part and a fixture block beside it, through the realistic scanner: the
+/// pose is right, and the response says how much of the scan was clutter.
+#[test]
+fn a_table_and_a_second_object_do_not_sink_the_registration() {
+    let mesh = builtin_part();
+    let params = DetectParams::default();
+    for seed in [21u64, 22] {
+        let scanner = ScannerModel { fixture: true, ..ScannerModel::default() };
+        let scene = generate(
+            &mesh,
+            &SceneParams { table: true, scanner: Some(scanner), ridges: vec![], ..SceneParams::with_seed(seed) },
+        );
+        let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+        let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let err = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+        assert!(err <= 0.1, "seed {seed}: pose {err:.3} mm off");
+        // The truth: scan points farther than 5 mm from the sample at the true pose.
+        let inv = scene.scan_from_sample.inverse();
+        let far = scene
+            .scan
+            .points
+            .iter()
+            .filter(|q| {
+                let p = inv * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
+                model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], 5.0).is_none()
+            })
+            .count();
+        let clutter_truth = far as f64 / scene.scan.points.len() as f64;
+        let clutter = r.registration.quality.clutter();
+        assert!(
+            (clutter - clutter_truth).abs() <= 0.1,
+            "seed {seed}: clutter {clutter:.3} reported, {clutter_truth:.3} true"
+        );
+    }
+}
