@@ -12,7 +12,8 @@
 //! and incidence-dependent noise along the ray, mixed pixels, multipath, 0–3 dropout patches,
 //! a fixture block beside the part in half of them, row/column order in half), the rest with
 //! the ideal scanner (isotropic range noise 0.02–0.05 mm, 0–3 % outliers);
-//! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal.
+//! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal; `SWEEP_SEEDS=2008,3002`
+//! reruns those scenes alone.
 //!
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
 //! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
@@ -162,6 +163,9 @@ fn main() {
     if let Ok(only) = std::env::var("SWEEP_PART") {
         parts.retain(|(_, name, _)| name.contains(only.as_str()));
     }
+    // `SWEEP_SEEDS=2008,3002` reruns those scenes alone.
+    let only_seeds: Option<Vec<u64>> =
+        std::env::var("SWEEP_SEEDS").ok().map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect());
     let params = DetectParams::default();
     let mut classes: BTreeMap<String, Tally> = BTreeMap::new();
     let mut total = Tally::default();
@@ -170,6 +174,9 @@ fn main() {
     for (index, name, source) in &parts {
         // Every scene its own seed, so no two parts share conditions.
         for seed in (first..first + per_part).map(|k| k + 1000 * *index as u64) {
+            if only_seeds.as_ref().is_some_and(|list| !list.contains(&seed)) {
+                continue;
+            }
             let sp = scene_params(seed, scanner);
             let (mesh, family_note) = match source {
                 Source::Mesh(m) => (m.clone(), String::new()),
@@ -271,8 +278,11 @@ fn judge(
                     let pose =
                         rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
                     format!(
-                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4}, support {:.3}; rival rmse {:?} mm]",
-                        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.support, q.runner_up_rmse_mm
+                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4}, support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms]",
+                        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.support, q.runner_up_rmse_mm, q.runner_up_exclusive, q.runner_up_twin,
+                        model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+                        registration.timings.coarse_ms,
+                        registration.timings.icp_ms,
                     )
                 }
                 _ => String::new(),
@@ -415,7 +425,7 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, support {:.3}, rival {:?}, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, support {:.3}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
         r.registration.quality.fitness,
         r.registration.quality.local_fitness,
@@ -424,6 +434,10 @@ fn judge(
         r.registration.quality.see_through,
         r.registration.quality.support,
         r.registration.quality.runner_up_exclusive,
+        r.registration.quality.runner_up_twin,
+        model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+        r.registration.timings.coarse_ms,
+        r.registration.timings.icp_ms,
         scene.ridges.len(),
         r.targets.len(),
         covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
