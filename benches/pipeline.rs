@@ -1,8 +1,11 @@
 //! Per-stage benchmark of the registration pipeline at 2 threads.
 //!
 //! `cargo bench --bench pipeline` (add `-- --quick` for the small scene only). Scenes: the
-//! built-in part scanned at ~100k and ~1.5M points; the sample is the part's surface with
-//! normals, built once. Prints the best of N runs per stage, writes the clouds and the figures
+//! built-in part scanned at ~100k and ~1.5M points by the ideal scanner, and at ~1.5M by the
+//! realistic one (range- and incidence-dependent noise, mixed pixels, multipath, dropout, a
+//! table and a fixture in view); the sample is the part's surface with normals, built once.
+//! Each scene also prints the floor of the job — loading the scan plus one nearest-neighbour
+//! pass of every scan point against the sample — and Detect's ratio to it. Prints the best of N runs per stage, writes the clouds and the figures
 //! to `target/bench-data/` for `benches/open3d_compare.py`.
 
 use grindvis_core::cloud::{
@@ -14,7 +17,7 @@ use grindvis_core::registration::{
     icp, ransac, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures,
 };
 use grindvis_io::{read_file, write_file};
-use grindvis_synth::{builtin_part, generate, SceneParams};
+use grindvis_synth::{builtin_part, generate, ScannerModel, SceneParams};
 
 mod common;
 use common::best_ms;
@@ -33,9 +36,12 @@ fn main() {
     let runs = if quick { 2 } else { 7 };
 
     let part = builtin_part();
-    let mut scenes = vec![("scan-100k", 0.33)];
+    let mut scenes = vec![("scan-100k", 0.33, false)];
     if !quick {
-        scenes.push(("scan-1.5M", 0.085));
+        scenes.push(("scan-1.5M", 0.085, false));
+        // The table and the fixture take most of a realistic view: at 0.18 mm the scan holds
+        // ~1.5M points, like the ideal scene at 0.085 mm.
+        scenes.push(("scan-1.5M-realistic", 0.18, true));
     }
     let params = RegistrationParams::default();
     let sample_scene = generate(&part, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() });
@@ -46,8 +52,12 @@ fn main() {
     write_file(&out_dir.join(sample_file), &sample_scene.sample).expect("write sample");
 
     let mut json_scenes = Vec::new();
-    for (name, spacing) in scenes {
-        let scene = generate(&part, &SceneParams { seed: 12, spacing_mm: spacing, ..SceneParams::default() });
+    for (name, spacing, realistic) in scenes {
+        let scanner = realistic.then(|| ScannerModel { fixture: true, ..ScannerModel::default() });
+        let scene = generate(
+            &part,
+            &SceneParams { seed: 12, spacing_mm: spacing, table: realistic, scanner, ..SceneParams::default() },
+        );
         let scan = &scene.scan;
         let scan_file = format!("{name}.ply");
         let path = out_dir.join(&scan_file);
@@ -128,6 +138,21 @@ fn main() {
             min_facing_cos: dparams.min_facing_cos,
         };
         let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
+        // The floor of the job: every scan point read and asked once for its nearest sample
+        // point (fine level, within the inlier distance, at the registered pose).
+        let d_in = feats.inlier_distance_mm as f32;
+        let (t_nn, _) = best_ms(runs, || {
+            use rayon::prelude::*;
+            let inv = reg.scan_from_sample.inverse();
+            scan.points
+                .par_iter()
+                .filter(|q| {
+                    let p = inv * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
+                    model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], d_in).is_some()
+                })
+                .count()
+        });
+        let floor = t_load + t_nn;
 
         println!(
             "\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})",
@@ -169,13 +194,19 @@ fn main() {
             det.difference_points
         );
         println!("  {:<28} {:>9.1} ms  (full resolution)", "difference cloud", t_diff);
+        println!(
+            "  {:<28} {:>9.1} ms  (load {t_load:.1} + one nearest-neighbour pass {t_nn:.1}); load + detect = {:.1} × the floor",
+            "floor of the job",
+            floor,
+            (t_load + t_detect) / floor.max(1e-9)
+        );
         json_scenes.push(serde_json::json!({
             "name": name, "scan_file": scan_file, "sample_file": sample_file, "points": scan.len(),
             "scales": {
                 "voxel_mm": v, "normal_radius_mm": model.scales.normal_radius_mm, "feature_radius_mm": model.scales.feature_radius_mm,
                 "fine_voxel_mm": model.scales.fine_voxel_mm, "inlier_distance_mm": feats.inlier_distance_mm,
             },
-            "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff},
+            "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff, "floor": floor},
         }));
     }
     let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });
