@@ -1,6 +1,7 @@
 //! The default coarse registration: mutual FPFH correspondences, RANSAC over them with
 //! pairwise edge-length prerejection, confidence-based early stop, a refit over all
-//! inliers, and verification of the best hypotheses by geometric fitness.
+//! inliers, and verification of the best hypotheses by geometric fitness (normals alike);
+//! the consistency-graph solver's hypotheses (`clique`) are verified and ranked with them.
 //!
 //! Each hypothesis is drawn from **two** oriented matches (point + normal): two oriented
 //! points fix a rigid motion, so a hypothesis is all-inlier with probability w² instead of

@@ -8,7 +8,8 @@ use crate::math::Iso3;
 /// Coarse (global) registration method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum CoarseMethod {
-    /// Mutual FPFH correspondences + RANSAC with prerejection (default).
+    /// Mutual FPFH correspondences + RANSAC with prerejection, beside the consistency-graph
+    /// solver over the best matches; the hypotheses of both verified alike (default).
     #[default]
     Ransac,
     /// The paper's SAC-IA followed by Levenberg–Marquardt.
