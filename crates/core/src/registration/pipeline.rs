@@ -68,9 +68,9 @@ pub fn register(
     // Refine the strongest other hypotheses too: a better one replaces the choice, and one
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
-    // (fitness, offset from the chosen pose, RMSE, points told apart) of the strongest
-    // other pose.
-    let mut rival: Option<(f64, f64, f64, quality::Exclusive)> = None;
+    // (fitness, offset from the chosen pose, RMSE, points told apart, self-fitness of the
+    // symmetry relating the two if any) of the strongest other pose.
+    let mut rival: Option<(f64, f64, f64, quality::Exclusive, Option<f64>)> = None;
     let coarse_target = icp::Target {
         points: &model.feature_level.cloud.points,
         normals: model.feature_level.normals(),
@@ -116,12 +116,13 @@ pub fn register(
     }
     // The free-space check of a pose: a pose that contradicts the scan cannot be the answer,
     // so it neither rivals the choice nor is kept as it.
+    let fov = visibility::FieldOfView::of(&feats.fine.points, params.viewpoint);
     let view_of = |pose: &Iso3| {
         visibility::see_through(
             model,
             &feats.fine.points,
+            &fov,
             pose,
-            params.viewpoint,
             2.0 * model.scales.fine_voxel_mm,
             2.0 * model.scales.voxel_mm,
         )
@@ -131,7 +132,7 @@ pub fn register(
     };
     let mut chosen_view = view_of(&fine.scan_from_sample);
     let twin_radius = model.scales.feature_radius_mm;
-    let mut twin: Option<f64> = None;
+    let fpts = &model.feature_level.cloud.points;
     // Every candidate through the cheap screens (in parallel, each on its own): the pose as
     // it is (the coarse stage's own), then after one short ICP at the feature level, scored
     // there. The strongest go on first and at most REFINED of them through the fine ICP: one
@@ -152,7 +153,6 @@ pub fn register(
     screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
     let mut refined: Vec<Iso3> = Vec::new();
     for (_, screened, _) in screened {
-        let fpts = &model.feature_level.cloud.points;
         // Already in the chosen pose's basin (the feature-level ICP lands within a few
         // hundredths of a mm of it), or in one refined before: the fine refinement would only
         // confirm that.
@@ -166,7 +166,7 @@ pub fn register(
         }
         refined.push(screened);
         let r = icp::refine_fine(model, &feats, screened, params, 15);
-        let offset = math::rms_between(&model.feature_level.cloud.points, &r.scan_from_sample, &fine.scan_from_sample);
+        let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
         if offset <= d_in {
             continue; // the same pose, reached from elsewhere
         }
@@ -174,15 +174,11 @@ pub fn register(
         if contradicts(&rival_view) {
             continue;
         }
-        let twin_by = model.symmetries.iter().find(|s| {
-            math::rms_between(
-                &model.feature_level.cloud.points,
-                &r.scan_from_sample,
-                &(fine.scan_from_sample * s.motion),
-            ) <= twin_radius
-        });
-        let is_twin = twin_by.is_some();
-        let twin_fitness = twin_by.map(|s| s.fitness);
+        let twin = model
+            .symmetries
+            .iter()
+            .find(|s| math::rms_between(fpts, &r.scan_from_sample, &(fine.scan_from_sample * s.motion)) <= twin_radius)
+            .map(|s| s.fitness);
         let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
         // The rival's fitness and RMSE on the chosen pose's full-level scale.
         let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
@@ -200,14 +196,13 @@ pub fn register(
         let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
         // Between twins everything but the feature that breaks the symmetry is the same
         // surface, so the few points only one of them explains decide.
-        let twin_better = is_twin && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
+        let twin_better = twin.is_some() && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
         if freer || twin_better || apart.rival_clearly_better() || ((more || tighter) && !apart.chosen_clearly_better())
         {
             let swapped = quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
             // A choice that contradicts the scan is no rival of its replacement.
             if !contradicts(&chosen_view) {
-                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped));
-                twin = twin_fitness;
+                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped, twin));
             }
             quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
@@ -215,15 +210,14 @@ pub fn register(
             chosen_noise = noise_of(&fine.scan_from_sample);
             chosen_view = rival_view;
         } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
-            rival = Some((q_fitness, offset, q_rmse, apart));
-            twin = twin_fitness;
+            rival = Some((q_fitness, offset, q_rmse, apart, twin));
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
     quality.runner_up_offset_mm = rival.map(|r| r.1);
     quality.runner_up_rmse_mm = rival.map(|r| r.2);
     quality.runner_up_exclusive = rival.map(|r| r.3);
-    quality.runner_up_twin = rival.and(twin);
+    quality.runner_up_twin = rival.and_then(|r| r.4);
     timings.icp_ms += ms(t);
     let t = Instant::now();
     let view = chosen_view;

@@ -57,19 +57,64 @@ fn key(i: i64, j: i64) -> u64 {
     ((i as u32 as u64) << 32) | (j as u32 as u64)
 }
 
+/// The bin of a key made by [`key`].
+fn unkey(k: u64) -> (i64, i64) {
+    (i64::from((k >> 32) as u32 as i32), i64::from(k as u32 as i32))
+}
+
+/// The scanner's field of view, as a scan's own extent in viewing directions from its
+/// viewpoint (2nd to 98th percentile of `x / z` and of `y / z`, so that a few outliers do
+/// not widen it). Sample surface outside it was never in view (a narrow window onto a large
+/// part), so it neither supports nor contradicts a pose. It depends on the scan alone: one
+/// per registration serves every pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldOfView {
+    /// The scanner origin in scan coordinates (it looks along +z).
+    pub viewpoint: [f64; 3],
+    /// `x / z` range of the viewing directions.
+    pub u: (f64, f64),
+    /// `y / z` range of the viewing directions.
+    pub v: (f64, f64),
+}
+
+impl FieldOfView {
+    /// The field of view of `scan` (scan frame) seen from `viewpoint`; unbounded when no
+    /// point lies in front of it.
+    pub fn of(scan: &[[f32; 3]], viewpoint: [f64; 3]) -> Self {
+        let vp = nalgebra::Point3::new(viewpoint[0], viewpoint[1], viewpoint[2]);
+        let (mut us, mut vs): (Vec<f64>, Vec<f64>) = scan
+            .iter()
+            .filter_map(|q| {
+                let d = to_point(q) - vp;
+                (d.z > 0.0).then(|| (d.x / d.z, d.y / d.z))
+            })
+            .unzip();
+        let extent = |v: &mut Vec<f64>| -> (f64, f64) {
+            if v.is_empty() {
+                return (f64::NEG_INFINITY, f64::INFINITY);
+            }
+            let n = v.len();
+            let lo = *v.select_nth_unstable_by(n / 50, f64::total_cmp).1;
+            let hi = *v.select_nth_unstable_by(n - 1 - n / 50, f64::total_cmp).1;
+            (lo, hi)
+        };
+        Self { viewpoint, u: extent(&mut us), v: extent(&mut vs) }
+    }
+}
+
 /// Counts the points of `scan` (scan frame) behind the surface of `model` moved by
-/// `scan_from_sample`, seen from `viewpoint` looking along +z: angular bins of `bin_mm` at
-/// the sample's median depth, points more than `tolerance_mm` behind. Points at or behind
-/// the viewpoint's plane are not judged.
+/// `scan_from_sample`, seen from the viewpoint of `fov` (the field of view of the same scan)
+/// looking along +z: angular bins of `bin_mm` at the sample's median depth, points more than
+/// `tolerance_mm` behind. Points at or behind the viewpoint's plane are not judged.
 pub fn see_through(
     model: &SampleModel,
     scan: &[[f32; 3]],
+    fov: &FieldOfView,
     scan_from_sample: &Iso3,
-    viewpoint: [f64; 3],
     bin_mm: f64,
     tolerance_mm: f64,
 ) -> SeeThrough {
-    let vp = nalgebra::Point3::new(viewpoint[0], viewpoint[1], viewpoint[2]);
+    let vp = nalgebra::Point3::new(fov.viewpoint[0], fov.viewpoint[1], fov.viewpoint[2]);
     let normals = model.fine.normals();
     // Front-facing sample points in the scan frame: (direction u, v, depth).
     let front: Vec<(f64, f64, f64)> = model
@@ -98,39 +143,11 @@ pub fn see_through(
         let (i, j) = bin(u, v);
         near.entry(key(i, j)).and_modify(|d| *d = d.min(r)).or_insert(r);
     }
-    // The scanner's field of view, as the scan's own extent in viewing directions (2nd to
-    // 98th percentile in each, so that a few outliers do not widen it): sample surface outside
-    // it was never in view (a narrow window onto a large part), so it neither supports nor
-    // contradicts the pose.
-    let (mut is, mut js): (Vec<i64>, Vec<i64>) = scan
-        .iter()
-        .filter_map(|q| {
-            let d = to_point(q) - vp;
-            (d.z > 0.0).then(|| bin(d.x / d.z, d.y / d.z))
-        })
-        .unzip();
-    let extent = |v: &mut Vec<i64>| -> (i64, i64) {
-        if v.is_empty() {
-            return (i64::MIN, i64::MAX);
-        }
-        let n = v.len();
-        let lo = *v.select_nth_unstable(n / 50).1;
-        let hi = *v.select_nth_unstable(n - 1 - n / 50).1;
-        (lo, hi)
-    };
-    let (ilo, ihi) = extent(&mut is);
-    let (jlo, jhi) = extent(&mut js);
-    let (lo, hi) = ((ilo, jlo), (ihi, jhi));
-    let in_view = |i: i64, j: i64| i >= lo.0 && i <= hi.0 && j >= lo.1 && j <= hi.1;
-    let mut surface_in_view: FastMap<u64, ()> = FastMap::default();
-    for &(u, v, _) in &front {
-        let (i, j) = bin(u, v);
-        if in_view(i, j) {
-            surface_in_view.insert(key(i, j), ());
-        }
-    }
-    let surface_in_view = surface_in_view.len();
-    let mut out = SeeThrough { surface_bins: surface_in_view, ..SeeThrough::default() };
+    // The field of view in bins (the bin of a percentile is the percentile of the bins).
+    let (lo, hi) = (bin(fov.u.0, fov.v.0), bin(fov.u.1, fov.v.1));
+    let in_view = |(i, j): (i64, i64)| i >= lo.0 && i <= hi.0 && j >= lo.1 && j <= hi.1;
+    let surface_bins = near.keys().filter(|&&k| in_view(unkey(k))).count();
+    let mut out = SeeThrough { surface_bins, ..SeeThrough::default() };
     let mut seen: FastMap<u64, ()> = FastMap::default();
     'points: for q in scan {
         let d = to_point(q) - vp;
@@ -138,7 +155,7 @@ pub fn see_through(
             continue;
         }
         let (i, j) = bin(d.x / d.z, d.y / d.z);
-        if in_view(i, j) && near.get(&key(i, j)).is_some_and(|&r| d.norm() <= r + tolerance_mm) {
+        if in_view((i, j)) && near.get(&key(i, j)).is_some_and(|&r| d.norm() <= r + tolerance_mm) {
             seen.insert(key(i, j), ());
         }
         let mut farthest = f64::NEG_INFINITY;
@@ -182,11 +199,15 @@ mod tests {
         let plate = |z: f32| -> Vec<[f32; 3]> {
             (0..100).flat_map(|i| (0..100).map(move |j| [i as f32 * 0.5 - 25.0, j as f32 * 0.5 - 25.0, z])).collect()
         };
-        let on = see_through(&model, &plate(400.0), &pose, [0.0; 3], 1.0, 2.0);
+        let judge = |z: f32| {
+            let scan = plate(z);
+            see_through(&model, &scan, &FieldOfView::of(&scan, [0.0; 3]), &pose, 1.0, 2.0)
+        };
+        let on = judge(400.0);
         assert!(on.judged > 8000 && on.behind == 0, "{on:?}");
-        let behind = see_through(&model, &plate(420.0), &pose, [0.0; 3], 1.0, 2.0);
+        let behind = judge(420.0);
         assert!(behind.fraction() > 0.99, "{behind:?}");
-        let front = see_through(&model, &plate(380.0), &pose, [0.0; 3], 1.0, 2.0);
+        let front = judge(380.0);
         assert_eq!(front.behind, 0, "{front:?}");
     }
 }
