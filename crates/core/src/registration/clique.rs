@@ -19,7 +19,8 @@ use rayon::prelude::*;
 
 use crate::math::{to_point, to_vec, Iso3, Pt3, Vec3};
 
-use super::{ransac::Match, rigid_fit, SampleModel, ScanFeatures};
+use super::ransac::{self, Match};
+use super::{rigid_fit, SampleModel, ScanFeatures};
 
 /// Matches the graph is built over (the mutual ones first, then the best of the rest).
 const MAX_NODES: usize = 2000;
@@ -88,11 +89,7 @@ pub(super) fn clique_hypotheses(model: &SampleModel, feats: &ScanFeatures, match
         }
         let pairs: Vec<(Pt3, Pt3)> = clique.iter().map(|&v| (node[v].0, node[v].1)).collect();
         let Some(pose) = gnc_tls(&pairs, voxel) else { continue };
-        let dup = out.iter().any(|(o, _)| {
-            let delta = o.inverse() * pose;
-            delta.translation.vector.norm() < voxel && delta.rotation.angle() < 0.05
-        });
-        if !dup {
+        if !out.iter().any(|(o, _)| ransac::same_pose(o, &pose, voxel)) {
             out.push((pose, clique.len()));
         }
         if out.len() == KEEP {

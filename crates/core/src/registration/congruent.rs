@@ -87,9 +87,7 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
         if f < MIN_SYMMETRY || distinct.len() == SYMMETRIES {
             break;
         }
-        if math::rms_between(pts, &m, &Iso3::identity()) > 2.0 * f64::from(apart)
-            && distinct.iter().all(|o| math::rms_between(pts, &m, o) > f64::from(apart))
-        {
+        if moves_apart(pts, &m, &distinct, f64::from(apart)) {
             distinct.push(m);
         }
     }
@@ -117,6 +115,15 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
         .collect();
     out.sort_by(|a, b| b.fitness.total_cmp(&a.fitness));
     out
+}
+
+/// Does motion `m` carry `pts` somewhere new: more than two `apart_mm` from where they are
+/// (less only slides them over themselves, which on smooth or flat faces always fits a
+/// little), and more than `apart_mm` from where each of `others` carries them (closer is
+/// the same copy)?
+fn moves_apart(pts: &[[f32; 3]], m: &Iso3, others: &[Iso3], apart_mm: f64) -> bool {
+    math::rms_between(pts, m, &Iso3::identity()) > 2.0 * apart_mm
+        && others.iter().all(|o| math::rms_between(pts, m, o) > apart_mm)
 }
 
 /// Feature-level points of the proposals' ICP.
@@ -236,13 +243,8 @@ pub(super) fn congruent_alternatives(
     let hypotheses = std::iter::once((found.scan_from_sample, found.fitness)).chain(found.alternatives);
     for (region_from_sample, f) in hypotheses {
         let m = region_from_sample;
-        // A copy lies clearly elsewhere: a motion that moves R by less than two feature radii
-        // slides it over itself (on smooth or flat faces that always fits a little), and
-        // two motions that differ by less than a feature radius are one copy.
-        if f >= 0.8
-            && math::rms_between(r_pts, &m, &Iso3::identity()) > 2.0 * f64::from(apart)
-            && motions.iter().all(|o| math::rms_between(r_pts, &m, o) > f64::from(apart))
-        {
+        // A copy covers most of R and lies clearly elsewhere.
+        if f >= 0.8 && moves_apart(r_pts, &m, &motions, f64::from(apart)) {
             motions.push(m);
         }
         if motions.len() == CONGRUENT {

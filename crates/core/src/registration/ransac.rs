@@ -77,6 +77,12 @@ impl MatchSets {
     }
 }
 
+/// Two hypotheses are one pose: they differ by less than a voxel and 0.05 rad (≈ 3°).
+pub(super) fn same_pose(a: &Iso3, b: &Iso3, voxel_mm: f64) -> bool {
+    let delta = a.inverse() * b;
+    delta.translation.vector.norm() < voxel_mm && delta.rotation.angle() < 0.05
+}
+
 struct Hypothesis {
     /// Geometric score on a fixed subsample of the scan (fraction within `eps`).
     score: f64,
@@ -126,15 +132,8 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
     let voxel = model.scales.voxel_mm;
     let known: Vec<Iso3> =
         std::iter::once(result.scan_from_sample).chain(result.alternatives.iter().map(|a| a.0)).collect();
-    let fresh: Vec<(Iso3, usize)> = graph
-        .into_iter()
-        .filter(|(pose, _)| {
-            known.iter().all(|k| {
-                let delta = k.inverse() * pose;
-                delta.translation.vector.norm() >= voxel || delta.rotation.angle() >= 0.05
-            })
-        })
-        .collect();
+    let fresh: Vec<(Iso3, usize)> =
+        graph.into_iter().filter(|(pose, _)| !known.iter().any(|k| same_pose(k, pose, voxel))).collect();
     let scored: Vec<(CoarseResult, usize)> =
         fresh.into_par_iter().map(|(pose, size)| (evaluate(model, feats, pose), size)).collect();
     for (r, size) in scored {
@@ -259,10 +258,7 @@ pub fn ransac_over(
     // geometrically on the feature-level clouds.
     let mut distinct: Vec<Hypothesis> = Vec::new();
     for h in best {
-        let dup = distinct.iter().any(|d| {
-            let delta = d.scan_from_sample.inverse() * h.scan_from_sample;
-            delta.translation.vector.norm() < voxel && delta.rotation.angle() < 0.05
-        });
+        let dup = distinct.iter().any(|d| same_pose(&d.scan_from_sample, &h.scan_from_sample, voxel));
         if !dup {
             distinct.push(h);
         }
