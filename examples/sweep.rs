@@ -256,6 +256,11 @@ fn main() {
     );
 }
 
+/// The self-fitness of each of the sample's symmetries, to 3 decimals.
+fn symmetry_fits(model: &SampleModel) -> Vec<f64> {
+    model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect()
+}
+
 /// Runs Detect on one scene and scores it: 0 right, 1 wrong, 2 refused. `counts` are the
 /// false targets, missed beads and targets on pits so far.
 #[allow(clippy::too_many_arguments)]
@@ -280,7 +285,7 @@ fn judge(
                     format!(
                         " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4}, support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms]",
                         q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.support, q.runner_up_rmse_mm, q.runner_up_exclusive, q.runner_up_twin,
-                        model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+                        symmetry_fits(model),
                         registration.timings.coarse_ms,
                         registration.timings.icp_ms,
                     )
@@ -435,7 +440,7 @@ fn judge(
         r.registration.quality.support,
         r.registration.quality.runner_up_exclusive,
         r.registration.quality.runner_up_twin,
-        model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+        symmetry_fits(model),
         r.registration.timings.coarse_ms,
         r.registration.timings.icp_ms,
         scene.ridges.len(),
