@@ -11,7 +11,31 @@ fn main() {
             .scaled_to_longest_side(std::env::var("SIZE").ok().and_then(|s| s.parse().ok()).unwrap_or(140.0)),
         Err(_) => builtin_part(),
     };
-    let scene = generate(&mesh, &SceneParams::with_seed(seed));
+    // `REALISTIC=0.18`: the realistic scanner with a table and a fixture at that spacing.
+    let realistic: Option<f64> = std::env::var("REALISTIC").ok().and_then(|s| s.parse().ok());
+    let scene = match realistic {
+        Some(spacing) => generate(
+            &mesh,
+            &SceneParams {
+                spacing_mm: spacing,
+                outlier_fraction: std::env::var("OUTLIERS").ok().and_then(|s| s.parse().ok()).unwrap_or(0.01),
+                table: std::env::var("NO_TABLE").is_err(),
+                scanner: std::env::var("IDEAL").is_err().then(|| grindvis_synth::ScannerModel {
+                    fixture: std::env::var("NO_FIXTURE").is_err(),
+                    mixed_pixel_fraction: std::env::var("MIXED").ok().and_then(|s| s.parse().ok()).unwrap_or(0.5),
+                    multipath_fraction: std::env::var("MULTIPATH").ok().and_then(|s| s.parse().ok()).unwrap_or(0.05),
+                    ..Default::default()
+                }),
+                ..SceneParams::with_seed(seed)
+            },
+        ),
+        None => generate(&mesh, &SceneParams::with_seed(seed)),
+    };
+    let mut kinds = std::collections::BTreeMap::new();
+    for k in &scene.kinds {
+        *kinds.entry(format!("{k:?}")).or_insert(0usize) += 1;
+    }
+    println!("scan points by kind: {kinds:?}");
     let fr: Option<f64> = std::env::var("FR").ok().and_then(|s| s.parse().ok());
     let vt: Option<f64> = std::env::var("VOX").ok().and_then(|s| s.parse().ok());
     let mut params = RegistrationParams { voxel_mm: vt, ..RegistrationParams::default() };
@@ -56,6 +80,17 @@ fn main() {
         t.elapsed(),
         rms_between(&scene.sample.points, &c.scan_from_sample, &truth)
     );
+    for _ in 0..2 {
+        let r = grindvis_core::registration::register(&model, &scene.scan, &params).unwrap();
+        println!(
+            "register: pose {:.4} mm, fitness {:.3}, support plane {:.3}, clutter {:.3}; {:?}",
+            rms_between(&scene.sample.points, &r.scan_from_sample, &truth),
+            r.quality.fitness,
+            r.quality.support_plane,
+            r.quality.clutter(),
+            r.timings
+        );
+    }
     feature_report(&model, &feats, &truth);
     normal_report(&model, &feats, &truth);
     self_match_report(&model);

@@ -8,9 +8,12 @@ use std::f64::consts::PI;
 
 use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
 use grindvis_core::math::{rms_between, Iso3};
-use grindvis_core::registration::{register, GateFailure, RegistrationParams, SampleModel, SampleSymmetry};
+use grindvis_core::registration::{
+    register, GateFailure, RegistrationParams, RegistrationTimings, SampleModel, SampleSymmetry, ScanFeatures,
+};
 use grindvis_synth::{
-    boss_box, builtin_part, distance_to_polyline, generate, RidgeSpec, ScannerModel, Scene, SceneParams, TriMesh,
+    boss_box, builtin_part, distance_to_polyline, generate, PointKind, RidgeSpec, ScannerModel, Scene, SceneParams,
+    TriMesh,
 };
 use nalgebra::Vector3;
 
@@ -159,7 +162,8 @@ fn a_narrow_view_with_outliers_registers() {
 }
 
 /// A table under the part and a fixture block beside it, through the realistic scanner: the
-/// pose is right, and the response says how much of the scan was clutter.
+/// pose is right, the table is found and set aside (none of the part with it), and the
+/// response says how much of the scan was clutter.
 #[test]
 fn a_table_and_a_second_object_do_not_sink_the_registration() {
     let mesh = builtin_part();
@@ -174,17 +178,47 @@ fn a_table_and_a_second_object_do_not_sink_the_registration() {
         let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         let err = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
         assert!(err <= 0.1, "seed {seed}: pose {err:.3} mm off");
-        // The truth: scan points farther than 5 mm from the sample at the true pose.
+        // The truth: the table, and the scan points farther than 5 mm from the sample at the
+        // true pose.
         let inv = scene.scan_from_sample.inverse();
         let far = scene
             .scan
             .points
             .iter()
-            .filter(|q| {
+            .zip(&scene.kinds)
+            .filter(|(q, kind)| {
                 let p = inv * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
-                model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], 5.0).is_none()
+                **kind == PointKind::Table
+                    || model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], 5.0).is_none()
             })
             .count();
+        let table = scene.kinds.iter().filter(|k| **k == PointKind::Table).count() as f64 / scene.kinds.len() as f64;
+        let on_support = r.registration.quality.support_plane;
+        assert!(
+            on_support > 0.5 * table && on_support <= table + 0.05,
+            "seed {seed}: {on_support:.3} of the scan set aside as the table, {table:.3} true"
+        );
+        // The plane set aside is the table's, and the part does not lie on it.
+        let mut tm = RegistrationTimings::default();
+        let feats = ScanFeatures::build(&model, &scene.scan, &params.registration, &mut tm).unwrap();
+        assert_eq!(feats.support_planes.len(), 1, "seed {seed}");
+        let plane = feats.support_planes[0];
+        let of_kind = |kind: PointKind, near: bool| {
+            scene
+                .scan
+                .points
+                .iter()
+                .zip(&scene.kinds)
+                .filter(|(p, k)| **k == kind && (plane.distance(p).abs() <= 0.5) == near)
+                .count()
+        };
+        let (table_on, table_off) = (of_kind(PointKind::Table, true), of_kind(PointKind::Table, false));
+        assert!(100 * table_on >= 99 * (table_on + table_off), "seed {seed}: {table_off} table points off the plane");
+        let part_on = of_kind(PointKind::Part, true);
+        assert!(
+            part_on * 100 <= of_kind(PointKind::Part, false),
+            "seed {seed}: {part_on} points of the part on the table's plane"
+        );
         let clutter_truth = far as f64 / scene.scan.points.len() as f64;
         let clutter = r.registration.quality.clutter();
         assert!(

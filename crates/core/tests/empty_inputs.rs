@@ -69,8 +69,7 @@ fn fpfh_of_nothing_and_of_points_without_neighbours() {
 #[test]
 fn icp_without_source_or_target_points_keeps_the_start() {
     let start = Iso3::translation(1.0, 2.0, 3.0);
-    let settings =
-        IcpSettings { method: IcpMethod::PointToPlane, max_distance_mm: 2.0, max_iterations: 10, tolerance: 1e-6 };
+    let settings = IcpSettings::new(IcpMethod::PointToPlane, 2.0, 10, 1e-6);
     let target_pts = patch(0.0);
     let grid = CellGrid::with_kd_fallback(&target_pts.points, 1.0);
     let target = Target {

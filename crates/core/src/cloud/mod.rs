@@ -5,11 +5,13 @@
 //! - [`CellGrid`]: a hashed cell grid, for fixed-radius queries of a few point spacings.
 //! - [`voxel_downsample`]: voxel-grid centroids (paper eq. 2).
 //! - [`estimate_normals`]: PCA normals with curvature, oriented toward a viewpoint.
+//! - [`plane`]: the largest plane of a cloud (seeded RANSAC), widths and diameters.
 
 mod grid;
 mod hash;
 mod knn;
 mod normals;
+pub mod plane;
 mod voxel;
 
 pub use grid::CellGrid;
@@ -139,6 +141,28 @@ impl PointCloud {
                 .collect()
         });
         Self { points, normals, curvature: self.curvature.clone() }
+    }
+
+    /// The cloud without its isolated points: those with fewer than `min_neighbours` other
+    /// points within `radius_mm`. On a voxel grid a surface point has about π (r / voxel)²
+    /// neighbours, an edge point half that; a stray return or a uniform outlier, alone in
+    /// its voxel, has none — and, left in, it becomes a feature point with a meaningless
+    /// normal that also pollutes the FPFH of every surface point within reach.
+    pub fn without_isolated(&self, radius_mm: f64, min_neighbours: usize) -> Self {
+        use rayon::prelude::*;
+        if self.is_empty() || radius_mm.is_nan() || radius_mm <= 0.0 {
+            return self.clone();
+        }
+        let grid = CellGrid::new(&self.points, radius_mm);
+        let r = radius_mm as f32;
+        let keep: Vec<usize> = (0..self.len())
+            .into_par_iter()
+            .filter(|&i| grid.radius_nearest(&self.points[i], r, min_neighbours + 1).len() > min_neighbours)
+            .collect();
+        if keep.len() == self.len() {
+            return self.clone();
+        }
+        self.select(&keep)
     }
 
     /// The sub-cloud at `indices` (normals and curvature carried along).

@@ -394,7 +394,12 @@ fn finish<K>(mut cells: Vec<(K, Acc)>, min_fraction: f64, with_normals: bool) ->
                 2 * acc >= total
             })
             .unwrap_or(1);
-        let min = (min_fraction * f64::from(median)).ceil() as u32;
+        // A voxel holding a single point where the median one holds 4 or more is a stray
+        // return however small the fraction: at a few points per voxel the fraction's
+        // threshold rounds to one, and 1 % of uniform outliers in a dense scan then left a
+        // feature point in a third of the voxels.
+        let stray = if median >= 4 { 2 } else { 1 };
+        let min = ((min_fraction * f64::from(median)).ceil() as u32).max(stray);
         cells.retain(|c| c.1.count >= min);
     }
     let points = cells

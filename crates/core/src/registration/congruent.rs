@@ -64,12 +64,7 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
     proposals.truncate(2 * SYMMETRIES);
     let target =
         icp::Target { points: pts, normals, index: &model.feature_level.grid, spacing_mm: model.scales.voxel_mm };
-    let settings = icp::IcpSettings {
-        method: params.icp,
-        max_distance_mm: model.scales.icp_max_distance_mm,
-        max_iterations: 15,
-        tolerance: 1e-4,
-    };
+    let settings = icp::IcpSettings::new(params.icp, model.scales.icp_max_distance_mm, 15, 1e-4);
     use rayon::prelude::*;
     // The feature level proposes: a short ICP of an even subset, scored on all of it.
     let coarse_stride = pts.len().div_ceil(SELF_COARSE_POINTS).max(1);
@@ -170,6 +165,9 @@ fn region_features(model: &SampleModel, indices: Vec<usize>, spacing_mm: f64, in
         fine: PointCloud::default(),
         icp_source: Vec::new(),
         inlier_distance_mm,
+        scene: Vec::new(),
+        support_planes: Vec::new(),
+        support_points: 0,
     }
 }
 

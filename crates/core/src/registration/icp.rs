@@ -48,6 +48,24 @@ pub struct IcpSettings {
     /// Point-to-plane: stop when the update moves points by less than this (mm) over the
     /// cloud's extent.
     pub tolerance: f64,
+    /// Point-to-plane: take the Tukey scale from the residuals themselves (4.685 × their
+    /// robust σ, 1.4826 × the median |r| of the previous iteration, never above
+    /// `max_distance_mm` nor below a tenth of it) instead of `max_distance_mm`. At the noise
+    /// floor a bead's flank or a mixed pixel a few tenths of a mm off the surface then gets
+    /// no say, where a fixed scale of a few voxels lets it tilt the pose.
+    pub adaptive_scale: bool,
+    /// Point-to-plane: the scanner origin of the source points, to weight each residual by
+    /// the sensor's noise model — a triangulating sensor's range noise grows as range², and
+    /// its component along the surface normal (the residual) does too, whatever the
+    /// incidence — so weights go as range⁻⁴. `None`: equal weights.
+    pub viewpoint: Option<[f64; 3]>,
+}
+
+impl IcpSettings {
+    /// Settings with a fixed Tukey scale and equal weights.
+    pub fn new(method: IcpMethod, max_distance_mm: f64, max_iterations: usize, tolerance: f64) -> Self {
+        Self { method, max_distance_mm, max_iterations, tolerance, adaptive_scale: false, viewpoint: None }
+    }
 }
 
 /// A target surface: points, unit normals (needed by point-to-plane) and their kd-tree.
@@ -82,7 +100,7 @@ pub fn refine(
     params: &RegistrationParams,
     max_iterations: usize,
 ) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 0)
+    refine_levels(model, feats, start, params, max_iterations, 0..3)
 }
 
 /// [`refine`] without its first (feature-level) level, for a start that has already been
@@ -94,7 +112,32 @@ pub fn refine_fine(
     params: &RegistrationParams,
     max_iterations: usize,
 ) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 1)
+    refine_levels(model, feats, start, params, max_iterations, 1..3)
+}
+
+/// The middle level of [`refine`] alone (every other point of the ICP subset, at half the
+/// first level's correspondence distance): where a rival hypothesis lands well enough to
+/// tell whether it can compete, before the last level pins it down.
+pub fn refine_middle(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    start: Iso3,
+    params: &RegistrationParams,
+    max_iterations: usize,
+) -> IcpResult {
+    refine_levels(model, feats, start, params, max_iterations, 1..2)
+}
+
+/// The last level of [`refine`] alone (the ICP subset at the inlier distance, weighted by the
+/// sensor's noise model, kernel scaled to the residuals).
+pub fn refine_last(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    start: Iso3,
+    params: &RegistrationParams,
+    max_iterations: usize,
+) -> IcpResult {
+    refine_levels(model, feats, start, params, max_iterations, 2..3)
 }
 
 fn refine_levels(
@@ -103,7 +146,7 @@ fn refine_levels(
     start: Iso3,
     params: &RegistrationParams,
     max_iterations: usize,
-    skip: usize,
+    run: std::ops::Range<usize>,
 ) -> IcpResult {
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
@@ -141,12 +184,22 @@ fn refine_levels(
     let mut t = start;
     let mut iterations = 0;
     let mut last = None;
-    for (level, (src, tgt, dmax, tolerance)) in levels.into_iter().enumerate().skip(skip) {
+    for (level, (src, tgt, dmax, tolerance)) in levels.into_iter().enumerate() {
+        if !run.contains(&level) {
+            continue;
+        }
         // The feature level can dither between voxel correspondences without meeting its
         // tolerance (50 iterations on one bench scene, after which the fine levels converged
         // in 3-4); it only hands the next level a start, so it gets at most 20.
         let max_iterations = if level == 0 { max_iterations.min(20) } else { max_iterations };
-        let settings = IcpSettings { method: params.icp, max_distance_mm: dmax, max_iterations, tolerance };
+        // The last level, at the noise floor, weights by the sensor's noise model and scales
+        // its kernel to the residuals it sees.
+        let last_level = level == 2;
+        let settings = IcpSettings {
+            adaptive_scale: last_level,
+            viewpoint: last_level.then_some(params.viewpoint),
+            ..IcpSettings::new(params.icp, dmax, max_iterations, tolerance)
+        };
         let r = icp(src, tgt, t, &settings);
         iterations += r.iterations;
         t = r.scan_from_sample;
@@ -162,46 +215,69 @@ fn refine_levels(
 
 const CHUNK: usize = 2048;
 
+/// One chunk's normal equations, correspondences and |residuals| (for the adaptive scale).
+type ChunkSums = (Matrix6<f64>, Vector6<f64>, usize, Vec<f32>);
+
 fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
-    let c2 = s.max_distance_mm * s.max_distance_mm;
+    let mut c2 = s.max_distance_mm * s.max_distance_mm;
+    // Range weights relative to the mean range, so the Hessian keeps its scale.
+    let weights: Option<Vec<f64>> = s.viewpoint.map(|vp| {
+        let vp = Vector3::from(vp);
+        let r2: Vec<f64> = source.iter().map(|q| (to_vec(q) - vp).norm_squared().max(1e-12)).collect();
+        let mean = r2.iter().sum::<f64>() / r2.len().max(1) as f64;
+        r2.iter().map(|&r| (mean / r).powi(2)).collect()
+    });
     let mut converged = false;
     let mut used = 0;
     let mut it = 0;
     while it < s.max_iterations {
         it += 1;
-        let parts: Vec<(Matrix6<f64>, Vector6<f64>, usize)> = source
+        let parts: Vec<ChunkSums> = source
             .par_chunks(CHUNK)
-            .map(|chunk| {
+            .enumerate()
+            .map(|(c, chunk)| {
                 let mut h = Matrix6::zeros();
                 let mut g = Vector6::zeros();
                 let mut n = 0;
-                for q in chunk {
+                let mut abs_r = Vec::new();
+                for (k, q) in chunk.iter().enumerate() {
                     let p = sample_from_scan.transform_point(&to_point(q));
                     let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else { continue };
                     let nrm = to_vec(&target.normals[nb.index]);
                     let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
-                    // Tukey biweight, scale = the level's correspondence distance.
+                    if s.adaptive_scale {
+                        abs_r.push(r.abs() as f32);
+                    }
+                    // Tukey biweight.
                     let u = r * r / c2;
                     if u >= 1.0 {
                         continue;
                     }
-                    let w = (1.0 - u) * (1.0 - u);
+                    let w = (1.0 - u) * (1.0 - u) * weights.as_ref().map_or(1.0, |w| w[c * CHUNK + k]);
                     let pxn = p.coords.cross(&nrm);
                     let j = Vector6::new(pxn.x, pxn.y, pxn.z, nrm.x, nrm.y, nrm.z);
                     h += j * j.transpose() * w;
                     g += j * (w * r);
                     n += 1;
                 }
-                (h, g, n)
+                (h, g, n, abs_r)
             })
             .collect();
         let (mut h, mut g, mut n) = (Matrix6::zeros(), Vector6::zeros(), 0);
-        for (ph, pg, pn) in parts {
+        let mut abs_r: Vec<f32> = Vec::new();
+        for (ph, pg, pn, pr) in parts {
             h += ph;
             g += pg;
             n += pn;
+            abs_r.extend(pr);
+        }
+        if s.adaptive_scale && !abs_r.is_empty() {
+            let mid = abs_r.len() / 2;
+            let median = f64::from(*abs_r.select_nth_unstable_by(mid, f32::total_cmp).1);
+            let c = (4.685 * 1.4826 * median).clamp(0.1 * s.max_distance_mm, s.max_distance_mm);
+            c2 = c * c;
         }
         used = n;
         if n < 6 {
@@ -289,7 +365,7 @@ mod tests {
             spacing_mm: 0.5,
         };
         for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
-            let s = IcpSettings { method, max_distance_mm: 3.0, max_iterations: 100, tolerance: 1e-9 };
+            let s = IcpSettings::new(method, 3.0, 100, 1e-9);
             let r = icp(&scan, &target, Iso3::identity(), &s);
             let err = crate::math::rms_between(&sample.points, &r.scan_from_sample, &truth);
             assert!(err < 1e-3, "{method:?}: {err} mm after {} iterations", r.iterations);

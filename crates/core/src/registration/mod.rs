@@ -13,6 +13,7 @@
 //! - [`icp`]: point-to-point (sec. 3.4) and point-to-plane with a robust kernel.
 //! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
 //! - [`visibility`]: the free-space check (a scan cannot see through the sample).
+//! - [`support`]: the table the part lies on, found and set aside before registration.
 //!
 //! # Layout
 //!
@@ -25,6 +26,7 @@
 //! | `model.rs` | [`SampleModel`] (once per workpiece) and [`ScanFeatures`] (once per scan) |
 //! | `ransac.rs`, `sac_ia.rs`, `icp.rs`, `kabsch.rs` | the algorithms |
 //! | `quality.rs`, `visibility.rs`, `scale.rs` | measures, the gate, derived scales |
+//! | `support.rs` | the support plane (table) of a scan |
 
 mod clique;
 pub mod icp;
@@ -34,6 +36,7 @@ pub mod quality;
 pub mod ransac;
 pub mod sac_ia;
 mod scale;
+pub mod support;
 pub mod visibility;
 
 pub mod congruent;

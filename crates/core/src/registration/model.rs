@@ -9,6 +9,7 @@ use crate::cloud::{
 use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhParams, PROJECTED_DIMS};
 
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
+use crate::cloud::plane::Plane;
 use crate::math::Iso3;
 
 /// Scales the model was built with (mm); reported back to the user.
@@ -79,10 +80,26 @@ pub struct SampleModel {
     /// housing) offers a view of one face. Tried from every chosen pose, since feature
     /// matches on flat faces cannot propose them.
     pub half_turns: Vec<Iso3>,
+    /// An upper bound (mm) of the sample's diameter (its largest point-to-point distance, to
+    /// within 1 %): no face of the sample is wider, so a scan plane wider than this is a
+    /// support the part lies on ([`super::support`]).
+    pub diameter_mm: f64,
 }
 
 /// Points of the scan's fine level used by ICP.
 const ICP_POINTS: usize = 10_000;
+
+/// A feature-level point with fewer than [`ISOLATED_BELOW`] others within this many voxels is
+/// an outlier, not surface (a surface point has about 12, the tip of a corner 4 or more): 1 %
+/// of uniform outliers in a dense realistic scan made a third of its feature level, and of
+/// 95 mutual matches 1 was right where 12 of 248 were without them.
+const ISOLATED_RADIUS: f64 = 2.0;
+
+/// See [`ISOLATED_RADIUS`].
+const ISOLATED_BELOW: usize = 3;
+
+/// Directions the sample's diameter bound is taken over (the bound is within 1 % above).
+const DIAMETER_DIRECTIONS: usize = 512;
 
 /// Target voxel count of the feature level.
 const FEATURE_VOXELS: usize = 6_000;
@@ -138,7 +155,7 @@ impl SampleModel {
             let idx = CellGrid::new(&fine.points, normal_radius);
             estimate_normals(&mut fine, &idx, &normal_params(normal_radius, params.sample_viewpoint));
         }
-        let downsampled = voxel_downsample(&fine, voxel);
+        let downsampled = voxel_downsample(&fine, voxel).without_isolated(ISOLATED_RADIUS * voxel, ISOLATED_BELOW);
         let feature_level = Level::new(downsampled, voxel);
         let grid = CellGrid::new(&feature_level.cloud.points, feature_radius);
         let features =
@@ -158,7 +175,9 @@ impl SampleModel {
             had_normals,
             symmetries: Vec::new(),
             half_turns: Vec::new(),
+            diameter_mm: 0.0,
         };
+        model.diameter_mm = crate::cloud::plane::diameter_bound(&model.fine.cloud.points, DIAMETER_DIRECTIONS);
         model.half_turns = principal_half_turns(&model.fine.cloud.points);
         model.symmetries = super::congruent::self_symmetries(&model, params);
         Ok(model)
@@ -203,6 +222,13 @@ fn principal_half_turns(points: &[[f32; 3]]) -> Vec<Iso3> {
         .collect()
 }
 
+/// Distance (mm) from a support plane within which a fine-level point is on it: one fine
+/// voxel (the fine level averages the sensor noise well below that; a part 1 mm thick still
+/// stands clear of its table at the usual fine voxels of 0.2–0.5 mm).
+fn support_threshold(fine_voxel_mm: f64) -> f64 {
+    fine_voxel_mm
+}
+
 fn check_scale(field: &'static str, v: Option<f64>) -> Result<(), RegistrationError> {
     match v {
         Some(x) if !(x.is_finite() && x > 0.0) => {
@@ -240,6 +266,14 @@ pub struct ScanFeatures {
     pub icp_source: Vec<[f32; 3]>,
     /// Inlier distance (mm) for quality.
     pub inlier_distance_mm: f64,
+    /// The whole fine level, support planes included: the free-space check judges poses
+    /// against everything the scanner saw (a pose that hides the table is wrong).
+    pub scene: Vec<[f32; 3]>,
+    /// The support planes found and taken out of `fine` ([`super::support`]), normals toward
+    /// the viewpoint.
+    pub support_planes: Vec<Plane>,
+    /// Points of `scene` on a support plane (not in `fine`).
+    pub support_points: usize,
 }
 
 impl ScanFeatures {
@@ -268,6 +302,29 @@ impl ScanFeatures {
         } else {
             voxel_downsample_points(&scan.points, fine_voxel)
         };
+        // The table the part lies on: found before anything else, so its points neither
+        // match features nor pull ICP, and do not dilute the fitness.
+        let support = super::support::find_support(
+            &fine.points,
+            model.diameter_mm,
+            params.viewpoint,
+            support_threshold(fine_voxel),
+            params.seed,
+        );
+        let scene = fine.points.clone();
+        let support_points = support.count();
+        if support_points > 0 {
+            let off: Vec<[f32; 3]> =
+                fine.points.iter().zip(&support.on_support).filter(|(_, &on)| !on).map(|(p, _)| *p).collect();
+            fine = PointCloud::from_points(off);
+        }
+        if fine.len() < 30 {
+            return Err(RegistrationError::TooFewPoints {
+                which: "scan (off the support plane)",
+                got: fine.len(),
+                need: 30,
+            });
+        }
         timings.downsample_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
@@ -275,7 +332,8 @@ impl ScanFeatures {
         // times faster than the kd-tree at this radius.
         let fine_grid = CellGrid::new(&fine.points, s.normal_radius_mm);
         estimate_normals(&mut fine, &fine_grid, &normal_params(s.normal_radius_mm, params.viewpoint));
-        let downsampled = voxel_downsample(&fine, s.voxel_mm);
+        let downsampled =
+            voxel_downsample(&fine, s.voxel_mm).without_isolated(ISOLATED_RADIUS * s.voxel_mm, ISOLATED_BELOW);
         if downsampled.len() < 10 {
             return Err(RegistrationError::TooFewPoints {
                 which: "scan (feature level)",
@@ -309,6 +367,9 @@ impl ScanFeatures {
             fine,
             icp_source,
             inlier_distance_mm: inlier,
+            scene,
+            support_planes: support.planes,
+            support_points,
         })
     }
 }

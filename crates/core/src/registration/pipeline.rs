@@ -23,6 +23,11 @@ const ALTERNATIVES: usize = 8;
 /// Runner-up hypotheses taken through the fine ICP at most, strongest first.
 const REFINED: usize = 8;
 
+/// A rival whose fitness (on the ICP subset) after the middle ICP level is this far below
+/// the choice's is dropped there: the rules that let a rival win or refuse the choice all
+/// ask for at least the choice's fitness less 0.1.
+const HOPELESS: f64 = 0.15;
+
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
 
@@ -77,12 +82,7 @@ pub fn register(
         index: &model.feature_level.grid,
         spacing_mm: model.scales.voxel_mm,
     };
-    let screen = icp::IcpSettings {
-        method: params.icp,
-        max_distance_mm: model.scales.icp_max_distance_mm,
-        max_iterations: 15,
-        tolerance: 1e-4,
-    };
+    let screen = icp::IcpSettings::new(params.icp, model.scales.icp_max_distance_mm, 15, 1e-4);
     let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
     // The screen's ICP runs on at most SCREEN_POINTS of the feature level (a dense scan's raw
     // feature grid holds ~16k voxels, most of them outliers); its result is scored on all.
@@ -116,11 +116,11 @@ pub fn register(
     }
     // The free-space check of a pose: a pose that contradicts the scan cannot be the answer,
     // so it neither rivals the choice nor is kept as it.
-    let fov = visibility::FieldOfView::of(&feats.fine.points, params.viewpoint);
+    let fov = visibility::FieldOfView::of(&feats.scene, params.viewpoint);
     let view_of = |pose: &Iso3| {
         visibility::see_through(
             model,
-            &feats.fine.points,
+            &feats.scene,
             &fov,
             pose,
             2.0 * model.scales.fine_voxel_mm,
@@ -165,7 +165,16 @@ pub fn register(
             break;
         }
         refined.push(screened);
-        let r = icp::refine_fine(model, &feats, screened, params, 15);
+        // A rival that explains clearly less than the choice once in the fine basin can
+        // neither replace it nor make it ambiguous (every rule below asks for at least the
+        // choice's fitness less 0.1): the last level would only pin down a loser.
+        let mid = icp::refine_middle(model, &feats, screened, params, 15);
+        let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
+        if q_mid.fitness < chosen_sub.fitness - HOPELESS {
+            continue;
+        }
+        let last = icp::refine_last(model, &feats, mid.scan_from_sample, params, 15);
+        let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
         let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
         if offset <= d_in {
             continue; // the same pose, reached from elsewhere
@@ -223,6 +232,7 @@ pub fn register(
     let view = chosen_view;
     quality.see_through = view.fraction();
     quality.support = view.support();
+    quality.support_plane = feats.support_points as f64 / feats.scene.len().max(1) as f64;
     // The noise floor of single measurements, as the difference stage judges them (the fine
     // level averages points per voxel and would understate it): an even subset of the scan.
     let stride = scan.points.len().div_ceil(NOISE_POINTS).max(1);

@@ -55,17 +55,21 @@ pub struct Quality {
     /// 1 / cos θ with the incidence, its component along the normal does not.) 0 when not
     /// measured.
     pub noise_mm: f64,
+    /// Share of the scan's fine level on a support plane (the table the part lies on, see
+    /// [`super::support`]), set aside before registration: the fitness figures are over the
+    /// rest. 0 when none was found.
+    pub support_plane: f64,
 }
 
 impl Quality {
-    /// Share of the scan points farther than [`NEAR_SAMPLE_MM`] from the registered sample:
-    /// the table, a fixture, other objects — what the part cannot explain at any pose.
+    /// Share of the scan points that are not the part: those on the support plane, and of
+    /// the rest those farther than [`NEAR_SAMPLE_MM`] from the registered sample (a fixture,
+    /// other objects) — what the part cannot explain at any pose.
     pub fn clutter(&self) -> f64 {
-        if self.local_fitness > 0.0 {
-            (1.0 - self.fitness / self.local_fitness).clamp(0.0, 1.0)
-        } else {
-            0.0
-        }
+        let off_sample =
+            if self.local_fitness > 0.0 { (1.0 - self.fitness / self.local_fitness).clamp(0.0, 1.0) } else { 0.0 };
+        let s = self.support_plane.clamp(0.0, 1.0);
+        s + (1.0 - s) * off_sample
     }
 }
 
@@ -164,6 +168,7 @@ pub fn measure(
         see_through: 0.0,
         support: 1.0,
         noise_mm: 0.0,
+        support_plane: 0.0,
     }
 }
 
@@ -453,6 +458,7 @@ mod tests {
             support: 1.0,
             local_fitness: 0.0,
             noise_mm: 0.0,
+            support_plane: 0.0,
         }
     }
 

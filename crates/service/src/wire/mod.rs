@@ -227,6 +227,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
                 })
                 .collect(),
             clutter: reg.quality.clutter(),
+            support_plane: reg.quality.support_plane,
         }),
         targets: r.targets.iter().map(target).collect(),
         difference_points: r.difference_points as u64,
