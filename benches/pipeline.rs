@@ -136,6 +136,8 @@ fn main() {
             max_height_mm: dparams.max_height_mm,
             viewpoint: dparams.registration.viewpoint,
             min_facing_cos: dparams.min_facing_cos,
+            support_plane: reg.support_planes.first().copied(),
+            support_tolerance_mm: reg.support_tolerance_mm,
         };
         let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
         // The floor of the job: every scan point read and asked once for its nearest sample

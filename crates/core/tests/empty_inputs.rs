@@ -130,6 +130,8 @@ fn difference_of_an_empty_scan_is_empty() {
         max_height_mm: 5.0,
         viewpoint: [0.0; 3],
         min_facing_cos: 0.1,
+        support_plane: None,
+        support_tolerance_mm: 0.0,
     };
     let d = difference(&model, &[], &Iso3::identity(), &dp);
     assert!(d.height_mm.is_empty() && d.class.is_empty() && d.extra.is_empty());

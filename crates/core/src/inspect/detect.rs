@@ -229,6 +229,8 @@ pub fn detect_cancellable(
             max_height_mm: params.max_height_mm,
             viewpoint: params.registration.viewpoint,
             min_facing_cos: params.min_facing_cos,
+            support_plane: registration.support_planes.first().copied(),
+            support_tolerance_mm: registration.support_tolerance_mm,
         },
     );
     let difference_ms = ms(t);

@@ -16,6 +16,7 @@
 
 use rayon::prelude::*;
 
+use crate::cloud::plane::Plane;
 use crate::cloud::{Bucketed, FastMap};
 use crate::math::dist2;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
@@ -55,6 +56,13 @@ pub struct DifferenceParams {
     /// from the scanner is outside — the scanner cannot see material on such a face, so a
     /// return there is a mixed pixel or multipath along a silhouette. −1 disables the check.
     pub min_facing_cos: f64,
+    /// The support plane the registration set aside (the table, scan frame), if any: a scan
+    /// point within `support_tolerance_mm` of it is outside without a search — most of a
+    /// dense scan's table lies within the sample's grown bounds, and each of its points
+    /// otherwise costs a nearest search far off the surface.
+    pub support_plane: Option<Plane>,
+    /// See `support_plane` (mm).
+    pub support_tolerance_mm: f64,
 }
 
 /// Per-point signed heights and classes of a scan against the registered sample.
@@ -152,6 +160,9 @@ pub fn difference(
                 .iter()
                 .enumerate()
                 .filter_map(|(j, q)| {
+                    if params.support_plane.is_some_and(|p| p.distance(q).abs() <= params.support_tolerance_mm) {
+                        return None;
+                    }
                     let q = to_sample(q);
                     coarse_of(&q).map(|b| (b, ((c * CHUNK + j) as u32, q)))
                 })
@@ -301,6 +312,8 @@ mod tests {
                 max_height_mm: 10.0,
                 viewpoint,
                 min_facing_cos: 0.1,
+                support_plane: None,
+                support_tolerance_mm: 0.0,
             };
             difference(&model, &bump, &Iso3::identity(), &params).extra.len()
         };
@@ -344,6 +357,8 @@ mod tests {
             max_height_mm: 10.0,
             viewpoint: [0.0; 3],
             min_facing_cos: -1.0,
+            support_plane: None,
+            support_tolerance_mm: 0.0,
         };
         let d = difference(&model, &scan, &shift, &params);
         let inv = shift.inverse();
@@ -362,6 +377,21 @@ mod tests {
             let p = inv.transform_point(&to_point(&scan[i]));
             assert!((p.x - 10.0).hypot(p.y) < 4.5, "extra point outside the bump");
         }
+        // A table 8 mm below, around the part: set aside as the support plane, its points
+        // are outside without a search, and the part's classes do not change.
+        let part = scan.len();
+        for _ in 0..20_000 {
+            let (x, y) = (rng.range(-60.0, 60.0), rng.range(-60.0, 60.0));
+            if x.abs().max(y.abs()) > 41.0 {
+                scan.push(to_f32(&(shift * crate::math::Pt3::new(x, y, -8.0))));
+            }
+        }
+        let table = crate::cloud::plane::Plane { normal: [0.0, 0.0, -1.0], offset: -392.0 };
+        let with_table = DifferenceParams { support_plane: Some(table), support_tolerance_mm: 0.5, ..params };
+        let d2 = difference(&model, &scan, &shift, &with_table);
+        assert_eq!(d2.class[..part], d.class[..], "the part's points are classed alike");
+        assert_eq!(d2.extra, d.extra);
+        assert!(d2.class[part..].iter().all(|c| *c == PointClass::Outside));
     }
     /// A roof (two faces meeting at a 60° convex edge): a clean scan of it has no extra or
     /// missing material along the edge, where the nearest sample point may lie on the other
@@ -400,6 +430,8 @@ mod tests {
             max_height_mm: 10.0,
             viewpoint: [0.0; 3],
             min_facing_cos: -1.0,
+            support_plane: None,
+            support_tolerance_mm: 0.0,
         };
         let d = difference(&model, &scan, &Iso3::identity(), &params);
         let near_edge_wrong = scan

@@ -168,6 +168,7 @@ fn region_features(model: &SampleModel, indices: Vec<usize>, spacing_mm: f64, in
         scene: Vec::new(),
         support_planes: Vec::new(),
         support_points: 0,
+        support_tolerance_mm: 0.0,
     }
 }
 

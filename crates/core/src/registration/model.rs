@@ -274,6 +274,8 @@ pub struct ScanFeatures {
     pub support_planes: Vec<Plane>,
     /// Points of `scene` on a support plane (not in `fine`).
     pub support_points: usize,
+    /// Distance (mm) from a support plane within which a point lies on it.
+    pub support_tolerance_mm: f64,
 }
 
 impl ScanFeatures {
@@ -370,6 +372,7 @@ impl ScanFeatures {
             scene,
             support_planes: support.planes,
             support_points,
+            support_tolerance_mm: support_threshold(fine_voxel),
         })
     }
 }

@@ -251,5 +251,7 @@ pub fn register(
         scan_spacing_mm: feats.spacing_mm,
         timings,
         symmetries: model.symmetries.clone(),
+        support_planes: feats.support_planes.clone(),
+        support_tolerance_mm: feats.support_tolerance_mm,
     })
 }

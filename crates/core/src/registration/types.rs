@@ -173,4 +173,9 @@ pub struct Registration {
     /// The sample's own symmetries ([`super::SampleModel::symmetries`]): poses that differ by an
     /// exact one cannot be told apart by any scan.
     pub symmetries: Vec<super::SampleSymmetry>,
+    /// The support planes set aside before registration (the table; scan frame, normals
+    /// toward the scanner; largest first), see [`super::support`].
+    pub support_planes: Vec<crate::cloud::plane::Plane>,
+    /// Distance (mm) from a support plane within which a point lies on it.
+    pub support_tolerance_mm: f64,
 }
