@@ -48,12 +48,15 @@ pub struct IcpSettings {
     /// Point-to-plane: stop when the update moves points by less than this (mm) over the
     /// cloud's extent.
     pub tolerance: f64,
-    /// Point-to-plane: take the Tukey scale from the residuals themselves (4.685 × their
-    /// robust σ, 1.4826 × the median |r| of the previous iteration, never above
-    /// `max_distance_mm` nor below a tenth of it) instead of `max_distance_mm`. At the noise
-    /// floor a bead's flank or a mixed pixel a few tenths of a mm off the surface then gets
-    /// no say, where a fixed scale of a few voxels lets it tilt the pose.
-    pub adaptive_scale: bool,
+    /// Point-to-plane: anneal the Tukey scale (graduated, as GNC does): it starts at
+    /// `max_distance_mm` and shrinks by 0.7 per iteration down to 4.685 × the residuals'
+    /// robust σ (from their lower quartile), never below this floor (mm) nor a tenth of
+    /// `max_distance_mm`. A bead's flank, a mixed pixel or an echo a few tenths of a mm off
+    /// the surface then loses its say as the fit closes in, where a kernel the width of
+    /// the correspondence distance lets it tilt the pose. The fit is not called converged
+    /// before the scale has reached the end of its annealing. `None`: the scale stays
+    /// `max_distance_mm`.
+    pub anneal_to_mm: Option<f64>,
     /// Point-to-plane: the scanner origin of the source points, to weight each residual by
     /// the sensor's noise model — a triangulating sensor's range noise grows as range², and
     /// its component along the surface normal (the residual) does too, whatever the
@@ -64,7 +67,7 @@ pub struct IcpSettings {
 impl IcpSettings {
     /// Settings with a fixed Tukey scale and equal weights.
     pub fn new(method: IcpMethod, max_distance_mm: f64, max_iterations: usize, tolerance: f64) -> Self {
-        Self { method, max_distance_mm, max_iterations, tolerance, adaptive_scale: false, viewpoint: None }
+        Self { method, max_distance_mm, max_iterations, tolerance, anneal_to_mm: None, viewpoint: None }
     }
 }
 
@@ -192,11 +195,11 @@ fn refine_levels(
         // tolerance (50 iterations on one bench scene, after which the fine levels converged
         // in 3-4); it only hands the next level a start, so it gets at most 20.
         let max_iterations = if level == 0 { max_iterations.min(20) } else { max_iterations };
-        // The last level, at the noise floor, weights by the sensor's noise model and scales
-        // its kernel to the residuals it sees.
+        // The last level, at the noise floor, weights by the sensor's noise model and anneals
+        // its kernel down to the residuals' noise.
         let last_level = level == 2;
         let settings = IcpSettings {
-            adaptive_scale: last_level,
+            anneal_to_mm: last_level.then_some(0.0),
             viewpoint: last_level.then_some(params.viewpoint),
             ..IcpSettings::new(params.icp, dmax, max_iterations, tolerance)
         };
@@ -215,13 +218,12 @@ fn refine_levels(
 
 const CHUNK: usize = 2048;
 
-/// One chunk's normal equations, correspondences and |residuals| (for the adaptive scale).
-type ChunkSums = (Matrix6<f64>, Vector6<f64>, usize, Vec<f32>);
+/// A correspondence of the point-to-plane ICP: (source index, target index, residual mm).
+type Correspondence = (u32, u32, f64);
 
 fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
-    let mut c2 = s.max_distance_mm * s.max_distance_mm;
     // Range weights relative to the mean range, so the Hessian keeps its scale.
     let weights: Option<Vec<f64>> = s.viewpoint.map(|vp| {
         let vp = Vector3::from(vp);
@@ -232,52 +234,76 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
     let mut converged = false;
     let mut used = 0;
     let mut it = 0;
+    let mut scale = s.max_distance_mm;
     while it < s.max_iterations {
         it += 1;
-        let parts: Vec<ChunkSums> = source
+        // Pass 1: each point's correspondence and residual, chunk by chunk in order.
+        let pairs: Vec<Vec<Correspondence>> = source
             .par_chunks(CHUNK)
             .enumerate()
             .map(|(c, chunk)| {
+                chunk
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, q)| {
+                        let p = sample_from_scan.transform_point(&to_point(q));
+                        let nb = target.index.nearest_within(&to_f32(&p), dmax)?;
+                        let nrm = to_vec(&target.normals[nb.index]);
+                        let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
+                        Some(((c * CHUNK + k) as u32, nb.index as u32, r))
+                    })
+                    .collect()
+            })
+            .collect();
+        // The Tukey scale: the correspondence distance, or annealed toward the noise: 4.685 σ
+        // with σ from the lower quartile of |r| (a quarter of a Gaussian's |r| lie below
+        // 0.3186 σ; beads and stray points, even a quarter of the view, do not move it).
+        let mut annealed = true;
+        if let Some(floor) = s.anneal_to_mm {
+            let mut abs_r: Vec<f64> = pairs.iter().flatten().map(|p| p.2.abs()).collect();
+            let sigma = if abs_r.is_empty() {
+                0.0
+            } else {
+                let q = abs_r.len() / 4;
+                *abs_r.select_nth_unstable_by(q, f64::total_cmp).1 / 0.3186
+            };
+            let end = (4.685 * sigma).max(floor).max(0.1 * s.max_distance_mm).min(s.max_distance_mm);
+            if it > 1 {
+                scale = (0.7 * scale).max(end);
+            }
+            annealed = scale <= end;
+        }
+        let c = scale;
+        let c2 = c * c;
+        // Pass 2: the weighted normal equations, summed per chunk and then in chunk order.
+        let parts: Vec<(Matrix6<f64>, Vector6<f64>, usize)> = pairs
+            .par_iter()
+            .map(|chunk| {
                 let mut h = Matrix6::zeros();
                 let mut g = Vector6::zeros();
                 let mut n = 0;
-                let mut abs_r = Vec::new();
-                for (k, q) in chunk.iter().enumerate() {
-                    let p = sample_from_scan.transform_point(&to_point(q));
-                    let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else { continue };
-                    let nrm = to_vec(&target.normals[nb.index]);
-                    let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
-                    if s.adaptive_scale {
-                        abs_r.push(r.abs() as f32);
-                    }
-                    // Tukey biweight.
+                for &(k, t, r) in chunk {
                     let u = r * r / c2;
                     if u >= 1.0 {
                         continue;
                     }
-                    let w = (1.0 - u) * (1.0 - u) * weights.as_ref().map_or(1.0, |w| w[c * CHUNK + k]);
+                    let w = (1.0 - u) * (1.0 - u) * weights.as_ref().map_or(1.0, |w| w[k as usize]);
+                    let p = sample_from_scan.transform_point(&to_point(&source[k as usize]));
+                    let nrm = to_vec(&target.normals[t as usize]);
                     let pxn = p.coords.cross(&nrm);
                     let j = Vector6::new(pxn.x, pxn.y, pxn.z, nrm.x, nrm.y, nrm.z);
                     h += j * j.transpose() * w;
                     g += j * (w * r);
                     n += 1;
                 }
-                (h, g, n, abs_r)
+                (h, g, n)
             })
             .collect();
         let (mut h, mut g, mut n) = (Matrix6::zeros(), Vector6::zeros(), 0);
-        let mut abs_r: Vec<f32> = Vec::new();
-        for (ph, pg, pn, pr) in parts {
+        for (ph, pg, pn) in parts {
             h += ph;
             g += pg;
             n += pn;
-            abs_r.extend(pr);
-        }
-        if s.adaptive_scale && !abs_r.is_empty() {
-            let mid = abs_r.len() / 2;
-            let median = f64::from(*abs_r.select_nth_unstable_by(mid, f32::total_cmp).1);
-            let c = (4.685 * 1.4826 * median).clamp(0.1 * s.max_distance_mm, s.max_distance_mm);
-            c2 = c * c;
         }
         used = n;
         if n < 6 {
@@ -289,7 +315,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
         let delta =
             Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
         sample_from_scan = delta * sample_from_scan;
-        if omega.norm() * 100.0 + Vector3::new(x[3], x[4], x[5]).norm() < s.tolerance {
+        if annealed && omega.norm() * 100.0 + Vector3::new(x[3], x[4], x[5]).norm() < s.tolerance {
             converged = true;
             break;
         }
@@ -349,6 +375,61 @@ mod tests {
         let idx = KdIndex::new(&c.points);
         estimate_normals(&mut c, &idx, &NormalParams { viewpoint: [0.0, 0.0, 100.0], ..NormalParams::default() });
         c
+    }
+
+    /// Two beads 0.8 mm high within the last level's correspondence distance: with the
+    /// kernel at that distance they tilt the pose; with the kernel annealed to the noise
+    /// they get no say.
+    #[test]
+    fn the_annealed_kernel_keeps_beads_from_tilting_the_pose() {
+        let sample = surface(40_000, 2);
+        let index = CellGrid::new(&sample.points, 0.5);
+        let target = Target {
+            points: &sample.points,
+            normals: sample.normals.as_deref().unwrap(),
+            index: &index,
+            spacing_mm: 0.5,
+        };
+        let truth = Iso3::new(Vector3::new(0.0, 0.0, 400.0), Vector3::new(0.01, 0.02, 0.0));
+        let mut rng = Rng::new(9);
+        let normals = sample.normals.as_deref().unwrap();
+        let scan: Vec<[f32; 3]> = sample
+            .points
+            .iter()
+            .zip(normals)
+            .step_by(4)
+            .map(|(p, n)| {
+                // Two beads across the view, 4 mm wide and 0.8 mm high (cos² profiles).
+                let bead = |x0: f32| {
+                    let u = (p[0] - x0) / 2.0;
+                    if u.abs() < 1.0 {
+                        0.8 * (u * std::f32::consts::FRAC_PI_2).cos().powi(2)
+                    } else {
+                        0.0
+                    }
+                };
+                let lift = f64::from(bead(20.0) + bead(32.0)) + 0.02 * rng.gaussian();
+                let q = [p[0] + n[0] * lift as f32, p[1] + n[1] * lift as f32, p[2] + n[2] * lift as f32];
+                to_f32(&(truth * to_point(&q)))
+            })
+            .collect();
+        let fixed = IcpSettings::new(IcpMethod::PointToPlane, 1.2, 50, 1e-6);
+        let annealed = IcpSettings { anneal_to_mm: Some(0.0), viewpoint: Some([0.0; 3]), ..fixed };
+        // As in `refine`: the level before runs with the fixed kernel, and has been pulled
+        // by the beads when the last one starts.
+        let before = icp(&scan, &target, truth, &fixed).scan_from_sample;
+        let err = |s: &IcpSettings| {
+            let r = icp(&scan, &target, before, s);
+            crate::math::rms_between(&sample.points, &r.scan_from_sample, &truth)
+        };
+        let (e_fixed, e_annealed) = (err(&fixed), err(&annealed));
+        assert!(e_annealed < 0.01, "annealed kernel: {e_annealed} mm off");
+        assert!(e_fixed > 5.0 * e_annealed, "fixed kernel {e_fixed} mm, annealed {e_annealed} mm");
+        // From a rough start (a feature-level pose) it closes in on the same pose.
+        let rough = truth * Iso3::new(Vector3::new(0.4, -0.3, 0.5), Vector3::new(0.004, -0.003, 0.002));
+        let r = icp(&scan, &target, rough, &annealed);
+        let e_rough = crate::math::rms_between(&sample.points, &r.scan_from_sample, &truth);
+        assert!(e_rough < 0.01, "from a rough start: {e_rough} mm off");
     }
 
     #[test]
