@@ -58,8 +58,10 @@ fn plane_through(a: &[f32; 3], b: &[f32; 3], c: &[f32; 3]) -> Option<Plane> {
 /// Sample of `points` the plane search scores hypotheses on.
 const SEARCH_POINTS: usize = 6000;
 
-/// Hypotheses drawn by [`largest_plane`]: with 3 points per draw, a plane holding 15 % of the
-/// points is hit by at least one all-inlier draw with probability 1 − (1 − 0.15³)^1500 ≈ 0.994.
+/// Hypotheses drawn by [`largest_plane`] at most: with 3 points per draw, a plane holding 15 %
+/// of the points is hit by at least one all-inlier draw with probability
+/// 1 − (1 − 0.15³)^1500 ≈ 0.994. Fewer are drawn once the best plane so far is large enough
+/// to have been found with probability 0.999.
 const DRAWS: usize = 1500;
 
 /// The plane holding the most of `points` (those with `usable[i]`) within `threshold_mm`:
@@ -76,7 +78,16 @@ pub fn largest_plane(points: &[[f32; 3]], usable: &[bool], threshold_mm: f64, se
     let count = |pl: &Plane| sample.iter().filter(|p| pl.distance(p).abs() <= threshold_mm).count();
     let mut rng = Rng::new(seed);
     let mut best: Option<(usize, Plane)> = None;
-    for _ in 0..DRAWS {
+    // Draws needed for a 0.999 chance of one all-inlier draw at the best plane's share so
+    // far: a table holding half the scan is certain after a few dozen, not DRAWS.
+    let needed = |inliers: usize| {
+        let w = (inliers as f64 / sample.len() as f64).clamp(1e-6, 1.0 - 1e-9);
+        ((1.0f64 - 0.999).ln() / (1.0 - w * w * w).ln()).ceil()
+    };
+    for draw in 0..DRAWS {
+        if best.is_some_and(|(b, _)| draw as f64 >= needed(b)) {
+            break;
+        }
         let (i, j, k) = (rng.below(sample.len()), rng.below(sample.len()), rng.below(sample.len()));
         let Some(pl) = plane_through(&sample[i], &sample[j], &sample[k]) else { continue };
         let c = count(&pl);

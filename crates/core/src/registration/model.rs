@@ -177,7 +177,11 @@ impl SampleModel {
             half_turns: Vec::new(),
             diameter_mm: 0.0,
         };
-        model.diameter_mm = crate::cloud::plane::diameter_bound(&model.fine.cloud.points, DIAMETER_DIRECTIONS);
+        // Over the feature level (a few thousand voxel centroids; each sample point lies
+        // within a voxel diagonal of its voxel's centroid), widened by two voxel diagonals:
+        // an upper bound still, at a twentieth of the cost of the fine level.
+        model.diameter_mm = crate::cloud::plane::diameter_bound(&model.feature_level.cloud.points, DIAMETER_DIRECTIONS)
+            + 2.0 * 3f64.sqrt() * voxel;
         model.half_turns = principal_half_turns(&model.fine.cloud.points);
         model.symmetries = super::congruent::self_symmetries(&model, params);
         Ok(model)
