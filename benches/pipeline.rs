@@ -48,6 +48,13 @@ fn main() {
     let (t_model, model) = best_ms(1, || SampleModel::build(&sample_scene.sample, &params).expect("model"));
     println!("threads {threads}; sample {} points -> model in {t_model:.1} ms (feature level {} points, fine level {} points, voxel {:.3} mm)",
         sample_scene.sample.len(), model.feature_level.cloud.len(), model.fine.cloud.len(), model.scales.voxel_mm);
+    // Another part's model: a scan of the wrong workpiece must be refused at about the cost of
+    // an answer.
+    let wrong_model = (!quick).then(|| {
+        let other = grindvis_synth::boss_box(false).mesh;
+        let sample = generate(&other, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() }).sample;
+        SampleModel::build(&sample, &params).expect("model of the other part")
+    });
     let sample_file = "sample.ply";
     write_file(&out_dir.join(sample_file), &sample_scene.sample).expect("write sample");
 
@@ -155,6 +162,7 @@ fn main() {
                 .count()
         });
         let floor = t_load + t_nn;
+        let refusal = wrong_model.as_ref().map(|m| best_ms(runs, || detect(m, scan, &dparams)));
 
         println!(
             "\n{name}: {} scan points -> {} at voxel {v:.3} mm (fine level {} points, ICP source {})",
@@ -202,6 +210,13 @@ fn main() {
             floor,
             (t_load + t_detect) / floor.max(1e-9)
         );
+        if let Some((t_refuse, outcome)) = &refusal {
+            let what = match outcome {
+                Ok(r) => format!("answered with {} targets: not refused", r.targets.len()),
+                Err(e) => format!("refused: {}", e.to_string().chars().take(90).collect::<String>()),
+            };
+            println!("  {:<28} {:>9.1} ms  ({what})", "detect(), wrong part", t_refuse);
+        }
         json_scenes.push(serde_json::json!({
             "name": name, "scan_file": scan_file, "sample_file": sample_file, "points": scan.len(),
             "scales": {

@@ -44,7 +44,13 @@ fn main() {
         params.feature_radius_mm = Some(fr * v);
     }
     let t = std::time::Instant::now();
-    let model = SampleModel::build(&scene.sample, &params).unwrap();
+    // `WRONG=1`: the model of another part (a scan of the wrong workpiece).
+    let sample = if std::env::var("WRONG").is_ok() {
+        generate(&grindvis_synth::boss_box(false).mesh, &SceneParams::with_seed(seed)).sample
+    } else {
+        scene.sample.clone()
+    };
+    let model = SampleModel::build(&sample, &params).unwrap();
     println!("sample {} pts, model {:?} in {:?}", scene.sample.len(), model.scales, t.elapsed());
     println!("coarse {} fine {}", model.feature_level.cloud.len(), model.fine.cloud.len());
     let mut tm = RegistrationTimings::default();
