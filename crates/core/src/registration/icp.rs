@@ -106,18 +106,6 @@ pub fn refine(
     refine_levels(model, feats, start, params, max_iterations, 0..3)
 }
 
-/// [`refine`] without its first (feature-level) level, for a start that has already been
-/// through an ICP at the feature level.
-pub fn refine_fine(
-    model: &SampleModel,
-    feats: &ScanFeatures,
-    start: Iso3,
-    params: &RegistrationParams,
-    max_iterations: usize,
-) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 1..3)
-}
-
 /// The middle level of [`refine`] alone (every other point of the ICP subset, at half the
 /// first level's correspondence distance): where a rival hypothesis lands well enough to
 /// tell whether it can compete, before the last level pins it down.
@@ -132,7 +120,7 @@ pub fn refine_middle(
 }
 
 /// The last level of [`refine`] alone (the ICP subset at the inlier distance, weighted by the
-/// sensor's noise model, kernel scaled to the residuals).
+/// sensor's noise model, its kernel annealed to the residuals' noise).
 pub fn refine_last(
     model: &SampleModel,
     feats: &ScanFeatures,
