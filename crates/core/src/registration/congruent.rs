@@ -165,7 +165,7 @@ fn region_features(model: &SampleModel, indices: Vec<usize>, spacing_mm: f64, in
         fine: PointCloud::default(),
         icp_source: Vec::new(),
         inlier_distance_mm,
-        scene: Vec::new(),
+        with_support: Vec::new(),
         support_planes: Vec::new(),
         support_points: 0,
         support_tolerance_mm: 0.0,

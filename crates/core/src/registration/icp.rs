@@ -103,42 +103,37 @@ pub fn refine(
     params: &RegistrationParams,
     max_iterations: usize,
 ) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 0..3)
+    refine_levels(model, feats, start, params, max_iterations, Levels::All)
 }
 
-/// The middle level of [`refine`] alone (every other point of the ICP subset, at half the
-/// first level's correspondence distance): where a rival hypothesis lands well enough to
-/// tell whether it can compete, before the last level pins it down.
-pub fn refine_middle(
+/// Which levels of [`refine`]'s schedule to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Levels {
+    /// All three: feature level, then the fine level twice.
+    All,
+    /// The middle level alone (every other point of the ICP subset, at half the first
+    /// level's correspondence distance): where a rival hypothesis lands well enough to tell
+    /// whether it can compete, before the last level pins it down.
+    Middle,
+    /// The last level alone (the ICP subset at the inlier distance, weighted by the sensor's
+    /// noise model, its kernel annealed to the residuals' noise).
+    Last,
+}
+
+/// [`refine`] restricted to `levels`.
+pub fn refine_levels(
     model: &SampleModel,
     feats: &ScanFeatures,
     start: Iso3,
     params: &RegistrationParams,
     max_iterations: usize,
+    levels: Levels,
 ) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 1..2)
-}
-
-/// The last level of [`refine`] alone (the ICP subset at the inlier distance, weighted by the
-/// sensor's noise model, its kernel annealed to the residuals' noise).
-pub fn refine_last(
-    model: &SampleModel,
-    feats: &ScanFeatures,
-    start: Iso3,
-    params: &RegistrationParams,
-    max_iterations: usize,
-) -> IcpResult {
-    refine_levels(model, feats, start, params, max_iterations, 2..3)
-}
-
-fn refine_levels(
-    model: &SampleModel,
-    feats: &ScanFeatures,
-    start: Iso3,
-    params: &RegistrationParams,
-    max_iterations: usize,
-    run: std::ops::Range<usize>,
-) -> IcpResult {
+    let run = match levels {
+        Levels::All => 0..3,
+        Levels::Middle => 1..2,
+        Levels::Last => 2..3,
+    };
     let sc = model.scales;
     let d_in = feats.inlier_distance_mm;
     let coarse = Target {

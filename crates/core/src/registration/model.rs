@@ -270,19 +270,29 @@ pub struct ScanFeatures {
     pub icp_source: Vec<[f32; 3]>,
     /// Inlier distance (mm) for quality.
     pub inlier_distance_mm: f64,
-    /// The whole fine level, support planes included: the free-space check judges poses
-    /// against everything the scanner saw (a pose that hides the table is wrong).
-    pub scene: Vec<[f32; 3]>,
+    /// The whole fine level when a support plane was taken out of `fine`, else empty (then
+    /// `fine` is the whole): see [`ScanFeatures::scene`].
+    pub with_support: Vec<[f32; 3]>,
     /// The support planes found and taken out of `fine` ([`super::support`]), normals toward
     /// the viewpoint.
     pub support_planes: Vec<Plane>,
-    /// Points of `scene` on a support plane (not in `fine`).
+    /// Points of [`ScanFeatures::scene`] on a support plane (not in `fine`).
     pub support_points: usize,
     /// Distance (mm) from a support plane within which a point lies on it.
     pub support_tolerance_mm: f64,
 }
 
 impl ScanFeatures {
+    /// The whole fine level, support planes included: the free-space check judges poses
+    /// against everything the scanner saw (a pose that hides the table is wrong).
+    pub fn scene(&self) -> &[[f32; 3]] {
+        if self.with_support.is_empty() {
+            &self.fine.points
+        } else {
+            &self.with_support
+        }
+    }
+
     /// Computes the scan side for `model`, recording stage times in `timings`.
     ///
     /// # Errors
@@ -317,12 +327,12 @@ impl ScanFeatures {
             support_threshold(fine_voxel),
             params.seed,
         );
-        let scene = fine.points.clone();
         let support_points = support.count();
+        let mut with_support = Vec::new();
         if support_points > 0 {
             let off: Vec<[f32; 3]> =
                 fine.points.iter().zip(&support.on_support).filter(|(_, &on)| !on).map(|(p, _)| *p).collect();
-            fine = PointCloud::from_points(off);
+            with_support = std::mem::replace(&mut fine, PointCloud::from_points(off)).points;
         }
         if fine.len() < 30 {
             return Err(RegistrationError::TooFewPoints {
@@ -373,7 +383,7 @@ impl ScanFeatures {
             fine,
             icp_source,
             inlier_distance_mm: inlier,
-            scene,
+            with_support,
             support_planes: support.planes,
             support_points,
             support_tolerance_mm: support_threshold(fine_voxel),

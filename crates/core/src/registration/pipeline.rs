@@ -116,11 +116,11 @@ pub fn register(
     }
     // The free-space check of a pose: a pose that contradicts the scan cannot be the answer,
     // so it neither rivals the choice nor is kept as it.
-    let fov = visibility::FieldOfView::of(&feats.scene, params.viewpoint);
+    let fov = visibility::FieldOfView::of(feats.scene(), params.viewpoint);
     let view_of = |pose: &Iso3| {
         visibility::see_through(
             model,
-            &feats.scene,
+            feats.scene(),
             &fov,
             pose,
             2.0 * model.scales.fine_voxel_mm,
@@ -168,12 +168,12 @@ pub fn register(
         // A rival that explains clearly less than the choice once in the fine basin can
         // neither replace it nor make it ambiguous (every rule below asks for at least the
         // choice's fitness less 0.1): the last level would only pin down a loser.
-        let mid = icp::refine_middle(model, &feats, screened, params, 15);
+        let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
         let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
         if q_mid.fitness < chosen_sub.fitness - HOPELESS {
             continue;
         }
-        let last = icp::refine_last(model, &feats, mid.scan_from_sample, params, 15);
+        let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
         let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
         let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
         if offset <= d_in {
@@ -232,7 +232,7 @@ pub fn register(
     let view = chosen_view;
     quality.see_through = view.fraction();
     quality.support = view.support();
-    quality.support_plane = feats.support_points as f64 / feats.scene.len().max(1) as f64;
+    quality.support_plane = feats.support_points as f64 / feats.scene().len().max(1) as f64;
     // The noise floor of single measurements, as the difference stage judges them (the fine
     // level averages points per voxel and would understate it): an even subset of the scan.
     let stride = scan.points.len().div_ceil(NOISE_POINTS).max(1);
