@@ -100,14 +100,40 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
     };
     let fine_settings =
         icp::IcpSettings { max_distance_mm: 3.0 * model.scales.fine_voxel_mm, max_iterations: 10, ..settings };
-    let mut out: Vec<SampleSymmetry> = distinct
-        .par_iter()
-        .map(|m| {
-            let motion = icp::icp(&fine_subset, &fine_target, *m, &fine_settings).scan_from_sample;
-            SampleSymmetry { motion, fitness: fine_self_fitness(model, &fine_subset, stride, &motion) }
-        })
-        .filter(|s| s.fitness >= MIN_SYMMETRY)
-        .collect();
+    let refine = |m: &Iso3| {
+        let motion = icp::icp(&fine_subset, &fine_target, *m, &fine_settings).scan_from_sample;
+        SampleSymmetry { motion, fitness: fine_self_fitness(model, &fine_subset, stride, &motion) }
+    };
+    let mut out: Vec<SampleSymmetry> = distinct.par_iter().map(refine).filter(|s| s.fitness >= MIN_SYMMETRY).collect();
+    // Symmetries compose: the search above may find a 45° turn of an eight-fold flange and
+    // its 90° turn but not its 135° one. Products of the motions found are tried until no new
+    // one passes (each at most once per round, so this ends).
+    for _ in 0..SYMMETRIES {
+        let known: Vec<Iso3> = out.iter().map(|s| s.motion).collect();
+        let mut products: Vec<Iso3> = Vec::new();
+        for a in &known {
+            for b in &known {
+                let c = a * b;
+                if products.len() + known.len() < SYMMETRIES
+                    && moves_apart(pts, &c, &known, f64::from(apart))
+                    && moves_apart(pts, &c, &products, f64::from(apart))
+                {
+                    products.push(c);
+                }
+            }
+        }
+        let refined: Vec<SampleSymmetry> = products.par_iter().map(refine).collect();
+        let before = out.len();
+        for s in refined {
+            let known: Vec<Iso3> = out.iter().map(|k| k.motion).collect();
+            if s.fitness >= MIN_SYMMETRY && moves_apart(pts, &s.motion, &known, f64::from(apart)) {
+                out.push(s);
+            }
+        }
+        if out.len() == before {
+            break;
+        }
+    }
     out.sort_by(|a, b| b.fitness.total_cmp(&a.fitness));
     out
 }

@@ -17,7 +17,9 @@ use crate::math::{self, Iso3};
 /// coarse fitness) screened, refined and compared with the chosen one. On flat-faced CAD
 /// parts the right pose can rank several places down before ICP (a featuretype view: the
 /// truth refines to fitness 0.98, the first choice to 0.93 at 102 mm off); with 2 at 0.8
-/// that view passed the gate wrong.
+/// that view passed the gate wrong. The coarse stage's second pass
+/// ([`ransac::SECOND_PASS_KEEP`]) adds its own on top, so that they never push the first
+/// pass's out.
 const ALTERNATIVES: usize = 8;
 
 /// Runner-up hypotheses taken through the fine ICP at most, strongest first.
@@ -27,6 +29,10 @@ const REFINED: usize = 8;
 /// the choice's is dropped there: the rules that let a rival win or refuse the choice all
 /// ask for at least the choice's fitness less 0.1.
 const HOPELESS: f64 = 0.15;
+
+/// A rival explaining this much more of the scan (fitness) wins with an RMSE up to
+/// [`quality::AMBIGUOUS_RMSE_RATIO`] × the choice's, not only 1.2 ×.
+const CLEARLY_MORE: f64 = 0.1;
 
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
@@ -75,7 +81,7 @@ pub fn register(
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
     // (fitness, offset from the chosen pose, RMSE, points told apart, self-fitness of the
     // symmetry relating the two if any) of the strongest other pose.
-    let mut rival: Option<(f64, f64, f64, quality::Exclusive, Option<f64>)> = None;
+    let mut rival: Option<(f64, f64, f64, quality::Exclusive, Option<f64>, Iso3)> = None;
     let coarse_target = icp::Target {
         points: &model.feature_level.cloud.points,
         normals: model.feature_level.normals(),
@@ -99,7 +105,7 @@ pub fn register(
     let mut candidates: Vec<Iso3> = coarse
         .alternatives
         .iter()
-        .take(ALTERNATIVES)
+        .take(ALTERNATIVES + ransac::SECOND_PASS_KEEP)
         .take_while(|(_, f)| *f >= ALTERNATIVE_FITNESS * coarse.fitness)
         .map(|(t, _)| *t)
         .collect();
@@ -198,7 +204,10 @@ pub fn register(
         // first: a rival explaining clearly more wins, one explaining clearly less never.
         let apart =
             quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &r.scan_from_sample, d_in, chosen_noise);
-        let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * 1.2;
+        // Explaining a tenth more of the scan outweighs a looser fit (the part's own beads and
+        // pits against a fixture's clean faces), up to the ambiguity test's ratio.
+        let looser = if q_fitness > quality.fitness + CLEARLY_MORE { quality::AMBIGUOUS_RMSE_RATIO } else { 1.2 };
+        let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * looser;
         let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
             && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
         // A rival consistent with the free space replaces a choice that is not.
@@ -211,7 +220,7 @@ pub fn register(
             let swapped = quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
             // A choice that contradicts the scan is no rival of its replacement.
             if !contradicts(&chosen_view) {
-                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped, twin));
+                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped, twin, fine.scan_from_sample));
             }
             quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
             fine = r;
@@ -219,7 +228,7 @@ pub fn register(
             chosen_noise = noise_of(&fine.scan_from_sample);
             chosen_view = rival_view;
         } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
-            rival = Some((q_fitness, offset, q_rmse, apart, twin));
+            rival = Some((q_fitness, offset, q_rmse, apart, twin, r.scan_from_sample));
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
@@ -250,6 +259,7 @@ pub fn register(
         scales: model.scales,
         scan_spacing_mm: feats.spacing_mm,
         timings,
+        runner_up: rival.map(|r| r.5),
         symmetries: model.symmetries.clone(),
         support_planes: feats.support_planes.clone(),
         support_tolerance_mm: feats.support_tolerance_mm,

@@ -1,7 +1,8 @@
 //! The default coarse registration: mutual FPFH correspondences, RANSAC over them with
 //! pairwise edge-length prerejection, confidence-based early stop, a refit over all
 //! inliers, and verification of the best hypotheses by geometric fitness (normals alike);
-//! the consistency-graph solver's hypotheses (`clique`) are verified and ranked with them.
+//! the consistency-graph solver's hypotheses (`clique`) are verified and ranked with them,
+//! and a second pass over the scan points the best leaves unexplained adds a few more.
 //!
 //! Each hypothesis is drawn from **two** oriented matches (point + normal): two oriented
 //! points fix a rigid motion, so a hypothesis is all-inlier with probability w² instead of
@@ -44,16 +45,24 @@ struct MatchSets {
 
 impl MatchSets {
     fn new(model: &SampleModel, feats: &ScanFeatures) -> Self {
+        let all: Vec<usize> = (0..feats.projected.len()).collect();
+        Self::among(model, feats, &all)
+    }
+
+    /// The matches of the scan feature-level points `scan` alone (ascending indices): a
+    /// sample descriptor is mutual with its nearest among them.
+    fn among(model: &SampleModel, feats: &ScanFeatures, scan: &[usize]) -> Self {
         let usable = |f: &crate::features::Fpfh| f.iter().any(|&x| x != 0.0);
+        let projected: Vec<[f32; crate::features::PROJECTED_DIMS]> = scan.iter().map(|&i| feats.projected[i]).collect();
         // Index maps, not poses: the nearest sample feature of each scan point, and back.
-        let (nearest_sample, nearest_scan) = mutual_nearest(&feats.projected, &model.projected);
+        let (nearest_sample, nearest_scan) = mutual_nearest(&projected, &model.projected);
         let one_way = nearest_sample
             .iter()
             .enumerate()
-            .filter(|(i, _)| usable(&feats.features[*i]))
-            .filter_map(|(i, m)| m.map(|(j, d)| ((j, i), d)))
+            .filter(|(k, _)| usable(&feats.features[scan[*k]]))
+            .filter_map(|(k, m)| m.map(|(j, d)| ((j, k), d)))
             .filter(|&((j, _), _)| usable(&model.features[j]))
-            .map(|((j, i), d)| ((j, i), d, nearest_scan[j].is_some_and(|(back, _)| back == i)))
+            .map(|((j, k), d)| ((j, scan[k]), d, nearest_scan[j].is_some_and(|(back, _)| back == k)))
             .collect();
         Self { one_way }
     }
@@ -137,19 +146,78 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
     let scored: Vec<(CoarseResult, usize)> =
         fresh.into_par_iter().map(|(pose, size)| (evaluate(model, feats, pose), size)).collect();
     for (r, size) in scored {
-        if r.fitness > result.fitness {
-            let previous = (result.scan_from_sample, result.fitness);
-            result.alternatives.insert(0, previous);
-            result.scan_from_sample = r.scan_from_sample;
-            result.fitness = r.fitness;
-            result.rmse_mm = r.rmse_mm;
-            result.inliers = size;
-        } else {
+        merge(&mut result, r, size);
+    }
+    if let Some(rest) = second_pass(model, feats, &result, params) {
+        let known: Vec<Iso3> =
+            std::iter::once(result.scan_from_sample).chain(result.alternatives.iter().map(|a| a.0)).collect();
+        // A few of them only: on a part the first pass found slightly off, its many poses
+        // of the same basin would crowd the first pass's out of the screen.
+        let found = std::iter::once((rest.scan_from_sample, rest.fitness)).chain(rest.alternatives.iter().copied());
+        let fresh: Vec<(Iso3, f64)> =
+            found.filter(|(pose, _)| !known.iter().any(|k| same_pose(k, pose, voxel))).take(SECOND_PASS_KEEP).collect();
+        // They join as alternatives, never first: a pose the first pass found a few mm off
+        // scores lower at the coarse level than a rival basin of the rest, yet its full ICP
+        // is what finds the truth; the screen refines every alternative and lets the better win.
+        for (pose, _) in fresh {
+            let r = evaluate(model, feats, pose);
             let at = result.alternatives.partition_point(|a| a.1 >= r.fitness);
             result.alternatives.insert(at, (r.scan_from_sample, r.fitness));
         }
     }
     result
+}
+
+/// Puts hypothesis `r` (`inliers` agreeing matches) into `result`: first when it explains
+/// more of the scan, else among the alternatives by fitness.
+fn merge(result: &mut CoarseResult, r: CoarseResult, inliers: usize) {
+    if r.fitness > result.fitness {
+        let previous = (result.scan_from_sample, result.fitness);
+        result.alternatives.insert(0, previous);
+        result.scan_from_sample = r.scan_from_sample;
+        result.fitness = r.fitness;
+        result.rmse_mm = r.rmse_mm;
+        result.inliers = inliers;
+    } else {
+        let at = result.alternatives.partition_point(|a| a.1 >= r.fitness);
+        result.alternatives.insert(at, (r.scan_from_sample, r.fitness));
+    }
+}
+
+/// Least share of the scan's feature level the best hypothesis must leave unexplained for
+/// the second pass to run: below it there is no room for another object the part's size.
+const SECOND_PASS_SHARE: f64 = 0.2;
+
+/// Hypotheses of the second pass added to the first's.
+pub(super) const SECOND_PASS_KEEP: usize = 3;
+
+/// Sequential RANSAC: the same search over the scan points the best hypothesis leaves
+/// unexplained. A fixture or a second object can gather the most consistent matches — a
+/// box-like part fits a box-like fixture face for face, and its corners are the scan's most
+/// distinctive descriptors — so the part itself never gets drawn; without the points that
+/// pose explains, the part's matches are the majority. It draws from every one-way match of
+/// the rest: mutual ones are too few there (72 of 1617 points on a pocketed block beside a
+/// fixture, and the part was not found from them). `None` when there is too little left.
+fn second_pass(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    best: &CoarseResult,
+    params: &RegistrationParams,
+) -> Option<CoarseResult> {
+    let inv = best.scan_from_sample.inverse();
+    let reach = (2.0 * model.scales.voxel_mm) as f32;
+    let pts = &feats.feature_level.cloud.points;
+    let rest: Vec<usize> = (0..pts.len())
+        .into_par_iter()
+        .filter(|&i| model.feature_level.grid.nearest_within(&to_f32(&(inv * to_point(&pts[i]))), reach).is_none())
+        .collect();
+    if (rest.len() as f64) < SECOND_PASS_SHARE * pts.len() as f64 || rest.len() < 100 {
+        return None;
+    }
+    let matches: Vec<Match> = MatchSets::among(model, feats, &rest).one_way.iter().map(|m| m.0).collect();
+    let seeded = RegistrationParams { seed: params.seed ^ 0x5ec0_d9a5, ..params.clone() };
+    let r = ransac_over(model, feats, &matches, &seeded);
+    (r.fitness > 0.0).then_some(r)
 }
 
 /// [`coarse_ransac`] over given matches `(sample index, scan index)` into the two feature

@@ -170,6 +170,9 @@ pub struct Registration {
     pub scan_spacing_mm: f64,
     /// Stage timings.
     pub timings: RegistrationTimings,
+    /// The strongest rival pose (`scan_from_sample`) the runner-up screen refined, when any:
+    /// the one [`Quality::runner_up_fitness`] and the ambiguity test describe.
+    pub runner_up: Option<Iso3>,
     /// The sample's own symmetries ([`super::SampleModel::symmetries`]): poses that differ by an
     /// exact one cannot be told apart by any scan.
     pub symmetries: Vec<super::SampleSymmetry>,

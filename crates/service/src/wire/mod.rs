@@ -228,6 +228,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
                 .collect(),
             clutter: reg.quality.clutter(),
             support_plane: reg.quality.support_plane,
+            runner_up_to_scan: reg.runner_up.map(|p| iso_to_row_major(&p).to_vec()).unwrap_or_default(),
         }),
         targets: r.targets.iter().map(target).collect(),
         difference_points: r.difference_points as u64,
