@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
 use grindvis_core::registration::SampleModel;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, procedural_part, BeadShape, PartFamily, PitSpec, PointKind,
+    builtin_part, distance_to_polyline, generate, procedural_part, BeadShape, Ground, PartFamily, PitSpec, PointKind,
     RidgeSpec, ScannerModel, Scene, SceneParams, Symmetry,
 };
 use nalgebra::Vector3;
@@ -260,4 +260,48 @@ fn multipath_echoes_are_no_targets() {
         }
     }
     assert!(right >= 2, "only {right} of 3 clean scans registered right");
+}
+
+/// Tall beads (2.6–3 mm high, 1.2–4 mm wide) on realistic scans of CAD parts with sharp
+/// edges: their steep flanks and the sides that hang over an edge are partly unexplained by
+/// the sample, like clutter, but they are the bead's own fringe, so each bead still gets its
+/// target.
+#[test]
+fn tall_beads_are_not_taken_for_clutter() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let (mut accepted, mut scenes) = (0, 0);
+    for (file, mm) in [("fandisk.obj", 160.0), ("idler_riser.STL", 140.0)] {
+        let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
+        for seed in 0..3u64 {
+            let ridges = [(2.65, 1.25, BeadShape::Wave), (2.96, 3.88, BeadShape::Wave), (2.6, 2.0, BeadShape::Spline)]
+                .into_iter()
+                .map(|(height_mm, width_mm, shape)| RidgeSpec {
+                    height_mm,
+                    width_mm,
+                    length_mm: 55.0,
+                    max_turn_deg: 30.0,
+                    shape,
+                    ground: if seed == 2 { Ground::Edge } else { Ground::Smooth },
+                })
+                .collect();
+            let scanner = ScannerModel { fixture: seed == 1, ..ScannerModel::default() };
+            let scene =
+                generate(&mesh, &SceneParams { ridges, scanner: Some(scanner), ..SceneParams::with_seed(110 + seed) });
+            scenes += 1;
+            let Some(r) = run(&scene) else { continue };
+            accepted += 1;
+            let m = matched(&scene, &r);
+            let mut beads: Vec<usize> = m.iter().filter(|x| x.3 <= 1.0).map(|x| x.1).collect();
+            beads.sort_unstable();
+            beads.dedup();
+            assert_eq!(beads.len(), scene.ridges.len(), "{file} {seed}: every bead has its target: {m:?}");
+            for (t, b, mean, max) in m {
+                assert!(
+                    mean <= 0.3 && max <= 1.0,
+                    "{file} {seed}: target {t} on bead {b}: path {mean:.3} / {max:.3} mm"
+                );
+            }
+        }
+    }
+    assert!(accepted * 6 >= scenes * 5, "only {accepted} of {scenes} scenes accepted");
 }

@@ -256,7 +256,8 @@ pub fn detect_cancellable(
         let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
         // A difference region that runs into out-of-support geometry (a table or fixture
         // meeting the part) is clutter, not material on the part.
-        let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i])).count();
+        let external = clutter.external_near(&indices, &scan.points);
+        let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i], &external)).count();
         if touching * 10 >= indices.len() {
             continue;
         }
@@ -357,13 +358,112 @@ impl ClutterGrid {
         (f(c[0]) << 42) | (f(c[1]) << 21) | f(c[2])
     }
 
-    fn touches(&self, p: &[f32; 3]) -> bool {
+    /// The 27 cells around (and including) cell `k`.
+    fn around(k: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
+        (-1..=1)
+            .flat_map(move |dx| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dz| [k[0] + dx, k[1] + dy, k[2] + dz])))
+    }
+
+    /// The clutter cells next to the difference region `indices` (into `points`) that belong
+    /// to a surface reaching away from it: from each, the connected clutter cells are walked
+    /// until [`EXTERNAL_CELLS`] of them lie more than [`REGION_REACH`] cells from every cell
+    /// of the region. A fixture's or a table's face runs on; the unexplained fringe of a
+    /// tall bead itself (its flanks beyond the part's edge, its grazing sides) does not, and
+    /// must not make the bead look like clutter.
+    fn external_near(&self, indices: &[usize], points: &[[f32; 3]]) -> FastMap<u64, ()> {
+        let mut external: FastMap<u64, ()> = FastMap::default();
         if self.cells.is_empty() {
+            return external;
+        }
+        let mut region: FastMap<u64, ()> = FastMap::default();
+        for &i in indices {
+            region.insert(Self::key(Self::coords(&points[i], self.inv)), ());
+        }
+        let near_region = |c: [i64; 3]| {
+            let r = REGION_REACH;
+            (-r..=r).any(|dx| {
+                (-r..=r).any(|dy| (-r..=r).any(|dz| region.contains_key(&Self::key([c[0] + dx, c[1] + dy, c[2] + dz]))))
+            })
+        };
+        let mut settled: FastMap<u64, ()> = FastMap::default();
+        let seeds: Vec<[i64; 3]> = {
+            let mut seen: FastMap<u64, ()> = FastMap::default();
+            let mut out = Vec::new();
+            for &i in indices {
+                for c in Self::around(Self::coords(&points[i], self.inv)) {
+                    let k = Self::key(c);
+                    if self.cells.contains_key(&k) && seen.insert(k, ()).is_none() {
+                        out.push(c);
+                    }
+                }
+            }
+            out
+        };
+        let seeds_len = seeds.len();
+        for &seed in &seeds {
+            if settled.contains_key(&Self::key(seed)) {
+                continue;
+            }
+            // Breadth-first over connected clutter cells, bounded.
+            let mut queue = std::collections::VecDeque::from([seed]);
+            let mut visited: Vec<[i64; 3]> = vec![seed];
+            let mut seen: FastMap<u64, ()> = FastMap::default();
+            seen.insert(Self::key(seed), ());
+            let mut away = 0usize;
+            while let Some(c) = queue.pop_front() {
+                if !near_region(c) {
+                    away += 1;
+                    if away >= EXTERNAL_CELLS {
+                        break;
+                    }
+                }
+                if visited.len() >= WALK_CELLS {
+                    break;
+                }
+                for n in Self::around(c) {
+                    let k = Self::key(n);
+                    if self.cells.contains_key(&k) && seen.insert(k, ()).is_none() {
+                        visited.push(n);
+                        queue.push_back(n);
+                    }
+                }
+            }
+            let reaches_away = away >= EXTERNAL_CELLS || visited.len() >= WALK_CELLS;
+            for c in visited {
+                let k = Self::key(c);
+                settled.insert(k, ());
+                if reaches_away {
+                    external.insert(k, ());
+                }
+            }
+        }
+        // A fringe is thin beside the region it borders. Unexplained cells next to a tenth
+        // of the region's own are a surface the pose does not explain right there — the
+        // walls of a feature a near-twin pose misplaced — and count as clutter too.
+        if seeds_len * 10 >= region.len() {
+            for c in seeds {
+                external.insert(Self::key(c), ());
+            }
+        }
+        external
+    }
+
+    /// Does `p` lie next to one of the `external` clutter cells?
+    fn touches(&self, p: &[f32; 3], external: &FastMap<u64, ()>) -> bool {
+        if external.is_empty() {
             return false;
         }
-        let k = Self::coords(p, self.inv);
-        (-1..=1).any(|dx| {
-            (-1..=1).any(|dy| (-1..=1).any(|dz| self.cells.contains_key(&Self::key([k[0] + dx, k[1] + dy, k[2] + dz]))))
-        })
+        Self::around(Self::coords(p, self.inv)).any(|c| external.contains_key(&Self::key(c)))
     }
 }
+
+/// Clutter cells more than [`REGION_REACH`] cells from a difference region that make the
+/// clutter next to it a surface of its own (see [`ClutterGrid::external_near`]).
+const EXTERNAL_CELLS: usize = 8;
+
+/// Cells (Chebyshev) around a difference region within which unexplained points are its own
+/// fringe.
+const REGION_REACH: i64 = 2;
+
+/// Clutter cells walked at most from one seed.
+const WALK_CELLS: usize = 4096;
