@@ -22,6 +22,10 @@
 //! at the true pose, to 1 %);
 //! anything else accepted is **wrong**, the outcome that destroys a part: a *false target*
 //! (a path away from every crest) or a *missed bead*. A refusal is safe but costs a cycle.
+//! A refusal is **ambiguous** when the truth shows the view cannot be solved: a pose off the
+//! truth puts a different surface under the scan that fits the part's points as well (the
+//! check is printed with the scene); the other scenes are **solvable**, and the right share
+//! is of those.
 //!
 //! Over the right scenes: path points against the crest (mean and max per target), the
 //! bead's height (median of the path's excess) and width against the truth.
@@ -59,6 +63,8 @@ struct Tally {
     right: usize,
     wrong: usize,
     refused: usize,
+    /// Refusals of views the truth shows to be ambiguous (see [`ambiguity`]).
+    ambiguous: usize,
     ms: Vec<f64>,
 }
 
@@ -67,6 +73,10 @@ impl Tally {
         match outcome {
             0 => self.right += 1,
             1 => self.wrong += 1,
+            3 => {
+                self.refused += 1;
+                self.ambiguous += 1;
+            }
             _ => self.refused += 1,
         }
         self.ms.push(ms);
@@ -76,12 +86,14 @@ impl Tally {
         let n = self.right + self.wrong + self.refused;
         let mean = self.ms.iter().sum::<f64>() / self.ms.len().max(1) as f64;
         let max = self.ms.iter().copied().fold(0.0, f64::max);
+        let solvable = n - self.ambiguous;
         format!(
-            "| {name} | {n} | {} ({:.0} %) | {} | {} | {:.0} | {:.0} |",
+            "| {name} | {n} | {solvable} | {} ({:.0} %) | {} | {} ({} ambiguous) | {:.0} | {:.0} |",
             self.right,
-            100.0 * self.right as f64 / n.max(1) as f64,
+            100.0 * self.right as f64 / solvable.max(1) as f64,
             self.wrong,
             self.refused,
+            self.ambiguous,
             mean,
             max
         )
@@ -231,8 +243,8 @@ fn main() {
         }
     }
     println!();
-    println!("| class | scenes | right | wrong | refused | mean ms | max ms |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("| class | scenes | solvable | right (of solvable) | wrong | refused | mean ms | max ms |");
+    println!("|---|---|---|---|---|---|---|---|");
     for (class, t) in &classes {
         println!("{}", t.row(class));
     }
@@ -261,8 +273,46 @@ fn symmetry_fits(model: &SampleModel) -> Vec<f64> {
     model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect()
 }
 
-/// Runs Detect on one scene and scores it: 0 right, 1 wrong, 2 refused. `counts` are the
-/// false targets, missed beads and targets on pits so far.
+/// Is a refused view truly ambiguous? The chosen pose and the rival the refusal weighed are
+/// held against the truth on the scan's own part points (within 0.3 mm of the sample): a
+/// pose more than 0.5 mm from the truth that explains at least half as many part points the
+/// truth does not as the truth explains that it does not, with one of the two sets at least
+/// 1 % of the part, puts a different surface under the scan that fits it as well — no
+/// registration can choose. Two poses explaining the same points put the same surface
+/// there: that view was solvable (answering either was right). Returns the counts of the
+/// ambiguous pose `(its own points, the truth's own)`, if any.
+fn ambiguity(
+    model: &SampleModel,
+    scene: &Scene,
+    reg: &grindvis_core::registration::Registration,
+) -> Option<(usize, usize)> {
+    let part: Vec<&[f32; 3]> =
+        scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect();
+    let explained = |pose: &grindvis_core::math::Iso3| -> Vec<bool> {
+        let inv = pose.inverse();
+        part.iter()
+            .map(|q| {
+                let p = inv.transform_point(&Point3::from(vf(q)));
+                model.fine.grid.nearest(&[p.x as f32, p.y as f32, p.z as f32]).is_some_and(|nb| nb.distance <= 0.3)
+            })
+            .collect()
+    };
+    let truth = explained(&scene.scan_from_sample);
+    std::iter::once(reg.scan_from_sample).chain(reg.runner_up).find_map(|pose| {
+        if rms_between(&scene.sample.points, &pose, &scene.scan_from_sample) <= 0.5 {
+            return None;
+        }
+        let other = explained(&pose);
+        let own = other.iter().zip(&truth).filter(|(o, t)| **o && !**t).count();
+        let truths = other.iter().zip(&truth).filter(|(o, t)| !**o && **t).count();
+        let distinct = own.max(truths) * 100 >= part.len();
+        (distinct && 2 * own >= truths).then_some((own, truths))
+    })
+}
+
+/// Runs Detect on one scene and scores it: 0 right, 1 wrong, 2 refused, 3 refused where the
+/// view is truly ambiguous ([`ambiguity`]). `counts` are the false targets, missed beads and
+/// targets on pits so far.
 #[allow(clippy::too_many_arguments)]
 fn judge(
     name: &str,
@@ -292,7 +342,17 @@ fn judge(
                 }
                 _ => String::new(),
             };
-            println!("{name}{note} {seed}: refused: {e}{detail}");
+            let ambiguous = match &e {
+                DetectError::Unreliable { registration, .. } => ambiguity(model, scene, registration),
+                _ => None,
+            };
+            match ambiguous {
+                Some((own, truths)) => {
+                    println!("{name}{note} {seed}: refused, truly ambiguous (a pose off the truth explains {own} part points the truth does not, the truth {truths} it does not): {e}{detail}");
+                    return 3;
+                }
+                None => println!("{name}{note} {seed}: refused: {e}{detail}"),
+            }
             return 2;
         }
     };
