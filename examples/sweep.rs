@@ -274,7 +274,8 @@ fn symmetry_fits(model: &SampleModel) -> Vec<f64> {
 }
 
 /// Is a refused view truly ambiguous? The chosen pose and the rival the refusal weighed are
-/// held against the truth on the scan's own part points (within 0.3 mm of the sample): a
+/// held against the truth on the scan's own part points (within 0.3 mm of the sample's
+/// surface): a
 /// pose more than 0.5 mm from the truth that explains at least half as many part points the
 /// truth does not as the truth explains that it does not, with one of the two sets at least
 /// 1 % of the part, puts a different surface under the scan that fits it as well — no
@@ -288,12 +289,21 @@ fn ambiguity(
 ) -> Option<(usize, usize)> {
     let part: Vec<&[f32; 3]> =
         scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect();
+    // On the sample's surface: within 0.3 mm of the tangent plane of a fine-level point at
+    // most two fine voxels away (the distance to the nearest voxel centroid alone is up to
+    // half a voxel on a perfect fit).
+    let reach = (2.0 * model.scales.fine_voxel_mm) as f32;
+    let normals = model.fine.normals();
     let explained = |pose: &grindvis_core::math::Iso3| -> Vec<bool> {
         let inv = pose.inverse();
         part.iter()
             .map(|q| {
                 let p = inv.transform_point(&Point3::from(vf(q)));
-                model.fine.grid.nearest(&[p.x as f32, p.y as f32, p.z as f32]).is_some_and(|nb| nb.distance <= 0.3)
+                model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], reach).is_some_and(|nb| {
+                    let s = model.fine.cloud.points[nb.index];
+                    let n = normals.get(nb.index).map_or(Vector3::zeros(), vf);
+                    (p.coords - vf(&s)).dot(&n).abs() <= 0.3
+                })
             })
             .collect()
     };
