@@ -375,9 +375,14 @@ impl ClutterGrid {
         if self.cells.is_empty() {
             return external;
         }
+        // The region's cells, each once (a cell holds many of its points).
         let mut region: FastMap<u64, ()> = FastMap::default();
+        let mut region_cells: Vec<[i64; 3]> = Vec::new();
         for &i in indices {
-            region.insert(Self::key(Self::coords(&points[i], self.inv)), ());
+            let c = Self::coords(&points[i], self.inv);
+            if region.insert(Self::key(c), ()).is_none() {
+                region_cells.push(c);
+            }
         }
         let near_region = |c: [i64; 3]| {
             let r = REGION_REACH;
@@ -386,20 +391,18 @@ impl ClutterGrid {
             })
         };
         let mut settled: FastMap<u64, ()> = FastMap::default();
+        // The clutter cells next to the region, each once.
         let seeds: Vec<[i64; 3]> = {
             let mut seen: FastMap<u64, ()> = FastMap::default();
-            let mut out = Vec::new();
-            for &i in indices {
-                for c in Self::around(Self::coords(&points[i], self.inv)) {
+            region_cells
+                .iter()
+                .flat_map(|&r| Self::around(r))
+                .filter(|&c| {
                     let k = Self::key(c);
-                    if self.cells.contains_key(&k) && seen.insert(k, ()).is_none() {
-                        out.push(c);
-                    }
-                }
-            }
-            out
+                    self.cells.contains_key(&k) && seen.insert(k, ()).is_none()
+                })
+                .collect()
         };
-        let seeds_len = seeds.len();
         for &seed in &seeds {
             if settled.contains_key(&Self::key(seed)) {
                 continue;
@@ -440,7 +443,7 @@ impl ClutterGrid {
         // A fringe is thin beside the region it borders. Unexplained cells next to a tenth
         // of the region's own are a surface the pose does not explain right there — the
         // walls of a feature a near-twin pose misplaced — and count as clutter too.
-        if seeds_len * 10 >= region.len() {
+        if seeds.len() * 10 >= region_cells.len() {
             for c in seeds {
                 external.insert(Self::key(c), ());
             }

@@ -124,9 +124,11 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
         }
         let refined: Vec<SampleSymmetry> = products.par_iter().map(refine).collect();
         let before = out.len();
+        let mut known = known;
         for s in refined {
-            let known: Vec<Iso3> = out.iter().map(|k| k.motion).collect();
+            // The ICP may carry a product onto a motion already known.
             if s.fitness >= MIN_SYMMETRY && moves_apart(pts, &s.motion, &known, f64::from(apart)) {
+                known.push(s.motion);
                 out.push(s);
             }
         }
