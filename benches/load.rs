@@ -81,6 +81,7 @@ fn main() {
             id: "load".into(),
             sample: Some(inline_cloud(&sample.sample)),
             params: None,
+            ..Default::default()
         })
         .await
         .expect("put");

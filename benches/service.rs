@@ -76,6 +76,7 @@ fn main() {
             id: "bench".into(),
             sample: Some(inline_cloud(&sample.sample)),
             params: None,
+            ..Default::default()
         })
         .await
         .expect("put");

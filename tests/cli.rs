@@ -148,3 +148,60 @@ fn a_closed_stdout_exits_zero_quietly() {
     assert!(!stderr.contains("panicked") && !stderr.contains("Broken pipe"), "stderr: {stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `grindvis detect --sample part.stl`: a CAD mesh as the sample, in metres with
+/// `--sample-scale 1000`; the export holds the deviation map of every point on the part;
+/// a scale of zero and a broken mesh exit 2 with the reason.
+#[test]
+fn detect_takes_a_cad_mesh_as_the_sample_and_exports_its_deviation_map() {
+    let dir = tmp("cad");
+    let mesh = grindvis_synth::boss_box(false).mesh;
+    let scene = generate(&mesh, &SceneParams { outlier_fraction: 0.0, table: true, ..SceneParams::with_seed(14) });
+    let scan = dir.join("scan.ply");
+    write_file(&scan, &scene.scan).unwrap();
+    let metres = grindvis_core::mesh::TriMesh {
+        vertices: mesh.vertices.iter().map(|v| v.map(|c| c / 1000.0)).collect(),
+        triangles: mesh.triangles.clone(),
+    };
+    let mut stl = Vec::new();
+    grindvis_io::mesh::write_stl(&mut stl, &metres).unwrap();
+    let part = dir.join("part.stl");
+    std::fs::write(&part, &stl).unwrap();
+    let export = dir.join("export");
+    let out = bin()
+        .args(["detect", "--sample-scale", "1000", "--sample"])
+        .arg(&part)
+        .arg("--scan")
+        .arg(&scan)
+        .arg("--export-dir")
+        .arg(&export)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let resp: DetectResponse = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(resp.targets.len(), scene.ridges.len());
+    // The deviation map: the part's points, not the table's, coloured green where within
+    // the band.
+    let map = grindvis_io::read_file(&export.join("deviation.ply")).unwrap().cloud;
+    let table = scene.kinds.iter().filter(|k| **k == grindvis_synth::PointKind::Table).count();
+    let part_points = scene.kinds.iter().filter(|k| **k == grindvis_synth::PointKind::Part).count();
+    assert!(table > 1000, "{table} table points");
+    assert!(map.len() > part_points * 8 / 10 && map.len() < scene.scan.len() - table, "{} map points", map.len());
+    let bytes = std::fs::read(export.join("deviation.ply")).unwrap();
+    let header = String::from_utf8_lossy(&bytes[..400.min(bytes.len())]);
+    assert!(header.contains("property uchar red"), "{header}");
+    // Refusals, one line each.
+    for (args, needle) in [(vec!["--sample-scale", "0"], "--sample-scale"), (vec![], "triangle 3")] {
+        let mut broken = stl.clone();
+        let at = 84 + 50 * 3 + 12;
+        broken[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let bad = dir.join("broken.stl");
+        std::fs::write(&bad, &broken).unwrap();
+        let out =
+            bin().args(["detect"]).args(&args).arg("--sample").arg(&bad).arg("--scan").arg(&scan).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{needle}: {err}");
+        assert!(err.contains(needle), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

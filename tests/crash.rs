@@ -122,6 +122,7 @@ async fn sigkill_at_random_moments_loses_no_acknowledged_record() {
                             id: id.clone(),
                             sample: Some(sample(op_no)),
                             params: None,
+                            ..Default::default()
                         })
                         .await
                         .map(|r| Op::Put { id: id.clone(), points: r.into_inner().sample_points }),
@@ -168,7 +169,7 @@ async fn sigkill_at_random_moments_loses_no_acknowledged_record() {
             match (wps.get(id), &in_flight) {
                 (Ok(w), _) if w.meta.sample_points == *points => {
                     let cloud = wps.load_sample(&w).unwrap();
-                    assert_eq!(cloud.len() as u64, *points, "kill {kill}: sample of {id} damaged");
+                    assert_eq!(cloud.points() as u64, *points, "kill {kill}: sample of {id} damaged");
                 }
                 (Ok(_), Some(Op::Put { id: f, .. })) if f == id => {}
                 (Err(_), Some(Op::Put { id: f, .. })) if f == id => {

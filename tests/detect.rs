@@ -58,12 +58,24 @@ fn score(scene: &Scene, ridge: &Ridge, path: &[grindvis_core::inspect::PathPoint
         assert!((p.normal.norm() - 1.0).abs() < 1e-9 && (p.tangent.norm() - 1.0).abs() < 1e-9);
         assert!(p.normal.dot(&p.tangent).abs() < 1e-9, "tangent not orthogonal to normal");
     }
-    // coverage: crest length within 1 mm of the path polyline
+    // coverage: of the crest the scan saw (bead points within 1 mm), the length within 1 mm
+    // of the path polyline
+    let bead: Vec<Vector3<f64>> = scene
+        .scan
+        .points
+        .iter()
+        .zip(&scene.kinds)
+        .filter(|(_, k)| **k == grindvis_synth::PointKind::Ridge)
+        .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+        .collect();
     let mut covered = 0.0;
     let mut total = 0.0;
     for w in crest.windows(2) {
         let seg = (w[1] - w[0]).norm();
         let mid = (w[0] + w[1]) * 0.5;
+        if !bead.iter().any(|b| (b - mid).norm() <= 1.0) {
+            continue;
+        }
         total += seg;
         if pts.len() >= 2 && distance_to_polyline(&mid, &pts).0 <= 1.0 {
             covered += seg;

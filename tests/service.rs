@@ -111,6 +111,7 @@ async fn every_rpc_against_the_library_and_ground_truth() {
             id: "cast-7".into(),
             sample: Some(packed(&sc.sample)),
             params: None,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -259,9 +260,14 @@ async fn each_error_code_from_a_real_bad_request() {
     let server = Server::start(ServiceConfig { max_points: 400_000, ..config(&dir) }).await;
     let mut c = server.client().await;
     let sc = scene(8);
-    c.put_workpiece(proto::PutWorkpieceRequest { id: "p".into(), sample: Some(packed(&sc.sample)), params: None })
-        .await
-        .unwrap();
+    c.put_workpiece(proto::PutWorkpieceRequest {
+        id: "p".into(),
+        sample: Some(packed(&sc.sample)),
+        params: None,
+        ..Default::default()
+    })
+    .await
+    .unwrap();
     let scan = || Some(packed(&sc.scan));
     let joints = || Some(proto::JointState { joints_deg: JOINTS.to_vec() });
 
@@ -282,6 +288,7 @@ async fn each_error_code_from_a_real_bad_request() {
             id: "../evil".into(),
             sample: Some(packed(&sc.sample)),
             params: None,
+            ..Default::default()
         })
         .await,
     );
@@ -395,9 +402,14 @@ async fn a_full_queue_answers_resource_exhausted_and_health_stays_fast() {
     let server = Server::start(ServiceConfig { compute_concurrency: 1, queue_length: 0, ..config(&dir) }).await;
     let mut c = server.client().await;
     let sc = scene(10);
-    c.put_workpiece(proto::PutWorkpieceRequest { id: "q".into(), sample: Some(packed(&sc.sample)), params: None })
-        .await
-        .unwrap();
+    c.put_workpiece(proto::PutWorkpieceRequest {
+        id: "q".into(),
+        sample: Some(packed(&sc.sample)),
+        params: None,
+        ..Default::default()
+    })
+    .await
+    .unwrap();
     let mut c2 = c.clone();
     // A dense scan (~450k points, several hundred ms of Detect) by path: both requests arrive
     // at once, so the second finds the only slot taken however fast the machine is.
@@ -444,6 +456,7 @@ async fn restart_keeps_workpieces_and_the_active_calibration_and_rollback_works(
             id: "keep".into(),
             sample: Some(packed(&sc.sample)),
             params: None,
+            ..Default::default()
         })
         .await
         .unwrap();
@@ -540,4 +553,115 @@ async fn metrics_count_rpcs_by_method_and_code() {
     let _ = tx.send(());
     h.await.unwrap().unwrap();
     server.stop().await;
+}
+
+/// A CAD mesh as the workpiece: PutWorkpiece with STL bytes, Detect against it (the same
+/// answer as the library's mesh model, the deviation map on request), the stored mesh after
+/// a restart, and a broken or oversized mesh or a bad scale refused with the reason.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cad_mesh_sample_through_put_workpiece_and_detect() {
+    use grindvis_synth::{boss_box, PointKind};
+    let dir = tmp("cad");
+    let mesh = boss_box(false).mesh;
+    let sc = generate(&mesh, &SceneParams { outlier_fraction: 0.0, table: true, ..SceneParams::with_seed(12) });
+    let mut stl = Vec::new();
+    grindvis_io::mesh::write_stl(&mut stl, &mesh).unwrap();
+    let file = |bytes: &[u8]| proto::PointCloud { source: Some(proto::point_cloud::Source::File(bytes.to_vec())) };
+    let request = || proto::DetectRequest {
+        workpiece: "cad".into(),
+        scan: Some(packed(&sc.scan)),
+        return_deviation: true,
+        ..Default::default()
+    };
+    let first = {
+        let server = Server::start(config(&dir)).await;
+        let mut c = server.client().await;
+        let wp = c
+            .put_workpiece(proto::PutWorkpieceRequest {
+                id: "cad".into(),
+                sample: Some(file(&stl)),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(wp.sample_triangles, mesh.triangles.len() as u64);
+        assert!(wp.sample_repairs.is_empty(), "{}", wp.sample_repairs);
+        let r = c.detect(request()).await.unwrap().into_inner();
+        // The library on the same mesh (read back from the same bytes) gives the same answer.
+        let params = DetectParams::default();
+        let back = match grindvis_io::read_sample_bytes(
+            &stl,
+            None,
+            grindvis_io::SampleLimits { max_points: 1, max_triangles: 1 << 20 },
+        )
+        .unwrap()
+        {
+            grindvis_io::Sample::Mesh(m, _) => m,
+            other => panic!("{other:?}"),
+        };
+        let model = SampleModel::from_mesh(&back, &params.registration).unwrap();
+        let lib = detect(&model, &sc.scan, &params).unwrap();
+        assert_eq!(r.targets.len(), lib.targets.len());
+        assert!(!r.targets.is_empty());
+        // The deviation map: one value per scan point; NaN on the table, small on the part.
+        assert_eq!(r.deviation.len(), sc.scan.len());
+        let (mut table, mut table_nan, mut part_big) = (0, 0, 0);
+        for (k, d) in sc.kinds.iter().zip(&r.deviation) {
+            match k {
+                PointKind::Table => {
+                    table += 1;
+                    table_nan += usize::from(d.is_nan());
+                }
+                PointKind::Part => part_big += usize::from(d.is_finite() && d.abs() > 0.15),
+                _ => {}
+            }
+        }
+        assert!(table > 1000 && table_nan == table, "{table_nan} of {table} table points NaN");
+        assert!(part_big < sc.scan.len() / 500, "{part_big} part points deviate > 0.15 mm");
+        let without = c.detect(proto::DetectRequest { return_deviation: false, ..request() }).await.unwrap();
+        assert!(without.into_inner().deviation.is_empty());
+
+        // Refusals: a bad scale, a broken mesh named with its triangle, too many triangles.
+        let bad_scale = proto::PutWorkpieceRequest {
+            id: "x".into(),
+            sample: Some(file(&stl)),
+            sample_scale: -1.0,
+            ..Default::default()
+        };
+        let (k, m) = code(c.put_workpiece(bad_scale).await);
+        assert!(k == Code::InvalidArgument && m.contains("sample_scale"), "{k:?} {m}");
+        let mut broken = stl.clone();
+        let at = 84 + 50 * 7 + 12;
+        broken[at..at + 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        let scans = dir.join("scans");
+        std::fs::create_dir_all(&scans).unwrap();
+        std::fs::write(scans.join("housing.stl"), &broken).unwrap();
+        let (k, m) = code(
+            c.detect(proto::DetectRequest {
+                sample: Some(path_cloud("housing.stl")),
+                scan: Some(packed(&sc.scan)),
+                ..Default::default()
+            })
+            .await,
+        );
+        assert!(k == Code::InvalidArgument && m.contains("housing.stl") && m.contains("triangle 7"), "{k:?} {m}");
+        server.stop().await;
+        r
+    };
+    let small = Server::start(ServiceConfig { max_triangles: 1000, ..config(&dir) }).await;
+    let mut c = small.client().await;
+    let (k, m) = code(
+        c.put_workpiece(proto::PutWorkpieceRequest {
+            id: "big".into(),
+            sample: Some(file(&stl)),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert!(k == Code::ResourceExhausted && m.contains("max_triangles"), "{k:?} {m}");
+    // After the restart the stored mesh gives the same pose.
+    let again = c.detect(request()).await.unwrap().into_inner();
+    assert_eq!(again.registration.unwrap().sample_to_scan, first.registration.unwrap().sample_to_scan);
+    small.stop().await;
 }

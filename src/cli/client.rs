@@ -66,9 +66,12 @@ pub enum ClientCommand {
         /// Workpiece id.
         #[arg(long, requires = "sample")]
         id: Option<String>,
-        /// Sample cloud file.
+        /// Sample file: a cloud (PLY, PCD, XYZ) or a CAD mesh (STL, OBJ, PLY with faces).
         #[arg(long)]
         sample: Option<PathBuf>,
+        /// Multiplies the sample's coordinates into mm (1000 for metres, 25.4 for inches).
+        #[arg(long, default_value_t = 1.0)]
+        sample_scale: f64,
     },
     /// GetWorkpiece.
     GetWorkpiece {
@@ -211,11 +214,11 @@ pub fn run(conn: &Connection, cmd: ClientCommand) -> anyhow::Result<ExitCode> {
                 };
                 call!(c.detect(req!(m)), output.as_deref())
             }
-            ClientCommand::PutWorkpiece { request, id, sample } => {
+            ClientCommand::PutWorkpiece { request, id, sample, sample_scale } => {
                 let m: proto::PutWorkpieceRequest = match (request, id, sample) {
                     (Some(p), _, _) => read_json(&p, "PutWorkpieceRequest")?,
                     (None, Some(id), Some(s)) => {
-                        proto::PutWorkpieceRequest { id, sample: Some(file_cloud(&s)?), params: None }
+                        proto::PutWorkpieceRequest { id, sample: Some(file_cloud(&s)?), params: None, sample_scale }
                     }
                     _ => anyhow::bail!("give --request FILE, or --id ID and --sample FILE"),
                 };

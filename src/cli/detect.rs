@@ -7,15 +7,18 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use grindvis_core::registration::SampleModel;
 use grindvis_io::read_file;
 
 /// `grindvis detect` arguments.
 #[derive(clap::Args)]
 pub struct DetectArgs {
-    /// Sample (qualified part) cloud: PLY, PCD or XYZ, in mm (normals used when present).
+    /// Sample (qualified part): a cloud (PLY, PCD, XYZ; normals used when present) or a CAD
+    /// mesh (STL, OBJ, PLY with faces), in mm unless `--sample-scale` says otherwise.
     #[arg(long)]
     sample: PathBuf,
+    /// Multiplies the sample's coordinates into mm (1000 for metres, 25.4 for inches).
+    #[arg(long, default_value_t = 1.0)]
+    sample_scale: f64,
     /// Scan cloud in the scanner frame: PLY, PCD or XYZ, in mm.
     #[arg(long)]
     scan: PathBuf,
@@ -28,7 +31,8 @@ pub struct DetectArgs {
     /// Draw a PNG report (three orthographic views).
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Write coloured PLYs (registered sample, difference cloud, path) into this directory.
+    /// Write coloured PLYs (registered sample, difference cloud, deviation map, path) into
+    /// this directory.
     #[arg(long)]
     export_dir: Option<PathBuf>,
 }
@@ -36,7 +40,7 @@ pub struct DetectArgs {
 /// Runs Detect on the files; exit 3 when the registration is not trustworthy.
 pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
     detect_files(
-        &a.sample,
+        (&a.sample, a.sample_scale),
         &a.scan,
         a.params.as_deref(),
         a.output.as_deref(),
@@ -64,7 +68,7 @@ impl Progress {
 }
 
 fn detect_files(
-    sample_path: &Path,
+    (sample_path, sample_scale): (&Path, f64),
     scan_path: &Path,
     params_path: Option<&Path>,
     output: Option<&Path>,
@@ -84,12 +88,12 @@ fn detect_files(
         }
         None => grindvis_core::inspect::DetectParams::default(),
     };
-    let sample = read_file(sample_path).with_context(|| format!("reading sample {}", sample_path.display()))?;
-    progress.stage(&format!("sample {} points ({} non-finite dropped)", sample.cloud.len(), sample.dropped_non_finite));
+    let sample = crate::cli::sample::read(sample_path, sample_scale)?;
+    progress.stage(&crate::cli::sample::describe(&sample));
     let scan = read_file(scan_path).with_context(|| format!("reading scan {}", scan_path.display()))?;
     progress.stage(&format!("scan {} points ({} non-finite dropped)", scan.cloud.len(), scan.dropped_non_finite));
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
-    let model = SampleModel::build(&sample.cloud, &params.registration).context("sample")?;
+    let model = crate::cli::sample::model(&sample, &params.registration).context("sample")?;
     progress.stage(&format!(
         "sample model: voxel {:.3} mm, {} feature points",
         model.scales.voxel_mm,
@@ -135,7 +139,7 @@ fn detect_files(
 /// the difference cloud coloured by excess, and the path points with their normals.
 fn export(
     dir: &Path,
-    model: &SampleModel,
+    model: &grindvis_core::registration::SampleModel,
     scan: &grindvis_core::cloud::PointCloud,
     r: &grindvis_core::inspect::DetectResult,
 ) -> anyhow::Result<()> {
@@ -163,6 +167,12 @@ fn export(
         })
         .collect();
     write("difference.ply", &diff, &colors)?;
+    // The deviation map: every point on the part, coloured by its deviation against the
+    // tolerance band (the difference threshold), as the report draws it.
+    let on_part: Vec<usize> = (0..scan.len()).filter(|&i| r.height_mm[i].is_finite()).collect();
+    let deviation = PointCloud::from_points(on_part.iter().map(|&i| scan.points[i]).collect());
+    let colors: Vec<[u8; 3]> = on_part.iter().map(|&i| super::report::deviation_color(r.height_mm[i], thr)).collect();
+    write("deviation.ply", &deviation, &colors)?;
     let path_pts: Vec<&grindvis_core::inspect::PathPoint> = r.targets.iter().flat_map(|t| t.path.iter()).collect();
     let path = PointCloud::with_normals(
         path_pts.iter().map(|p| [p.position.x as f32, p.position.y as f32, p.position.z as f32]).collect(),

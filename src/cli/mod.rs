@@ -11,6 +11,7 @@
 //! | `calib.rs` | `calibrate`, `transform`, `fit-sphere` on files |
 //! | `demo.rs` | `demo`: Detect on a built-in synthetic workpiece |
 //! | `report.rs`, `font.rs` | the PNG report |
+//! | `sample.rs` | the sample of `detect` / `register`: a cloud or a CAD mesh |
 //! | `output.rs` | stdout that ends quietly on a closed pipe |
 
 pub mod calib;
@@ -21,4 +22,5 @@ pub mod font;
 pub mod output;
 pub mod register;
 pub mod report;
+pub mod sample;
 pub mod serve;

@@ -5,15 +5,19 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use grindvis_core::math::iso_to_row_major;
-use grindvis_core::registration::{register, CoarseMethod, IcpMethod, RegistrationParams, SampleModel};
+use grindvis_core::registration::{register, CoarseMethod, IcpMethod, RegistrationParams};
 use grindvis_io::read_file;
 
 /// `grindvis register` arguments.
 #[derive(clap::Args)]
 pub struct RegisterArgs {
-    /// Sample (qualified part) cloud: PLY, PCD or XYZ, in mm.
+    /// Sample (qualified part): a cloud (PLY, PCD, XYZ) or a CAD mesh (STL, OBJ, PLY with
+    /// faces), in mm unless `--sample-scale` says otherwise.
     #[arg(long)]
     sample: PathBuf,
+    /// Multiplies the sample's coordinates into mm (1000 for metres, 25.4 for inches).
+    #[arg(long, default_value_t = 1.0)]
+    sample_scale: f64,
     /// Scan cloud (scanner frame): PLY, PCD or XYZ, in mm.
     #[arg(long)]
     scan: PathBuf,
@@ -33,8 +37,8 @@ pub struct RegisterArgs {
 
 /// Registers the sample to the scan; exit 3 when the gate refuses the pose.
 pub fn run(args: RegisterArgs) -> anyhow::Result<ExitCode> {
-    let RegisterArgs { sample, scan, sac_ia, point_to_point, seed, voxel_mm } = args;
-    let sample = read_file(&sample).with_context(|| format!("reading sample {}", sample.display()))?;
+    let RegisterArgs { sample, sample_scale, scan, sac_ia, point_to_point, seed, voxel_mm } = args;
+    let sample = crate::cli::sample::read(&sample, sample_scale)?;
     let scan = read_file(&scan).with_context(|| format!("reading scan {}", scan.display()))?;
     let params = RegistrationParams {
         coarse: if sac_ia { CoarseMethod::SacIa } else { CoarseMethod::Ransac },
@@ -43,7 +47,7 @@ pub fn run(args: RegisterArgs) -> anyhow::Result<ExitCode> {
         voxel_mm,
         ..RegistrationParams::default()
     };
-    let model = SampleModel::build(&sample.cloud, &params)?;
+    let model = crate::cli::sample::model(&sample, &params)?;
     let reg = register(&model, &scan.cloud, &params)?;
     let verdict = params.gate.check(&reg.quality);
     let out = serde_json::json!({

@@ -74,6 +74,23 @@ impl Canvas {
     }
 }
 
+/// The colour of a deviation `d` (mm) against a tolerance band of ±`band` mm, as inspection
+/// tools draw a deviation map: green within the band, red for extra material beyond it, blue
+/// for missing material, each darker up to 4 bands beyond; grey for NaN (not the part).
+pub fn deviation_color(d: f32, band: f32) -> [u8; 3] {
+    let lerp = |a: [f32; 3], b: [f32; 3], t: f32| [0, 1, 2].map(|k| (a[k] + (b[k] - a[k]) * t) as u8);
+    let band = band.max(1e-6);
+    if d.is_nan() {
+        [150, 150, 150]
+    } else if d.abs() <= band {
+        [40, 170, 60]
+    } else if d > 0.0 {
+        lerp([255.0, 160.0, 140.0], [190.0, 0.0, 0.0], ((d - band) / (4.0 * band)).clamp(0.0, 1.0))
+    } else {
+        lerp([140.0, 175.0, 255.0], [0.0, 30.0, 190.0], ((-d - band) / (4.0 * band)).clamp(0.0, 1.0))
+    }
+}
+
 /// Blue → cyan → yellow → red for `t` in [0, 1].
 fn heat(t: f64) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
@@ -97,7 +114,7 @@ pub fn write_report(path: &Path, scan: &PointCloud, result: &DetectResult) -> an
         .points
         .iter()
         .zip(&result.height_mm)
-        .filter(|(_, h)| **h != 0.0)
+        .filter(|(_, h)| h.is_finite())
         .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
         .collect();
     let pts: &[Vector3<f64>] = &inside;
@@ -124,12 +141,12 @@ pub fn write_report(path: &Path, scan: &PointCloud, result: &DetectResult) -> an
         let map = |p: &Vector3<f64>| (ox + (p[*a] - lo[*a]) * s, oy + (hi[*b] - p[*b]) * s);
         for (i, p) in scan.points.iter().enumerate().step_by(stride) {
             let h = result.height_mm[i];
-            if h == 0.0 {
+            if !h.is_finite() {
                 continue;
             }
             let q = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
             let (x, y) = map(&q);
-            canvas.set(x.round() as i64, y.round() as i64, [170, 170, 170]);
+            canvas.set(x.round() as i64, y.round() as i64, deviation_color(h, thr as f32));
         }
         for t in &result.targets {
             for &i in &t.indices {

@@ -46,6 +46,9 @@ pub struct ServeArgs {
     /// Largest cloud, points [default: 5000000].
     #[arg(long, env = "GRINDVIS_MAX_POINTS")]
     max_points: Option<usize>,
+    /// Largest mesh sample, triangles [default: 2000000].
+    #[arg(long, env = "GRINDVIS_MAX_TRIANGLES")]
+    max_triangles: Option<usize>,
     /// Model cache budget, MiB [default: 1024].
     #[arg(long, env = "GRINDVIS_MODEL_CACHE_MB")]
     model_cache_mb: Option<usize>,
@@ -82,6 +85,7 @@ impl ServeArgs {
             compute_threads,
             max_message_mb,
             max_points,
+            max_triangles,
             model_cache_mb
         );
         if self.scan_dir.is_some() {

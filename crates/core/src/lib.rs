@@ -6,7 +6,7 @@
 //! in each item's docs.
 //!
 //! This crate knows nothing of files, the network or the wire format: it depends on
-//! nalgebra, kiddo, rayon, thiserror and tracing only (`cargo tree -p grindvis-core -e normal`).
+//! nalgebra, kiddo, parry3d, rayon, thiserror and tracing only (`cargo tree -p grindvis-core -e normal`).
 //! Files are `grindvis-io`, the gRPC service is `grindvis-service`.
 //!
 //! # Layout
@@ -16,6 +16,7 @@
 //! | [`cloud`] | [`cloud::PointCloud`], kd-tree ([`cloud::KdIndex`], the only kiddo user), voxel grid (eq. 2), PCA normals |
 //! | [`features`] | FPFH descriptors (eq. 3–5) and their matching |
 //! | [`registration`] | RANSAC / SAC-IA + LM (sec. 3.3), ICP (sec. 3.4), quality gate, free-space check, [`registration::register`] |
+//! | [`mesh`] | [`mesh::TriMesh`], area-uniform sampling, exact signed distance to the triangles ([`mesh::MeshSurface`], the only parry3d user) |
 //! | [`inspect`] | difference cloud, targets, OBB, grinding paths, [`inspect::detect`] |
 //! | [`robot`] | the robot model (MDH table), kinematics of the mount frame, analytic Jacobians |
 //! | [`calibration`] | sphere fit, coarse and accurate scanner-to-robot calibration, Transform |
@@ -32,6 +33,7 @@ pub mod cloud;
 pub mod features;
 pub mod inspect;
 pub mod math;
+pub mod mesh;
 pub mod registration;
 pub mod rng;
 pub mod robot;

@@ -17,6 +17,8 @@
 //! | `lzf.rs` | bounds-checked LZF decompression (PCD `binary_compressed`) |
 //! | `xyz.rs` | ASCII `x y z [nx ny nz]` reader and [`write_xyz`] |
 //! | `atomic.rs` | [`atomic_write_with`]: the crash-safe writer every file goes through |
+//! | [`mesh`] | triangle meshes: STL (binary, ASCII), OBJ, PLY with faces → [`grindvis_core::mesh::TriMesh`] |
+//! | `sample.rs` | [`Sample`]: a qualified sample as a cloud or a mesh, [`read_sample_bytes`] |
 //! | `robot_file.rs` | the robot model file (TOML) → [`grindvis_core::robot::RobotModel`] |
 //! | [`store`] | calibration history, workpiece library (crash-safe files), model cache |
 //!
@@ -34,9 +36,11 @@ mod atomic;
 mod decode;
 mod error;
 mod lzf;
+pub mod mesh;
 mod pcd;
 mod ply;
 mod robot_file;
+mod sample;
 pub mod store;
 mod text;
 mod xyz;
@@ -49,6 +53,7 @@ pub use error::CloudIoError;
 pub use pcd::write_pcd;
 pub use ply::{read_ply_mesh, write_ply, PlyMesh};
 pub use robot_file::{load_robot_model, robot_model_from_toml, RobotFileError, EXAMPLE_ROBOT_TOML};
+pub use sample::{read_sample_bytes, Sample, SampleError, SampleLimits};
 pub use xyz::write_xyz;
 
 pub(crate) use decode::*;

@@ -47,6 +47,8 @@ pub struct ServiceConfig {
     pub max_message_mb: usize,
     /// Largest cloud accepted, points.
     pub max_points: usize,
+    /// Largest mesh sample accepted, triangles.
+    pub max_triangles: usize,
     /// Memory budget of the sample-model cache, MiB.
     pub model_cache_mb: usize,
     /// Server certificate chain (PEM); with `tls_key`, serves TLS.
@@ -73,6 +75,7 @@ impl Default for ServiceConfig {
             compute_threads: 0,
             max_message_mb: 256,
             max_points: 5_000_000,
+            max_triangles: 2_000_000,
             model_cache_mb: 1024,
             tls_cert: None,
             tls_key: None,
@@ -141,6 +144,9 @@ impl ServiceConfig {
         }
         if self.max_points == 0 {
             return Err(bad("max_points", "must be at least 1"));
+        }
+        if self.max_triangles == 0 {
+            return Err(bad("max_triangles", "must be at least 1"));
         }
         if self.compute_threads > 1024 {
             return Err(bad("compute_threads", "must be at most 1024"));

@@ -16,6 +16,7 @@ use tonic::{Code, Status};
 use grindvis_core::calibration::{CalibrationError, SphereFitError, TransformError};
 use grindvis_core::inspect::DetectError;
 use grindvis_core::registration::RegistrationError;
+use grindvis_io::mesh::MeshError;
 use grindvis_io::store::StoreError;
 use grindvis_io::CloudIoError;
 
@@ -138,6 +139,26 @@ pub enum LoadError {
         /// The reader's error, saying where.
         source: CloudIoError,
     },
+    /// A mesh sample does not parse, or is beyond `max_triangles`.
+    #[error("{field}: {format} mesh{}: {source}", name.as_deref().map(|n| format!(" `{n}`")).unwrap_or_default())]
+    Mesh {
+        /// The request field (`….file` or `….path`).
+        field: String,
+        /// The file name, when given by path.
+        name: Option<String>,
+        /// `"STL"`, `"OBJ"` or `"PLY"`.
+        format: &'static str,
+        /// The reader's error, saying where (line, byte, triangle).
+        source: Box<MeshError>,
+    },
+    /// A scale factor is zero, negative or not finite.
+    #[error("{field}: {value} is not a scale; give a positive factor into mm (1000 for a sample in metres, 25.4 for inches), or 0 for 1")]
+    BadScale {
+        /// The request field.
+        field: String,
+        /// The value given.
+        value: f64,
+    },
     /// The inline packed points are malformed.
     #[error(transparent)]
     Points(FieldError),
@@ -219,6 +240,12 @@ fn load_code(e: &LoadError) -> Code {
         | LoadError::Points(_)
         | LoadError::NoFinitePoints { .. } => Code::InvalidArgument,
         LoadError::Parse { source, .. } => cloud_io_code(source),
+        LoadError::Mesh { source, .. } => match **source {
+            MeshError::TooManyTriangles { .. } => Code::ResourceExhausted,
+            MeshError::Io(_) => Code::Internal,
+            _ => Code::InvalidArgument,
+        },
+        LoadError::BadScale { .. } => Code::InvalidArgument,
         LoadError::OutsideScanDir { .. } => Code::PermissionDenied,
         LoadError::Unreadable { source, .. } if source.kind() == std::io::ErrorKind::PermissionDenied => {
             Code::PermissionDenied

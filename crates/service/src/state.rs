@@ -9,7 +9,7 @@ use grindvis_core::cloud::PointCloud;
 use grindvis_core::registration::{RegistrationParams, SampleModel};
 use grindvis_core::robot::RobotModel;
 use grindvis_io::store::{CalibrationStore, ModelCache, StoreError, StoreProblem, StoredWorkpiece, WorkpieceStore};
-use grindvis_io::{file_err, load_robot_model, CloudIoError};
+use grindvis_io::{file_err, load_robot_model, CloudIoError, Sample, SampleError, SampleLimits};
 
 use crate::config::ServiceConfig;
 use crate::error::{LoadError, RpcError};
@@ -135,13 +135,80 @@ impl State {
             }
             None => return Err(missing()),
         };
+        self.checked(cloud, field)
+    }
+
+    /// A cloud within the point limit and with points.
+    fn checked(&self, cloud: PointCloud, field: &str) -> Result<PointCloud, LoadError> {
+        let max = self.config.max_points;
         if cloud.len() > max {
-            return Err(too_many(cloud.len()));
+            return Err(LoadError::TooManyPoints { field: field.to_string(), points: cloud.len(), max });
         }
         if cloud.is_empty() {
             return Err(LoadError::NoFinitePoints { field: field.to_string() });
         }
         Ok(cloud)
+    }
+
+    /// A qualified sample from a wire `PointCloud`: inline points, or a file (bytes or a path
+    /// in the scan directory) holding a point cloud or a mesh (STL, OBJ, PLY with faces;
+    /// recognised from the content), within `max_points` / `max_triangles`, multiplied by
+    /// `scale` (request field `scale_field`; 0 means 1).
+    pub fn load_sample(
+        &self,
+        c: Option<proto::PointCloud>,
+        field: &str,
+        scale: f64,
+        scale_field: &str,
+    ) -> Result<Sample, LoadError> {
+        use proto::point_cloud::Source;
+        let scale = match scale {
+            0.0 => 1.0,
+            s if s.is_finite() && s > 0.0 => s,
+            value => return Err(LoadError::BadScale { field: scale_field.to_string(), value }),
+        };
+        let limits = SampleLimits { max_points: self.config.max_points, max_triangles: self.config.max_triangles };
+        let read = |bytes: &[u8], path: Option<&std::path::Path>, field: String| {
+            let name = path.and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned());
+            grindvis_io::read_sample_bytes(bytes, path, limits).map_err(|e| match e {
+                SampleError::Cloud(CloudIoError::TooManyPoints { declared, max }) => {
+                    LoadError::TooManyPoints { field, points: declared, max }
+                }
+                SampleError::Cloud(source) => LoadError::Parse { field, source },
+                SampleError::Mesh { format, source } => {
+                    LoadError::Mesh { field, name, format, source: Box::new(source) }
+                }
+            })
+        };
+        let sample = match c {
+            Some(proto::PointCloud { source: Some(Source::File(bytes)) }) => {
+                read(&bytes, None, format!("{field}.file"))?
+            }
+            Some(proto::PointCloud { source: Some(Source::Path(rel)) }) => {
+                let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
+                let bytes = std::fs::read(&path).map_err(|source| LoadError::Unreadable {
+                    field: format!("{field}.path"),
+                    path: path.clone(),
+                    source,
+                })?;
+                read(&bytes, Some(&path), format!("{field}.path"))?
+            }
+            other => Sample::Cloud(self.load_cloud(other, field)?),
+        };
+        let sample = match sample {
+            Sample::Cloud(cloud) => Sample::Cloud(self.checked(cloud, field)?),
+            mesh => mesh,
+        };
+        Ok(sample.scaled(scale))
+    }
+
+    /// The model of a sample: [`SampleModel::from_mesh`] for a mesh, else
+    /// [`SampleModel::build`].
+    pub fn sample_model(sample: &Sample, params: &RegistrationParams) -> Result<SampleModel, RpcError> {
+        Ok(match sample {
+            Sample::Cloud(cloud) => SampleModel::build(cloud, params)?,
+            Sample::Mesh(mesh, _) => SampleModel::from_mesh(mesh, params)?,
+        })
     }
 
     /// The calibration a request names, or the active one when `id` is empty:
@@ -194,7 +261,7 @@ impl State {
         self.metrics.cache_misses.inc();
         let t = std::time::Instant::now();
         let sample = self.workpieces.load_sample(w).map_err(RpcError::store("workpiece"))?;
-        let model = Arc::new(SampleModel::build(&sample, params)?);
+        let model = Arc::new(Self::sample_model(&sample, params)?);
         self.metrics.stage_ms("sample_model", t.elapsed().as_secs_f64() * 1e3);
         self.cache.insert(&key, &w.meta.id, Arc::clone(&model));
         self.metrics.cache_bytes.set(self.cache.usage().0 as i64);

@@ -3,15 +3,15 @@
 use nalgebra::{Translation3, Unit, UnitQuaternion, Vector3};
 
 use super::grid::{PointGrid, RayGrid, TriGrid};
-use super::mesh::TriMesh;
 use super::ridge::{self, Footing, Placed};
-use super::sampling::Sampling;
 use super::scanner;
 use super::scene::{Ground, PointKind, Ridge, Scene, SceneParams};
 use super::vec3::{axpy, dist2, dot, norm, sub, V3};
 use super::view::{self, ViewPoint};
 use grindvis_core::cloud::PointCloud;
 use grindvis_core::math::Iso3;
+use grindvis_core::mesh::Sampling;
+use grindvis_core::mesh::TriMesh;
 use grindvis_core::rng::Rng;
 
 /// Independent random streams, so changing one feature does not reshuffle the others.

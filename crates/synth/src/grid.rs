@@ -2,8 +2,8 @@
 //! mesh), triangles by image cell (occlusion rays from the scanner) and points by 3-D cell
 //! (radius queries).
 
-use super::mesh::TriMesh;
 use super::vec3::{closest_point_on_triangle, dist2, segment_from_origin_hits, V3};
+use grindvis_core::mesh::TriMesh;
 
 /// Compressed cell → item lists (counting sort of items into cells).
 struct Csr {

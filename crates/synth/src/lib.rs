@@ -35,26 +35,24 @@
 pub mod cell;
 mod generate;
 mod grid;
-mod mesh;
-mod meshio;
 pub mod parts;
 mod ridge;
-mod sampling;
 mod scanner;
 mod scene;
 pub mod shapes;
 pub mod sphere;
-mod vec3;
 mod view;
+
+/// The `[f64; 3]` helpers of the mesh code, shared by the generator's hot loops.
+pub(crate) use grindvis_core::mesh::vec3;
 
 #[cfg(test)]
 mod tests;
 
 pub use generate::generate;
-pub use mesh::TriMesh;
-pub use meshio::{load_mesh, read_obj, read_ply, read_stl, MeshError};
+pub use grindvis_core::mesh::{Sampling, TriMesh};
+pub use grindvis_io::mesh::{load_mesh, read_obj, read_ply, read_stl, MeshError};
 pub use parts::{boss_box, procedural_part, random_part, PartFamily, ProceduralPart, Symmetry};
-pub use sampling::Sampling;
 pub use scanner::ScannerModel;
 pub use scene::{distance_to_polyline, BeadShape, Ground, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

@@ -2,10 +2,10 @@
 //! choosing the best-supported placement, and raising the scan points under it.
 
 use super::grid::{PointGrid, TriGrid};
-use super::mesh::TriMesh;
 use super::vec3::{add, axpy, cross, dist2, dot, norm, normalize, rotate_about, scale, sub, V3};
 use super::view::{reject, tangent_basis, ViewPoint};
 use crate::scene::BeadShape;
+use grindvis_core::mesh::TriMesh;
 use grindvis_core::rng::Rng;
 
 /// Arc length between traced crest samples (mm).

@@ -17,10 +17,10 @@
 //!   ([`fixture_block`]); the table plane is [`super::SceneParams::table`].
 
 use super::grid::{PointGrid, RayGrid};
-use super::mesh::TriMesh;
 use super::shapes::cuboid;
 use super::vec3::{axpy, cross, dist2, dot, norm, normalize, scale, sub, V3};
 use grindvis_core::math::Iso3;
+use grindvis_core::mesh::TriMesh;
 use grindvis_core::rng::Rng;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 

@@ -5,31 +5,11 @@
 //!   itself (registration on it is unambiguous from any side).
 //! - [`cuboid`]: an axis-aligned box, handy for tests.
 
-use super::mesh::TriMesh;
+use grindvis_core::mesh::TriMesh;
 
 /// A closed, outward-oriented box with the given side lengths (mm), centered at the origin.
 pub fn cuboid(size: [f64; 3]) -> TriMesh {
-    let h = size.map(|s| 0.5 * s);
-    let vertices = (0..8)
-        .map(|i| {
-            [
-                if i & 1 == 0 { -h[0] } else { h[0] },
-                if i & 2 == 0 { -h[1] } else { h[1] },
-                if i & 4 == 0 { -h[2] } else { h[2] },
-            ]
-        })
-        .collect();
-    // Quads counter-clockwise seen from outside.
-    let quads = [
-        [0, 2, 3, 1], // -z
-        [4, 5, 7, 6], // +z
-        [0, 1, 5, 4], // -y
-        [2, 6, 7, 3], // +y
-        [0, 4, 6, 2], // -x
-        [1, 3, 7, 5], // +x
-    ];
-    let triangles = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
-    TriMesh { vertices, triangles }
+    TriMesh::cuboid(size)
 }
 
 /// Grid resolution of [`builtin_part`]'s faces (quads per side of the parameter square).

@@ -2,9 +2,9 @@
 //! mesh, plus the partial-view crop, range noise and the optional table plane.
 
 use super::grid::RayGrid;
-use super::mesh::TriMesh;
-use super::sampling::Sampling;
 use super::vec3::{any_perpendicular, axpy, cross, dot, norm, normalize, rotate_about, scale, sub, V3};
+use grindvis_core::mesh::Sampling;
+use grindvis_core::mesh::TriMesh;
 use grindvis_core::rng::Rng;
 
 /// A visible surface sample of the posed mesh (scanner frame).

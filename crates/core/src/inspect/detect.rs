@@ -151,7 +151,9 @@ pub struct DetectResult {
     pub missing_points: usize,
     /// Scan points outside the sample's support.
     pub outside_points: usize,
-    /// Signed height of every scan point (mm; 0 outside the support).
+    /// Signed deviation of every scan point from the registered sample surface (mm, scan
+    /// order; positive = extra material), NaN where the point is not on the part (outside
+    /// the sample's support: clutter, table, beyond an edge). The deviation map.
     pub height_mm: Vec<f32>,
     /// Scales used.
     pub scales: InspectScales,
@@ -306,7 +308,12 @@ pub fn detect_cancellable(
         difference_points: diff.extra.len(),
         missing_points: diff.missing,
         outside_points: diff.outside,
-        height_mm: diff.height_mm,
+        height_mm: diff
+            .height_mm
+            .iter()
+            .zip(&diff.class)
+            .map(|(&h, &c)| if c == super::difference::PointClass::Outside { f32::NAN } else { h })
+            .collect(),
         scales,
         timings: DetectTimings { difference_ms, targets_ms, total_ms: ms(t0) },
     })

@@ -13,6 +13,10 @@
 //! exceeds `max_height_mm` (a clamp, not a bead), or whose sample point faces away from the
 //! scanner (a return the scanner cannot have measured on that face: mixed pixels along a
 //! silhouette) is outside the sample's support and ignored.
+//!
+//! A CAD sample ([`SampleModel::from_mesh`]) keeps its triangles: there the height of a point
+//! inside the support is its exact signed distance to the nearest triangle
+//! ([`crate::mesh::MeshSurface`]), not a tangent plane's.
 
 use rayon::prelude::*;
 
@@ -129,11 +133,8 @@ pub fn difference(
     };
     let faces_scanner = |s_idx: usize| facing.get(s_idx).copied().unwrap_or(true);
 
-    let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
-        let off = to_point(q) - to_point(&sample[s_idx]);
-        let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
-        let lateral2 = (off.norm_squared() - d * d).max(0.0);
-        if off.norm() > reach || lateral2 > margin2 || d.abs() > params.max_height_mm || !faces_scanner(s_idx) {
+    let by_height = |d: f64| -> (f32, PointClass) {
+        if d.abs() > params.max_height_mm {
             (0.0, PointClass::Outside)
         } else if d > thr {
             (d as f32, PointClass::Extra)
@@ -141,6 +142,16 @@ pub fn difference(
             (d as f32, PointClass::Missing)
         } else {
             (d as f32, PointClass::Surface)
+        }
+    };
+    let classify = |q: &[f32; 3], s_idx: usize| -> (f32, PointClass) {
+        let off = to_point(q) - to_point(&sample[s_idx]);
+        let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
+        let lateral2 = (off.norm_squared() - d * d).max(0.0);
+        if off.norm() > reach || lateral2 > margin2 || !faces_scanner(s_idx) {
+            (0.0, PointClass::Outside)
+        } else {
+            by_height(d)
         }
     };
     // Scan points come in any order (the synthetic ones shuffled), and a nearest search in
@@ -212,6 +223,17 @@ pub fn difference(
                     };
                     if let Some((s, dist)) = found {
                         let (mut h, mut c) = classify(q, s);
+                        // A mesh sample: the height is the exact signed distance to its
+                        // triangles (the sample point settled only the support). The sample
+                        // point lies on a triangle, so the nearest one is no farther: that
+                        // bound keeps the BVH search to a few nodes.
+                        if let Some(surface) = model.surface.as_ref().filter(|_| c != PointClass::Outside) {
+                            if let Some(sd) = surface.signed_distance(*q, dist as f32 * 1.001 + 1e-3) {
+                                (h, c) = by_height(f64::from(sd.distance_mm));
+                            }
+                            out.push((i, s as u32, h, c));
+                            continue;
+                        }
                         // Near a sharp edge the nearest sample point can lie on the other
                         // face, whose tangent plane puts a point of this face up to
                         // ~spacing · sin(dihedral) above or below it (and a voxel straddling

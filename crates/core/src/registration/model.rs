@@ -11,6 +11,8 @@ use crate::features::{compute_fpfh, FeatureIndex, FeatureProjection, Fpfh, FpfhP
 use super::{scale, RegistrationError, RegistrationParams, RegistrationTimings};
 use crate::cloud::plane::Plane;
 use crate::math::Iso3;
+use crate::mesh::{MeshSurface, Sampling, TriMesh};
+use crate::rng::Rng;
 
 /// Scales the model was built with (mm); reported back to the user.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -84,6 +86,9 @@ pub struct SampleModel {
     /// within 1 %): no face of the sample is wider, so a scan plane wider than this is a
     /// support the part lies on ([`super::support`]).
     pub diameter_mm: f64,
+    /// The sample's triangles when it came from a mesh ([`SampleModel::from_mesh`]): the
+    /// difference cloud then measures each scan point's signed distance to them exactly.
+    pub surface: Option<MeshSurface>,
 }
 
 /// Points of the scan's fine level used by ICP.
@@ -176,6 +181,7 @@ impl SampleModel {
             symmetries: Vec::new(),
             half_turns: Vec::new(),
             diameter_mm: 0.0,
+            surface: None,
         };
         // Over the feature level (a few thousand voxel centroids; each sample point lies
         // within a voxel diagonal of its voxel's centroid), widened by two voxel diagonals:
@@ -186,7 +192,49 @@ impl SampleModel {
         model.symmetries = super::congruent::self_symmetries(&model, params);
         Ok(model)
     }
+
+    /// The model of a CAD sample: `mesh` (mm, oriented outward) sampled area-uniformly with
+    /// its exact face normals (creased at sharp edges), the model built from those points as
+    /// by [`SampleModel::build`], and the triangles kept for the difference cloud.
+    ///
+    /// The sampling spacing is a sixth of the feature voxel (`voxel_mm`, or the voxel that
+    /// leaves about 6 000 voxels of the mesh's area), so every fine voxel (a fifth of the
+    /// feature voxel) holds points; at most [`MESH_SAMPLE_POINTS`] points. The sampling is
+    /// stratified and seeded: the same mesh gives the same model.
+    ///
+    /// # Errors
+    /// [`RegistrationError::BadParameter`] for a mesh without area (or a non-finite one) and
+    /// the errors of [`SampleModel::build`].
+    pub fn from_mesh(mesh: &TriMesh, params: &RegistrationParams) -> Result<Self, RegistrationError> {
+        check_scale("voxel_mm", params.voxel_mm)?;
+        let area = mesh.area();
+        if !(area > 0.0 && area.is_finite()) {
+            return Err(RegistrationError::BadParameter {
+                field: "sample",
+                value: area,
+                reason: "a mesh sample must have a positive, finite surface area (mm²)",
+            });
+        }
+        let voxel = params.voxel_mm.unwrap_or_else(|| (area / FEATURE_VOXELS as f64).sqrt());
+        let spacing = (voxel / 7.5).max((area / MESH_SAMPLE_POINTS as f64).sqrt());
+        let (points, normals) = mesh.sample(Sampling::Spacing(spacing), &mut Rng::new(MESH_SAMPLE_SEED));
+        let cloud = PointCloud::with_normals(
+            points.iter().map(|p| p.map(|c| c as f32)).collect(),
+            normals.iter().map(|n| n.map(|c| c as f32)).collect(),
+        );
+        let mut params = params.clone();
+        params.voxel_mm = Some(voxel);
+        let mut model = Self::build(&cloud, &params)?;
+        model.surface = MeshSurface::new(mesh);
+        Ok(model)
+    }
 }
+
+/// Most points [`SampleModel::from_mesh`] samples from a mesh (a larger part is sampled
+/// more coarsely).
+pub const MESH_SAMPLE_POINTS: usize = 2_000_000;
+/// Seed of the stratified mesh sampling.
+const MESH_SAMPLE_SEED: u64 = 0x3e54_cad0;
 
 /// Half turns about the principal axes of `points` through their median in those axes (none
 /// for fewer than 3 points).

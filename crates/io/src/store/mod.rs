@@ -46,13 +46,13 @@ pub enum StoreError {
         /// The encoder's error.
         source: serde_json::Error,
     },
-    /// A sample cloud could not be written or read back.
-    #[error("sample cloud {}: {source}", path.display())]
+    /// A sample (cloud or mesh) could not be written or read back.
+    #[error("sample {}: {source}", path.display())]
     Sample {
         /// The sample file.
         path: PathBuf,
         /// The reader's or writer's error.
-        source: crate::CloudIoError,
+        source: Box<crate::SampleError>,
     },
 }
 

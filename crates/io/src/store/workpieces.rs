@@ -1,6 +1,8 @@
-//! The workpiece library: each workpiece's sample cloud and default DetectParams on disk.
+//! The workpiece library: each workpiece's sample (cloud or mesh) and default DetectParams
+//! on disk.
 //!
-//! Layout: `<id>/sample-<version>.ply` (binary PLY, normals kept) and `<id>/workpiece.json`
+//! Layout: `<id>/sample-<version>.ply` (a cloud: binary PLY, normals kept) or
+//! `<id>/sample-<version>.stl` (a mesh: binary STL, mm) and `<id>/workpiece.json`
 //! (the metadata as JSON — the service stores the proto3 JSON `Workpiece` — and the name of
 //! its sample file). A put writes a *new* sample
 //! file, then the metadata (the commit point), then removes the old sample, each with
@@ -13,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::RwLock;
 use std::time::SystemTime;
 
-use grindvis_core::cloud::PointCloud;
+use crate::Sample;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
@@ -43,7 +45,7 @@ fn remove_other_samples(dir: &Path, keep: &str) {
     if let Ok(entries) = fs::read_dir(dir) {
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with("sample-") && name.ends_with(".ply") && name != keep {
+            if name.starts_with("sample-") && (name.ends_with(".ply") || name.ends_with(".stl")) && name != keep {
                 let _ = fs::remove_file(e.path());
             }
         }
@@ -112,7 +114,7 @@ impl<M: WorkpieceMeta> WorkpieceStore<M> {
     }
 
     /// Stores (or replaces) a workpiece durably; `meta.id` must be a valid id.
-    pub fn put(&self, meta: M, sample: &PointCloud) -> Result<StoredWorkpiece<M>, StoreError> {
+    pub fn put(&self, meta: M, sample: &Sample) -> Result<StoredWorkpiece<M>, StoreError> {
         let id = meta.id().to_string();
         if !valid_id(&id) {
             return Err(StoreError::BadId(id));
@@ -125,17 +127,24 @@ impl<M: WorkpieceMeta> WorkpieceStore<M> {
         // metadata (the commit point) names the new file.
         let since = meta.created().duration_since(SystemTime::UNIX_EPOCH).unwrap_or_default();
         let created = (since.as_secs(), since.subsec_nanos());
-        let mut name = format!("sample-{}-{:09}.ply", created.0, created.1);
+        let ext = if matches!(sample, Sample::Mesh(..)) { "stl" } else { "ply" };
+        let mut name = format!("sample-{}-{:09}.{ext}", created.0, created.1);
         let mut k = 0;
         while dir.join(&name).exists() {
             k += 1;
-            name = format!("sample-{}-{:09}-{k}.ply", created.0, created.1);
+            name = format!("sample-{}-{:09}-{k}.{ext}", created.0, created.1);
         }
         let sample_path = dir.join(&name);
-        let mut ply = Vec::new();
-        crate::write_ply(&mut ply, sample, None)
-            .map_err(|source| StoreError::Sample { path: sample_path.clone(), source })?;
-        atomic_write(&sample_path, &ply)?;
+        let mut bytes = Vec::new();
+        match sample {
+            Sample::Cloud(cloud) => crate::write_ply(&mut bytes, cloud, None)
+                .map_err(|source| StoreError::Sample { path: sample_path.clone(), source: Box::new(source.into()) })?,
+            Sample::Mesh(mesh, _) => crate::mesh::write_stl(&mut bytes, mesh).map_err(|source| StoreError::Sample {
+                path: sample_path.clone(),
+                source: Box::new(crate::CloudIoError::Write { source }.into()),
+            })?,
+        }
+        atomic_write(&sample_path, &bytes)?;
         let file = MetaFile { workpiece: meta.clone(), sample: name.clone() };
         let meta_path = dir.join(META);
         atomic_write(&meta_path, &encode(&meta_path, &file)?)?;
@@ -153,11 +162,14 @@ impl<M: WorkpieceMeta> WorkpieceStore<M> {
         self.read().get(id).cloned().ok_or_else(|| StoreError::NotFound { kind: "workpiece", id: id.to_string() })
     }
 
-    /// Loads a workpiece's sample cloud from disk.
-    pub fn load_sample(&self, w: &StoredWorkpiece<M>) -> Result<PointCloud, StoreError> {
-        crate::read_file(&w.sample_path)
-            .map(|l| l.cloud)
-            .map_err(|source| StoreError::Sample { path: w.sample_path.clone(), source })
+    /// Loads a workpiece's sample (cloud or mesh) from disk.
+    pub fn load_sample(&self, w: &StoredWorkpiece<M>) -> Result<Sample, StoreError> {
+        let err =
+            |source: crate::SampleError| StoreError::Sample { path: w.sample_path.clone(), source: Box::new(source) };
+        let bytes = fs::read(&w.sample_path)
+            .map_err(|source| err(crate::CloudIoError::Io { path: w.sample_path.clone(), source }.into()))?;
+        let limits = crate::SampleLimits { max_points: usize::MAX, max_triangles: usize::MAX };
+        crate::read_sample_bytes(&bytes, Some(&w.sample_path), limits).map_err(err)
     }
 
     /// All workpieces, by id.
@@ -196,6 +208,7 @@ impl<M: WorkpieceMeta> WorkpieceStore<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use grindvis_core::cloud::PointCloud;
 
     #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
     struct Meta {
@@ -219,10 +232,24 @@ mod tests {
         let (s, _) = WorkpieceStore::<Meta>::open(&dir).unwrap();
         let cloud = PointCloud::with_normals(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], vec![[0.0, 0.0, 1.0]; 2]);
         let meta = Meta { id: "bracket-1".into(), points: 2 };
+        let cloud = Sample::Cloud(cloud);
         s.put(meta.clone(), &cloud).unwrap();
         assert!(matches!(s.put(Meta { id: "../x".into(), points: 0 }, &cloud), Err(StoreError::BadId(_))));
         let w = s.get("bracket-1").unwrap();
         assert_eq!(s.load_sample(&w).unwrap(), cloud);
+        // A mesh sample comes back as the same triangles (binary STL keeps f32 corners).
+        let mesh = grindvis_core::mesh::TriMesh::cuboid([4.0, 2.0, 1.0]);
+        let wm =
+            s.put(Meta { id: "cad-1".into(), points: 8 }, &Sample::Mesh(mesh.clone(), Default::default())).unwrap();
+        assert!(wm.sample_path.extension().is_some_and(|e| e == "stl"));
+        match s.load_sample(&wm).unwrap() {
+            Sample::Mesh(back, _) => {
+                assert_eq!(back.triangles.len(), 12);
+                assert!((back.signed_volume() - mesh.signed_volume()).abs() < 1e-9);
+            }
+            other => panic!("a mesh came back as {other:?}"),
+        }
+        s.delete("cad-1").unwrap();
         // A put interrupted before its metadata: a directory with only a sample.
         fs::create_dir_all(dir.join("half")).unwrap();
         fs::write(dir.join("half").join("sample-1-000000000.ply"), b"ply").unwrap();

@@ -10,13 +10,13 @@ use prost::Message;
 use grindvis_core::calibration::base_from_scanner;
 use grindvis_core::inspect::detect_cancellable;
 use grindvis_core::math::{Iso3, Pt3, Vec3};
-use grindvis_core::registration::SampleModel;
+
 use grindvis_io::store::StoredWorkpiece;
 
 use super::Call;
 use crate::error::RpcError;
-use crate::proto;
 use crate::wire::{self, FieldError};
+use crate::{proto, State};
 
 enum SampleSource {
     /// Boxed: a stored workpiece carries its default parameters and is far larger than a
@@ -55,6 +55,7 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
     let st = Arc::clone(&call.state);
     // Moved, not copied: an inline scan is tens of MB.
     let scan_msg = req.scan;
+    let (sample_scale, return_deviation) = (req.sample_scale, req.return_deviation);
     let job_params = params.clone();
     let (result, load_ms) = call
         .state
@@ -66,8 +67,8 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
             let model = match source {
                 SampleSource::Stored(w) => st.workpiece_model(&w, &params.registration)?,
                 SampleSource::AdHoc(s) => {
-                    let sample = st.load_cloud(Some(s), "sample")?;
-                    Arc::new(SampleModel::build(&sample, &params.registration)?)
+                    let sample = st.load_sample(Some(s), "sample", sample_scale, "sample_scale")?;
+                    Arc::new(State::sample_model(&sample, &params.registration)?)
                 }
             };
             let load_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -77,6 +78,9 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
         .await??;
     record_stages(&call, &result, load_ms);
     let mut resp = wire::detect_response(&result, &params, load_ms);
+    if return_deviation {
+        resp.deviation = result.height_mm;
+    }
     if let Some((id, base_from_scanner)) = base {
         for target in &mut resp.targets {
             target.path_base = target.path.iter().map(|p| to_base(&base_from_scanner, p)).collect();

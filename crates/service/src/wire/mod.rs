@@ -245,6 +245,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         }),
         calibration_id: String::new(),
         params_used: Some(used),
+        deviation: Vec::new(),
     }
 }
 

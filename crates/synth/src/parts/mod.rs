@@ -18,8 +18,8 @@ mod solid;
 
 use solid::Solid;
 
-use crate::mesh::TriMesh;
 use crate::vec3::V3;
+use grindvis_core::mesh::TriMesh;
 use grindvis_core::rng::Rng;
 
 /// The kind of a procedural part.

@@ -3,8 +3,8 @@
 //! and curved ones within the grid's sagitta.
 
 use super::solid::Solid;
-use crate::mesh::TriMesh;
 use crate::vec3::{dist2, V3};
+use grindvis_core::mesh::TriMesh;
 use rayon::prelude::*;
 
 /// Triangle mesh of the surface of `solid` inside the box `lo`–`hi` (mm) on a grid of

@@ -1,10 +1,23 @@
-//! Triangle meshes: geometry, outward orientation and uniform surface sampling.
+//! Triangle meshes: geometry, outward orientation, uniform surface sampling, and exact
+//! signed distances to the surface.
 //!
-//! The file readers ([`read_stl`](super::read_stl), [`read_obj`](super::read_obj)) return
-//! meshes already oriented outward; sampling is in [`TriMesh::sample`].
+//! - [`TriMesh`]: the indexed mesh (mm, f64 vertices) of a CAD sample or a synthetic part;
+//!   [`TriMesh::orient_outward`] repairs inconsistent winding. The file readers (STL, OBJ,
+//!   PLY) are in `grindvis-io`.
+//! - [`TriMesh::sample`] ([`Sampling`]): area-uniform points with exact face normals.
+//! - [`MeshSurface`]: the signed distance of a point to the triangles (a BVH from parry3d,
+//!   the only user of that crate, as kiddo is behind [`crate::cloud::KdIndex`]).
+//! - [`vec3`]: plain `[f64; 3]` helpers.
 
-use super::vec3::{add, cross, dot, norm, normalize, scale, sub};
-use grindvis_core::math::Iso3;
+mod distance;
+mod sampling;
+pub mod vec3;
+
+pub use distance::{MeshSurface, SurfaceDistance};
+pub use sampling::Sampling;
+
+use crate::math::Iso3;
+use vec3::{add, cross, dot, norm, normalize, scale, sub};
 
 /// An indexed triangle mesh in mm (f64 vertices).
 ///
@@ -19,6 +32,31 @@ pub struct TriMesh {
 }
 
 impl TriMesh {
+    /// A closed, outward-oriented box with the given side lengths (mm), centered at the origin.
+    pub fn cuboid(size: [f64; 3]) -> TriMesh {
+        let h = size.map(|s| 0.5 * s);
+        let vertices = (0..8)
+            .map(|i| {
+                [
+                    if i & 1 == 0 { -h[0] } else { h[0] },
+                    if i & 2 == 0 { -h[1] } else { h[1] },
+                    if i & 4 == 0 { -h[2] } else { h[2] },
+                ]
+            })
+            .collect();
+        // Quads counter-clockwise seen from outside.
+        let quads = [
+            [0, 2, 3, 1], // -z
+            [4, 5, 7, 6], // +z
+            [0, 1, 5, 4], // -y
+            [2, 6, 7, 3], // +y
+            [0, 4, 6, 2], // -x
+            [1, 3, 7, 5], // +x
+        ];
+        let triangles = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
+        TriMesh { vertices, triangles }
+    }
+
     /// The corners `[a, b, c]` of triangle `t` (mm).
     #[inline]
     pub fn corners(&self, t: usize) -> [[f64; 3]; 3] {
@@ -224,7 +262,10 @@ fn sorted_edges(mesh: &TriMesh) -> Vec<(u64, u32, bool)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::shapes::cuboid;
+
+    fn cuboid(size: [f64; 3]) -> TriMesh {
+        TriMesh::cuboid(size)
+    }
 
     #[test]
     fn cube_geometry() {

@@ -1,4 +1,4 @@
-//! Tests of `meshio.rs`.
+//! Tests of `mesh.rs`.
 
 use super::*;
 
@@ -127,7 +127,7 @@ fn ply_mesh_errors() {
     assert!(read_ply(no_list.as_bytes()).unwrap_err().to_string().contains("vertex_indices"));
     let mut short = cube_ply("binary_little_endian", false);
     short.truncate(short.len() - 3);
-    assert!(matches!(read_ply(&short), Err(MeshError::Ply(grindvis_io::CloudIoError::Truncated { .. }))));
+    assert!(matches!(read_ply(&short), Err(MeshError::Ply(crate::CloudIoError::Truncated { .. }))));
     let points_only = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n";
     assert!(matches!(read_ply(points_only), Err(MeshError::Empty)));
 }
@@ -149,4 +149,27 @@ fn reads_the_trimesh_bunny() {
         })
         .fold(0.0, f64::max);
     assert!((longest - 0.155).abs() < 0.005, "longest side {longest} m");
+}
+
+#[test]
+fn the_format_is_told_from_the_content() {
+    let cube = TriMesh::cuboid([2.0, 1.0, 1.0]);
+    let mut stl = Vec::new();
+    write_stl(&mut stl, &cube).unwrap();
+    assert_eq!(MeshFormat::sniff(&stl), Some(MeshFormat::Stl));
+    assert_eq!(read_stl(&stl).unwrap().triangles.len(), 12);
+    let ascii = b"solid x\nfacet normal 0 0 1\n outer loop\n  vertex 0 0 0\n  vertex 1 0 0\n  vertex 0 1 0\n endloop\nendfacet\nendsolid x\n";
+    assert_eq!(MeshFormat::sniff(ascii), Some(MeshFormat::Stl));
+    assert_eq!(
+        MeshFormat::sniff(b"# exported\nmtllib part.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        Some(MeshFormat::Obj)
+    );
+    assert_eq!(MeshFormat::sniff(&cube_ply("binary_little_endian", false)), Some(MeshFormat::Ply));
+    // Clouds are no meshes: a PLY without faces, a PCD, ASCII XYZ.
+    let points_only = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n";
+    assert_eq!(MeshFormat::sniff(points_only), None);
+    assert_eq!(MeshFormat::sniff(b"VERSION .7\nFIELDS x y z\n"), None);
+    assert_eq!(MeshFormat::sniff(b"1.0 2.0 3.0\n4 5 6\n"), None);
+    let e = read_mesh_bytes(b"1.0 2.0 3.0\n", None, None).unwrap_err();
+    assert!(e.to_string().contains("not STL, OBJ or a PLY with faces"), "{e}");
 }

@@ -1,8 +1,8 @@
 //! Area-weighted uniform surface sampling of a [`TriMesh`].
 
-use super::mesh::TriMesh;
 use super::vec3::{add, dist2, dot, norm, normalize, scale, sub};
-use grindvis_core::rng::Rng;
+use super::TriMesh;
+use crate::rng::Rng;
 
 /// How densely [`TriMesh::sample`] samples the surface.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,7 +28,7 @@ impl TriMesh {
 
     /// Like [`TriMesh::sample`], but returns the triangle index of each point and samples
     /// only the triangles `keep` accepts.
-    pub(crate) fn sample_faces(
+    pub fn sample_faces(
         &self,
         sampling: Sampling,
         rng: &mut Rng,
@@ -124,7 +124,10 @@ impl TriMesh {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::shapes::cuboid;
+
+    fn cuboid(size: [f64; 3]) -> TriMesh {
+        TriMesh::cuboid(size)
+    }
 
     #[test]
     fn cube_samples_are_uniform_and_outward() {

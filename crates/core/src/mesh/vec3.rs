@@ -1,67 +1,74 @@
-//! Plain `[f64; 3]` vector helpers for the generator's hot loops (kept free of generic
-//! nalgebra code so they stay fast in the opt-level-1 dev profile), plus the two geometric
-//! kernels the generator needs: closest point on a triangle and a segment–triangle test.
+//! Plain `[f64; 3]` vector helpers for the mesh code's hot loops (kept free of generic
+//! nalgebra code so they stay fast in the opt-level-1 dev profile), plus two geometric
+//! kernels: closest point on a triangle and a segment–triangle test.
 
 /// A 3-vector as a plain array (mm for positions, unitless for directions).
-pub(crate) type V3 = [f64; 3];
+pub type V3 = [f64; 3];
 
+/// `a + b`.
 #[inline]
-pub(crate) fn add(a: V3, b: V3) -> V3 {
+pub fn add(a: V3, b: V3) -> V3 {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+/// `a − b`.
 #[inline]
-pub(crate) fn sub(a: V3, b: V3) -> V3 {
+pub fn sub(a: V3, b: V3) -> V3 {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
+/// `s · a`.
 #[inline]
-pub(crate) fn scale(a: V3, s: f64) -> V3 {
+pub fn scale(a: V3, s: f64) -> V3 {
     [a[0] * s, a[1] * s, a[2] * s]
 }
 
 /// `a + b * s`.
 #[inline]
-pub(crate) fn axpy(a: V3, b: V3, s: f64) -> V3 {
+pub fn axpy(a: V3, b: V3, s: f64) -> V3 {
     [a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s]
 }
 
+/// `a · b`.
 #[inline]
-pub(crate) fn dot(a: V3, b: V3) -> f64 {
+pub fn dot(a: V3, b: V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
+/// `a × b`.
 #[inline]
-pub(crate) fn cross(a: V3, b: V3) -> V3 {
+pub fn cross(a: V3, b: V3) -> V3 {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
+/// Euclidean length `|a|`.
 #[inline]
-pub(crate) fn norm(a: V3) -> f64 {
+pub fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
 }
 
+/// Squared distance `|a − b|²`.
 #[inline]
-pub(crate) fn dist2(a: V3, b: V3) -> f64 {
+pub fn dist2(a: V3, b: V3) -> f64 {
     let d = sub(a, b);
     dot(d, d)
 }
 
 /// `a / |a|`, or `None` for a (near) zero vector.
 #[inline]
-pub(crate) fn normalize(a: V3) -> Option<V3> {
+pub fn normalize(a: V3) -> Option<V3> {
     let n = norm(a);
     (n > 1e-300 && n.is_finite()).then(|| scale(a, 1.0 / n))
 }
 
 /// Any unit vector perpendicular to the unit vector `n`.
-pub(crate) fn any_perpendicular(n: V3) -> V3 {
+pub fn any_perpendicular(n: V3) -> V3 {
     let helper = if n[0].abs() < 0.6 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
     normalize(cross(n, helper)).unwrap_or([0.0, 0.0, 1.0])
 }
 
 /// Rotates `v` about the unit axis `k` by `angle` (radians), Rodrigues' formula.
-pub(crate) fn rotate_about(v: V3, k: V3, angle: f64) -> V3 {
+pub fn rotate_about(v: V3, k: V3, angle: f64) -> V3 {
     let (s, c) = angle.sin_cos();
     let kxv = cross(k, v);
     let kdv = dot(k, v);
@@ -74,7 +81,7 @@ pub(crate) fn rotate_about(v: V3, k: V3, angle: f64) -> V3 {
 
 /// The point of triangle `(a, b, c)` closest to `p` (Ericson, *Real-Time Collision
 /// Detection*, 5.1.5). Degenerate triangles are handled (the result lies on an edge).
-pub(crate) fn closest_point_on_triangle(p: V3, a: V3, b: V3, c: V3) -> V3 {
+pub fn closest_point_on_triangle(p: V3, a: V3, b: V3, c: V3) -> V3 {
     let ab = sub(b, a);
     let ac = sub(c, a);
     let ap = sub(p, a);
@@ -130,7 +137,7 @@ pub(crate) fn closest_point_on_triangle(p: V3, a: V3, b: V3, c: V3) -> V3 {
 /// True when the open segment from the origin to `p` (excluding a relative `1e-9` at `p`)
 /// crosses triangle `(a, b, c)` — Möller–Trumbore with the ray `t · p`, `t ∈ (0, 1)`.
 #[inline]
-pub(crate) fn segment_from_origin_hits(p: V3, a: V3, b: V3, c: V3) -> bool {
+pub fn segment_from_origin_hits(p: V3, a: V3, b: V3, c: V3) -> bool {
     let e1 = sub(b, a);
     let e2 = sub(c, a);
     let pv = cross(p, e2);
