@@ -21,12 +21,13 @@ use grindvis_io::{read_bytes, CloudFormat};
 type Body = fn(&[u8]);
 
 /// Target name, body, mutations per input file.
-const TARGETS: [(&str, Body, usize); 5] = [
+const TARGETS: [(&str, Body, usize); 6] = [
     ("ply", bodies::ply, 300),
     ("pcd", bodies::pcd, 300),
     ("xyz", bodies::xyz, 300),
     ("detect_request", bodies::detect_request, 300),
     ("calibrate_request", bodies::calibrate_request, 300),
+    ("sample", bodies::sample, 300),
 ];
 
 fn root() -> &'static Path {
@@ -220,6 +221,11 @@ fn detect_request_never_panics() {
 #[test]
 fn calibrate_request_never_panics() {
     replay("calibrate_request");
+}
+
+#[test]
+fn sample_never_panics() {
+    replay("sample");
 }
 
 /// The seed corpus, each file valid for its target: writes `fuzz/corpus/<target>/` when
@@ -577,6 +583,37 @@ mod seeds {
             ("xyz", xyz()),
             ("detect_request", detect_request()),
             ("calibrate_request", calibrate_request()),
+            ("sample", sample()),
+        ]
+    }
+
+    /// Mesh samples of a small box in each format, and a PLY mesh with a polygon.
+    fn sample() -> Files {
+        let cube = grindvis_core::mesh::TriMesh::cuboid([4.0, 2.0, 1.0]);
+        let mut stl = Vec::new();
+        grindvis_io::mesh::write_stl(&mut stl, &cube).unwrap();
+        let mut ascii = String::from("solid box\n");
+        let mut obj = String::from("o box\n");
+        for v in &cube.vertices {
+            obj += &format!("v {} {} {}\n", v[0], v[1], v[2]);
+        }
+        for (t, tri) in cube.triangles.iter().enumerate() {
+            obj += &format!("f {} {}/1 {}//2\n", tri[0] + 1, tri[1] + 1, tri[2] + 1);
+            ascii += "facet normal 0 0 0\n outer loop\n";
+            for v in cube.corners(t) {
+                ascii += &format!("  vertex {} {} {}\n", v[0], v[1], v[2]);
+            }
+            ascii += " endloop\nendfacet\n";
+        }
+        ascii += "endsolid box\n";
+        let ply = "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\n\
+                   element face 2\nproperty list uchar int vertex_indices\nend_header\n\
+                   0 0 0\n1 0 0\n1 1 0\n0 1 0\n0.5 0.5 1\n4 0 1 2 3\n3 0 1 4\n";
+        vec![
+            ("box_binary.stl", stl),
+            ("box_ascii.stl", ascii.into_bytes()),
+            ("box.obj", obj.into_bytes()),
+            ("polygon_mesh.ply", ply.as_bytes().to_vec()),
         ]
     }
 }

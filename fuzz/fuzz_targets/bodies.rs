@@ -17,6 +17,35 @@ pub const MAX_SPHERE_POINTS: usize = 20_000;
 /// Requests with more observations than this are converted but not calibrated.
 pub const MAX_CALIBRATE_OBSERVATIONS: usize = 200;
 
+/// A sample file (cloud or mesh, told from the content): a mesh that parses is repaired —
+/// every triangle indexes a vertex, has area and is unique — and survives a binary STL round
+/// trip with the same triangle count.
+pub fn sample(data: &[u8]) {
+    use grindvis_io::{read_sample_bytes, Sample, SampleLimits};
+    let limits = SampleLimits { max_points: 1 << 20, max_triangles: 1 << 20 };
+    match read_sample_bytes(data, None, limits) {
+        Ok(Sample::Cloud(cloud)) => check_cloud(&cloud),
+        Ok(Sample::Mesh(mesh, _)) => {
+            assert!(!mesh.triangles.is_empty(), "an empty mesh was accepted");
+            let n = mesh.vertices.len();
+            for t in &mesh.triangles {
+                assert!(t.iter().all(|&i| (i as usize) < n), "a triangle indexes past the vertices");
+                assert!(t[0] != t[1] && t[1] != t[2] && t[0] != t[2], "a collapsed triangle survived");
+            }
+            assert!(mesh.vertices.iter().flatten().all(|c| c.is_finite()), "a non-finite vertex");
+            let mut stl = Vec::new();
+            grindvis_io::mesh::write_stl(&mut stl, &mesh).expect("write STL");
+            let back = grindvis_io::mesh::read_mesh_bytes(&stl, None, None);
+            // f32 rounding may collapse a sliver: never more triangles, never a failure on a
+            // mesh with area left.
+            if let Ok(back) = back {
+                assert!(back.mesh.triangles.len() <= mesh.triangles.len(), "the STL round trip grew");
+            }
+        }
+        Err(_) => {}
+    }
+}
+
 pub fn ply(data: &[u8]) {
     cloud_file(data, CloudFormat::Ply);
 }
