@@ -224,11 +224,10 @@ pub fn difference(
                     if let Some((s, dist)) = found {
                         let (mut h, mut c) = classify(q, s);
                         // A mesh sample: the height is the exact signed distance to its
-                        // triangles (the sample point settled only the support). The sample
-                        // point lies on a triangle, so the nearest one is no farther: that
-                        // bound keeps the BVH search to a few nodes.
+                        // triangles (the sample point settled only the support), searched
+                        // within the distance to the sample point's own nearest triangle.
                         if let Some(surface) = model.surface.as_ref().filter(|_| c != PointClass::Outside) {
-                            if let Some(sd) = surface.signed_distance(*q, dist as f32 * 1.001 + 1e-3) {
+                            if let Some(sd) = surface.signed_distance_near(*q, s, dist as f32) {
                                 (h, c) = by_height(f64::from(sd.distance_mm));
                             }
                             out.push((i, s as u32, h, c));

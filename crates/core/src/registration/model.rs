@@ -225,7 +225,10 @@ impl SampleModel {
         let mut params = params.clone();
         params.voxel_mm = Some(voxel);
         let mut model = Self::build(&cloud, &params)?;
-        model.surface = MeshSurface::new(mesh);
+        // Lists of the triangles within two fine voxels of each fine point: a scan point on
+        // the surface is answered from its nearest fine point's list.
+        let radius = HINT_VOXELS * model.scales.fine_voxel_mm;
+        model.surface = MeshSurface::new(mesh).map(|s| s.with_hints(&model.fine.cloud.points, radius));
         Ok(model)
     }
 }
@@ -233,6 +236,8 @@ impl SampleModel {
 /// Most points [`SampleModel::from_mesh`] samples from a mesh (a larger part is sampled
 /// more coarsely).
 pub const MESH_SAMPLE_POINTS: usize = 2_000_000;
+/// Radius (fine voxels) of the triangle lists [`MeshSurface::with_hints`] keeps per fine point.
+const HINT_VOXELS: f64 = 2.0;
 /// Seed of the stratified mesh sampling.
 const MESH_SAMPLE_SEED: u64 = 0x3e54_cad0;
 
