@@ -55,6 +55,15 @@ fn main() {
         let sample = generate(&other, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() }).sample;
         SampleModel::build(&sample, &params).expect("model of the other part")
     });
+    // The same part as a CAD sample: its mesh, sampled from the triangles, which the
+    // difference then measures against.
+    let (t_mesh_model, mesh_model) = best_ms(1, || SampleModel::from_mesh(&part, &params).expect("mesh model"));
+    println!(
+        "CAD sample: {} triangles -> model in {t_mesh_model:.1} ms ({} points sampled, fine level {} points)",
+        part.triangles.len(),
+        mesh_model.full_points,
+        mesh_model.fine.cloud.len()
+    );
     let sample_file = "sample.ply";
     write_file(&out_dir.join(sample_file), &sample_scene.sample).expect("write sample");
 
@@ -147,6 +156,9 @@ fn main() {
             support_tolerance_mm: reg.support_tolerance_mm,
         };
         let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
+        // The mesh's frame is the sample's: the same pose measures against the triangles.
+        let (t_diff_mesh, _) =
+            best_ms(runs, || difference(&mesh_model, &scan.points, &reg.scan_from_sample, &diff_params));
         // The floor of the job: every scan point read and asked once for its nearest sample
         // point (fine level, within the inlier distance, at the registered pose).
         let d_in = feats.inlier_distance_mm as f32;
@@ -204,6 +216,7 @@ fn main() {
             det.difference_points
         );
         println!("  {:<28} {:>9.1} ms  (full resolution)", "difference cloud", t_diff);
+        println!("  {:<28} {:>9.1} ms  (against the triangles)", "difference, CAD sample", t_diff_mesh);
         println!(
             "  {:<28} {:>9.1} ms  (load {t_load:.1} + one nearest-neighbour pass {t_nn:.1}); load + detect = {:.1} × the floor",
             "floor of the job",
@@ -223,7 +236,7 @@ fn main() {
                 "voxel_mm": v, "normal_radius_mm": model.scales.normal_radius_mm, "feature_radius_mm": model.scales.feature_radius_mm,
                 "fine_voxel_mm": model.scales.fine_voxel_mm, "inlier_distance_mm": feats.inlier_distance_mm,
             },
-            "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff, "floor": floor},
+            "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff, "difference_mesh": t_diff_mesh, "floor": floor},
         }));
     }
     let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });

@@ -13,7 +13,8 @@
 //! a fixture block beside the part in half of them, row/column order in half), the rest with
 //! the ideal scanner (isotropic range noise 0.02–0.05 mm, 0–3 % outliers);
 //! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal; `SWEEP_SEEDS=2008,3002`
-//! reruns those scenes alone.
+//! reruns those scenes alone; `SWEEP_SAMPLE=mesh` takes the part's mesh as the sample (a CAD
+//! model: [`SampleModel::from_mesh`]) instead of points sampled from it.
 //!
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
 //! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
@@ -150,6 +151,9 @@ fn main() {
         Ok("0") => Some(false),
         _ => None,
     };
+    // `SWEEP_SAMPLE=mesh`: the part's mesh is the sample (a CAD model) instead of points
+    // sampled from it.
+    let mesh_samples = std::env::var("SWEEP_SAMPLE").is_ok_and(|v| v == "mesh");
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     // Each mesh at the size of a real part of its kind (tests/data/README.md).
     let mut parts: Vec<(String, Source)> = vec![("builtin".into(), Source::Mesh(builtin_part()))];
@@ -219,7 +223,12 @@ fn main() {
             labels.sort();
             labels.dedup();
             let t = Instant::now();
-            let outcome = match SampleModel::build(&scene.sample, &params.registration) {
+            let model = if mesh_samples {
+                SampleModel::from_mesh(&mesh, &params.registration)
+            } else {
+                SampleModel::build(&scene.sample, &params.registration)
+            };
+            let outcome = match model {
                 Ok(model) => judge(
                     name,
                     &family_note,
@@ -490,12 +499,22 @@ fn judge(
             for &i in &t.indices {
                 *kinds.entry(format!("{:?}", scene.kinds[i])).or_insert(0usize) += 1;
             }
+            // How far the path strays from the nearest crest: all of it, and where.
+            let off: Vec<f64> = t
+                .path
+                .iter()
+                .map(|p| crests.iter().map(|c| distance_to_polyline(&p.position, c).0).fold(f64::INFINITY, f64::min))
+                .collect();
+            let worst = off.iter().copied().enumerate().max_by(|a, b| a.1.total_cmp(&b.1));
             println!(
-                "    target: {} points, max excess {:.2} mm, length {:.1} mm, {}, scan points by truth {kinds:?}",
+                "    target: {} points, max excess {:.2} mm, length {:.1} mm, {} (path point {} of {} {:.2} mm from a crest), scan points by truth {kinds:?}",
                 t.points,
                 t.max_excess_mm,
                 t.length_mm,
-                if m.is_some() { "on a crest" } else { "FALSE" }
+                if m.is_some() { "on a crest" } else { "FALSE" },
+                worst.map_or(0, |w| w.0),
+                off.len(),
+                worst.map_or(0.0, |w| w.1),
             );
         }
     }
