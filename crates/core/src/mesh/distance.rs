@@ -4,6 +4,10 @@
 //! triangles and projects a point onto the nearest one; with the mesh flagged as oriented it
 //! also keeps the angle-weighted pseudo-normals of edges and vertices, which give the side of
 //! a point whose foot lies on an edge or a corner (Bærentzen & Aanæs, *IEEE TVCG* 2005).
+//! Walking the tree for every point of a dense scan costs several times the point-cloud
+//! difference, so [`MeshSurface::with_hints`] also lists, per fine sample point, the
+//! triangles near it: a scan point on the surface is answered from its nearest sample
+//! point's list, exactly, and the tree only answers the rest (BENCHMARKS.md).
 //! Everything else in grindvis sees plain arrays.
 
 use parry3d::bounding_volume::Aabb;
@@ -71,8 +75,8 @@ impl MeshSurface {
     }
 
     /// Lists, for each of `points` (mm, mesh frame: a model's fine level), the triangles
-    /// within `radius_mm` of it, for [`MeshSurface::signed_distance_near`]. Parallel; about
-    /// 20 triangles per point on a mesh of ~1 mm triangles at a 1 mm radius.
+    /// within `radius_mm` of it, for [`MeshSurface::signed_distance_near`]. Parallel; 8 bytes
+    /// per listed triangle, at most 64 per point (`MAX_HINT_TRIANGLES`).
     pub fn with_hints(mut self, points: &[[f32; 3]], radius_mm: f64) -> Self {
         let r = radius_mm as f32;
         let lists: Vec<Option<Vec<(f32, u32)>>> = points
