@@ -128,12 +128,13 @@ fn a_mesh_sample_measures_every_point_against_its_triangles() {
         // normal (the exact distance to the triangles is never more than the displacement):
         // within 3σ but for the Gaussian tail, and never a false difference.
         let sigma = scene.params.noise_mm as f32;
-        let (mut judged, mut beyond3, mut worst) = (0usize, 0usize, 0f32);
+        let (mut away, mut judged, mut beyond3, mut worst) = (0usize, 0usize, 0usize, 0f32);
         for (i, p) in scene.scan.points.iter().enumerate() {
             let q = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
             if scene.kinds[i] != PointKind::Part || distance_to_polyline(&q, &crest).0 < 6.0 {
                 continue;
             }
+            away += 1;
             let d = r.height_mm[i];
             if d.is_nan() {
                 continue; // beyond the sample's edge or on a face turned away: not judged
@@ -142,7 +143,8 @@ fn a_mesh_sample_measures_every_point_against_its_triangles() {
             beyond3 += usize::from(d.abs() > 3.0 * sigma);
             worst = worst.max(d.abs());
         }
-        assert!(judged as f64 > 0.9 * scene.kinds.iter().filter(|k| **k == PointKind::Part).count() as f64 - 2000.0);
+        eprintln!("seed {seed}: {judged} of {away} part points away from the bead judged");
+        assert!(judged as f64 >= 0.95 * away as f64, "seed {seed}: only {judged} of {away} part points judged");
         let share = beyond3 as f64 / judged as f64;
         assert!(share <= 0.004, "seed {seed}: {share:.4} of {judged} part points beyond 3σ");
         assert!(worst <= 5.0 * sigma, "seed {seed}: a part point deviates {worst:.3} mm (σ {sigma})");

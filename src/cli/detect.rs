@@ -93,7 +93,7 @@ fn detect_files(
     let scan = read_file(scan_path).with_context(|| format!("reading scan {}", scan_path.display()))?;
     progress.stage(&format!("scan {} points ({} non-finite dropped)", scan.cloud.len(), scan.dropped_non_finite));
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
-    let model = crate::cli::sample::model(&sample, &params.registration).context("sample")?;
+    let model = grindvis_service::State::sample_model(&sample, &params.registration).context("sample")?;
     progress.stage(&format!(
         "sample model: voxel {:.3} mm, {} feature points",
         model.scales.voxel_mm,

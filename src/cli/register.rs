@@ -47,7 +47,7 @@ pub fn run(args: RegisterArgs) -> anyhow::Result<ExitCode> {
         voxel_mm,
         ..RegistrationParams::default()
     };
-    let model = crate::cli::sample::model(&sample, &params)?;
+    let model = grindvis_service::State::sample_model(&sample, &params)?;
     let reg = register(&model, &scan.cloud, &params)?;
     let verdict = params.gate.check(&reg.quality);
     let out = serde_json::json!({

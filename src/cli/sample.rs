@@ -3,7 +3,6 @@
 use std::path::Path;
 
 use anyhow::Context;
-use grindvis_core::registration::{RegistrationParams, SampleModel};
 use grindvis_io::{read_sample_bytes, Sample, SampleLimits};
 
 /// Reads the sample at `path` (PLY, PCD, XYZ cloud; STL, OBJ or PLY mesh — recognised from
@@ -17,14 +16,6 @@ pub fn read(path: &Path, scale: f64) -> anyhow::Result<Sample> {
     let sample =
         read_sample_bytes(&bytes, Some(path), limits).with_context(|| format!("reading sample {}", path.display()))?;
     Ok(sample.scaled(scale))
-}
-
-/// The model of `sample` (mesh: sampled from its triangles, which the difference then uses).
-pub fn model(sample: &Sample, params: &RegistrationParams) -> anyhow::Result<SampleModel> {
-    Ok(match sample {
-        Sample::Cloud(cloud) => SampleModel::build(cloud, params)?,
-        Sample::Mesh(mesh, _) => SampleModel::from_mesh(mesh, params)?,
-    })
 }
 
 /// One line saying what the sample is.

@@ -86,8 +86,7 @@ pub fn read_stl(bytes: &[u8]) -> Result<TriMesh, MeshError> {
 }
 
 fn parse_stl(bytes: &[u8]) -> Result<TriMesh, MeshError> {
-    let binary_count =
-        (bytes.len() >= 84).then(|| u64::from(u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]])));
+    let binary_count = stl_count(bytes);
     let looks_ascii = bytes.iter().skip_while(|b| b.is_ascii_whitespace()).take(5).eq(b"solid".iter());
     let soup = match binary_count {
         Some(n) if 84 + 50 * n == bytes.len() as u64 => read_binary_stl(bytes, n)?,
@@ -218,9 +217,6 @@ fn merge_soup(soup: &[[[f64; 3]; 3]]) -> Result<TriMesh, MeshError> {
         // Collapsed triangles are kept for `repair` to count.
         triangles.push(idx);
     }
-    if triangles.is_empty() {
-        return Err(MeshError::Empty);
-    }
     Ok(TriMesh { vertices, triangles })
 }
 
@@ -282,9 +278,6 @@ fn parse_obj(bytes: &[u8]) -> Result<TriMesh, MeshError> {
             })?;
         }
         triangles.push(t);
-    }
-    if triangles.is_empty() {
-        return Err(MeshError::Empty);
     }
     Ok(TriMesh { vertices, triangles })
 }
@@ -365,11 +358,8 @@ impl MeshFormat {
             Some(_) => return None,
             None => {}
         }
-        if bytes.len() > 84 {
-            let n = u64::from(u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]));
-            if n > 0 && 84 + 50 * n == bytes.len() as u64 {
-                return Some(Self::Stl);
-            }
+        if stl_count(bytes).is_some_and(|n| n > 0 && 84 + 50 * n == bytes.len() as u64) {
+            return Some(Self::Stl);
         }
         let head = &bytes[..bytes.len().min(4096)];
         let text = String::from_utf8_lossy(head);
@@ -390,6 +380,12 @@ impl MeshFormat {
             Self::Ply => "PLY",
         }
     }
+}
+
+/// The triangle count a binary STL header declares (bytes 80–83), if the bytes reach it.
+fn stl_count(bytes: &[u8]) -> Option<u64> {
+    let count: [u8; 4] = bytes.get(80..84)?.try_into().ok()?;
+    Some(u64::from(u32::from_le_bytes(count)))
 }
 
 /// The count a PLY header declares for its `face` element (0 without one or for a
@@ -504,9 +500,7 @@ pub fn read_mesh_bytes(
     if let Some(max) = max_triangles {
         let declared = match format {
             MeshFormat::Ply => Some(ply_face_count(bytes)),
-            MeshFormat::Stl if bytes.len() >= 84 && !bytes.starts_with(b"solid") => {
-                Some(u64::from(u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]])))
-            }
+            MeshFormat::Stl if !bytes.starts_with(b"solid") => stl_count(bytes),
             _ => None,
         };
         if let Some(n) = declared.filter(|&n| n > max as u64) {

@@ -170,15 +170,19 @@ impl State {
         let limits = SampleLimits { max_points: self.config.max_points, max_triangles: self.config.max_triangles };
         let read = |bytes: &[u8], path: Option<&std::path::Path>, field: String| {
             let name = path.and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned());
-            grindvis_io::read_sample_bytes(bytes, path, limits).map_err(|e| match e {
+            let sample = grindvis_io::read_sample_bytes(bytes, path, limits).map_err(|e| match e {
                 SampleError::Cloud(CloudIoError::TooManyPoints { declared, max }) => {
-                    LoadError::TooManyPoints { field, points: declared, max }
+                    LoadError::TooManyPoints { field: field.clone(), points: declared, max }
                 }
-                SampleError::Cloud(source) => LoadError::Parse { field, source },
+                SampleError::Cloud(source) => LoadError::Parse { field: field.clone(), source },
                 SampleError::Mesh { format, source } => {
-                    LoadError::Mesh { field, name, format, source: Box::new(source) }
+                    LoadError::Mesh { field: field.clone(), name, format, source: Box::new(source) }
                 }
-            })
+            })?;
+            match sample {
+                Sample::Cloud(cloud) => self.checked(cloud, &field).map(Sample::Cloud),
+                mesh => Ok(mesh),
+            }
         };
         let sample = match c {
             Some(proto::PointCloud { source: Some(Source::File(bytes)) }) => {
@@ -193,11 +197,8 @@ impl State {
                 })?;
                 read(&bytes, Some(&path), format!("{field}.path"))?
             }
+            // Inline points (or nothing): a cloud, checked by `load_cloud`.
             other => Sample::Cloud(self.load_cloud(other, field)?),
-        };
-        let sample = match sample {
-            Sample::Cloud(cloud) => Sample::Cloud(self.checked(cloud, field)?),
-            mesh => mesh,
         };
         Ok(sample.scaled(scale))
     }

@@ -224,8 +224,8 @@ pub fn difference(
                     if let Some((s, dist)) = found {
                         let (mut h, mut c) = classify(q, s);
                         // A mesh sample: the height is the exact signed distance to its
-                        // triangles (the sample point settled only the support), searched
-                        // within the distance to the sample point's own nearest triangle.
+                        // triangles (the sample point settled only the support), from the
+                        // sample point's list of nearby triangles.
                         if let Some(surface) = model.surface.as_ref().filter(|_| c != PointClass::Outside) {
                             if let Some(sd) = surface.signed_distance_near(*q, s, dist as f32) {
                                 (h, c) = by_height(f64::from(sd.distance_mm));
