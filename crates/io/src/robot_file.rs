@@ -12,12 +12,15 @@
 //! beta_deg = 0.0             # optional, default 0
 //! beta_free = false          # optional: axis i nominally parallel to axis i−1
 //! limits_deg = [-170, 170]   # optional
+//! [prior]                    # optional: one-sigma of the MDH deviations (calibration)
+//! length_mm = 0.5            # Δa, Δd; default 0.5
+//! angle_deg = 0.05           # Δα, Δθ, Δβ; default 0.05
 //! ```
 
 use std::path::{Path, PathBuf};
 
 use grindvis_core::robot::model::DEFAULT_MOUNT_JOINT;
-use grindvis_core::robot::{JointSpec, RobotModel, RobotModelError};
+use grindvis_core::robot::{DeviationPrior, JointSpec, RobotModel, RobotModelError};
 use serde::Deserialize;
 
 /// The example model file shipped in `deploy/robot/efort-er3a-c60.toml` (the same numbers as
@@ -65,6 +68,15 @@ struct ModelFile {
     #[serde(default = "default_mount")]
     mount_joint: usize,
     joints: Vec<JointFile>,
+    #[serde(default)]
+    prior: Option<PriorFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PriorFile {
+    length_mm: Option<f64>,
+    angle_deg: Option<f64>,
 }
 
 fn default_mount() -> usize {
@@ -91,7 +103,12 @@ pub fn robot_model_from_toml(text: &str) -> Result<RobotModel, RobotFileError> {
             limits_deg: j.limits_deg,
         })
         .collect();
-    let model = RobotModel { name: file.name, mount_joint: file.mount_joint, joints };
+    let d = DeviationPrior::default();
+    let prior = file.prior.map_or(d, |p| DeviationPrior {
+        length_mm: p.length_mm.unwrap_or(d.length_mm),
+        angle_deg: p.angle_deg.unwrap_or(d.angle_deg),
+    });
+    let model = RobotModel { name: file.name, mount_joint: file.mount_joint, joints, prior };
     model.validate()?;
     Ok(model)
 }
@@ -126,6 +143,12 @@ mod tests {
         assert!(e.contains("joints[0].a_mm"), "{e}");
         let e = err("name = \"x\"\nmount_joint = 1\n[[joints]]\nalpha_deg=0\na_mm=0\ntheta_deg=0\nd_mm=0\nbogus=1\n");
         assert!(e.contains("bogus"), "{e}");
+        let joint = "[[joints]]\nalpha_deg=0\na_mm=0\ntheta_deg=0\nd_mm=0\n";
+        let e = err(&format!("name = \"x\"\nmount_joint = 1\n{joint}[prior]\nangle_deg = -1\n"));
+        assert!(e.contains("prior.angle_deg"), "{e}");
+        let m = robot_model_from_toml(&format!("name = \"x\"\nmount_joint = 1\n{joint}[prior]\nlength_mm = 0.2\n"))
+            .unwrap();
+        assert_eq!(m.prior, DeviationPrior { length_mm: 0.2, angle_deg: 0.05 });
         let missing = Path::new("/nonexistent/robot.toml");
         assert!(load_robot_model(missing).unwrap_err().to_string().contains("/nonexistent/robot.toml"));
     }

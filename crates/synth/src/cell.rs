@@ -8,10 +8,10 @@
 //! orientations; the sphere positions and the roll angles are what make the error model
 //! well-conditioned, as in the paper's design (9 positions in 3 layers × 6 orientations).
 
-use nalgebra::{Matrix3, Matrix4x3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use grindvis_core::calibration::{Calibration, MdhDeviation, Observation};
-use grindvis_core::math::{Iso3, Pt3, Vec3};
+use grindvis_core::calibration::{reach, Calibration, MdhDeviation, Observation};
+use grindvis_core::math::{Iso3, Pt3};
 use grindvis_core::rng::Rng;
 use grindvis_core::robot::kinematics::PER_JOINT;
 use grindvis_core::robot::{base_from_mount, nominal_params, JointParams, RobotModel};
@@ -39,6 +39,11 @@ pub struct CellParams {
     pub held_out_positions: usize,
     /// Nominal scanner-to-sphere range.
     pub range_mm: f64,
+    /// Joint 4 is spread over ±this at every position (the paper's design: ±100°; a narrow
+    /// spread leaves a direction of the parameters weakly determined).
+    pub roll_spread_deg: f64,
+    /// The same for the held-out observations: the orientations the cell works at.
+    pub held_out_roll_spread_deg: f64,
     /// Tracker frame relative to the robot base (`robot_base_to_tracker`); identity when the
     /// tracker was set up on axis 1.
     pub base_offset: Iso3,
@@ -57,6 +62,8 @@ impl Default for CellParams {
             orientations: 6,
             held_out_positions: 10,
             range_mm: 400.0,
+            roll_spread_deg: 100.0,
+            held_out_roll_spread_deg: 100.0,
             base_offset: Iso3::identity(),
         }
     }
@@ -103,7 +110,8 @@ pub fn paper_hand_eye() -> Iso3 {
     Iso3::from_parts(Translation3::new(97.1918, -100.3302, -97.8178), rot)
 }
 
-fn true_params(model: &RobotModel, deltas: &[MdhDeviation]) -> Vec<JointParams> {
+/// The true MDH parameters of a cell's robot (nominal + the true deviations), joints 1..mount.
+pub fn true_params(model: &RobotModel, deltas: &[MdhDeviation]) -> Vec<JointParams> {
     let mut p = nominal_params(model);
     for d in deltas {
         let v = d.to_internal();
@@ -114,64 +122,11 @@ fn true_params(model: &RobotModel, deltas: &[MdhDeviation]) -> Vec<JointParams> 
     p
 }
 
-/// Solves joints 1..4 (radians, joints 5, 6 at 0) so that the true scanner sees base point
-/// `p` at scanner-frame `target`, starting from `seed` (Gauss–Newton, minimum-norm steps;
-/// joint 4 stays near its seed). `None` when it does not converge or leaves the limits.
-fn solve_pose(
-    params: &[JointParams],
-    hand_eye: &Iso3,
-    base: &Iso3,
-    model: &RobotModel,
-    p: &Pt3,
-    target: &Pt3,
-    seed: [f64; 4],
-) -> Option<Vec<f64>> {
-    let f = |q: &[f64; 4]| -> Vec3 {
-        let t = base * base_from_mount(params, q) * hand_eye;
-        (t.inverse() * p) - target
-    };
-    let mut q = seed;
-    for _ in 0..60 {
-        let r = f(&q);
-        if r.norm() < 1e-10 {
-            break;
-        }
-        let mut j = Matrix4x3::zeros();
-        for k in 0..4 {
-            let h = 1e-7;
-            let mut qp = q;
-            qp[k] += h;
-            let mut qm = q;
-            qm[k] -= h;
-            let col = (f(&qp) - f(&qm)) / (2.0 * h);
-            j.set_row(k, &col.transpose());
-        }
-        // r(q + δ) ≈ r + Jᵀδ, min ‖δ‖ subject to Jᵀδ = −r.
-        let jt = j.transpose();
-        let gram = jt * j;
-        let x = gram.try_inverse()? * (-r);
-        let delta: Vector4<f64> = j * x;
-        let step = delta.norm();
-        let scale = if step > 0.3 { 0.3 / step } else { 1.0 };
-        for k in 0..4 {
-            q[k] += delta[k] * scale;
-        }
-    }
-    if f(&q).norm() > 1e-8 {
-        return None;
-    }
-    let mut out: Vec<f64> = q.iter().map(|v| v.to_degrees()).collect();
-    out.extend([0.0; 2]);
-    for (v, j) in out.iter_mut().zip(&model.joints) {
-        // Bring angles into (−180°, 180°].
-        *v = (*v + 180.0).rem_euclid(360.0) - 180.0;
-        if let Some([lo, hi]) = j.limits_deg {
-            if *v < lo || *v > hi {
-                return None;
-            }
-        }
-    }
-    Some(out)
+/// Starting joints 1..4 (radians) for the inverse kinematics of a pose that looks at `p` with
+/// joint 4 at `q4`: the base turned towards it, the arm in four postures.
+fn ik_seeds(p: &Pt3, q4: f64) -> [[f64; 4]; 4] {
+    let q1 = p.y.atan2(p.x);
+    [[q1, 0.0, 0.0, q4], [q1, -0.5, 0.5, q4], [q1, 0.4, -0.3, q4], [q1, -0.9, 1.2, q4]]
 }
 
 /// Sphere positions of the calibration layers and of the held-out mid-layers, base frame.
@@ -232,7 +187,7 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
     };
     let tp = true_params(&model, &truth.mdh_deltas);
     let (train_pos, held_pos) = positions(params, &mut rng);
-    let observe = |positions: &[Pt3], stream: u64| -> Vec<SimulatedObservation> {
+    let observe = |positions: &[Pt3], stream: u64, spread: f64| -> Vec<SimulatedObservation> {
         let mut out = Vec::new();
         for (pi, p) in positions.iter().enumerate() {
             let mut rng = Rng::stream(params.seed ^ stream, pi as u64);
@@ -242,15 +197,13 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
                 if found == n {
                     break;
                 }
-                // Spread joint 4 over ±100°, then try again with other seeds if needed.
+                // Spread joint 4 over ±roll_spread_deg, then try again with other seeds if needed.
                 let frac = if n == 1 { 0.5 } else { (o % n) as f64 / (n - 1) as f64 };
-                let q4 = (-100.0 + 200.0 * frac + rng.range(-5.0, 5.0)).to_radians();
+                let q4 = (-spread + 2.0 * spread * frac + rng.range(-5.0, 5.0)).to_radians();
                 let target =
                     Pt3::new(rng.range(-30.0, 30.0), rng.range(-30.0, 30.0), params.range_mm + rng.range(-20.0, 20.0));
-                let q1 = p.y.atan2(p.x);
-                let seeds = [[q1, 0.0, 0.0, q4], [q1, -0.5, 0.5, q4], [q1, 0.4, -0.3, q4], [q1, -0.9, 1.2, q4]];
-                let Some(q) = seeds.iter().find_map(|s| {
-                    solve_pose(&tp, &truth.mount_from_scanner, &params.base_offset, &model, p, &target, *s)
+                let Some(q) = ik_seeds(p, q4).iter().find_map(|s| {
+                    reach(&tp, &truth.mount_from_scanner, &params.base_offset, &model, &[0.0; 2], p, &target, s)
                 }) else {
                     continue;
                 };
@@ -274,9 +227,71 @@ pub fn simulate_cell(params: &CellParams) -> SimulatedCell {
         }
         out
     };
-    let train = observe(&train_pos, 0x7a11);
-    let held_out = observe(&held_pos, 0x4e1d);
+    let train = observe(&train_pos, 0x7a11, params.roll_spread_deg);
+    let held_out = observe(&held_pos, 0x4e1d, params.held_out_roll_spread_deg);
     SimulatedCell { model, truth, train, held_out }
+}
+
+/// Observes the sphere at base-frame `sphere` with the robot driven to `joints_deg` (e.g. a
+/// suggested pose, computed with an estimated calibration): the true robot and scanner see
+/// it where they truly are, and the readings get the cell's noise (seeded by `seed`).
+pub fn observe_at(
+    cell: &SimulatedCell,
+    params: &CellParams,
+    joints_deg: &[f64],
+    sphere: Pt3,
+    seed: u64,
+    label: String,
+) -> SimulatedObservation {
+    let tp = true_params(&cell.model, &cell.truth.mdh_deltas);
+    let q: Vec<f64> = joints_deg.iter().map(|v| v.to_radians()).collect();
+    let t = params.base_offset * base_from_mount(&tp, &q) * cell.truth.mount_from_scanner;
+    let target = t.inverse() * sphere;
+    let mut rng = Rng::stream(params.seed ^ 0x5e55, seed);
+    let noisy = |rng: &mut Rng, v: &Pt3, s: f64| {
+        Pt3::from(v.coords + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * s)
+    };
+    let read: Vec<f64> = joints_deg.iter().map(|v| v + rng.gaussian() * params.joint_noise_deg).collect();
+    SimulatedObservation {
+        observation: Observation {
+            joints_deg: read,
+            center_scanner: noisy(&mut rng, &target, params.center_noise_mm),
+            center_base: noisy(&mut rng, &sphere, params.tracker_noise_mm),
+            label,
+        },
+        true_center_scanner: target,
+        true_center_base: sphere,
+        true_joints_deg: joints_deg.to_vec(),
+    }
+}
+
+/// `count` random reachable poses of the true robot: sphere positions uniform over the box
+/// the calibration positions span, joint 4 uniform over its limits, the sphere about
+/// `range_mm` in front of the scanner. Returns (joint readings in degrees, sphere position).
+pub fn random_poses(cell: &SimulatedCell, params: &CellParams, count: usize, seed: u64) -> Vec<(Vec<f64>, Pt3)> {
+    let tp = true_params(&cell.model, &cell.truth.mdh_deltas);
+    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    for s in &cell.train {
+        lo = lo.inf(&s.true_center_base.coords);
+        hi = hi.sup(&s.true_center_base.coords);
+    }
+    let [r_lo, r_hi] = cell.model.joints[3].limits_deg.unwrap_or([-180.0, 180.0]);
+    let mut rng = Rng::new(seed ^ 0x7a2d);
+    let mut out = Vec::new();
+    for _ in 0..count * 50 {
+        if out.len() == count {
+            break;
+        }
+        let p = Pt3::new(rng.range(lo.x, hi.x), rng.range(lo.y, hi.y), rng.range(lo.z, hi.z));
+        let target = Pt3::new(rng.range(-30.0, 30.0), rng.range(-30.0, 30.0), params.range_mm + rng.range(-20.0, 20.0));
+        let q4 = rng.range(r_lo, r_hi).to_radians();
+        if let Some(q) = ik_seeds(&p, q4).iter().find_map(|s| {
+            reach(&tp, &cell.truth.mount_from_scanner, &params.base_offset, &cell.model, &[0.0; 2], &p, &target, s)
+        }) {
+            out.push((q, p));
+        }
+    }
+    out
 }
 
 /// Prediction error (mm) of each observation under a calibration: distance between the

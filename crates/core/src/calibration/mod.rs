@@ -17,11 +17,15 @@
 //! usual robot-calibration practice and the paper's), leave it off.
 
 pub mod coarse;
+pub mod design;
 pub mod params;
+pub mod robust;
 pub mod solve;
 pub mod sphere;
 pub mod transform;
 
+pub use design::{reach, Prediction, SuggestedPose, WeakDirection};
+pub use robust::DroppedObservation;
 pub use solve::{calibrate, CalibrateOptions, CalibrationReport, Method};
 pub use sphere::{fit_sphere, SphereFit, SphereFitError, SphereFitParams};
 pub use transform::{base_from_scanner, transform_points, TransformError};

@@ -5,7 +5,9 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
+use super::design::{self, Prediction, SuggestedPose, WeakDirection};
 use super::params::{distances, evaluate, joints_rad, Layout, State};
+use super::robust::{self, DroppedObservation};
 use super::{
     coarse, Calibration, CalibrationError, Divergence, FixedParameter, Identifiability, MdhDeviation, Observation,
     ParameterEstimate, ResidualStats,
@@ -48,6 +50,20 @@ pub struct CalibrateOptions {
     pub position_radius_mm: f64,
     /// Run the leave-one-position-out cross-validation.
     pub cross_validate: bool,
+    /// Iterative method: fit with a Cauchy M-estimator first and drop the observations
+    /// beyond `outlier_k` robust sigmas before the final least-squares fit.
+    pub robust: bool,
+    /// An observation is dropped when its residual distance exceeds this many robust
+    /// per-axis sigmas (a χ²₃ tail of 1.5e-5 at 5).
+    pub outlier_k: f64,
+    /// Iterative method: a Gaussian prior on the MDH deviations (the robot model's
+    /// [`crate::robot::DeviationPrior`]); off gives the plain least-squares fit.
+    pub prior: bool,
+    /// How many additional (position, orientation) poses to suggest (0: none).
+    pub suggest_poses: usize,
+    /// The joint ranges the cell works in, `[min, max]` degrees for joints 1..mount: where the
+    /// error is predicted and the suggested poses aim. `None`: the span of the observations.
+    pub working_volume: Option<Vec<[f64; 2]>>,
 }
 
 impl Default for CalibrateOptions {
@@ -61,6 +77,11 @@ impl Default for CalibrateOptions {
             rank_tolerance: 1e-4,
             position_radius_mm: 5.0,
             cross_validate: true,
+            robust: true,
+            outlier_k: 5.0,
+            prior: true,
+            suggest_poses: 0,
+            working_volume: None,
         }
     }
 }
@@ -84,6 +105,16 @@ pub struct CalibrationReport {
     pub estimates: Vec<ParameterEstimate>,
     /// Solver iterations (1 for the paper's method).
     pub iterations: usize,
+    /// Observations left out of the final fit as gross errors, in request order.
+    pub dropped: Vec<DroppedObservation>,
+    /// The position error the fit predicts over the working volume.
+    pub predicted: Option<Prediction>,
+    /// The least-determined parameter combinations, weakest first.
+    pub weak_directions: Vec<WeakDirection>,
+    /// Poses to add to the experiment, best first (`suggest_poses` of them when reachable).
+    pub suggested_poses: Vec<SuggestedPose>,
+    /// What the operator should look at, in words.
+    pub warnings: Vec<String>,
 }
 
 /// Calibrates the scanner against the robot from sphere observations (paper sec. 3.7).
@@ -113,27 +144,48 @@ pub fn calibrate(
     let j0 = j0.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
     let mut ident = identifiability(&j0, &layout, model, opts.rank_tolerance);
     let kept = ident.kept.clone();
-    let equations = 3 * obs.len();
-    if equations < 2 * kept.len() {
-        return Err(CalibrationError::TooFewObservations {
-            have: obs.len(),
-            equations,
-            parameters: kept.len(),
-            need: (2 * kept.len()).div_ceil(3),
-        });
-    }
-    let (state, iterations) = solve(start.clone(), &layout, &kept, obs, &q, opts)?;
-    let (r, j) = evaluate(&state, &layout, obs, &q, true);
+    too_few(obs.len(), kept.len())?;
+    let prior = Prior::new(&layout, &kept, model, &nominal);
+    let mut warnings = Vec::new();
+    let (fit, iterations) = match opts.method {
+        Method::PaperLinear => {
+            let state = paper_linear(start.clone(), &layout, obs, &q);
+            let fit =
+                Fit { state: checked(state)?, inliers: (0..obs.len()).collect(), dropped: Vec::new(), prior: None };
+            (fit, 1)
+        }
+        Method::Iterative => robust::fit(&start, &layout, &kept, obs, &q, &j0, model, &prior, opts, &mut warnings)?,
+    };
+    let Fit { state, inliers, dropped, prior: fit_prior } = fit;
+    let in_obs: Vec<Observation> = inliers.iter().map(|&i| obs[i].clone()).collect();
+    let in_q: Vec<Vec<f64>> = inliers.iter().map(|&i| q[i].clone()).collect();
+    let (r, _) = evaluate(&state, &layout, obs, &q, false);
     let residuals = distances(&r);
-    let j = j.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
-    ident.report.condition_number = condition_number(&j, &kept);
-    let estimates = estimates(&start, &state, &layout, &kept, &j, &r);
+    let (r_in, j_in) = evaluate(&state, &layout, &in_obs, &in_q, true);
+    let j_in = j_in.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
+    ident.report.condition_number = condition_number(&j_in, &kept);
+    let estimates = estimates(&start, &state, &layout, &kept, &j_in, &r_in, fit_prior.as_ref());
     // The iterative solver converges to the training set's optimum from anywhere near it, so
     // its refits start warm from the full solution; the paper's single step must start where
     // it did.
     let cv_start = if opts.method == Method::Iterative { &state } else { &start };
-    let cross_validation =
-        if opts.cross_validate { cross_validate(cv_start, &layout, &kept, obs, &q, opts) } else { None };
+    let cross_validation = if opts.cross_validate {
+        cross_validate(cv_start, &layout, &kept, &in_obs, &in_q, opts, fit_prior.as_ref())
+    } else {
+        None
+    };
+    let info = Information::new(&j_in, &r_in, &kept, fit_prior.as_ref());
+    let working = opts.working_volume.as_deref();
+    let predicted = design::predict(&state, &layout, &kept, &in_obs, &in_q, &info, working);
+    let weak_directions = design::weak_directions(&state, &layout, &kept, &in_obs, &in_q, &info, working);
+    design::warn(predicted.as_ref(), &weak_directions, cross_validation.as_ref(), &mut warnings);
+    let suggested_poses = if opts.suggest_poses > 0 {
+        let n = opts.suggest_poses;
+        design::suggest(model, &state, &layout, &kept, &in_obs, &in_q, &info, working, n, &mut warnings)
+    } else {
+        Vec::new()
+    };
+    let fit_stats = ResidualStats::of(&inliers.iter().map(|&i| residuals[i]).collect::<Vec<_>>());
     let calibration = Calibration {
         mount_from_scanner: state.mount_from_scanner,
         mount_from_scanner_coarse: coarse_t,
@@ -144,13 +196,147 @@ pub fn calibrate(
     Ok(CalibrationReport {
         calibration,
         coarse: coarse_stats,
-        fit: ResidualStats::of(&residuals),
+        fit: fit_stats,
         residuals_mm: residuals,
         identifiability: ident.report,
         cross_validation,
         estimates,
         iterations,
+        dropped,
+        predicted,
+        weak_directions,
+        suggested_poses,
+        warnings,
     })
+}
+
+/// Most poses suggested by one request (each pick scans the whole candidate set).
+pub const MAX_SUGGESTED: usize = 50;
+
+/// Refuses a fit with fewer than two equations per estimated parameter.
+pub(crate) fn too_few(observations: usize, parameters: usize) -> Result<(), CalibrationError> {
+    let equations = 3 * observations;
+    if equations < 2 * parameters {
+        return Err(CalibrationError::TooFewObservations {
+            have: observations,
+            equations,
+            parameters,
+            need: (2 * parameters).div_ceil(3),
+        });
+    }
+    Ok(())
+}
+
+/// A fitted state, the observations it was fitted on and the prior it used.
+pub(crate) struct Fit {
+    /// The solution.
+    pub state: State,
+    /// Indices of the observations of the final fit, ascending.
+    pub inliers: Vec<usize>,
+    /// The observations left out.
+    pub dropped: Vec<DroppedObservation>,
+    /// The prior of the final fit, scaled to its noise.
+    pub prior: Option<ScaledPrior>,
+}
+
+/// The prior's one-sigma per estimated column (internal units; 0: no prior on it) and its
+/// mean, the nominal table.
+#[derive(Debug, Clone)]
+pub(crate) struct Prior {
+    sigma: Vec<f64>,
+    nominal: Vec<JointParams>,
+}
+
+impl Prior {
+    /// The robot model's deviation prior on every estimated MDH column; the hand-eye and
+    /// base terms are free.
+    pub fn new(layout: &Layout, kept: &[usize], model: &RobotModel, nominal: &[JointParams]) -> Self {
+        let mut sigma = vec![0.0; layout.len()];
+        for &c in kept.iter().filter(|&&c| c >= layout.mdh_offset()) {
+            sigma[c] = if layout.is_angle(c) { model.prior.angle_deg.to_radians() } else { model.prior.length_mm };
+        }
+        Self { sigma, nominal: nominal.to_vec() }
+    }
+
+    /// The prior in units of a data residual whose per-axis noise is `noise_mm`.
+    pub fn scaled(&self, noise_mm: f64) -> ScaledPrior {
+        let root = self.sigma.iter().map(|&s| if s > 0.0 { noise_mm / s } else { 0.0 }).collect();
+        ScaledPrior { root, nominal: self.nominal.clone() }
+    }
+}
+
+/// A prior as extra residual rows: `root[c] · (nominal − value)` for column `c`, with
+/// `root[c] = σ̂ / σ_c` so that they add to the data's squared residuals in mm².
+#[derive(Debug, Clone)]
+pub(crate) struct ScaledPrior {
+    root: Vec<f64>,
+    nominal: Vec<JointParams>,
+}
+
+impl ScaledPrior {
+    /// The prior residual of column `col` at `state` (0 for columns without a prior).
+    fn residual(&self, layout: &Layout, state: &State, col: usize) -> f64 {
+        if self.root[col] == 0.0 || col < layout.mdh_offset() {
+            return 0.0;
+        }
+        let m = col - layout.mdh_offset();
+        let (j, k) = (m / PER_JOINT, m % PER_JOINT);
+        self.root[col] * (self.nominal[j][k] - state.mdh[j][k])
+    }
+
+    /// The prior's share of the cost, mm².
+    fn cost(&self, layout: &Layout, state: &State) -> f64 {
+        (0..self.root.len()).map(|c| self.residual(layout, state, c).powi(2)).sum()
+    }
+}
+
+/// The fit's information about the estimated columns: the normal matrix of the unit-scaled
+/// columns with the prior added, the column scales and the per-axis noise `σ̂`. The
+/// parameter covariance is `σ̂² · (diag(1/scale) · normal⁻¹ · diag(1/scale))`.
+#[derive(Debug, Clone)]
+pub(crate) struct Information {
+    /// `JₛᵀJₛ + Pₛ` over the estimated columns (unit-scaled).
+    pub normal: DMatrix<f64>,
+    /// Column norms of the Jacobian of the fit's observations.
+    pub scale: Vec<f64>,
+    /// Per-axis residual sigma of the fit, mm (residual sum of squares over its degrees of
+    /// freedom).
+    pub sigma_mm: f64,
+}
+
+impl Information {
+    /// The information of a fit with Jacobian `j` and residuals `r` over `kept`.
+    pub fn new(j: &DMatrix<f64>, r: &DVector<f64>, kept: &[usize], prior: Option<&ScaledPrior>) -> Self {
+        let scale = column_scales(j, kept);
+        let js = DMatrix::from_fn(j.nrows(), kept.len(), |row, c| j[(row, kept[c])] / scale[c]);
+        let mut normal = js.tr_mul(&js);
+        if let Some(p) = prior {
+            for (c, &col) in kept.iter().enumerate() {
+                normal[(c, c)] += (p.root[col] / scale[c]).powi(2);
+            }
+        }
+        let dof = r.len().saturating_sub(kept.len()).max(1);
+        Self { normal, scale, sigma_mm: (r.norm_squared() / dof as f64).sqrt() }
+    }
+
+    /// The parameter covariance over the estimated columns, internal units.
+    pub fn covariance(&self) -> Option<DMatrix<f64>> {
+        let inv = self.normal.clone().try_inverse()?;
+        let s2 = self.sigma_mm * self.sigma_mm;
+        Some(DMatrix::from_fn(inv.nrows(), inv.ncols(), |a, b| inv[(a, b)] * s2 / (self.scale[a] * self.scale[b])))
+    }
+}
+
+/// `state`, or a divergence error when a parameter is not finite.
+fn checked(state: State) -> Result<State, CalibrationError> {
+    let finite = state.mount_from_scanner.to_homogeneous().iter().all(|v| v.is_finite())
+        && state.base.to_homogeneous().iter().all(|v| v.is_finite())
+        && state.mdh.iter().flatten().all(|v| v.is_finite());
+    if finite {
+        Ok(state)
+    } else {
+        Err(CalibrationError::Diverged(Divergence::NotFinite))
+    }
 }
 
 fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) -> Result<(), CalibrationError> {
@@ -181,6 +367,41 @@ fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) ->
     if !(opts.rank_tolerance > 0.0 && opts.rank_tolerance < 1.0) {
         return Err(CalibrationError::field("rank_tolerance", "must be in (0, 1)"));
     }
+    if let Some(w) = &opts.working_volume {
+        if w.len() != model.mount_joint {
+            return Err(CalibrationError::field(
+                "workingVolume",
+                format!(
+                    "has {} ranges; give one [min, max] per joint up to the scanner's (joints 1..{})",
+                    w.len(),
+                    model.mount_joint
+                ),
+            ));
+        }
+        for (i, [lo, hi]) in w.iter().enumerate() {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(CalibrationError::field(
+                    format!("workingVolume[{i}]"),
+                    format!("is [{lo}, {hi}]; must be finite degrees with min ≤ max"),
+                ));
+            }
+        }
+    }
+    if !(opts.outlier_k.is_finite() && opts.outlier_k >= 2.0) {
+        return Err(CalibrationError::field(
+            "outlierSigmas",
+            format!(
+                "is {}; must be at least 2 (default 5: a 1.5e-5 chance of dropping a good reading)",
+                opts.outlier_k
+            ),
+        ));
+    }
+    if opts.suggest_poses > MAX_SUGGESTED {
+        return Err(CalibrationError::field(
+            "suggestPoses",
+            format!("is {}; at most {MAX_SUGGESTED} poses are suggested at once", opts.suggest_poses),
+        ));
+    }
     if let Some(t) = opts.initial_mount_from_scanner {
         if !t.to_homogeneous().iter().all(|v| v.is_finite()) {
             return Err(CalibrationError::field("initial_mount_from_scanner", "is not finite"));
@@ -190,9 +411,9 @@ fn validate(model: &RobotModel, obs: &[Observation], opts: &CalibrateOptions) ->
 }
 
 /// Identifiability analysis and the estimated set.
-struct Ident {
-    report: Identifiability,
-    kept: Vec<usize>,
+pub(crate) struct Ident {
+    pub report: Identifiability,
+    pub kept: Vec<usize>,
 }
 
 /// Column priority: hand-eye, base correction, then per joint α, a, θ, d and β where the
@@ -220,7 +441,7 @@ fn priority(layout: &Layout, model: &RobotModel) -> Vec<usize> {
 /// Gram–Schmidt pass over the unit-scaled Jacobian columns in [`priority`] order keeps a
 /// column when it adds a direction (residual ≥ `tol`), and explains each fixed column by
 /// the kept columns it trades against.
-fn identifiability(jac: &DMatrix<f64>, layout: &Layout, model: &RobotModel, tol: f64) -> Ident {
+pub(crate) fn identifiability(jac: &DMatrix<f64>, layout: &Layout, model: &RobotModel, tol: f64) -> Ident {
     let rows = jac.nrows();
     let mut basis: Vec<DVector<f64>> = Vec::new();
     let mut kept = Vec::new();
@@ -328,26 +549,27 @@ fn condition_number(jac: &DMatrix<f64>, kept: &[usize]) -> f64 {
     }
 }
 
-/// Runs the chosen solver from `start` over the `kept` columns.
-fn solve(
+/// Runs the chosen solver from `start` over the `kept` columns: the paper's single step, or
+/// Levenberg–Marquardt with per-observation `weights` (`None`: all 1) and the `prior`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn solve(
     start: State,
     layout: &Layout,
     kept: &[usize],
     obs: &[Observation],
     q: &[Vec<f64>],
     opts: &CalibrateOptions,
+    weights: Option<&[f64]>,
+    prior: Option<&ScaledPrior>,
 ) -> Result<(State, usize), CalibrationError> {
-    let out = match opts.method {
+    let (state, its) = match opts.method {
         Method::PaperLinear => (paper_linear(start, layout, obs, q), 1),
-        Method::Iterative => levenberg_marquardt(start, layout, kept, obs, q, opts.max_iterations),
+        Method::Iterative => {
+            let problem = Problem { layout, kept, obs, q, weights, prior };
+            levenberg_marquardt(start, &problem, opts.max_iterations)
+        }
     };
-    let finite = out.0.mount_from_scanner.to_homogeneous().iter().all(|v| v.is_finite())
-        && out.0.mdh.iter().flatten().all(|v| v.is_finite());
-    if finite {
-        Ok(out)
-    } else {
-        Err(CalibrationError::Diverged(Divergence::NotFinite))
-    }
+    Ok((checked(state)?, its))
 }
 
 /// Relative singular-value cut of the paper's generalised inverse (eq. 18).
@@ -369,27 +591,66 @@ fn paper_linear(mut state: State, layout: &Layout, obs: &[Observation], q: &[Vec
     state
 }
 
+/// One least-squares problem: the observations, their weights and the prior.
+struct Problem<'a> {
+    layout: &'a Layout,
+    kept: &'a [usize],
+    obs: &'a [Observation],
+    q: &'a [Vec<f64>],
+    weights: Option<&'a [f64]>,
+    prior: Option<&'a ScaledPrior>,
+}
+
+impl Problem<'_> {
+    fn weight(&self, i: usize) -> f64 {
+        self.weights.map_or(1.0, |w| w[i])
+    }
+
+    /// `Σ wᵢ‖rᵢ‖² + Σ (σ̂/σ_c)²(nominal − value)²`, mm².
+    fn cost(&self, state: &State, r: &DVector<f64>) -> f64 {
+        let data: f64 = (0..r.len() / 3).map(|i| self.weight(i) * r.fixed_rows::<3>(3 * i).norm_squared()).sum();
+        data + self.prior.map_or(0.0, |p| p.cost(self.layout, state))
+    }
+
+    /// The damped system's parts over the unit-scaled estimated columns: `JₛᵀWJₛ + Pₛ`,
+    /// `JₛᵀWr + Pₛ-residuals`, and the column scales.
+    fn normal_equations(
+        &self,
+        state: &State,
+        j: &DMatrix<f64>,
+        r: &DVector<f64>,
+    ) -> (DMatrix<f64>, DVector<f64>, Vec<f64>) {
+        let scale = column_scales(j, self.kept);
+        let js = DMatrix::from_fn(j.nrows(), self.kept.len(), |row, c| {
+            self.weight(row / 3).sqrt() * j[(row, self.kept[c])] / scale[c]
+        });
+        let rw = DVector::from_fn(r.len(), |row, _| self.weight(row / 3).sqrt() * r[row]);
+        let mut a = js.tr_mul(&js);
+        let mut g = js.tr_mul(&rw);
+        if let Some(p) = self.prior {
+            for (c, &col) in self.kept.iter().enumerate() {
+                let jc = p.root[col] / scale[c];
+                a[(c, c)] += jc * jc;
+                g[c] += jc * p.residual(self.layout, state, col);
+            }
+        }
+        (a, g, scale)
+    }
+}
+
 /// Levenberg–Marquardt on the full nonlinear model over the identifiable columns, with
-/// unit-scaled columns and multiplicative updates of `⁴ₛT` and `C`.
-fn levenberg_marquardt(
-    mut state: State,
-    layout: &Layout,
-    kept: &[usize],
-    obs: &[Observation],
-    q: &[Vec<f64>],
-    max_iterations: usize,
-) -> (State, usize) {
+/// unit-scaled columns and multiplicative updates of `⁴ₛT` and `C`; the cost is the weighted
+/// residuals plus the prior (a MAP estimate when the weights are 1 and the prior is on).
+fn levenberg_marquardt(mut state: State, p: &Problem, max_iterations: usize) -> (State, usize) {
+    let layout = p.layout;
     let mut lambda = 1e-4;
-    let (mut r, mut j) = evaluate(&state, layout, obs, q, true);
-    let mut cost = r.norm_squared();
+    let (mut r, mut j) = evaluate(&state, layout, p.obs, p.q, true);
+    let mut cost = p.cost(&state, &r);
     let mut it = 0;
     while it < max_iterations {
         it += 1;
         let Some(jm) = j.as_ref() else { break };
-        let scale = column_scales(jm, kept);
-        let js = DMatrix::from_fn(jm.nrows(), kept.len(), |row, c| jm[(row, kept[c])] / scale[c]);
-        let a = js.tr_mul(&js);
-        let g = js.tr_mul(&r);
+        let (a, g, scale) = p.normal_equations(&state, jm, &r);
         let mut accepted = false;
         let mut step_norm = 0.0;
         while lambda < 1e10 {
@@ -403,13 +664,13 @@ fn levenberg_marquardt(
             };
             let ds = chol.solve(&g);
             let mut delta = vec![0.0; layout.len()];
-            for (c, &col) in kept.iter().enumerate() {
+            for (c, &col) in p.kept.iter().enumerate() {
                 delta[col] = ds[c] / scale[c];
             }
             let mut cand = state.clone();
             cand.apply(layout, &delta);
-            let (rn, _) = evaluate(&cand, layout, obs, q, false);
-            let cn = rn.norm_squared();
+            let (rn, _) = evaluate(&cand, layout, p.obs, p.q, false);
+            let cn = p.cost(&cand, &rn);
             if cn.is_finite() && cn <= cost {
                 let gain = cost - cn;
                 state = cand;
@@ -418,7 +679,7 @@ fn levenberg_marquardt(
                 accepted = true;
                 let done = gain <= 1e-12 * cost.max(1e-30) || step_norm < 1e-10;
                 cost = cn;
-                let (r2, j2) = evaluate(&state, layout, obs, q, true);
+                let (r2, j2) = evaluate(&state, layout, p.obs, p.q, true);
                 r = r2;
                 j = j2;
                 if done {
@@ -435,7 +696,7 @@ fn levenberg_marquardt(
     (state, it)
 }
 
-/// Parameter estimates and their 1σ from `σ̂² (JᵀJ)⁻¹` over the estimated columns.
+/// Parameter estimates and their 1σ from `σ̂² (JᵀJ + P)⁻¹` over the estimated columns.
 fn estimates(
     start: &State,
     state: &State,
@@ -443,6 +704,7 @@ fn estimates(
     kept: &[usize],
     j: &DMatrix<f64>,
     r: &DVector<f64>,
+    prior: Option<&ScaledPrior>,
 ) -> Vec<ParameterEstimate> {
     let mut values = vec![0.0; layout.len()];
     let he = state.mount_from_scanner * start.mount_from_scanner.inverse();
@@ -455,16 +717,12 @@ fn estimates(
             values[layout.mdh(jn + 1, k)] = p[k] - p0[k];
         }
     }
-    let dof = r.len().saturating_sub(kept.len()).max(1);
-    let sigma2 = r.norm_squared() / dof as f64;
-    let scale = column_scales(j, kept);
-    let js = DMatrix::from_fn(j.nrows(), kept.len(), |row, c| j[(row, kept[c])] / scale[c]);
-    let cov = js.tr_mul(&js).try_inverse();
+    let cov = Information::new(j, r, kept, prior).covariance();
     kept.iter()
         .enumerate()
         .map(|(c, &col)| {
-            let var = cov.as_ref().map_or(f64::NAN, |m| m[(c, c)] * sigma2);
-            let mut std = var.max(0.0).sqrt() / scale[c];
+            let var = cov.as_ref().map_or(f64::NAN, |m| m[(c, c)]);
+            let mut std = var.max(0.0).sqrt();
             let mut value = values[col];
             if layout.is_angle(col) {
                 std = std.to_degrees();
@@ -521,6 +779,7 @@ fn cross_validate(
     obs: &[Observation],
     q: &[Vec<f64>],
     opts: &CalibrateOptions,
+    prior: Option<&ScaledPrior>,
 ) -> Option<ResidualStats> {
     let group = positions(obs, opts.position_radius_mm);
     let groups = group.iter().max().map_or(0, |g| g + 1);
@@ -541,7 +800,7 @@ fn cross_validate(
             }
             let tr_obs: Vec<Observation> = train.iter().map(|&i| obs[i].clone()).collect();
             let tr_q: Vec<Vec<f64>> = train.iter().map(|&i| q[i].clone()).collect();
-            let (state, _) = solve(start.clone(), layout, kept, &tr_obs, &tr_q, &cv_opts).ok()?;
+            let (state, _) = solve(start.clone(), layout, kept, &tr_obs, &tr_q, &cv_opts, None, prior).ok()?;
             Some(
                 test.iter()
                     .map(|&i| (obs[i].center_base - state.predict(&q[i], &obs[i].center_scanner)).norm())

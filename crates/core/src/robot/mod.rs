@@ -5,4 +5,4 @@ pub mod kinematics;
 pub mod model;
 
 pub use kinematics::{base_from_mount, nominal_params, point_jacobian, JointParams, PointJacobian};
-pub use model::{JointError, JointSpec, RobotModel, RobotModelError};
+pub use model::{DeviationPrior, JointError, JointSpec, RobotModel, RobotModelError};

@@ -33,6 +33,29 @@ pub struct RobotModel {
     pub mount_joint: usize,
     /// One entry per joint, in order.
     pub joints: Vec<JointSpec>,
+    /// How far the MDH deviations are expected to stray from this table (the calibration's
+    /// prior).
+    pub prior: DeviationPrior,
+}
+
+/// The spread of the MDH deviations a robot of this model has by manufacture: the one-sigma
+/// of a zero-mean Gaussian prior on every estimated deviation, one value per parameter kind.
+/// The calibration's MAP fit uses it to keep the directions the observations leave weakly
+/// determined near the nominal table instead of letting noise push them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviationPrior {
+    /// σ of the length deviations `Δa`, `Δd`, mm.
+    pub length_mm: f64,
+    /// σ of the angle deviations `Δα`, `Δθ`, `Δβ`, degrees.
+    pub angle_deg: f64,
+}
+
+impl Default for DeviationPrior {
+    /// Typical tolerances of a machined and assembled arm, for a model file that does not
+    /// say: 0.5 mm and 0.05°.
+    fn default() -> Self {
+        Self { length_mm: 0.5, angle_deg: 0.05 }
+    }
 }
 
 /// The joint that carries the scanner when a model file does not say (the forearm roll).
@@ -99,6 +122,10 @@ const EXAMPLE_JOINTS: [ExampleJoint; 6] = [
     (-90.0, 0.0, 0.0, 74.0, false, [-360.0, 360.0]),
 ];
 
+/// The prior of the example robot: the deviations the paper identified on an arm of this
+/// class (its Table 2) are within 0.009° and 3.2 mm.
+const EXAMPLE_PRIOR: DeviationPrior = DeviationPrior { length_mm: 2.0, angle_deg: 0.01 };
+
 impl RobotModel {
     /// The example robot the service runs with when no model file is given: a six-axis arm
     /// (EFORT ER3A-C60) with the scanner on joint 4 and Hayati's β on the parallel joint 3.
@@ -115,7 +142,7 @@ impl RobotModel {
                 limits_deg: Some(limits),
             })
             .collect();
-        RobotModel { name: "efort-er3a-c60".into(), mount_joint: DEFAULT_MOUNT_JOINT, joints }
+        RobotModel { name: "efort-er3a-c60".into(), mount_joint: DEFAULT_MOUNT_JOINT, joints, prior: EXAMPLE_PRIOR }
     }
 
     /// Checks the table: at least one joint, a mount joint inside it, finite values,
@@ -137,6 +164,14 @@ impl RobotModel {
                     self.joints.len()
                 ),
             });
+        }
+        for (name, v) in [("prior.length_mm", self.prior.length_mm), ("prior.angle_deg", self.prior.angle_deg)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(RobotModelError::Field {
+                    field: name.into(),
+                    reason: format!("is {v}, must be a positive number (the one-sigma of the deviations)"),
+                });
+            }
         }
         for (i, j) in self.joints.iter().enumerate() {
             for (name, v, limit) in [
@@ -214,6 +249,8 @@ mod tests {
         assert!(err(&|m| m.joints[1].limits_deg = Some([5.0, -5.0])).contains("joints[1].limits_deg"));
         assert!(err(&|m| m.name.clear()).contains("name"));
         assert!(err(&|m| m.joints.clear()).contains("joints"));
+        assert!(err(&|m| m.prior.angle_deg = 0.0).contains("prior.angle_deg"));
+        assert!(err(&|m| m.prior.length_mm = f64::NAN).contains("prior.length_mm"));
     }
 
     #[test]
