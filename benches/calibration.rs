@@ -2,7 +2,8 @@
 //!
 //! The simulated cell of `grindvis_synth::cell` (the paper's design: 3 layers of sphere
 //! positions × 6 robot orientations): 54 observations (9 positions) and 540 (90 positions),
-//! iterative method with cross-validation and without; the paper's linear step; and a
+//! iterative method (robust, with the prior) with cross-validation and without, with six
+//! suggested poses; plain least squares; the paper's linear step; and a
 //! 5k-point sphere cap (19.05 mm ball, 0.03 mm ray noise, 0.5 % outliers).
 
 use grindvis_core::calibration::sphere::{fit_sphere, SphereFitParams};
@@ -25,13 +26,18 @@ fn main() {
             ("iterative + CV", CalibrateOptions::default()),
             ("iterative, no CV", CalibrateOptions { cross_validate: false, ..CalibrateOptions::default() }),
             (
+                "plain LS, no CV",
+                CalibrateOptions { robust: false, prior: false, cross_validate: false, ..CalibrateOptions::default() },
+            ),
+            ("iterative + CV + 6 poses", CalibrateOptions { suggest_poses: 6, ..CalibrateOptions::default() }),
+            (
                 "paper linear, no CV",
                 CalibrateOptions { method: Method::PaperLinear, cross_validate: false, ..CalibrateOptions::default() },
             ),
         ] {
             let (ms, r) = best_ms(runs, || calibrate(&cell.model, &obs, &opts).expect("calibrate"));
             println!(
-                "calibrate {:>3} observations, {name:<20} {ms:8.2} ms  ({} iterations, fit mean {:.4} mm, rank {})",
+                "calibrate {:>3} observations, {name:<24} {ms:8.2} ms  ({} iterations, fit mean {:.4} mm, rank {})",
                 obs.len(),
                 r.iterations,
                 r.fit.mean_mm,

@@ -36,6 +36,9 @@ fn calibrate_then_transform_through_the_cli() {
     let out_path = dir.join("calibration.json");
     let out = bin().args(["calibrate", "--request"]).arg(&req_path).arg("--output").arg(&out_path).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("predicted over the working volume") && said.contains("weak direction:"), "{said}");
+    assert!(said.contains("poses to add") && said.contains("    6. joints ["), "six poses are printed: {said}");
     let text = std::fs::read_to_string(&out_path).unwrap();
     // The proto3 JSON names the contract fixes.
     for key in [
@@ -54,6 +57,13 @@ fn calibrate_then_transform_through_the_cli() {
     assert_eq!(resp.identifiability.as_ref().unwrap().rank, 21);
     assert_eq!(resp.residuals_mm.len(), 54);
     assert!(resp.fit.as_ref().unwrap().mean_mm < 0.1);
+    // The poses printed are in the response, reachable within the joint limits.
+    assert_eq!(resp.suggested_poses.len(), 6);
+    for p in &resp.suggested_poses {
+        cell.model.check_joints(&p.joints.as_ref().unwrap().joints_deg).unwrap();
+        assert!(p.predicted_max_mm > 0.0 && p.sphere_base.is_some());
+    }
+    assert!(resp.predicted.as_ref().unwrap().mean_mm > 0.0);
 
     // Transform a held-out sphere center through the CLI: it lands on the tracker's reading.
     let h = &cell.held_out[7];

@@ -146,6 +146,16 @@ async fn every_rpc_against_the_library_and_ground_truth() {
     let reg = resp.registration.unwrap();
     assert!(reg.fitness > 0.9 && reg.sample_to_scan.len() == 16);
 
+    // A gross tracker reading is dropped and named; the pose suggestions come back.
+    let mut gross = proto::CalibrateRequest { suggest_poses: 3, ..calibrate_request(false, "gross") };
+    gross.observations[11].center_base.as_mut().unwrap().z += 4.0;
+    let g = c.calibrate(gross).await.unwrap().into_inner();
+    assert_eq!(g.dropped.len(), 1);
+    assert_eq!((g.dropped[0].index, g.dropped[0].label.as_str()), (11, "P2-O6"));
+    assert!((g.dropped[0].residual_mm - 4.0).abs() < 0.5, "{:?}", g.dropped);
+    assert_eq!(g.suggested_poses.len(), 3);
+    assert!(g.predicted.unwrap().max_mm > 0.0 && !g.weak_directions.is_empty());
+
     // Calibrate (activate) and the history.
     let cal = c.calibrate(calibrate_request(true, "commissioning")).await.unwrap().into_inner();
     let cal_id = cal.calibration.as_ref().unwrap().id.clone();
@@ -153,8 +163,8 @@ async fn every_rpc_against_the_library_and_ground_truth() {
     assert_eq!(cal.identifiability.unwrap().rank, 21);
     assert!(cal.fit.unwrap().mean_mm < 0.1);
     let hist = c.list_calibrations(proto::ListCalibrationsRequest {}).await.unwrap().into_inner();
-    assert_eq!(hist.calibrations.len(), 1);
-    assert_eq!(hist.calibrations[0].note, "commissioning");
+    assert_eq!(hist.calibrations.len(), 2);
+    assert_eq!(hist.calibrations.iter().filter(|h| h.note == "commissioning").count(), 1);
     let active = c.get_calibration(proto::GetCalibrationRequest { id: String::new() }).await.unwrap().into_inner();
     assert_eq!(active.id, cal_id);
 
@@ -303,6 +313,25 @@ async fn each_error_code_from_a_real_bad_request() {
     req.observations[4].joints = Some(proto::JointState { joints_deg: vec![0.0; 4] });
     let (k, m) = code(c.calibrate(req).await);
     assert!(k == Code::InvalidArgument && m.contains("observations[4].joints.jointsDeg"), "{k:?} {m}");
+    let range = |min_deg, max_deg| proto::JointRange { min_deg, max_deg };
+    for (req, name) in [
+        (
+            proto::CalibrateRequest { working_volume: vec![range(0.0, 1.0)], ..calibrate_request(false, "") },
+            "workingVolume",
+        ),
+        (
+            proto::CalibrateRequest {
+                working_volume: vec![range(0.0, 1.0), range(0.0, 1.0), range(5.0, -5.0), range(0.0, 1.0)],
+                ..calibrate_request(false, "")
+            },
+            "workingVolume[2]",
+        ),
+        (proto::CalibrateRequest { outlier_sigmas: 1.0, ..calibrate_request(false, "") }, "outlierSigmas"),
+        (proto::CalibrateRequest { suggest_poses: 1000, ..calibrate_request(false, "") }, "suggestPoses"),
+    ] {
+        let (k, m) = code(c.calibrate(req).await);
+        assert!(k == Code::InvalidArgument && m.starts_with(name), "{k:?} {m}");
+    }
 
     // FAILED_PRECONDITION: no active calibration for a base-frame request.
     let (k, m) = code(

@@ -52,7 +52,13 @@ pub struct CalibrateArgs {
     /// Write the CalibrateResponse here instead of stdout.
     #[arg(long)]
     output: Option<PathBuf>,
+    /// Suggest this many poses to add (overrides the request's `suggestPoses`; default 6).
+    #[arg(long)]
+    suggest: Option<u32>,
 }
+
+/// Poses `grindvis calibrate` suggests when neither the flag nor the request says.
+const DEFAULT_SUGGESTED: u32 = 6;
 
 /// `grindvis transform` arguments.
 #[derive(clap::Args)]
@@ -88,10 +94,15 @@ pub struct FitSphereArgs {
 /// `grindvis calibrate`: a `CalibrateRequest` file → a `CalibrateResponse`. Sphere cloud
 /// `path`s are read relative to the request file's directory.
 pub fn calibrate_cmd(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
-    let CalibrateArgs { robot: robot_path, request, output } = args;
+    let CalibrateArgs { robot: robot_path, request, output, suggest } = args;
     let (robot_path, request, output) = (robot_path.as_deref(), request.as_path(), output.as_deref());
     let model = robot(robot_path)?;
-    let req: proto::CalibrateRequest = read_json(request, "CalibrateRequest")?;
+    let mut req: proto::CalibrateRequest = read_json(request, "CalibrateRequest")?;
+    req.suggest_poses = match suggest {
+        Some(n) => n,
+        None if req.suggest_poses == 0 => DEFAULT_SUGGESTED,
+        None => req.suggest_poses,
+    };
     let base = request.parent().map(Path::to_path_buf).unwrap_or_default();
     let load = move |p: &str, name: &str| -> Result<grindvis_core::cloud::PointCloud, FieldError> {
         let full: PathBuf = base.join(p);
@@ -110,16 +121,70 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         c.note = req.note.clone();
     }
     write_json(&resp, output)?;
-    eprintln!(
-        "grindvis: calibrated from {} observations: coarse mean {:.3} mm, fit mean {:.4} mm (max {:.4}), rank {} of {}",
-        obs.len(),
-        report.coarse.mean_mm,
-        report.fit.mean_mm,
-        report.fit.max_mm,
-        report.identifiability.rank,
-        report.identifiability.parameters
-    );
+    eprint!("{}", summary(&report, obs.len()));
     Ok(ExitCode::SUCCESS)
+}
+
+/// What `grindvis calibrate` tells the operator on stderr: the fit, what was dropped, the
+/// predicted error, the weak directions, the warnings and the poses to add.
+fn summary(r: &grindvis_core::calibration::CalibrationReport, observations: usize) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "grindvis: calibrated from {} of {observations} observations: coarse mean {:.3} mm, fit mean {:.4} mm \
+         (max {:.4}), rank {} of {}",
+        observations - r.dropped.len(),
+        r.coarse.mean_mm,
+        r.fit.mean_mm,
+        r.fit.max_mm,
+        r.identifiability.rank,
+        r.identifiability.parameters
+    );
+    for d in &r.dropped {
+        let _ = writeln!(
+            s,
+            "  dropped observation {} ({}): {:.3} mm off, {:.0} robust sigmas",
+            d.index, d.label, d.residual_mm, d.sigmas
+        );
+    }
+    if let Some(cv) = &r.cross_validation {
+        let _ = writeln!(s, "  leave-one-position-out: mean {:.4} mm, max {:.4} mm", cv.mean_mm, cv.max_mm);
+    }
+    if let Some(p) = &r.predicted {
+        let _ = writeln!(
+            s,
+            "  predicted over the working volume: mean {:.4} mm, max {:.4} mm (the noise alone: {:.4} / {:.4})",
+            p.mean_mm, p.max_mm, p.floor_mean_mm, p.floor_max_mm
+        );
+    }
+    for w in &r.weak_directions {
+        let _ = writeln!(
+            s,
+            "  weak direction: {} (singular value {:.1e} of the largest), up to {:.4} mm",
+            w.description, w.ratio, w.effect_mm
+        );
+    }
+    for w in &r.warnings {
+        let _ = writeln!(s, "  warning: {w}");
+    }
+    if !r.suggested_poses.is_empty() {
+        let _ = writeln!(s, "  poses to add (joints °; sphere at, base mm; predicted max after):");
+        for (i, p) in r.suggested_poses.iter().enumerate() {
+            let joints: Vec<String> = p.joints_deg.iter().map(|q| format!("{q:.1}")).collect();
+            let _ = writeln!(
+                s,
+                "    {}. joints [{}]  sphere ({:.0}, {:.0}, {:.0})  → {:.4} mm",
+                i + 1,
+                joints.join(", "),
+                p.sphere_base.x,
+                p.sphere_base.y,
+                p.sphere_base.z,
+                p.predicted_max_mm
+            );
+        }
+    }
+    s
 }
 
 /// `grindvis transform`: a `TransformRequest` through a `Calibration` (or a whole

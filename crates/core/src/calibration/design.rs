@@ -144,6 +144,29 @@ fn jacobians(
     (0..configs.len()).map(|g| DMatrix::from_fn(3, kept.len(), |r, c| j[(3 * g + r, kept[c])] / scale[c])).collect()
 }
 
+/// The working volume with the unit-scaled Jacobians of its grid configurations at the fit.
+pub(crate) struct Grid {
+    vol: Volume,
+    jg: Vec<DMatrix<f64>>,
+}
+
+impl Grid {
+    /// The grid of the fit `state` over `working` (or the observations' span).
+    pub fn new(
+        state: &State,
+        layout: &Layout,
+        kept: &[usize],
+        obs: &[Observation],
+        q: &[Vec<f64>],
+        info: &Information,
+        working: Option<&[[f64; 2]]>,
+    ) -> Option<Self> {
+        let vol = Volume::new(layout, q, obs, working)?;
+        let jg = jacobians(state, layout, kept, &info.scale, &vol.configs, &vol.point);
+        (!jg.is_empty()).then_some(Self { vol, jg })
+    }
+}
+
 /// `tr(J N⁻¹ Jᵀ)` for every grid Jacobian, `None` when `normal` is singular.
 fn traces(normal: &DMatrix<f64>, jg: &[DMatrix<f64>]) -> Option<Vec<f64>> {
     let chol = normal.clone().cholesky()?;
@@ -161,18 +184,8 @@ fn summarize(tr: &[f64], sigma: f64) -> (f64, f64) {
 }
 
 /// The predicted error over the working volume of the fit with information `info`.
-pub(crate) fn predict(
-    state: &State,
-    layout: &Layout,
-    kept: &[usize],
-    obs: &[Observation],
-    q: &[Vec<f64>],
-    info: &Information,
-    working: Option<&[[f64; 2]]>,
-) -> Option<Prediction> {
-    let vol = Volume::new(layout, q, obs, working)?;
-    let jg = jacobians(state, layout, kept, &info.scale, &vol.configs, &vol.point);
-    let tr = traces(&info.normal, &jg)?;
+pub(crate) fn predict(grid: &Grid, info: &Information) -> Option<Prediction> {
+    let tr = traces(&info.normal, &grid.jg)?;
     let (mean_mm, max_mm) = summarize(&tr, info.sigma_mm);
     let (floor_mean_mm, floor_max_mm) = summarize(&vec![0.0; tr.len()], info.sigma_mm);
     let parameter_max_mm = info.sigma_mm * tr.iter().copied().fold(0.0, f64::max).sqrt();
@@ -194,7 +207,7 @@ pub(crate) fn weak_directions(
     obs: &[Observation],
     q: &[Vec<f64>],
     info: &Information,
-    working: Option<&[[f64; 2]]>,
+    grid: &Grid,
 ) -> Vec<WeakDirection> {
     let Some(j) = evaluate(state, layout, obs, q, true).1 else { return Vec::new() };
     let js = DMatrix::from_fn(j.nrows(), kept.len(), |r, c| j[(r, kept[c])] / info.scale[c]);
@@ -202,8 +215,6 @@ pub(crate) fn weak_directions(
     let Some(vt) = svd.v_t else { return Vec::new() };
     let sv = &svd.singular_values;
     let smax = sv.max();
-    let Some(vol) = Volume::new(layout, q, obs, working) else { return Vec::new() };
-    let jg = jacobians(state, layout, kept, &info.scale, &vol.configs, &vol.point);
     let Some(inv) = info.normal.clone().try_inverse() else { return Vec::new() };
     let mut order: Vec<usize> = (0..sv.len()).collect();
     order.sort_by(|&a, &b| sv[a].total_cmp(&sv[b]));
@@ -227,7 +238,7 @@ pub(crate) fn weak_directions(
                 [first, rest @ ..] => format!("{first} against {}", rest.join(" and ")),
             };
             let sd = info.sigma_mm * (v.transpose() * &inv * &v)[(0, 0)].max(0.0).sqrt();
-            let effect_mm = jg.iter().map(|g| (g * &v).norm() * sd).fold(0.0, f64::max);
+            let effect_mm = grid.jg.iter().map(|g| (g * &v).norm() * sd).fold(0.0, f64::max);
             WeakDirection { ratio: if smax > 0.0 { sv[i] / smax } else { 0.0 }, terms, description, effect_mm }
         })
         .collect()
@@ -329,7 +340,7 @@ pub fn reach(
     out.extend_from_slice(tail_deg);
     for (v, j) in out.iter_mut().zip(&model.joints) {
         // Bring angles into (−180°, 180°].
-        *v = (*v + 180.0).rem_euclid(360.0) - 180.0;
+        *v = (*v + 180.0).rem_euclid(360.0) - 180.0 + 0.0;
         if let Some([lo, hi]) = j.limits_deg {
             if *v < lo || *v > hi {
                 return None;
@@ -412,11 +423,11 @@ pub(crate) fn suggest(
     obs: &[Observation],
     q: &[Vec<f64>],
     info: &Information,
-    working: Option<&[[f64; 2]]>,
+    grid: &Grid,
     count: usize,
     warnings: &mut Vec<String>,
 ) -> Vec<SuggestedPose> {
-    let Some(vol) = Volume::new(layout, q, obs, working) else { return Vec::new() };
+    let (vol, jg) = (&grid.vol, &grid.jg);
     if layout.joints < 3 {
         warnings.push("no poses suggested: the scanner rides on fewer than three joints".into());
         return Vec::new();
@@ -426,7 +437,6 @@ pub(crate) fn suggest(
         warnings.push("no poses suggested: no candidate pose is reachable within the joint limits".into());
         return Vec::new();
     }
-    let jg = jacobians(state, layout, kept, &info.scale, &vol.configs, &vol.point);
     let cfg: Vec<Vec<f64>> = cands.iter().map(|c| c.joints_deg.iter().map(|v| v.to_radians()).collect()).collect();
     let jc = jacobians(state, layout, kept, &info.scale, &cfg, &vol.point);
     let mut normal = info.normal.clone();
@@ -435,7 +445,7 @@ pub(crate) fn suggest(
     for _ in 0..count.min(cands.len()) {
         let Some(inv) = normal.clone().try_inverse() else { break };
         let g: Vec<DMatrix<f64>> = jg.iter().map(|j| j * &inv).collect();
-        let base: Vec<f64> = g.iter().zip(&jg).map(|(gj, j)| gj.component_mul(j).sum()).collect();
+        let base: Vec<f64> = g.iter().zip(jg.iter()).map(|(gj, j)| gj.component_mul(j).sum()).collect();
         // Woodbury: tr(J (N + CᵀC)⁻¹ Jᵀ) = tr(J N⁻¹ Jᵀ) − tr(B (I + C N⁻¹ Cᵀ)⁻¹ Bᵀ), B = J N⁻¹ Cᵀ.
         let worst: Vec<f64> = jc
             .par_iter()
@@ -463,7 +473,7 @@ pub(crate) fn suggest(
         };
         taken[best] = true;
         normal += jc[best].transpose() * &jc[best];
-        let tr = traces(&normal, &jg).unwrap_or_default();
+        let tr = traces(&normal, jg).unwrap_or_default();
         let (_, predicted_max_mm) = summarize(&tr, info.sigma_mm);
         out.push(SuggestedPose {
             joints_deg: cands[best].joints_deg.clone(),

@@ -175,15 +175,18 @@ pub fn calibrate(
         None
     };
     let info = Information::new(&j_in, &r_in, &kept, fit_prior.as_ref());
-    let working = opts.working_volume.as_deref();
-    let predicted = design::predict(&state, &layout, &kept, &in_obs, &in_q, &info, working);
-    let weak_directions = design::weak_directions(&state, &layout, &kept, &in_obs, &in_q, &info, working);
+    let grid = design::Grid::new(&state, &layout, &kept, &in_obs, &in_q, &info, opts.working_volume.as_deref());
+    let predicted = grid.as_ref().and_then(|g| design::predict(g, &info));
+    let weak_directions = grid
+        .as_ref()
+        .map_or_else(Vec::new, |g| design::weak_directions(&state, &layout, &kept, &in_obs, &in_q, &info, g));
     design::warn(predicted.as_ref(), &weak_directions, cross_validation.as_ref(), &mut warnings);
-    let suggested_poses = if opts.suggest_poses > 0 {
-        let n = opts.suggest_poses;
-        design::suggest(model, &state, &layout, &kept, &in_obs, &in_q, &info, working, n, &mut warnings)
-    } else {
-        Vec::new()
+    let suggested_poses = match &grid {
+        Some(g) if opts.suggest_poses > 0 => {
+            let n = opts.suggest_poses;
+            design::suggest(model, &state, &layout, &kept, &in_obs, &in_q, &info, g, n, &mut warnings)
+        }
+        _ => Vec::new(),
     };
     let fit_stats = ResidualStats::of(&inliers.iter().map(|&i| residuals[i]).collect::<Vec<_>>());
     let calibration = Calibration {

@@ -127,11 +127,18 @@ pub fn calibrate_options(req: &proto::CalibrateRequest) -> Result<CalibrateOptio
             ))
         }
     };
+    let d = CalibrateOptions::default();
     Ok(CalibrateOptions {
         method,
         coarse_indices: req.coarse_indices.iter().map(|&i| i as usize).collect(),
         base_correction: req.base_correction,
-        ..CalibrateOptions::default()
+        robust: !req.without_outlier_rejection,
+        prior: !req.without_prior,
+        outlier_k: if req.outlier_sigmas == 0.0 { d.outlier_k } else { req.outlier_sigmas },
+        suggest_poses: req.suggest_poses as usize,
+        working_volume: (!req.working_volume.is_empty())
+            .then(|| req.working_volume.iter().map(|r| [r.min_deg, r.max_deg]).collect()),
+        ..d
     })
 }
 
@@ -227,6 +234,49 @@ pub fn calibrate_response(r: &CalibrationReport, sphere_fits: Vec<proto::SphereF
             .collect(),
         iterations: r.iterations as u32,
         sphere_fits,
+        dropped: r
+            .dropped
+            .iter()
+            .map(|d| proto::DroppedObservation {
+                index: d.index as u32,
+                label: d.label.clone(),
+                residual_mm: d.residual_mm,
+                sigmas: d.sigmas,
+            })
+            .collect(),
+        predicted: r.predicted.map(|p| proto::PredictedError {
+            mean_mm: p.mean_mm,
+            max_mm: p.max_mm,
+            floor_mean_mm: p.floor_mean_mm,
+            floor_max_mm: p.floor_max_mm,
+            parameter_max_mm: p.parameter_max_mm,
+            grid_points: p.grid_points as u32,
+        }),
+        weak_directions: r
+            .weak_directions
+            .iter()
+            .map(|w| proto::WeakDirection {
+                ratio: w.ratio,
+                terms: w
+                    .terms
+                    .iter()
+                    .map(|(name, c)| proto::WeakTerm { name: name.clone(), coefficient: *c })
+                    .collect(),
+                description: w.description.clone(),
+                effect_mm: w.effect_mm,
+            })
+            .collect(),
+        suggested_poses: r
+            .suggested_poses
+            .iter()
+            .map(|s| proto::SuggestedPose {
+                joints: Some(proto::JointState { joints_deg: s.joints_deg.clone() }),
+                sphere_base: Some(to_vec3(&s.sphere_base.coords)),
+                center_scanner: Some(to_vec3(&s.center_scanner.coords)),
+                predicted_max_mm: s.predicted_max_mm,
+            })
+            .collect(),
+        warnings: r.warnings.clone(),
     }
 }
 
