@@ -4,6 +4,7 @@
 use rayon::prelude::*;
 
 use crate::{CloudFormat, CloudIoError, LoadedCloud};
+use grindvis_core::cloud::organized::PixelGrid;
 use grindvis_core::cloud::PointCloud;
 
 /// Positions and (optional) normals as decoded, before non-finite points are dropped.
@@ -13,8 +14,10 @@ pub(crate) struct Raw {
     pub normals: Option<Vec<[f32; 3]>>,
 }
 
-/// Drops every point whose position or normal has a non-finite component.
-pub(crate) fn finish(raw: Raw, format: CloudFormat) -> LoadedCloud {
+/// Drops every point whose position or normal has a non-finite component. With
+/// `grid_width`, the points are an organized capture in row-major order: the dropped ones
+/// become holes of its [`PixelGrid`].
+pub(crate) fn finish(raw: Raw, format: CloudFormat, grid_width: Option<u32>) -> LoadedCloud {
     let Raw { mut points, mut normals } = raw;
     if let Some(ns) = &normals {
         if ns.len() != points.len() {
@@ -31,6 +34,9 @@ pub(crate) fn finish(raw: Raw, format: CloudFormat) -> LoadedCloud {
         None if points.len() > PAR_MIN_POINTS => points.par_iter().filter(|p| !finite(p)).count(),
         None => points.iter().filter(|p| !finite(p)).count(),
     };
+    let n = points.len();
+    let organized = grid_width.filter(|&w| w > 0 && n % w as usize == 0 && n / w as usize > 1);
+    let mut pixel: Option<Vec<u32>> = organized.map(|_| (0..n as u32).collect());
     if bad > 0 {
         let keep: Vec<bool> = match &normals {
             Some(ns) => points.iter().zip(ns).map(|(p, n)| finite(p) && finite(n)).collect(),
@@ -42,8 +48,20 @@ pub(crate) fn finish(raw: Raw, format: CloudFormat) -> LoadedCloud {
             let mut k = keep.iter();
             ns.retain(|_| k.next().copied().unwrap_or(false));
         }
+        if let Some(px) = &mut pixel {
+            let mut k = keep.iter();
+            px.retain(|_| k.next().copied().unwrap_or(false));
+        }
     }
-    LoadedCloud { cloud: PointCloud { points, normals, curvature: None }, dropped_non_finite: bad, format }
+    let grid = organized.zip(pixel).and_then(|(w, px)| PixelGrid::new(w, (n / w as usize) as u32, px));
+    LoadedCloud {
+        cloud: PointCloud { points, normals, curvature: None },
+        dropped_non_finite: bad,
+        format,
+        grid,
+        intensity: None,
+        scan: None,
+    }
 }
 
 /// Above this many points the fixed-stride decoder and the finite check run on rayon.

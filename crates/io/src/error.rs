@@ -77,6 +77,20 @@ pub enum CloudIoError {
         /// Bytes actually present after the header.
         actual_bytes: u64,
     },
+    /// An E57 file holds several scans and none was chosen.
+    #[error("the E57 file holds several scans: {scans}; choose one by index or name (`scan`)")]
+    AmbiguousScan {
+        /// The scans, `index `name``.
+        scans: String,
+    },
+    /// The chosen scan is not in the E57 file.
+    #[error("the E57 file has no scan `{scan}`; it holds {scans}")]
+    UnknownScan {
+        /// The choice given.
+        scan: String,
+        /// The scans, `index `name``.
+        scans: String,
+    },
     /// The input has no bytes (or only whitespace).
     #[error("point-cloud input is empty")]
     Empty,

@@ -1,6 +1,6 @@
 //! # grindvis-io
 //!
-//! Files: point clouds (PLY, PCD and ASCII XYZ in and out), the robot model file, and the
+//! Files: point clouds (PLY, PCD, E57 and ASCII XYZ in and out), the robot model file, and the
 //! service's durable store. Depends on `grindvis-core`, serde, serde_json and toml; no
 //! network, no wire types.
 //!
@@ -16,6 +16,7 @@
 //! | `pcd.rs` | PCD reader (v0.5/v0.7, ascii, binary, binary_compressed) and [`write_pcd`] |
 //! | `lzf.rs` | bounds-checked LZF decompression (PCD `binary_compressed`) |
 //! | `xyz.rs` | ASCII `x y z [nx ny nz]` reader and [`write_xyz`] |
+//! | `e57.rs` | ASTM E57 reader (one scan; Cartesian or spherical; row/column grid, intensity, pose) and [`write_e57`], through the `e57` crate |
 //! | `atomic.rs` | [`atomic_write_with`]: the crash-safe writer every file goes through |
 //! | [`mesh`] | triangle meshes: STL (binary, ASCII), OBJ, PLY with faces → [`grindvis_core::mesh::TriMesh`] |
 //! | `sample.rs` | [`Sample`]: a qualified sample as a cloud or a mesh, [`read_sample_bytes`] |
@@ -34,6 +35,7 @@
 
 mod atomic;
 mod decode;
+mod e57;
 mod error;
 mod lzf;
 pub mod mesh;
@@ -49,6 +51,7 @@ mod xyz;
 mod tests;
 
 pub use atomic::{atomic_write, atomic_write_with, file_err, remove_temporaries, sync_dir, FileError};
+pub use e57::{write_e57, E57Scan};
 pub use error::CloudIoError;
 pub use pcd::write_pcd;
 pub use ply::{read_ply_mesh, write_ply, PlyMesh};
@@ -62,6 +65,7 @@ pub(crate) use text::*;
 use std::fs;
 use std::path::Path;
 
+use grindvis_core::cloud::organized::PixelGrid;
 use grindvis_core::cloud::PointCloud;
 
 /// A point-cloud file format.
@@ -73,6 +77,8 @@ pub enum CloudFormat {
     Pcd,
     /// ASCII `x y z [nx ny nz]` per line (`.xyz`, `.asc`, `.txt`, `.pts`, `.csv`).
     Xyz,
+    /// ASTM E57 (`.e57`): one scan of the file, metres converted to millimetres.
+    E57,
 }
 
 impl CloudFormat {
@@ -84,6 +90,7 @@ impl CloudFormat {
             "ply" => Some(Self::Ply),
             "pcd" => Some(Self::Pcd),
             "xyz" | "asc" | "txt" | "pts" | "csv" => Some(Self::Xyz),
+            "e57" => Some(Self::E57),
             _ => None,
         }
     }
@@ -94,6 +101,9 @@ impl CloudFormat {
     pub fn sniff(bytes: &[u8]) -> Option<Self> {
         if bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r\n") {
             return Some(Self::Ply);
+        }
+        if bytes.starts_with(b"ASTM-E57") {
+            return Some(Self::E57);
         }
         let mut lines = LineCursor::new(bytes);
         // PCD: optional comment lines, then VERSION or FIELDS. Look at a few lines only.
@@ -113,6 +123,7 @@ impl CloudFormat {
             Self::Ply => "PLY",
             Self::Pcd => "PCD",
             Self::Xyz => "XYZ",
+            Self::E57 => "E57",
         }
     }
 }
@@ -126,6 +137,24 @@ pub struct LoadedCloud {
     pub dropped_non_finite: usize,
     /// The format the bytes were parsed as.
     pub format: CloudFormat,
+    /// The sensor's pixel of every point, when the source is an organized capture (a PCD
+    /// with `HEIGHT` > 1, an E57 scan with row and column indices); the dropped points are
+    /// its holes.
+    pub grid: Option<PixelGrid>,
+    /// Per-point intensity (E57, normalised to 0–1 by the scan's limits), when the source
+    /// carries one.
+    pub intensity: Option<Vec<f32>>,
+    /// Which scan of an E57 file was read, and its pose.
+    pub scan: Option<E57Scan>,
+}
+
+/// How [`read_bytes_with`] reads a file.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ReadOptions {
+    /// Refuse, before decoding, a file that declares more points than this.
+    pub max_points: Option<usize>,
+    /// The scan of an E57 file with several: its index or name (required then).
+    pub scan: Option<String>,
 }
 
 /// Reads a point-cloud file: the whole file is read into memory, the format taken from the
@@ -140,18 +169,23 @@ pub fn read_file(path: &Path) -> Result<LoadedCloud, CloudIoError> {
 
 /// [`read_file`] with the point limit of [`read_bytes_limited`].
 pub fn read_file_limited(path: &Path, max_points: Option<usize>) -> Result<LoadedCloud, CloudIoError> {
+    read_file_with(path, &ReadOptions { max_points, scan: None })
+}
+
+/// [`read_file`] with the options of [`read_bytes_with`].
+pub fn read_file_with(path: &Path, opts: &ReadOptions) -> Result<LoadedCloud, CloudIoError> {
     let bytes = fs::read(path).map_err(|source| CloudIoError::Io { path: path.to_path_buf(), source })?;
     let format = CloudFormat::from_path(path).or_else(|| CloudFormat::sniff(&bytes));
     if format.is_none() && !bytes.trim_ascii().is_empty() {
         return Err(CloudIoError::UnknownFormat {
             hint: format!(
-                "{}: extension is not .ply/.pcd/.xyz/.asc/.txt/.pts/.csv and the content \
-                 has no PLY or PCD header",
+                "{}: extension is not .ply/.pcd/.e57/.xyz/.asc/.txt/.pts/.csv and the content \
+                 has no PLY, PCD or E57 header",
                 path.display()
             ),
         });
     }
-    read_bytes_limited(&bytes, format, max_points)
+    read_bytes_with(&bytes, format, opts)
 }
 
 /// Parses a point-cloud file held in memory. `format: None` sniffs PLY or PCD from the
@@ -176,12 +210,29 @@ pub fn read_bytes_limited(
     format: Option<CloudFormat>,
     max_points: Option<usize>,
 ) -> Result<LoadedCloud, CloudIoError> {
-    if let (Some(max), Some(CloudFormat::Pcd)) = (max_points, format.or_else(|| CloudFormat::sniff(bytes))) {
+    read_bytes_with(bytes, format, &ReadOptions { max_points, scan: None })
+}
+
+/// [`read_bytes`] with a point limit (checked before decoding where the header declares a
+/// count) and, for an E57 file with several scans, the scan to read. A `scan` given for
+/// another format is ignored.
+pub fn read_bytes_with(
+    bytes: &[u8],
+    format: Option<CloudFormat>,
+    opts: &ReadOptions,
+) -> Result<LoadedCloud, CloudIoError> {
+    let sniffed = format.or_else(|| CloudFormat::sniff(bytes));
+    if let (Some(max), Some(CloudFormat::Pcd)) = (opts.max_points, sniffed) {
         if let Ok(declared) = pcd::declared_points(bytes) {
             if declared > max {
                 return Err(CloudIoError::TooManyPoints { declared, max });
             }
         }
+    }
+    if sniffed == Some(CloudFormat::E57) && !bytes.is_empty() {
+        let (mut loaded, scan) = e57::read(bytes, opts.scan.as_deref(), opts.max_points)?;
+        loaded.scan = Some(scan);
+        return Ok(loaded);
     }
     read_bytes_unlimited(bytes, format)
 }
@@ -205,12 +256,13 @@ fn read_bytes_unlimited(bytes: &[u8], format: Option<CloudFormat>) -> Result<Loa
             });
         }
     };
-    let raw = match format {
-        CloudFormat::Ply => ply::read(bytes)?,
-        CloudFormat::Pcd => pcd::read(bytes)?,
-        CloudFormat::Xyz => xyz::read(bytes)?,
+    let (raw, width) = match format {
+        CloudFormat::Ply => (ply::read(bytes)?, None),
+        CloudFormat::Pcd => (pcd::read(bytes)?, pcd::organized_width(bytes)),
+        CloudFormat::Xyz => (xyz::read(bytes)?, None),
+        CloudFormat::E57 => return e57::read(bytes, None, None).map(|(l, s)| LoadedCloud { scan: Some(s), ..l }),
     };
-    Ok(finish(raw, format))
+    Ok(finish(raw, format, width))
 }
 
 /// Writes `cloud` to `path` in the format named by its extension: binary PLY, binary PCD,
@@ -235,6 +287,12 @@ pub fn write_file(path: &Path, cloud: &PointCloud) -> Result<(), CloudIoError> {
             CloudFormat::Ply => write_ply(w, cloud, None),
             CloudFormat::Pcd => write_pcd(w, cloud),
             CloudFormat::Xyz => xyz::write_sep(w, cloud, if csv { ',' } else { ' ' }),
+            CloudFormat::E57 => {
+                // The E57 writer seeks back to patch its header: build the file in memory.
+                let mut buf = std::io::Cursor::new(Vec::new());
+                write_e57(&mut buf, cloud, None, "grindvis")?;
+                std::io::Write::write_all(w, buf.get_ref()).map_err(|source| CloudIoError::Write { source })
+            }
         };
         written.map_err(|e| match e {
             CloudIoError::Write { source } => CloudIoError::Io { path: path.to_path_buf(), source },

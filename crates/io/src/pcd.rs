@@ -47,6 +47,8 @@ struct Header {
     data_start: usize,
     /// Line number of the `DATA` line.
     data_line: usize,
+    /// `WIDTH` when `HEIGHT` > 1: an organized capture of `HEIGHT` rows.
+    organized_width: Option<u32>,
 }
 
 fn header_err(line: usize, message: impl Into<String>) -> CloudIoError {
@@ -185,7 +187,11 @@ fn parse_header(data: &[u8]) -> Result<Header, CloudIoError> {
         (None, None) => return Err(CloudIoError::MissingField { format: FMT, field: "POINTS" }),
     };
     let points = usize::try_from(points).map_err(|_| header_err(data_line, format!("POINTS {points} is too large")))?;
-    Ok(Header { fields, points, kind, data_start: lc.pos(), data_line })
+    let organized_width = match (width, height) {
+        (Some(w), Some(h)) if h > 1 => u32::try_from(w).ok(),
+        _ => None,
+    };
+    Ok(Header { fields, points, kind, data_start: lc.pos(), data_line, organized_width })
 }
 
 /// Indices into `fields` of `x y z` and (all three or none) `normal_x normal_y normal_z`.
@@ -205,6 +211,11 @@ fn wanted(fields: &[Field]) -> Result<([usize; 3], Option<[usize; 3]>), CloudIoE
 /// The point count a PCD header declares.
 pub(crate) fn declared_points(data: &[u8]) -> Result<usize, CloudIoError> {
     parse_header(data).map(|h| h.points)
+}
+
+/// The `WIDTH` of an organized PCD file (`HEIGHT` > 1), if the header parses.
+pub(crate) fn organized_width(data: &[u8]) -> Option<u32> {
+    parse_header(data).ok().and_then(|h| h.organized_width)
 }
 
 /// Reads the points of a PCD file.

@@ -154,6 +154,7 @@ fn non_finite_points_are_dropped_and_counted_in_every_format() {
             CloudFormat::Ply => write_ply(&mut bytes, &c, None).unwrap(),
             CloudFormat::Pcd => write_pcd(&mut bytes, &c).unwrap(),
             CloudFormat::Xyz => write_xyz(&mut bytes, &c).unwrap(),
+            CloudFormat::E57 => unreachable!("E57 has no normals; tests/organized.rs covers it"),
         }
         let got = read_bytes(&bytes, Some(format)).unwrap();
         assert_eq!(got.dropped_non_finite, 3, "{format:?}");

@@ -281,6 +281,8 @@ fn cloud_io_code(e: &CloudIoError) -> Code {
         | CloudIoError::MissingField { .. }
         | CloudIoError::Truncated { .. }
         | CloudIoError::Empty
+        | CloudIoError::AmbiguousScan { .. }
+        | CloudIoError::UnknownScan { .. }
         | CloudIoError::LengthMismatch { .. } => Code::InvalidArgument,
     }
 }

@@ -6,11 +6,13 @@
 //! - [`voxel_downsample`]: voxel-grid centroids (paper eq. 2).
 //! - [`estimate_normals`]: PCA normals with curvature, oriented toward a viewpoint.
 //! - [`plane`]: the largest plane of a cloud (seeded RANSAC), widths and diameters.
+//! - [`organized`]: the sensor's pixel grid of an organized capture, grid normals, mixed pixels.
 
 mod grid;
 mod hash;
 mod knn;
 mod normals;
+pub mod organized;
 pub mod plane;
 mod voxel;
 

@@ -1,0 +1,226 @@
+//! ASTM E57 through the `e57` crate: one scan of a file (chosen by index or name when there
+//! are several), Cartesian or spherical coordinates, invalid points as holes of the scan's
+//! row/column grid, the intensity, and the scan's pose reported (not applied: a grindvis
+//! scan stays in the scanner frame). E57 coordinates are metres; grindvis reads and writes
+//! millimetres.
+
+use std::io::{Cursor, Read, Seek, Write};
+
+use e57::{CartesianCoordinate, E57Reader, E57Writer, Record, RecordDataType, RecordName, RecordValue};
+use grindvis_core::cloud::organized::PixelGrid;
+use grindvis_core::cloud::PointCloud;
+use grindvis_core::math::Iso3;
+use nalgebra::{Quaternion, Translation3, UnitQuaternion};
+
+use crate::{CloudFormat, CloudIoError, LoadedCloud};
+
+/// What [`read`] says about the scan it read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct E57Scan {
+    /// Index of the scan in the file.
+    pub index: usize,
+    /// The scan's name, if it has one.
+    pub name: Option<String>,
+    /// Scans in the file.
+    pub scans: usize,
+    /// The scan's pose in the file (local → file coordinates, translation in mm), if given.
+    /// The points are returned in the local (scanner) frame.
+    pub pose: Option<Iso3>,
+}
+
+/// Metres (E57) to millimetres (grindvis).
+const MM_PER_M: f64 = 1000.0;
+
+fn e57_err(message: impl std::fmt::Display) -> CloudIoError {
+    CloudIoError::Data { format: "E57", byte_offset: None, line: None, message: message.to_string() }
+}
+
+/// The index of the scan named or numbered by `choice` among `names`; the only scan when
+/// `choice` is `None` and there is one.
+fn choose(names: &[Option<String>], choice: Option<&str>) -> Result<usize, CloudIoError> {
+    let list = || {
+        names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| match n {
+                Some(n) => format!("{i} `{n}`"),
+                None => format!("{i} (unnamed)"),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match choice.map(str::trim).filter(|c| !c.is_empty()) {
+        None if names.len() == 1 => Ok(0),
+        None if names.is_empty() => Err(e57_err("the file holds no scan (no data3D entry)")),
+        None => Err(CloudIoError::AmbiguousScan { scans: list() }),
+        Some(c) => {
+            if let Some(i) = names.iter().position(|n| n.as_deref() == Some(c)) {
+                return Ok(i);
+            }
+            match c.parse::<usize>() {
+                Ok(i) if i < names.len() => Ok(i),
+                _ => Err(CloudIoError::UnknownScan { scan: c.to_string(), scans: list() }),
+            }
+        }
+    }
+}
+
+/// Reads one scan of an E57 file held in memory, refusing before decoding one that holds
+/// more than `max_points` records.
+pub(crate) fn read(
+    bytes: &[u8],
+    choice: Option<&str>,
+    max_points: Option<usize>,
+) -> Result<(LoadedCloud, E57Scan), CloudIoError> {
+    let mut reader = E57Reader::new(Cursor::new(bytes)).map_err(e57_err)?;
+    let clouds = reader.pointclouds();
+    let names: Vec<Option<String>> = clouds.iter().map(|c| c.name.clone()).collect();
+    let index = choose(&names, choice)?;
+    let pc = &clouds[index];
+    let records = usize::try_from(pc.records).unwrap_or(usize::MAX);
+    if let Some(max) = max_points {
+        if records > max {
+            return Err(CloudIoError::TooManyPoints { declared: records, max });
+        }
+    }
+    let has = |n: RecordName| pc.prototype.iter().any(|r| r.name == n);
+    let organized = has(RecordName::RowIndex) && has(RecordName::ColumnIndex);
+    let with_intensity = has(RecordName::Intensity);
+    let pose = pc.transform.as_ref().map(|t| {
+        let q =
+            UnitQuaternion::from_quaternion(Quaternion::new(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z));
+        let v = &t.translation;
+        Iso3::from_parts(Translation3::new(v.x * MM_PER_M, v.y * MM_PER_M, v.z * MM_PER_M), q)
+    });
+    // Declared counts are not trusted for allocation beyond what the bytes could hold (a
+    // record takes at least a bit per coordinate).
+    let cap = records.min(bytes.len().saturating_mul(8) / 3);
+    let mut points = Vec::with_capacity(cap);
+    let mut intensity = with_intensity.then(|| Vec::with_capacity(cap));
+    let mut cells = organized.then(|| Vec::with_capacity(cap));
+    let mut dropped = 0usize;
+    let mut iter = reader.pointcloud_simple(pc).map_err(e57_err)?;
+    iter.apply_pose(false);
+    iter.spherical_to_cartesian(true);
+    iter.intensity_to_color(false);
+    for (k, p) in iter.enumerate() {
+        let p = p.map_err(|e| e57_err(format!("scan {index}, point {k}: {e}")))?;
+        let CartesianCoordinate::Valid { x, y, z } = p.cartesian else {
+            dropped += 1;
+            continue;
+        };
+        let q = [(x * MM_PER_M) as f32, (y * MM_PER_M) as f32, (z * MM_PER_M) as f32];
+        if !q.iter().all(|v| v.is_finite()) {
+            dropped += 1;
+            continue;
+        }
+        points.push(q);
+        if let Some(i) = intensity.as_mut() {
+            i.push(p.intensity.unwrap_or(f32::NAN));
+        }
+        if let Some(c) = cells.as_mut() {
+            c.push((p.row, p.column));
+        }
+    }
+    if (points.len() + dropped) as u64 != pc.records {
+        return Err(e57_err(format!(
+            "scan {index} declares {} points but its data holds {} (truncated file?)",
+            pc.records,
+            points.len() + dropped
+        )));
+    }
+    let grid = cells.and_then(|cells| grid_of(&cells));
+    let scan = E57Scan { index, name: pc.name.clone(), scans: clouds.len(), pose };
+    let loaded = LoadedCloud {
+        cloud: PointCloud::from_points(points),
+        dropped_non_finite: dropped,
+        format: CloudFormat::E57,
+        grid,
+        intensity,
+        scan: None,
+    };
+    Ok((loaded, scan))
+}
+
+/// The pixel grid of (row, column) indices, when they form one.
+fn grid_of(cells: &[(i64, i64)]) -> Option<PixelGrid> {
+    let (r0, r1) = cells.iter().fold((i64::MAX, i64::MIN), |(a, b), c| (a.min(c.0), b.max(c.0)));
+    let (c0, c1) = cells.iter().fold((i64::MAX, i64::MIN), |(a, b), c| (a.min(c.1), b.max(c.1)));
+    if cells.is_empty() || r0 < 0 || c0 < 0 {
+        return None;
+    }
+    let width = u32::try_from(c1 - c0 + 1).ok()?;
+    let height = u32::try_from(r1 - r0 + 1).ok()?;
+    let pixel: Option<Vec<u32>> =
+        cells.iter().map(|&(r, c)| u32::try_from((r - r0) * i64::from(width) + (c - c0)).ok()).collect();
+    PixelGrid::new(width, height, pixel?)
+}
+
+/// Writes `cloud` as an E57 file with one scan named `name`: Cartesian coordinates in
+/// metres (f64), and the row/column indices when `grid` is given. Normals are not part of
+/// the E57 standard's point record and are left out.
+///
+/// # Errors
+/// [`CloudIoError::Write`] when the stream fails, [`CloudIoError::LengthMismatch`] when the
+/// grid does not have one pixel per point.
+pub fn write_e57<W: Read + Write + Seek>(
+    w: W,
+    cloud: &PointCloud,
+    grid: Option<&PixelGrid>,
+    name: &str,
+) -> Result<(), CloudIoError> {
+    if let Some(g) = grid {
+        if g.pixel.len() != cloud.points.len() {
+            return Err(CloudIoError::LengthMismatch {
+                what: "grid pixels",
+                expected: cloud.points.len(),
+                actual: g.pixel.len(),
+            });
+        }
+    }
+    let werr = |e: e57::Error| CloudIoError::Write { source: std::io::Error::other(e.to_string()) };
+    let mut writer = E57Writer::new(w, "{grindvis}").map_err(werr)?;
+    let mut prototype = vec![Record::CARTESIAN_X_F64, Record::CARTESIAN_Y_F64, Record::CARTESIAN_Z_F64];
+    if let Some(g) = grid {
+        let int = |max: u32| RecordDataType::Integer { min: 0, max: i64::from(max.max(1)) - 1 };
+        prototype.push(Record { name: RecordName::RowIndex, data_type: int(g.height) });
+        prototype.push(Record { name: RecordName::ColumnIndex, data_type: int(g.width) });
+    }
+    {
+        let mut pw = writer.add_pointcloud("{grindvis-scan}", prototype).map_err(werr)?;
+        pw.set_name(Some(name.to_string()));
+        for (i, p) in cloud.points.iter().enumerate() {
+            let mut v = vec![
+                RecordValue::Double(f64::from(p[0]) / MM_PER_M),
+                RecordValue::Double(f64::from(p[1]) / MM_PER_M),
+                RecordValue::Double(f64::from(p[2]) / MM_PER_M),
+            ];
+            if let Some(g) = grid {
+                let px = g.pixel[i];
+                v.push(RecordValue::Integer(i64::from(px / g.width)));
+                v.push(RecordValue::Integer(i64::from(px % g.width)));
+            }
+            pw.add_point(v).map_err(werr)?;
+        }
+        pw.finalize().map_err(werr)?;
+    }
+    writer.finalize().map_err(werr)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scans_are_chosen_by_name_or_index_and_ambiguity_is_refused_with_the_list() {
+        let names = vec![Some("front".to_string()), None, Some("back".to_string())];
+        assert_eq!(choose(&names, Some("back")).unwrap(), 2);
+        assert_eq!(choose(&names, Some("1")).unwrap(), 1);
+        let e = choose(&names, None).unwrap_err().to_string();
+        assert!(e.contains("0 `front`, 1 (unnamed), 2 `back`"), "{e}");
+        let e = choose(&names, Some("side")).unwrap_err().to_string();
+        assert!(e.contains("side") && e.contains("`back`"), "{e}");
+        assert!(choose(&names, Some("7")).is_err());
+        assert_eq!(choose(&names[..1], None).unwrap(), 0);
+    }
+}
