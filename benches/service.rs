@@ -87,7 +87,7 @@ fn main() {
         };
         let by_path = proto::DetectRequest {
             workpiece: "bench".into(),
-            scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("big.ply".into())) }),
+            scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("big.ply".into())), ..Default::default() }),
             ..Default::default()
         };
         // Interleaved, so drift of a shared host hits every variant alike.

@@ -332,8 +332,9 @@ fn sphere_clouds_give_centers_within_microns_and_the_floor_on_held_out() {
                 scanner: Some(proto::sphere_observation::Scanner::SphereCloud(proto::PointCloud {
                     source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
                         xyz: cap.iter().flatten().copied().collect(),
-                        normals: vec![],
+                        ..Default::default()
                     })),
+                    ..Default::default()
                 })),
                 center_base: Some(v3(&s.observation.center_base)),
                 label: s.observation.label.clone(),

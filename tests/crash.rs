@@ -72,7 +72,10 @@ fn sample(n: u64) -> proto::PointCloud {
         }
         x += 1.5;
     }
-    proto::PointCloud { source: Some(proto::point_cloud::Source::Points(proto::PackedPoints { xyz, normals: vec![] })) }
+    proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints { xyz, ..Default::default() })),
+        ..Default::default()
+    }
 }
 
 #[derive(Debug, Clone)]

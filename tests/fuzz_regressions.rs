@@ -447,7 +447,9 @@ mod seeds {
             source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
                 xyz: c.points.iter().flatten().copied().collect(),
                 normals: c.normals.iter().flatten().flatten().copied().collect(),
+                ..Default::default()
             })),
+            ..Default::default()
         }
     }
 
@@ -475,7 +477,7 @@ mod seeds {
         let mut ply = Vec::new();
         write_ply(&mut ply, &cloud(6, false), None).unwrap();
         let file = proto::DetectRequest {
-            scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::File(ply)) }),
+            scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::File(ply)), ..Default::default() }),
             sample: Some(packed(&cloud(5, false))),
             joints: Some(proto::JointState { joints_deg: vec![0.0, -10.0, 20.0, 0.0, 45.0, 0.0] }),
             calibration_id: "cal-1".into(),
@@ -488,7 +490,10 @@ mod seeds {
         };
         let path = proto::DetectRequest {
             workpiece: "part-2".into(),
-            scan: Some(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("scans/a.ply".into())) }),
+            scan: Some(proto::PointCloud {
+                source: Some(proto::point_cloud::Source::Path("scans/a.ply".into())),
+                ..Default::default()
+            }),
             ..Default::default()
         };
         vec![
@@ -552,7 +557,10 @@ mod seeds {
         write_ply(&mut ply, &PointCloud::from_points(cap(30)), None).unwrap();
         clouds.push(obs(
             &cell.train[30],
-            Scanner::SphereCloud(proto::PointCloud { source: Some(proto::point_cloud::Source::File(ply)) }),
+            Scanner::SphereCloud(proto::PointCloud {
+                source: Some(proto::point_cloud::Source::File(ply)),
+                ..Default::default()
+            }),
         ));
         clouds.extend(
             cell.train[31..42].iter().map(|s| obs(s, Scanner::CenterScanner(v3(&s.observation.center_scanner)))),
@@ -564,7 +572,10 @@ mod seeds {
         let mut path = clouds[..1].to_vec();
         path.push(obs(
             &cell.train[1],
-            Scanner::SphereCloud(proto::PointCloud { source: Some(proto::point_cloud::Source::Path("s.ply".into())) }),
+            Scanner::SphereCloud(proto::PointCloud {
+                source: Some(proto::point_cloud::Source::Path("s.ply".into())),
+                ..Default::default()
+            }),
         ));
         let path = proto::CalibrateRequest { observations: path, ..Default::default() };
         vec![

@@ -73,7 +73,7 @@ fn packed(c: &grindvis_core::cloud::PointCloud) -> proto::PointCloud {
 }
 
 fn path_cloud(p: &str) -> proto::PointCloud {
-    proto::PointCloud { source: Some(proto::point_cloud::Source::Path(p.to_string())) }
+    proto::PointCloud { source: Some(proto::point_cloud::Source::Path(p.to_string())), ..Default::default() }
 }
 
 fn scene(seed: u64) -> Scene {
@@ -304,7 +304,11 @@ async fn each_error_code_from_a_real_bad_request() {
     );
     assert!(k == Code::InvalidArgument && m.contains("id"), "{k:?} {m}");
     let odd = proto::PointCloud {
-        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints { xyz: vec![1.0, 2.0], normals: vec![] })),
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
+            xyz: vec![1.0, 2.0],
+            ..Default::default()
+        })),
+        ..Default::default()
     };
     let (k, m) =
         code(c.detect(proto::DetectRequest { workpiece: "p".into(), scan: Some(odd), ..Default::default() }).await);
@@ -595,7 +599,10 @@ async fn a_cad_mesh_sample_through_put_workpiece_and_detect() {
     let sc = generate(&mesh, &SceneParams { outlier_fraction: 0.0, table: true, ..SceneParams::with_seed(12) });
     let mut stl = Vec::new();
     grindvis_io::mesh::write_stl(&mut stl, &mesh).unwrap();
-    let file = |bytes: &[u8]| proto::PointCloud { source: Some(proto::point_cloud::Source::File(bytes.to_vec())) };
+    let file = |bytes: &[u8]| proto::PointCloud {
+        source: Some(proto::point_cloud::Source::File(bytes.to_vec())),
+        ..Default::default()
+    };
     let request = || proto::DetectRequest {
         workpiece: "cad".into(),
         scan: Some(packed(&sc.scan)),
@@ -693,4 +700,72 @@ async fn a_cad_mesh_sample_through_put_workpiece_and_detect() {
     let again = c.detect(request()).await.unwrap().into_inner();
     assert_eq!(again.registration.unwrap().sample_to_scan, first.registration.unwrap().sample_to_scan);
     small.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn e57_scans_and_organized_captures_through_detect() {
+    let dir = tmp("e57");
+    let server = Server::start(config(&dir)).await;
+    let mut c = server.client().await;
+    let sc = scene(7);
+    c.put_workpiece(proto::PutWorkpieceRequest {
+        id: "cast-7".into(),
+        sample: Some(packed(&sc.sample)),
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    let want = c
+        .detect(proto::DetectRequest { workpiece: "cast-7".into(), scan: Some(packed(&sc.scan)), ..Default::default() })
+        .await
+        .unwrap()
+        .into_inner();
+    // The same scan as an E57 file (metres on disk) gives the same answer.
+    let mut e57 = std::io::Cursor::new(Vec::new());
+    grindvis_io::write_e57(&mut e57, &sc.scan, None, "scan").unwrap();
+    let file = |bytes: Vec<u8>, scan: &str| proto::PointCloud {
+        source: Some(proto::point_cloud::Source::File(bytes)),
+        scan: scan.into(),
+    };
+    let got = c
+        .detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(file(e57.into_inner(), "")),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(got.targets.len(), want.targets.len());
+    let (a, b) = (got.registration.unwrap().sample_to_scan, want.registration.unwrap().sample_to_scan);
+    assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-3), "{a:?} vs {b:?}");
+    // A file with several scans and no choice is refused with the list; a bad choice too.
+    let two = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/e57/two_scans.e57")).unwrap();
+    let (k, m) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(file(two.clone(), "")),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert!(k == Code::InvalidArgument && m.starts_with("scan.file") && m.contains("1 `back`"), "{k:?} {m}");
+    let (k, m) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(file(two, "side")),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert!(k == Code::InvalidArgument && m.contains("no scan `side`"), "{k:?} {m}");
+    // An organized capture on the wire: a bad width names the field.
+    let mut p = grindvis_service::proto::PackedPoints::from_cloud(&sc.scan);
+    p.width = (7..).find(|w| sc.scan.len() as u32 % w != 0).unwrap();
+    let bad = proto::PointCloud { source: Some(proto::point_cloud::Source::Points(p)), ..Default::default() };
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "cast-7".into(), scan: Some(bad), ..Default::default() }).await,
+    );
+    assert!(k == Code::InvalidArgument && m.starts_with("scan.points.width"), "{k:?} {m}");
+    server.stop().await;
 }

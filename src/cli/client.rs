@@ -151,7 +151,7 @@ fn token(c: &Connection) -> anyhow::Result<Option<tonic::metadata::MetadataValue
 
 fn file_cloud(path: &Path) -> anyhow::Result<proto::PointCloud> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(proto::PointCloud { source: Some(proto::point_cloud::Source::File(bytes)) })
+    Ok(proto::PointCloud { source: Some(proto::point_cloud::Source::File(bytes)), ..Default::default() })
 }
 
 /// Exit code of a refused call: 2 bad request, 3 refused on purpose, 4 try again.

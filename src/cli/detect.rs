@@ -7,7 +7,6 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use grindvis_io::read_file;
 
 /// `grindvis detect` arguments.
 #[derive(clap::Args)]
@@ -19,9 +18,12 @@ pub struct DetectArgs {
     /// Multiplies the sample's coordinates into mm (1000 for metres, 25.4 for inches).
     #[arg(long, default_value_t = 1.0)]
     sample_scale: f64,
-    /// Scan cloud in the scanner frame: PLY, PCD or XYZ, in mm.
+    /// Scan cloud in the scanner frame: PLY, PCD, E57 (metres, read as mm) or XYZ, in mm.
     #[arg(long)]
     scan: PathBuf,
+    /// The scan of an E57 file that holds several: its index or name.
+    #[arg(long)]
+    e57_scan: Option<String>,
     /// DetectParams as proto3 JSON (lowerCamelCase; zero fields are derived).
     #[arg(long)]
     params: Option<PathBuf>,
@@ -41,7 +43,7 @@ pub struct DetectArgs {
 pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
     detect_files(
         (&a.sample, a.sample_scale),
-        &a.scan,
+        (&a.scan, a.e57_scan.as_deref()),
         a.params.as_deref(),
         a.output.as_deref(),
         a.report.as_deref(),
@@ -69,7 +71,7 @@ impl Progress {
 
 fn detect_files(
     (sample_path, sample_scale): (&Path, f64),
-    scan_path: &Path,
+    (scan_path, e57_scan): (&Path, Option<&str>),
     params_path: Option<&Path>,
     output: Option<&Path>,
     report: Option<&Path>,
@@ -90,8 +92,8 @@ fn detect_files(
     };
     let sample = crate::cli::sample::read(sample_path, sample_scale)?;
     progress.stage(&crate::cli::sample::describe(&sample));
-    let scan = read_file(scan_path).with_context(|| format!("reading scan {}", scan_path.display()))?;
-    progress.stage(&format!("scan {} points ({} non-finite dropped)", scan.cloud.len(), scan.dropped_non_finite));
+    let (scan, what) = crate::cli::sample::read_scan(scan_path, e57_scan)?;
+    progress.stage(&what);
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
     let model = grindvis_service::State::sample_model(&sample, &params.registration).context("sample")?;
     progress.stage(&format!(
@@ -99,7 +101,7 @@ fn detect_files(
         model.scales.voxel_mm,
         model.feature_level.cloud.len()
     ));
-    let result = match detect(&model, &scan.cloud, &params) {
+    let result = match detect(&model, &scan, &params) {
         Ok(r) => r,
         Err(DetectError::Unreliable { failure, .. }) => {
             eprintln!("grindvis: {failure}");
@@ -125,11 +127,11 @@ fn detect_files(
         None => crate::cli::output::line(&json),
     }
     if let Some(p) = report {
-        crate::cli::report::write_report(p, &scan.cloud, &result)?;
+        crate::cli::report::write_report(p, &scan, &result)?;
         progress.stage(&format!("report {}", p.display()));
     }
     if let Some(dir) = export_dir {
-        export(dir, &model, &scan.cloud, &result)?;
+        export(dir, &model, &scan, &result)?;
         progress.stage(&format!("exported to {}", dir.display()));
     }
     Ok(ExitCode::SUCCESS)

@@ -3,10 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context;
 use grindvis_core::math::iso_to_row_major;
 use grindvis_core::registration::{register, CoarseMethod, IcpMethod, RegistrationParams};
-use grindvis_io::read_file;
 
 /// `grindvis register` arguments.
 #[derive(clap::Args)]
@@ -18,9 +16,12 @@ pub struct RegisterArgs {
     /// Multiplies the sample's coordinates into mm (1000 for metres, 25.4 for inches).
     #[arg(long, default_value_t = 1.0)]
     sample_scale: f64,
-    /// Scan cloud (scanner frame): PLY, PCD or XYZ, in mm.
+    /// Scan cloud (scanner frame): PLY, PCD, E57 (metres, read as mm) or XYZ, in mm.
     #[arg(long)]
     scan: PathBuf,
+    /// The scan of an E57 file that holds several: its index or name.
+    #[arg(long)]
+    e57_scan: Option<String>,
     /// Use the paper's SAC-IA instead of the default RANSAC.
     #[arg(long)]
     sac_ia: bool,
@@ -37,9 +38,9 @@ pub struct RegisterArgs {
 
 /// Registers the sample to the scan; exit 3 when the gate refuses the pose.
 pub fn run(args: RegisterArgs) -> anyhow::Result<ExitCode> {
-    let RegisterArgs { sample, sample_scale, scan, sac_ia, point_to_point, seed, voxel_mm } = args;
+    let RegisterArgs { sample, sample_scale, scan, e57_scan, sac_ia, point_to_point, seed, voxel_mm } = args;
     let sample = crate::cli::sample::read(&sample, sample_scale)?;
-    let scan = read_file(&scan).with_context(|| format!("reading scan {}", scan.display()))?;
+    let (scan, _) = crate::cli::sample::read_scan(&scan, e57_scan.as_deref())?;
     let params = RegistrationParams {
         coarse: if sac_ia { CoarseMethod::SacIa } else { CoarseMethod::Ransac },
         icp: if point_to_point { IcpMethod::PointToPoint } else { IcpMethod::PointToPlane },
@@ -48,7 +49,7 @@ pub fn run(args: RegisterArgs) -> anyhow::Result<ExitCode> {
         ..RegistrationParams::default()
     };
     let model = grindvis_service::State::sample_model(&sample, &params)?;
-    let reg = register(&model, &scan.cloud, &params)?;
+    let reg = register(&model, &scan, &params)?;
     let verdict = params.gate.check(&reg.quality);
     let out = serde_json::json!({
         "sampleToScan": iso_to_row_major(&reg.scan_from_sample),

@@ -43,12 +43,18 @@ pub struct ServeArgs {
     /// Largest gRPC message, MiB [default: 256].
     #[arg(long, env = "GRINDVIS_MAX_MESSAGE_MB")]
     max_message_mb: Option<usize>,
-    /// Largest cloud, points [default: 5000000].
+    /// Largest cloud, points [default: 10000000].
     #[arg(long, env = "GRINDVIS_MAX_POINTS")]
     max_points: Option<usize>,
     /// Largest mesh sample, triangles [default: 2000000].
     #[arg(long, env = "GRINDVIS_MAX_TRIANGLES")]
     max_triangles: Option<usize>,
+    /// Organized captures: mixed-pixel angle, degrees; 0 off [default: 15].
+    #[arg(long, env = "GRINDVIS_MIXED_PIXEL_ANGLE_DEG")]
+    mixed_pixel_angle_deg: Option<f64>,
+    /// Drop points below this confidence (0–1); 0 off [default: 0].
+    #[arg(long, env = "GRINDVIS_MIN_CONFIDENCE")]
+    min_confidence: Option<f64>,
     /// Model cache budget, MiB [default: 1024].
     #[arg(long, env = "GRINDVIS_MODEL_CACHE_MB")]
     model_cache_mb: Option<usize>,
@@ -86,6 +92,8 @@ impl ServeArgs {
             max_message_mb,
             max_points,
             max_triangles,
+            mixed_pixel_angle_deg,
+            min_confidence,
             model_cache_mb
         );
         if self.scan_dir.is_some() {

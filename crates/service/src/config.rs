@@ -49,6 +49,11 @@ pub struct ServiceConfig {
     pub max_points: usize,
     /// Largest mesh sample accepted, triangles.
     pub max_triangles: usize,
+    /// Organized captures: a point whose two neighbours along a row or a column both lie
+    /// within this angle (degrees) of its viewing ray is a mixed pixel and is dropped; 0 off.
+    pub mixed_pixel_angle_deg: f64,
+    /// Points whose confidence (intensity or SNR, 0–1) is below this are dropped; 0 off.
+    pub min_confidence: f64,
     /// Memory budget of the sample-model cache, MiB.
     pub model_cache_mb: usize,
     /// Server certificate chain (PEM); with `tls_key`, serves TLS.
@@ -74,8 +79,10 @@ impl Default for ServiceConfig {
             queue_length: 8,
             compute_threads: 0,
             max_message_mb: 256,
-            max_points: 5_000_000,
+            max_points: 10_000_000,
             max_triangles: 2_000_000,
+            mixed_pixel_angle_deg: 15.0,
+            min_confidence: 0.0,
             model_cache_mb: 1024,
             tls_cert: None,
             tls_key: None,
@@ -144,6 +151,12 @@ impl ServiceConfig {
         }
         if self.max_points == 0 {
             return Err(bad("max_points", "must be at least 1"));
+        }
+        if !(self.mixed_pixel_angle_deg.is_finite() && (0.0..45.0).contains(&self.mixed_pixel_angle_deg)) {
+            return Err(bad("mixed_pixel_angle_deg", "must be in [0, 45) degrees (0 turns the filter off)"));
+        }
+        if !(self.min_confidence.is_finite() && (0.0..1.0).contains(&self.min_confidence)) {
+            return Err(bad("min_confidence", "must be in [0, 1) (0 turns the threshold off)"));
         }
         if self.max_triangles == 0 {
             return Err(bad("max_triangles", "must be at least 1"));

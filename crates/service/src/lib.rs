@@ -53,7 +53,7 @@ use crate::proto::vision_service_server::VisionServiceServer;
 
 pub use error::{LoadError, RpcError};
 pub use rpc::Service;
-pub use state::State;
+pub use state::{clean_capture, State};
 
 /// Why the service could not start.
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@ use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
 
 use grindvis_core::calibration::Calibration;
+use grindvis_core::cloud::organized::{self, CleanParams, PixelGrid};
 use grindvis_core::cloud::PointCloud;
 use grindvis_core::registration::{RegistrationParams, SampleModel};
 use grindvis_core::robot::RobotModel;
@@ -14,6 +15,38 @@ use grindvis_io::{file_err, load_robot_model, CloudIoError, Sample, SampleError,
 use crate::config::ServiceConfig;
 use crate::error::{LoadError, RpcError};
 use crate::{compute, metrics, proto, ServeError};
+
+/// What the service does to every loaded scan, with `config`'s thresholds: drops the points
+/// below `min_confidence` and, for an organized capture (`grid`), the mixed pixels, the
+/// sensor at the origin (scans are in the scanner frame). The CLI's offline commands call it
+/// too, with the defaults.
+pub fn clean_capture(
+    cloud: &mut PointCloud,
+    grid: Option<PixelGrid>,
+    confidence: Option<&[f32]>,
+    config: &ServiceConfig,
+) -> organized::Cleaned {
+    let params = CleanParams {
+        mixed_pixel_angle_deg: config.mixed_pixel_angle_deg as f32,
+        min_confidence: config.min_confidence as f32,
+        viewpoint: [0.0; 3],
+    };
+    match grid {
+        Some(mut g) => organized::clean(cloud, &mut g, confidence, &params),
+        None => {
+            // Without a grid only the confidence applies.
+            let mut removed = organized::Cleaned::default();
+            if let Some(conf) = confidence.filter(|c| c.len() == cloud.len() && params.min_confidence > 0.0) {
+                let keep: Vec<usize> = (0..conf.len()).filter(|&i| conf[i] >= params.min_confidence).collect();
+                removed.low_confidence = cloud.len() - keep.len();
+                if removed.low_confidence > 0 {
+                    *cloud = cloud.select(&keep);
+                }
+            }
+            removed
+        }
+    }
+}
 
 /// Everything the handlers share.
 #[derive(Debug)]
@@ -117,25 +150,44 @@ impl State {
             }
         };
         let missing = || LoadError::Missing { field: field.to_string() };
-        let cloud = match c.ok_or_else(missing)?.source {
+        let c = c.ok_or_else(missing)?;
+        let opts = grindvis_io::ReadOptions {
+            max_points: Some(max),
+            scan: (!c.scan.trim().is_empty()).then(|| c.scan.clone()),
+        };
+        let loaded = |l: grindvis_io::LoadedCloud| (l.cloud, l.grid, l.intensity);
+        let (mut cloud, grid, confidence) = match c.source {
             Some(Source::Points(p)) => {
                 if p.xyz.len() / 3 > max {
                     return Err(too_many(p.xyz.len() / 3));
                 }
-                p.into_cloud(&format!("{field}.points")).map_err(LoadError::Points)?
+                p.into_parts(&format!("{field}.points")).map_err(LoadError::Points)?
             }
-            Some(Source::File(bytes)) => grindvis_io::read_bytes_limited(&bytes, None, Some(max))
-                .map(|l| l.cloud)
-                .map_err(parse(format!("{field}.file")))?,
+            Some(Source::File(bytes)) => {
+                grindvis_io::read_bytes_with(&bytes, None, &opts).map(loaded).map_err(parse(format!("{field}.file")))?
+            }
             Some(Source::Path(rel)) => {
                 let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
-                grindvis_io::read_file_limited(&path, Some(max))
-                    .map(|l| l.cloud)
-                    .map_err(parse(format!("{field}.path")))?
+                grindvis_io::read_file_with(&path, &opts).map(loaded).map_err(parse(format!("{field}.path")))?
             }
             None => return Err(missing()),
         };
+        self.clean(&mut cloud, grid, confidence.as_deref(), field);
         self.checked(cloud, field)
+    }
+
+    /// Drops the points below `min_confidence` and, for an organized capture, the mixed
+    /// pixels (the scan is in the scanner frame: the sensor is at the origin).
+    fn clean(&self, cloud: &mut PointCloud, grid: Option<PixelGrid>, confidence: Option<&[f32]>, field: &str) {
+        let removed = clean_capture(cloud, grid, confidence, &self.config);
+        if removed.mixed + removed.low_confidence > 0 {
+            tracing::debug!(
+                field,
+                mixed = removed.mixed,
+                low_confidence = removed.low_confidence,
+                "cleaned the capture"
+            );
+        }
     }
 
     /// A cloud within the point limit and with points.
@@ -185,10 +237,10 @@ impl State {
             }
         };
         let sample = match c {
-            Some(proto::PointCloud { source: Some(Source::File(bytes)) }) => {
+            Some(proto::PointCloud { source: Some(Source::File(bytes)), .. }) => {
                 read(&bytes, None, format!("{field}.file"))?
             }
-            Some(proto::PointCloud { source: Some(Source::Path(rel)) }) => {
+            Some(proto::PointCloud { source: Some(Source::Path(rel)), .. }) => {
                 let path = self.resolve_scan_path(&rel, &format!("{field}.path"))?;
                 let bytes = std::fs::read(&path).map_err(|source| LoadError::Unreadable {
                     field: format!("{field}.path"),

@@ -158,6 +158,61 @@ pub fn mixed_pixels(points: &[[f32; 3]], grid: &PixelGrid, viewpoint: [f32; 3], 
         .collect()
 }
 
+/// What [`clean`] removes from an organized capture.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CleanParams {
+    /// Mixed pixels: both neighbours along a row or a column within this angle (degrees) of
+    /// the viewing ray. 0 turns the test off.
+    pub mixed_pixel_angle_deg: f32,
+    /// Points whose confidence (intensity, SNR; 0–1) is below this. 0 turns it off.
+    pub min_confidence: f32,
+    /// The sensor, in the cloud's frame (mm).
+    pub viewpoint: [f32; 3],
+}
+
+/// What [`clean`] removed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Cleaned {
+    /// Points below the confidence threshold.
+    pub low_confidence: usize,
+    /// Mixed pixels.
+    pub mixed: usize,
+}
+
+/// Drops the low-confidence points (when `confidence` has one value per point), then the
+/// mixed pixels of what remains; the grid loses the same pixels. Normals and curvature, if
+/// the cloud has them, follow the points.
+pub fn clean(
+    cloud: &mut super::PointCloud,
+    grid: &mut PixelGrid,
+    confidence: Option<&[f32]>,
+    p: &CleanParams,
+) -> Cleaned {
+    let mut out = Cleaned::default();
+    if let Some(conf) = confidence.filter(|c| c.len() == cloud.points.len() && p.min_confidence > 0.0) {
+        let keep: Vec<bool> = conf.iter().map(|&c| c >= p.min_confidence).collect();
+        out.low_confidence = keep.iter().filter(|&&k| !k).count();
+        if out.low_confidence > 0 {
+            retain(cloud, grid, &keep);
+        }
+    }
+    if p.mixed_pixel_angle_deg > 0.0 {
+        let mixed = mixed_pixels(&cloud.points, grid, p.viewpoint, p.mixed_pixel_angle_deg);
+        out.mixed = mixed.iter().filter(|&&m| m).count();
+        if out.mixed > 0 {
+            let keep: Vec<bool> = mixed.iter().map(|&m| !m).collect();
+            retain(cloud, grid, &keep);
+        }
+    }
+    out
+}
+
+fn retain(cloud: &mut super::PointCloud, grid: &mut PixelGrid, keep: &[bool]) {
+    let idx: Vec<usize> = (0..keep.len()).filter(|&i| keep[i]).collect();
+    *cloud = cloud.select(&idx);
+    grid.retain(keep);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,7 +15,10 @@ pub type PathLoader<'a> = &'a dyn Fn(&str, &str) -> Result<PointCloud, FieldErro
 
 /// A cloud as an inline wire `PointCloud` (packed points, and normals when it has them).
 pub fn inline_cloud(c: &PointCloud) -> proto::PointCloud {
-    proto::PointCloud { source: Some(proto::point_cloud::Source::Points(proto::PackedPoints::from_cloud(c))) }
+    proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints::from_cloud(c))),
+        ..Default::default()
+    }
 }
 
 /// A [`proto::PointCloud`] (inline points, file bytes, or a path through `load_path`).

@@ -22,10 +22,16 @@ pub struct PackedPoints {
     pub xyz: Vec<f32>,
     /// `nx ny nz` per point (unit vectors), or empty.
     pub normals: Vec<f32>,
+    /// Columns of an organized capture (`xyz` row-major, NaN for holes), or 0.
+    pub width: u32,
+    /// Per-point confidence (0–1), or empty.
+    pub confidence: Vec<f32>,
 }
 
 const XYZ: u32 = 1;
 const NORMALS: u32 = 2;
+const WIDTH: u32 = 3;
+const CONFIDENCE: u32 = 4;
 
 fn encode_floats(tag: u32, values: &[f32], buf: &mut impl BufMut) {
     if values.is_empty() {
@@ -88,6 +94,10 @@ impl prost::Message for PackedPoints {
     fn encode_raw(&self, buf: &mut impl BufMut) {
         encode_floats(XYZ, &self.xyz, buf);
         encode_floats(NORMALS, &self.normals, buf);
+        if self.width != 0 {
+            encoding::uint32::encode(WIDTH, &self.width, buf);
+        }
+        encode_floats(CONFIDENCE, &self.confidence, buf);
     }
 
     fn merge_field(
@@ -106,6 +116,14 @@ impl prost::Message for PackedPoints {
                 e.push("PackedPoints", "normals");
                 e
             }),
+            WIDTH => encoding::uint32::merge(wire_type, &mut self.width, buf, ctx).map_err(|mut e| {
+                e.push("PackedPoints", "width");
+                e
+            }),
+            CONFIDENCE => merge_floats(&mut self.confidence, wire_type, buf, ctx).map_err(|mut e| {
+                e.push("PackedPoints", "confidence");
+                e
+            }),
             _ => encoding::skip_field(wire_type, tag, buf, ctx),
         }
     }
@@ -113,11 +131,15 @@ impl prost::Message for PackedPoints {
     fn encoded_len(&self) -> usize {
         encoding::float::encoded_len_packed(XYZ, &self.xyz)
             + encoding::float::encoded_len_packed(NORMALS, &self.normals)
+            + if self.width != 0 { encoding::uint32::encoded_len(WIDTH, &self.width) } else { 0 }
+            + encoding::float::encoded_len_packed(CONFIDENCE, &self.confidence)
     }
 
     fn clear(&mut self) {
         self.xyz.clear();
         self.normals.clear();
+        self.width = 0;
+        self.confidence.clear();
     }
 }
 
@@ -135,12 +157,16 @@ fn finite(t: &[f32; 3]) -> bool {
     (t[0].to_bits() & EXP != EXP) & (t[1].to_bits() & EXP != EXP) & (t[2].to_bits() & EXP != EXP)
 }
 
+/// A cloud with its pixel grid (organized captures) and per-point confidence, if any.
+pub type CloudParts = (PointCloud, Option<grindvis_core::cloud::organized::PixelGrid>, Option<Vec<f32>>);
+
 impl PackedPoints {
     /// Packs a cloud's points (and normals when it has them).
     pub fn from_cloud(c: &PointCloud) -> Self {
         PackedPoints {
             xyz: bytemuck::cast_slice(&c.points).to_vec(),
             normals: c.normals.as_deref().map(|n| bytemuck::cast_slice(n).to_vec()).unwrap_or_default(),
+            ..PackedPoints::default()
         }
     }
 
@@ -163,6 +189,54 @@ impl PackedPoints {
             ));
         }
         Ok(self.xyz.len() / 3)
+    }
+
+    /// The cloud with its pixel grid (when `width` > 0) and its confidence (when given): the
+    /// points with a NaN or infinite coordinate (or normal) are dropped and become the grid's
+    /// holes. `name` is the field path for errors.
+    pub fn into_parts(
+        self,
+        name: &str,
+    ) -> Result<CloudParts, FieldError> {
+        let n = self.check(name)?;
+        if !self.confidence.is_empty() && self.confidence.len() != n {
+            return Err(field(
+                &format!("{name}.confidence"),
+                format!("has {} values for {n} points; give one per point or none", self.confidence.len()),
+            ));
+        }
+        let width = self.width;
+        if width == 0 && self.confidence.is_empty() {
+            return Ok((self.into_cloud(name)?, None, None));
+        }
+        let rows = if width > 0 { n / width as usize } else { 0 };
+        if width > 0 && (n % width as usize != 0 || rows == 0) {
+            return Err(field(
+                &format!("{name}.width"),
+                format!("is {width} but the {n} points are not whole rows of it (row-major, NaN for holes)"),
+            ));
+        }
+        let confidence = self.confidence.clone();
+        let pts = triples(self.xyz.clone());
+        let nrm = (!self.normals.is_empty()).then(|| triples(self.normals.clone()));
+        let keep: Vec<usize> =
+            (0..n).filter(|&i| finite(&pts[i]) && nrm.as_ref().is_none_or(|v| finite(&v[i]))).collect();
+        let cloud = match nrm {
+            Some(v) => PointCloud::with_normals(pts, v),
+            None => PointCloud::from_points(pts),
+        }
+        .select(&keep);
+        let conf = (!confidence.is_empty()).then(|| keep.iter().map(|&i| confidence[i]).collect());
+        let grid = if width > 0 {
+            let pixel = keep.iter().map(|&i| i as u32).collect();
+            let g = grindvis_core::cloud::organized::PixelGrid::new(width, rows as u32, pixel).ok_or_else(|| {
+                field(&format!("{name}.width"), format!("{width} × {rows} pixels is more than a grid can index"))
+            })?;
+            Some(g)
+        } else {
+            None
+        };
+        Ok((cloud, grid, conf))
     }
 
     /// The cloud, without points that have a NaN or infinite coordinate (or normal); the
@@ -208,7 +282,7 @@ mod tests {
     fn same_bytes_as_prost_and_decodes_both_encodings() {
         let xyz: Vec<f32> = (0..3000).map(|i| i as f32 * 0.37 - 100.0).collect();
         let normals: Vec<f32> = (0..3000).map(|i| (i as f32).sin()).collect();
-        let p = PackedPoints { xyz: xyz.clone(), normals: normals.clone() };
+        let p = PackedPoints { xyz: xyz.clone(), normals: normals.clone(), ..PackedPoints::default() };
         let ours = p.encode_to_vec();
         assert_eq!(ours, reference(&xyz, &normals, true));
         assert_eq!(ours.len(), p.encoded_len());
@@ -225,7 +299,7 @@ mod tests {
 
     #[test]
     fn proto3_json_mapping_is_kept() {
-        let p = PackedPoints { xyz: vec![1.5, -2.0, 3.0], normals: vec![] };
+        let p = PackedPoints { xyz: vec![1.5, -2.0, 3.0], ..PackedPoints::default() };
         let json = serde_json::to_string(&p).expect("json");
         assert_eq!(json, r#"{"xyz":[1.5,-2.0,3.0]}"#);
         assert_eq!(serde_json::from_str::<PackedPoints>(&json).expect("parse"), p);
@@ -245,10 +319,33 @@ mod tests {
     }
 
     #[test]
+    fn an_organized_capture_keeps_its_grid_its_holes_and_its_confidence() {
+        let nan = f32::NAN;
+        let p = PackedPoints {
+            xyz: vec![0.0, 0.0, 400.0, nan, nan, nan, 2.0, 0.0, 400.0, 0.0, 1.0, 400.0, 1.0, 1.0, 400.0, nan, 0.0, 0.0],
+            width: 3,
+            confidence: vec![0.9, 0.0, 0.8, 0.7, 0.6, 0.5],
+            ..PackedPoints::default()
+        };
+        let decoded = PackedPoints::decode(&p.encode_to_vec()[..]).expect("decode");
+        assert_eq!((decoded.width, decoded.confidence.len()), (3, 6));
+        let (c, grid, conf) = decoded.into_parts("scan.points").expect("parts");
+        let g = grid.expect("grid");
+        assert_eq!((g.width, g.height, g.pixel.clone()), (3, 2, vec![0, 2, 3, 4]));
+        assert_eq!(c.points[1], [2.0, 0.0, 400.0]);
+        assert_eq!(conf, Some(vec![0.9, 0.8, 0.7, 0.6]));
+        let ragged = PackedPoints { width: 4, ..p.clone() }.into_parts("scan.points").unwrap_err();
+        assert_eq!(ragged.field, "scan.points.width");
+        let short = PackedPoints { confidence: vec![1.0], ..p }.into_parts("scan.points").unwrap_err();
+        assert_eq!(short.field, "scan.points.confidence");
+    }
+
+    #[test]
     fn into_cloud_drops_non_finite_points_and_checks_counts() {
         let p = PackedPoints {
             xyz: vec![1.0, 2.0, 3.0, f32::NAN, 0.0, 0.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0],
             normals: vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, f32::INFINITY, 0.0, 1.0, 0.0, 0.0],
+            ..PackedPoints::default()
         };
         let c = p.clone().into_cloud("scan.points").expect("cloud");
         assert_eq!(c.points, vec![[1.0, 2.0, 3.0], [7.0, 8.0, 9.0]]);
@@ -257,9 +354,11 @@ mod tests {
         assert_eq!(bare.points, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]]);
         let decoded = PackedPoints::decode(&PackedPoints::from_cloud(&c).encode_to_vec()[..]).expect("decode");
         assert_eq!(decoded.into_cloud("s").expect("cloud"), c);
-        let e = PackedPoints { xyz: vec![1.0, 2.0], normals: vec![] }.into_cloud("scan.points").unwrap_err();
+        let e = PackedPoints { xyz: vec![1.0, 2.0], ..PackedPoints::default() }.into_cloud("scan.points").unwrap_err();
         assert_eq!(e.field, "scan.points.xyz");
-        let e = PackedPoints { xyz: vec![1.0; 6], normals: vec![0.0; 3] }.into_cloud("scan.points").unwrap_err();
+        let e = PackedPoints { xyz: vec![1.0; 6], normals: vec![0.0; 3], ..PackedPoints::default() }
+            .into_cloud("scan.points")
+            .unwrap_err();
         assert_eq!(e.field, "scan.points.normals");
     }
 }
