@@ -81,6 +81,21 @@ fn detect_writes_a_detect_response_that_parses_back() {
         let loaded = grindvis_io::read_file(&export.join(f)).unwrap();
         assert!(!loaded.cloud.is_empty(), "{f} empty");
     }
+    // The E57 exports hold the same points as their PLYs (metres on disk, mm read back).
+    for f in ["registered_sample", "deviation"] {
+        let ply = grindvis_io::read_file(&export.join(format!("{f}.ply"))).unwrap().cloud;
+        let e57 = grindvis_io::read_file(&export.join(format!("{f}.e57"))).unwrap();
+        assert_eq!(e57.format, grindvis_io::CloudFormat::E57);
+        assert_eq!(e57.cloud.len(), ply.len(), "{f}");
+        let err = e57
+            .cloud
+            .points
+            .iter()
+            .zip(&ply.points)
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f32::max))
+            .fold(0.0, f32::max);
+        assert!(err < 1e-3, "{f}: {err} mm");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

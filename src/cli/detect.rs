@@ -181,5 +181,10 @@ fn export(
         path_pts.iter().map(|p| [p.normal.x as f32, p.normal.y as f32, p.normal.z as f32]).collect(),
     );
     write("path.ply", &path, &vec![[255, 0, 0]; path.len()])?;
+    // The same registered sample and deviation points as E57 (metres), for metrology software.
+    for (name, cloud) in [("registered_sample.e57", &sample), ("deviation.e57", &deviation)] {
+        let path = dir.join(name);
+        grindvis_io::write_file(&path, cloud).with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

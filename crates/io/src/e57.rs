@@ -157,7 +157,7 @@ fn grid_of(cells: &[(i64, i64)]) -> Option<PixelGrid> {
 }
 
 /// Writes `cloud` as an E57 file with one scan named `name`: Cartesian coordinates in
-/// metres (f64), and the row/column indices when `grid` is given. Normals are not part of
+/// metres (f32, as the cloud holds them), and the row/column indices when `grid` is given. Normals are not part of
 /// the E57 standard's point record and are left out.
 ///
 /// # Errors
@@ -180,7 +180,7 @@ pub fn write_e57<W: Read + Write + Seek>(
     }
     let werr = |e: e57::Error| CloudIoError::Write { source: std::io::Error::other(e.to_string()) };
     let mut writer = E57Writer::new(w, "{grindvis}").map_err(werr)?;
-    let mut prototype = vec![Record::CARTESIAN_X_F64, Record::CARTESIAN_Y_F64, Record::CARTESIAN_Z_F64];
+    let mut prototype = vec![Record::CARTESIAN_X_F32, Record::CARTESIAN_Y_F32, Record::CARTESIAN_Z_F32];
     if let Some(g) = grid {
         let int = |max: u32| RecordDataType::Integer { min: 0, max: i64::from(max.max(1)) - 1 };
         prototype.push(Record { name: RecordName::RowIndex, data_type: int(g.height) });
@@ -190,11 +190,8 @@ pub fn write_e57<W: Read + Write + Seek>(
         let mut pw = writer.add_pointcloud("{grindvis-scan}", prototype).map_err(werr)?;
         pw.set_name(Some(name.to_string()));
         for (i, p) in cloud.points.iter().enumerate() {
-            let mut v = vec![
-                RecordValue::Double(f64::from(p[0]) / MM_PER_M),
-                RecordValue::Double(f64::from(p[1]) / MM_PER_M),
-                RecordValue::Double(f64::from(p[2]) / MM_PER_M),
-            ];
+            let m = |v: f32| RecordValue::Single((f64::from(v) / MM_PER_M) as f32);
+            let mut v = vec![m(p[0]), m(p[1]), m(p[2])];
             if let Some(g) = grid {
                 let px = g.pixel[i];
                 v.push(RecordValue::Integer(i64::from(px / g.width)));

@@ -194,10 +194,7 @@ impl PackedPoints {
     /// The cloud with its pixel grid (when `width` > 0) and its confidence (when given): the
     /// points with a NaN or infinite coordinate (or normal) are dropped and become the grid's
     /// holes. `name` is the field path for errors.
-    pub fn into_parts(
-        self,
-        name: &str,
-    ) -> Result<CloudParts, FieldError> {
+    pub fn into_parts(self, name: &str) -> Result<CloudParts, FieldError> {
         let n = self.check(name)?;
         if !self.confidence.is_empty() && self.confidence.len() != n {
             return Err(field(
