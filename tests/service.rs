@@ -769,3 +769,71 @@ async fn e57_scans_and_organized_captures_through_detect() {
     assert!(k == Code::InvalidArgument && m.starts_with("scan.points.width"), "{k:?} {m}");
     server.stop().await;
 }
+
+/// A `w × h` organized capture of a plane 400 mm away (0.1 mm pixels, a 280 mm field of view
+/// for a 2816-pixel camera), every 50th pixel a hole.
+fn plane_capture(w: u32, h: u32) -> Vec<f32> {
+    let mut xyz = Vec::with_capacity(3 * (w * h) as usize);
+    for r in 0..h {
+        for c in 0..w {
+            if (r * w + c) % 50 == 0 {
+                xyz.extend([f32::NAN; 3]);
+            } else {
+                xyz.extend([0.1 * (c as f32 - w as f32 / 2.0), 0.1 * (r as f32 - h as f32 / 2.0), 400.0]);
+            }
+        }
+    }
+    xyz
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_7_9m_point_capture_passes_the_default_limits_inline_and_by_path() {
+    let dir = tmp("big");
+    let server = Server::start(config(&dir)).await;
+    let mut c = server.client().await.max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20);
+    c.put_workpiece(proto::PutWorkpieceRequest {
+        id: "cast-7".into(),
+        sample: Some(packed(&scene(7).sample)),
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    let (w, h) = (2816, 2816);
+    let xyz = plane_capture(w, h);
+    // Inline, organized: 95 MB on the wire, under max_message_mb and max_points. A plane is not
+    // the part, so the answer is a refusal of the pose — not a limit.
+    let inline = proto::PointCloud {
+        source: Some(proto::point_cloud::Source::Points(proto::PackedPoints {
+            xyz: xyz.clone(),
+            width: w,
+            ..Default::default()
+        })),
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let (k, m) = code(
+        c.detect(proto::DetectRequest { workpiece: "cast-7".into(), scan: Some(inline), ..Default::default() }).await,
+    );
+    eprintln!("inline 7.9M capture: {k:?} in {:.1} s: {m}", t.elapsed().as_secs_f64());
+    assert_eq!(k, Code::FailedPrecondition, "{m}");
+    // By path: the same capture as an organized PCD in the scan directory.
+    let scans = dir.join("scans");
+    std::fs::create_dir_all(&scans).unwrap();
+    let mut pcd = format!(
+        "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {w}\nHEIGHT {h}\nPOINTS {}\nDATA binary\n",
+        w * h
+    )
+    .into_bytes();
+    pcd.extend(xyz.iter().flat_map(|v| v.to_le_bytes()));
+    std::fs::write(scans.join("capture.pcd"), pcd).unwrap();
+    let (k, m) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(path_cloud("capture.pcd")),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(k, Code::FailedPrecondition, "{m}");
+    server.stop().await;
+}

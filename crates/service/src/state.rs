@@ -155,7 +155,20 @@ impl State {
             max_points: Some(max),
             scan: (!c.scan.trim().is_empty()).then(|| c.scan.clone()),
         };
-        let loaded = |l: grindvis_io::LoadedCloud| (l.cloud, l.grid, l.intensity);
+        let loaded = |l: grindvis_io::LoadedCloud| {
+            if let Some(s) = &l.scan {
+                let pose = s.pose.map(|p| format!("{:.3?}", grindvis_core::math::iso_to_row_major(&p)));
+                tracing::info!(
+                    field,
+                    scan = s.index,
+                    name = s.name.as_deref().unwrap_or(""),
+                    scans = s.scans,
+                    pose = pose.as_deref().unwrap_or("none"),
+                    "E57 scan read in its own (scanner) frame; its pose in the file is not applied"
+                );
+            }
+            (l.cloud, l.grid, l.intensity)
+        };
         let (mut cloud, grid, confidence) = match c.source {
             Some(Source::Points(p)) => {
                 if p.xyz.len() / 3 > max {
