@@ -144,6 +144,24 @@ fn jacobians(
     (0..configs.len()).map(|g| DMatrix::from_fn(3, kept.len(), |r, c| j[(3 * g + r, kept[c])] / scale[c])).collect()
 }
 
+/// A finished fit as the design functions read it: the solution, its parameter layout and
+/// estimated columns, the observations it was fitted on (with their joint readings in
+/// radians) and its information.
+pub(crate) struct Fitted<'a> {
+    /// The solution.
+    pub state: &'a State,
+    /// The parameter columns.
+    pub layout: &'a Layout,
+    /// The estimated columns.
+    pub kept: &'a [usize],
+    /// The observations of the fit.
+    pub obs: &'a [Observation],
+    /// Their joint readings, radians.
+    pub q: &'a [Vec<f64>],
+    /// The fit's information.
+    pub info: &'a Information,
+}
+
 /// The working volume with the unit-scaled Jacobians of its grid configurations at the fit.
 pub(crate) struct Grid {
     vol: Volume,
@@ -151,18 +169,10 @@ pub(crate) struct Grid {
 }
 
 impl Grid {
-    /// The grid of the fit `state` over `working` (or the observations' span).
-    pub fn new(
-        state: &State,
-        layout: &Layout,
-        kept: &[usize],
-        obs: &[Observation],
-        q: &[Vec<f64>],
-        info: &Information,
-        working: Option<&[[f64; 2]]>,
-    ) -> Option<Self> {
-        let vol = Volume::new(layout, q, obs, working)?;
-        let jg = jacobians(state, layout, kept, &info.scale, &vol.configs, &vol.point);
+    /// The grid of the fit over `working` (or the observations' span).
+    pub fn new(f: &Fitted, working: Option<&[[f64; 2]]>) -> Option<Self> {
+        let vol = Volume::new(f.layout, f.q, f.obs, working)?;
+        let jg = jacobians(f.state, f.layout, f.kept, &f.info.scale, &vol.configs, &vol.point);
         (!jg.is_empty()).then_some(Self { vol, jg })
     }
 }
@@ -200,15 +210,8 @@ const WEAK_TERM: f64 = 0.25;
 /// The weakest parameter combinations of the fit: the right singular vectors of the
 /// unit-scaled data Jacobian with the smallest singular values, each with what its
 /// posterior uncertainty does to positions over the working volume.
-pub(crate) fn weak_directions(
-    state: &State,
-    layout: &Layout,
-    kept: &[usize],
-    obs: &[Observation],
-    q: &[Vec<f64>],
-    info: &Information,
-    grid: &Grid,
-) -> Vec<WeakDirection> {
+pub(crate) fn weak_directions(f: &Fitted, grid: &Grid) -> Vec<WeakDirection> {
+    let Fitted { state, layout, kept, obs, q, info } = *f;
     let Some(j) = evaluate(state, layout, obs, q, true).1 else { return Vec::new() };
     let js = DMatrix::from_fn(j.nrows(), kept.len(), |r, c| j[(r, kept[c])] / info.scale[c]);
     let svd = js.svd(false, true);
@@ -414,19 +417,14 @@ fn candidates(model: &RobotModel, state: &State, obs: &[Observation], q: &[Vec<f
 /// Suggests `count` poses that most reduce the predicted max error (G-optimal design,
 /// greedy over the candidate set: each pick minimises the largest parameter-induced error
 /// variance over the working volume, by a rank-3 update of the fit's information).
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn suggest(
     model: &RobotModel,
-    state: &State,
-    layout: &Layout,
-    kept: &[usize],
-    obs: &[Observation],
-    q: &[Vec<f64>],
-    info: &Information,
+    f: &Fitted,
     grid: &Grid,
     count: usize,
     warnings: &mut Vec<String>,
 ) -> Vec<SuggestedPose> {
+    let Fitted { state, layout, kept, obs, q, info } = *f;
     let (vol, jg) = (&grid.vol, &grid.jg);
     if layout.joints < 3 {
         warnings.push("no poses suggested: the scanner rides on fewer than three joints".into());

@@ -175,17 +175,13 @@ pub fn calibrate(
         None
     };
     let info = Information::new(&j_in, &r_in, &kept, fit_prior.as_ref());
-    let grid = design::Grid::new(&state, &layout, &kept, &in_obs, &in_q, &info, opts.working_volume.as_deref());
+    let fitted = design::Fitted { state: &state, layout: &layout, kept: &kept, obs: &in_obs, q: &in_q, info: &info };
+    let grid = design::Grid::new(&fitted, opts.working_volume.as_deref());
     let predicted = grid.as_ref().and_then(|g| design::predict(g, &info));
-    let weak_directions = grid
-        .as_ref()
-        .map_or_else(Vec::new, |g| design::weak_directions(&state, &layout, &kept, &in_obs, &in_q, &info, g));
+    let weak_directions = grid.as_ref().map_or_else(Vec::new, |g| design::weak_directions(&fitted, g));
     design::warn(predicted.as_ref(), &weak_directions, cross_validation.as_ref(), &mut warnings);
     let suggested_poses = match &grid {
-        Some(g) if opts.suggest_poses > 0 => {
-            let n = opts.suggest_poses;
-            design::suggest(model, &state, &layout, &kept, &in_obs, &in_q, &info, g, n, &mut warnings)
-        }
+        Some(g) if opts.suggest_poses > 0 => design::suggest(model, &fitted, g, opts.suggest_poses, &mut warnings),
         _ => Vec::new(),
     };
     let fit_stats = ResidualStats::of(&inliers.iter().map(|&i| residuals[i]).collect::<Vec<_>>());
