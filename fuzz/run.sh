@@ -4,7 +4,7 @@
 # directory), then the stable replay test. Without a nightly toolchain the libFuzzer part is
 # skipped (said so) and only the replay test runs.
 #
-#   bash fuzz/run.sh                 # 6 targets x 20 s + replay test
+#   bash fuzz/run.sh                 # 7 targets x 20 s + replay test
 #   FUZZ_SECONDS=180 bash fuzz/run.sh
 #   FUZZ_TARGETS="ply pcd" bash fuzz/run.sh
 #
@@ -16,7 +16,7 @@ cd "$(dirname "$0")/.."
 
 export CARGO_TERM_COLOR=never
 seconds=${FUZZ_SECONDS:-20}
-read -r -a targets <<<"${FUZZ_TARGETS:-ply pcd xyz detect_request calibrate_request sample}"
+read -r -a targets <<<"${FUZZ_TARGETS:-ply pcd xyz e57 detect_request calibrate_request sample}"
 start=$(date +%s)
 failed=()
 fuzz_summary=""

@@ -16,15 +16,16 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
-use grindvis_io::{read_bytes, CloudFormat};
+use grindvis_io::CloudFormat;
 
 type Body = fn(&[u8]);
 
 /// Target name, body, mutations per input file.
-const TARGETS: [(&str, Body, usize); 6] = [
+const TARGETS: [(&str, Body, usize); 7] = [
     ("ply", bodies::ply, 300),
     ("pcd", bodies::pcd, 300),
     ("xyz", bodies::xyz, 300),
+    ("e57", bodies::e57, 300),
     ("detect_request", bodies::detect_request, 300),
     ("calibrate_request", bodies::calibrate_request, 300),
     ("sample", bodies::sample, 300),
@@ -214,6 +215,11 @@ fn xyz_never_panics() {
 }
 
 #[test]
+fn e57_never_panics() {
+    replay("e57");
+}
+
+#[test]
 fn detect_request_never_panics() {
     replay("detect_request");
 }
@@ -247,10 +253,15 @@ fn write_seed_corpus() {
                 "ply" => Some(CloudFormat::Ply),
                 "pcd" => Some(CloudFormat::Pcd),
                 "xyz" => Some(CloudFormat::Xyz),
+                "e57" => Some(CloudFormat::E57),
                 _ => None,
             };
             if let Some(f) = format {
-                let got = read_bytes(&bytes, Some(f)).unwrap_or_else(|e| panic!("{target}/{name}: {e}"));
+                // A multi-scan E57 seed is checked by its first scan.
+                let opts =
+                    grindvis_io::ReadOptions { scan: (target == "e57").then(|| "0".into()), ..Default::default() };
+                let got = grindvis_io::read_bytes_with(&bytes, Some(f), &opts)
+                    .unwrap_or_else(|e| panic!("{target}/{name}: {e}"));
                 eprintln!("{target}/{name}: {} points, normals {}", got.cloud.len(), got.cloud.normals.is_some());
             }
             if target == "calibrate_request" {
@@ -592,10 +603,26 @@ mod seeds {
             ("ply", ply()),
             ("pcd", pcd()),
             ("xyz", xyz()),
+            ("e57", e57()),
             ("detect_request", detect_request()),
             ("calibrate_request", calibrate_request()),
             ("sample", sample()),
         ]
+    }
+
+    /// A small organized E57 scan (with holes), one without a grid, and the same as two named
+    /// scans in one file.
+    fn e57() -> Files {
+        use grindvis_core::cloud::organized::PixelGrid;
+        let c = cloud(12, false);
+        let grid = PixelGrid::new(4, 4, vec![0, 1, 2, 3, 5, 6, 7, 8, 9, 11, 12, 14]).unwrap();
+        let write = |c: &PointCloud, g: Option<&PixelGrid>| {
+            let mut buf = std::io::Cursor::new(Vec::new());
+            grindvis_io::write_e57(&mut buf, c, g, "seed").unwrap();
+            buf.into_inner()
+        };
+        let two = std::fs::read(super::root().join("tests/data/e57/two_scans.e57")).unwrap();
+        vec![("organized.e57", write(&c, Some(&grid))), ("plain.e57", write(&c, None)), ("two_scans.e57", two)]
     }
 
     /// Mesh samples of a small box in each format, and a PLY mesh with a polygon.

@@ -58,6 +58,25 @@ pub fn xyz(data: &[u8]) {
     cloud_file(data, CloudFormat::Xyz);
 }
 
+/// An E57 file: when a scan parses it satisfies the reader's contract (a grid has one pixel
+/// per point, inside the image; one intensity per point) and survives the PLY round trip;
+/// a file with several scans is read by index too.
+pub fn e57(data: &[u8]) {
+    cloud_file(data, CloudFormat::E57);
+    for scan in ["0", "1"] {
+        let opts = grindvis_io::ReadOptions { max_points: Some(1 << 20), scan: Some(scan.into()) };
+        let Ok(l) = grindvis_io::read_bytes_with(data, Some(CloudFormat::E57), &opts) else { continue };
+        check_cloud(&l.cloud);
+        if let Some(g) = &l.grid {
+            assert_eq!(g.pixel.len(), l.cloud.len(), "one pixel per point");
+            assert!(g.pixel.iter().all(|&p| u64::from(p) < u64::from(g.width) * u64::from(g.height)));
+        }
+        if let Some(i) = &l.intensity {
+            assert_eq!(i.len(), l.cloud.len(), "one intensity per point");
+        }
+    }
+}
+
 /// Parses `data` as `format`; when it parses, the result satisfies the reader's contract
 /// and survives a binary PLY round trip unchanged.
 fn cloud_file(data: &[u8], format: CloudFormat) {
