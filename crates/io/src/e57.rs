@@ -14,7 +14,7 @@ use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
 use crate::{CloudFormat, CloudIoError, LoadedCloud};
 
-/// What [`read`] says about the scan it read.
+/// What the E57 reader says about the scan it read (in [`crate::LoadedCloud::scan`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct E57Scan {
     /// Index of the scan in the file.

@@ -1,6 +1,7 @@
 //! Accurate calibration (paper sec. 3.7 step 1–2): identifiability analysis of the detection
 //! error model, the paper's single truncated-SVD step (eq. 18), and the default iterated
-//! Levenberg–Marquardt on the full nonlinear kinematics.
+//! Levenberg–Marquardt on the full nonlinear kinematics, with per-observation weights and
+//! the deviation prior as extra residual rows (the robust MAP fit of `robust.rs`).
 
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
@@ -121,8 +122,12 @@ pub struct CalibrationReport {
 ///
 /// Steps: validate; coarse `⁴ₛT` (three-point eq. 8 when `coarseIndices` are given, else the
 /// least-squares fit); the identifiable parameter set from the column-scaled Jacobian of
-/// eq. 16 at the coarse start; then the chosen solver; residual statistics, parameter
-/// standard deviations and leave-one-position-out cross-validation.
+/// eq. 16 at the coarse start; then the chosen solver — for the iterative method the robust
+/// fit of [`super::robust`] (M-estimator, drop of gross observations, MAP with the robot
+/// model's deviation prior); residual statistics, parameter standard deviations (from the
+/// posterior covariance) and leave-one-position-out cross-validation over the kept
+/// observations; the predicted error over the working volume, the weak directions and, on
+/// request, the suggested poses ([`super::design`]).
 pub fn calibrate(
     model: &RobotModel,
     obs: &[Observation],
