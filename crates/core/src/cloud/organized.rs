@@ -20,15 +20,22 @@ pub struct PixelGrid {
     pub pixel: Vec<u32>,
 }
 
+/// Most pixels per point a grid may have: a camera view with a small part in it is a tenth
+/// full; beyond this the grid's tables (a byte and a `u32` per pixel) dwarf the cloud.
+pub const MAX_PIXELS_PER_POINT: u64 = 64;
+
 /// Marks a pixel without a point in [`PixelGrid::lookup`].
 const HOLE: u32 = u32::MAX;
 
 impl PixelGrid {
     /// A grid of `width × height` pixels; `None` when a pixel index is out of range, two
-    /// points share a pixel, or the image has more pixels than a `u32` counts.
+    /// points share a pixel, the image has more pixels than a `u32` counts, or it is so
+    /// sparse ([`MAX_PIXELS_PER_POINT`]) that its per-pixel tables would cost far more
+    /// memory than the points (such a file is read as a plain list of points).
     pub fn new(width: u32, height: u32, pixel: Vec<u32>) -> Option<Self> {
         let n = u64::from(width) * u64::from(height);
-        if n == 0 || n >= u64::from(HOLE) || pixel.iter().any(|&p| u64::from(p) >= n) {
+        let sparse = n > (MAX_PIXELS_PER_POINT * pixel.len() as u64).max(1 << 20);
+        if n == 0 || n >= u64::from(HOLE) || sparse || pixel.iter().any(|&p| u64::from(p) >= n) {
             return None;
         }
         let mut seen = vec![false; n as usize];
@@ -239,6 +246,9 @@ mod tests {
         assert!(PixelGrid::new(2, 2, vec![0, 4]).is_none(), "out of range");
         assert!(PixelGrid::new(2, 2, vec![1, 1]).is_none(), "two points on one pixel");
         assert!(PixelGrid::new(0, 2, vec![]).is_none());
+        // Two points in a 60 000 × 60 000 image would need 3.6 GB of tables: no grid.
+        assert!(PixelGrid::new(60_000, 60_000, vec![0, 1]).is_none(), "too sparse");
+        assert!(PixelGrid::new(1024, 1024, vec![0, 1]).is_some(), "a small image may be sparse");
     }
 
     #[test]
