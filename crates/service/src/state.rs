@@ -22,7 +22,7 @@ use crate::{compute, metrics, proto, ServeError};
 /// too, with the defaults.
 pub fn clean_capture(
     cloud: &mut PointCloud,
-    grid: Option<PixelGrid>,
+    mut grid: Option<PixelGrid>,
     confidence: Option<&[f32]>,
     config: &ServiceConfig,
 ) -> organized::Cleaned {
@@ -31,21 +31,7 @@ pub fn clean_capture(
         min_confidence: config.min_confidence as f32,
         viewpoint: [0.0; 3],
     };
-    match grid {
-        Some(mut g) => organized::clean(cloud, &mut g, confidence, &params),
-        None => {
-            // Without a grid only the confidence applies.
-            let mut removed = organized::Cleaned::default();
-            if let Some(conf) = confidence.filter(|c| c.len() == cloud.len() && params.min_confidence > 0.0) {
-                let keep: Vec<usize> = (0..conf.len()).filter(|&i| conf[i] >= params.min_confidence).collect();
-                removed.low_confidence = cloud.len() - keep.len();
-                if removed.low_confidence > 0 {
-                    *cloud = cloud.select(&keep);
-                }
-            }
-            removed
-        }
-    }
+    organized::clean(cloud, grid.as_mut(), confidence, &params)
 }
 
 /// Everything the handlers share.

@@ -186,12 +186,12 @@ pub struct Cleaned {
     pub mixed: usize,
 }
 
-/// Drops the low-confidence points (when `confidence` has one value per point), then the
-/// mixed pixels of what remains; the grid loses the same pixels. Normals and curvature, if
-/// the cloud has them, follow the points.
+/// Drops the low-confidence points (when `confidence` has one value per point), then, for an
+/// organized capture (`grid`), the mixed pixels of what remains; the grid loses the same
+/// pixels. Normals and curvature, if the cloud has them, follow the points.
 pub fn clean(
     cloud: &mut super::PointCloud,
-    grid: &mut PixelGrid,
+    mut grid: Option<&mut PixelGrid>,
     confidence: Option<&[f32]>,
     p: &CleanParams,
 ) -> Cleaned {
@@ -200,24 +200,26 @@ pub fn clean(
         let keep: Vec<bool> = conf.iter().map(|&c| c >= p.min_confidence).collect();
         out.low_confidence = keep.iter().filter(|&&k| !k).count();
         if out.low_confidence > 0 {
-            retain(cloud, grid, &keep);
+            retain(cloud, grid.as_deref_mut(), &keep);
         }
     }
-    if p.mixed_pixel_angle_deg > 0.0 {
-        let mixed = mixed_pixels(&cloud.points, grid, p.viewpoint, p.mixed_pixel_angle_deg);
+    if let Some(g) = grid.filter(|_| p.mixed_pixel_angle_deg > 0.0) {
+        let mixed = mixed_pixels(&cloud.points, g, p.viewpoint, p.mixed_pixel_angle_deg);
         out.mixed = mixed.iter().filter(|&&m| m).count();
         if out.mixed > 0 {
             let keep: Vec<bool> = mixed.iter().map(|&m| !m).collect();
-            retain(cloud, grid, &keep);
+            retain(cloud, Some(g), &keep);
         }
     }
     out
 }
 
-fn retain(cloud: &mut super::PointCloud, grid: &mut PixelGrid, keep: &[bool]) {
+fn retain(cloud: &mut super::PointCloud, grid: Option<&mut PixelGrid>, keep: &[bool]) {
     let idx: Vec<usize> = (0..keep.len()).filter(|&i| keep[i]).collect();
     *cloud = cloud.select(&idx);
-    grid.retain(keep);
+    if let Some(g) = grid {
+        g.retain(keep);
+    }
 }
 
 #[cfg(test)]
@@ -238,6 +240,22 @@ mod tests {
             }
         }
         (pts, PixelGrid::new(w, h, pix).expect("grid"))
+    }
+
+    #[test]
+    fn clean_drops_low_confidence_with_or_without_a_grid_and_keeps_the_grid_in_step() {
+        let (pts, grid) = capture(4, 3, |_, _| Some(400.0));
+        let conf: Vec<f32> = (0..12).map(|i| if i % 3 == 0 { 0.1 } else { 0.9 }).collect();
+        let p = CleanParams { mixed_pixel_angle_deg: 15.0, min_confidence: 0.5, viewpoint: [0.0; 3] };
+        let mut cloud = crate::cloud::PointCloud::from_points(pts.clone());
+        let mut g = grid.clone();
+        let out = clean(&mut cloud, Some(&mut g), Some(&conf), &p);
+        assert_eq!(out, Cleaned { low_confidence: 4, mixed: 0 });
+        assert_eq!(g.pixel, vec![1, 2, 4, 5, 7, 8, 10, 11]);
+        assert_eq!(cloud.points[0], pts[1]);
+        let mut plain = crate::cloud::PointCloud::from_points(pts);
+        assert_eq!(clean(&mut plain, None, Some(&conf), &p), out);
+        assert_eq!(plain, cloud);
     }
 
     #[test]

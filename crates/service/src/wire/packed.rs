@@ -213,16 +213,29 @@ impl PackedPoints {
                 format!("is {width} but the {n} points are not whole rows of it (row-major, NaN for holes)"),
             ));
         }
-        let confidence = self.confidence.clone();
-        let pts = triples(self.xyz.clone());
-        let nrm = (!self.normals.is_empty()).then(|| triples(self.normals.clone()));
+        // The decoded arrays become the cloud's, filtered in place (an 8M-point capture is
+        // 95 MB: no copy of it).
+        let PackedPoints { xyz, normals, confidence, .. } = self;
+        let mut pts = triples(xyz);
+        let mut nrm = (!normals.is_empty()).then(|| triples(normals));
         let keep: Vec<usize> =
             (0..n).filter(|&i| finite(&pts[i]) && nrm.as_ref().is_none_or(|v| finite(&v[i]))).collect();
+        if keep.len() < n {
+            let mut mask = vec![false; n];
+            keep.iter().for_each(|&i| mask[i] = true);
+            let retain = |v: &mut Vec<[f32; 3]>| {
+                let mut k = mask.iter();
+                v.retain(|_| k.next().copied().unwrap_or(false));
+            };
+            retain(&mut pts);
+            if let Some(v) = nrm.as_mut() {
+                retain(v);
+            }
+        }
         let cloud = match nrm {
             Some(v) => PointCloud::with_normals(pts, v),
             None => PointCloud::from_points(pts),
-        }
-        .select(&keep);
+        };
         let conf = (!confidence.is_empty()).then(|| keep.iter().map(|&i| confidence[i]).collect());
         let grid = if width > 0 {
             let pixel = keep.iter().map(|&i| i as u32).collect();
