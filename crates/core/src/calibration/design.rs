@@ -158,6 +158,8 @@ pub(crate) struct Fitted<'a> {
     pub obs: &'a [Observation],
     /// Their joint readings, radians.
     pub q: &'a [Vec<f64>],
+    /// The Jacobian of the fit's observations at the solution (all columns).
+    pub jacobian: &'a DMatrix<f64>,
     /// The fit's information.
     pub info: &'a Information,
 }
@@ -211,8 +213,7 @@ const WEAK_TERM: f64 = 0.25;
 /// unit-scaled data Jacobian with the smallest singular values, each with what its
 /// posterior uncertainty does to positions over the working volume.
 pub(crate) fn weak_directions(f: &Fitted, grid: &Grid) -> Vec<WeakDirection> {
-    let Fitted { state, layout, kept, obs, q, info } = *f;
-    let Some(j) = evaluate(state, layout, obs, q, true).1 else { return Vec::new() };
+    let Fitted { layout, kept, jacobian: j, info, .. } = *f;
     let js = DMatrix::from_fn(j.nrows(), kept.len(), |r, c| j[(r, kept[c])] / info.scale[c]);
     let svd = js.svd(false, true);
     let Some(vt) = svd.v_t else { return Vec::new() };
@@ -424,7 +425,7 @@ pub(crate) fn suggest(
     count: usize,
     warnings: &mut Vec<String>,
 ) -> Vec<SuggestedPose> {
-    let Fitted { state, layout, kept, obs, q, info } = *f;
+    let Fitted { state, layout, kept, obs, q, info, .. } = *f;
     let (vol, jg) = (&grid.vol, &grid.jg);
     if layout.joints < 3 {
         warnings.push("no poses suggested: the scanner rides on fewer than three joints".into());

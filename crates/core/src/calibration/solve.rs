@@ -169,7 +169,8 @@ pub fn calibrate(
     let (r_in, j_in) = evaluate(&state, &layout, &in_obs, &in_q, true);
     let j_in = j_in.ok_or(CalibrationError::Diverged(Divergence::NoJacobian))?;
     ident.report.condition_number = condition_number(&j_in, &kept);
-    let estimates = estimates(&start, &state, &layout, &kept, &j_in, &r_in, fit_prior.as_ref());
+    let info = Information::new(&j_in, &r_in, &kept, fit_prior.as_ref());
+    let estimates = estimates(&start, &state, &layout, &kept, &info);
     // The iterative solver converges to the training set's optimum from anywhere near it, so
     // its refits start warm from the full solution; the paper's single step must start where
     // it did.
@@ -179,8 +180,15 @@ pub fn calibrate(
     } else {
         None
     };
-    let info = Information::new(&j_in, &r_in, &kept, fit_prior.as_ref());
-    let fitted = design::Fitted { state: &state, layout: &layout, kept: &kept, obs: &in_obs, q: &in_q, info: &info };
+    let fitted = design::Fitted {
+        state: &state,
+        layout: &layout,
+        kept: &kept,
+        obs: &in_obs,
+        q: &in_q,
+        jacobian: &j_in,
+        info: &info,
+    };
     let grid = design::Grid::new(&fitted, opts.working_volume.as_deref());
     let predicted = grid.as_ref().and_then(|g| design::predict(g, &info));
     let weak_directions = grid.as_ref().map_or_else(Vec::new, |g| design::weak_directions(&fitted, g));
@@ -706,9 +714,7 @@ fn estimates(
     state: &State,
     layout: &Layout,
     kept: &[usize],
-    j: &DMatrix<f64>,
-    r: &DVector<f64>,
-    prior: Option<&ScaledPrior>,
+    info: &Information,
 ) -> Vec<ParameterEstimate> {
     let mut values = vec![0.0; layout.len()];
     let he = state.mount_from_scanner * start.mount_from_scanner.inverse();
@@ -721,7 +727,7 @@ fn estimates(
             values[layout.mdh(jn + 1, k)] = p[k] - p0[k];
         }
     }
-    let cov = Information::new(j, r, kept, prior).covariance();
+    let cov = info.covariance();
     kept.iter()
         .enumerate()
         .map(|(c, &col)| {
