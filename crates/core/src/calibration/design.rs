@@ -441,10 +441,16 @@ pub(crate) fn suggest(
     let mut normal = info.normal.clone();
     let mut taken = vec![false; cands.len()];
     let mut out = Vec::new();
+    // The grid's Jacobians stacked (3 rows per configuration): one product per candidate
+    // instead of one small matrix per grid point.
+    let k = kept.len();
+    let j_stack = DMatrix::from_fn(3 * jg.len(), k, |r, c| jg[r / 3][(r % 3, c)]);
     for _ in 0..count.min(cands.len()) {
         let Some(inv) = normal.clone().try_inverse() else { break };
-        let g: Vec<DMatrix<f64>> = jg.iter().map(|j| j * &inv).collect();
-        let base: Vec<f64> = g.iter().zip(jg.iter()).map(|(gj, j)| gj.component_mul(j).sum()).collect();
+        let g = &j_stack * &inv;
+        // tr(J N⁻¹ Jᵀ) per grid point: the sum of the products of its three rows of G and J.
+        let prod = g.component_mul(&j_stack);
+        let base: Vec<f64> = (0..jg.len()).map(|p| prod.rows(3 * p, 3).sum()).collect();
         // Woodbury: tr(J (N + CᵀC)⁻¹ Jᵀ) = tr(J N⁻¹ Jᵀ) − tr(B (I + C N⁻¹ Cᵀ)⁻¹ Bᵀ), B = J N⁻¹ Cᵀ.
         let worst: Vec<f64> = jc
             .par_iter()
@@ -456,10 +462,11 @@ pub(crate) fn suggest(
                 let ct = c.transpose();
                 let inner = Matrix3::identity() + to3(&(c * &inv * &ct));
                 let Some(inner_inv) = inner.try_inverse() else { return f64::INFINITY };
-                g.iter()
-                    .zip(&base)
-                    .map(|(gj, b)| {
-                        let bm = to3(&(gj * &ct));
+                let b_all = &g * &ct;
+                base.iter()
+                    .enumerate()
+                    .map(|(p, b)| {
+                        let bm: Matrix3<f64> = b_all.fixed_view::<3, 3>(3 * p, 0).into_owned();
                         b - (bm * inner_inv * bm.transpose()).trace()
                     })
                     .fold(0.0, f64::max)
