@@ -2,7 +2,7 @@
 //! with its ground truth, for trying the service from outside Rust:
 //!
 //! ```sh
-//! cargo run --release --example write_scene -- DIR [--seed N]
+//! cargo run --release --example write_scene -- DIR [--seed N] [--spacing MM]
 //! ```
 //!
 //! Creates `DIR` if needed and writes
@@ -13,7 +13,8 @@
 //!   the true pose mapping sample coordinates into the scanner frame and each ridge's crest
 //!   polyline in the scanner frame (mm).
 //!
-//! The seed defaults to 7. Point `grindvis serve --scan-dir DIR` at the directory and the
+//! The seed defaults to 7; the scan's point spacing to the generator's (0.4 mm, ~75k points;
+//! 0.085 mm gives ~1.5M). Point `grindvis serve --scan-dir DIR` at the directory and the
 //! clouds can be referenced as `path: "sample.ply"` / `path: "scan.ply"`.
 
 use std::path::PathBuf;
@@ -22,7 +23,7 @@ use anyhow::{bail, Context};
 use grindvis_core::math::iso_to_row_major;
 use grindvis_synth::{builtin_part, generate, SceneParams};
 
-const USAGE: &str = "usage: write_scene DIR [--seed N]";
+const USAGE: &str = "usage: write_scene DIR [--seed N] [--spacing MM]";
 
 #[derive(serde::Serialize)]
 #[serde(rename_all = "camelCase")]
@@ -31,15 +32,24 @@ struct Truth {
     crests: Vec<Vec<[f64; 3]>>,
 }
 
-fn parse_args() -> anyhow::Result<(PathBuf, u64)> {
+fn parse_args() -> anyhow::Result<(PathBuf, u64, Option<f64>)> {
     let mut dir = None;
     let mut seed = 7;
+    let mut spacing = None;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--seed" => {
                 let value = args.next().context("--seed needs a value")?;
                 seed = value.parse().with_context(|| format!("--seed {value:?} is not an unsigned integer"))?;
+            }
+            "--spacing" => {
+                let value = args.next().context("--spacing needs a value")?;
+                let mm: f64 = value.parse().with_context(|| format!("--spacing {value:?} is not a number"))?;
+                if !(mm.is_finite() && mm >= 0.02) {
+                    bail!("--spacing {mm}: give at least 0.02 mm");
+                }
+                spacing = Some(mm);
             }
             "-h" | "--help" => {
                 println!("{USAGE}");
@@ -51,14 +61,18 @@ fn parse_args() -> anyhow::Result<(PathBuf, u64)> {
         }
     }
     let dir = dir.with_context(|| format!("missing DIR\n{USAGE}"))?;
-    Ok((dir, seed))
+    Ok((dir, seed, spacing))
 }
 
 fn main() -> anyhow::Result<()> {
-    let (dir, seed) = parse_args()?;
+    let (dir, seed, spacing) = parse_args()?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
 
-    let scene = generate(&builtin_part(), &SceneParams::with_seed(seed));
+    let mut params = SceneParams::with_seed(seed);
+    if let Some(mm) = spacing {
+        params.spacing_mm = mm;
+    }
+    let scene = generate(&builtin_part(), &params);
     if scene.ridges.is_empty() {
         bail!("seed {seed}: no ridge could be placed on the part; try another seed");
     }

@@ -96,7 +96,44 @@ fn detect_writes_a_detect_response_that_parses_back() {
             .fold(0.0, f32::max);
         assert!(err < 1e-3, "{f}: {err} mm");
     }
+    // The offline page holds this Detect: its paths as the JSON answer gives them.
+    let view = inlined_view(&export.join("view.html"));
+    assert_eq!(view["verdict"], "accepted");
+    assert_eq!(view["paths"].as_array().unwrap().len(), resp.targets.len());
+    assert_eq!(view["paths"][0]["path"].as_array().unwrap().len(), resp.targets[0].path.len());
+    assert_eq!(view["scan"]["total"].as_u64(), Some(scene.scan.len() as u64));
+    assert!(view["scan"]["deviationUm"].is_string() && view["sample"]["count"].as_u64() > Some(1000));
+
+    // A refused Detect (a gate no scan passes) exits 3 and exports the refused pose to see why.
+    let strict = dir.join("strict.json");
+    std::fs::write(&strict, r#"{"minFitness": 0.999}"#).unwrap();
+    let refused = dir.join("refused");
+    let st = bin()
+        .args(["detect", "--sample"])
+        .arg(&sample)
+        .arg("--scan")
+        .arg(&scan)
+        .arg("--params")
+        .arg(&strict)
+        .arg("--export-dir")
+        .arg(&refused)
+        .output()
+        .unwrap();
+    assert_eq!(st.status.code(), Some(3), "stderr: {}", String::from_utf8_lossy(&st.stderr));
+    let view = inlined_view(&refused.join("view.html"));
+    assert_eq!(view["verdict"], "refused");
+    assert!(view["message"].as_str().unwrap().contains("0.999"), "{}", view["message"]);
+    assert!(view["registration"]["fitness"].as_f64().unwrap() > 0.9);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The Detect view inlined in an offline `view.html`.
+fn inlined_view(path: &Path) -> serde_json::Value {
+    let html = std::fs::read_to_string(path).unwrap();
+    let open = r#"<script id="grindvis-view" type="application/json">"#;
+    let start = html.find(open).expect("the view's script element") + open.len();
+    let end = start + html[start..].find("</script>").unwrap();
+    serde_json::from_str(&html[start..end]).unwrap()
 }
 
 #[test]

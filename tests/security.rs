@@ -13,6 +13,8 @@ use rcgen::{BasicConstraints, Certificate, CertificateParams, IsCa, KeyPair};
 use tonic::transport::{Channel, ClientTlsConfig, Identity};
 use tonic::Code;
 
+mod http;
+
 struct Ca {
     cert: Certificate,
     key: KeyPair,
@@ -132,6 +134,77 @@ async fn mtls_and_roles() {
         };
         assert!(refused, "{name} must be refused");
     }
+    let _ = tx.send(());
+    server.await.unwrap().unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The HTTP listener (the commissioning page and its API) speaks TLS with the gRPC port's
+/// certificate, asks for the client certificate under mutual TLS, and keeps the API behind
+/// the tokens; plain HTTP gets no answer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_over_tls_needs_the_client_certificate_and_a_token() {
+    use tokio_rustls::rustls;
+    use tokio_rustls::rustls::pki_types::pem::PemObject;
+    use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer, ServerName};
+    let dir = std::env::temp_dir().join(format!("grindvis-page-tls-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let good_ca = ca();
+    let (server_cert, server_key) = leaf(&good_ca, &["localhost"]);
+    let client_id = leaf(&good_ca, &["commissioning-laptop"]);
+    let tokens = format!("[[token]]\nname = \"page\"\nrole = \"operator\"\ntoken = \"{OPERATOR}\"\n");
+    let config = ServiceConfig {
+        data_dir: dir.join("data"),
+        metrics_listen: None,
+        compute_threads: 2,
+        tls_cert: Some(write(&dir, "server.pem", &server_cert)),
+        tls_key: Some(write(&dir, "server.key", &server_key)),
+        tls_client_ca: Some(write(&dir, "ca.pem", &good_ca.cert.pem())),
+        tokens_file: Some(write(&dir, "tokens.toml", &tokens)),
+        ..ServiceConfig::default()
+    };
+    let (state, _) = State::open(config).unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(grindvis_service::page::serve_http(Arc::new(state), listener, async {
+        let _ = rx.await;
+    }));
+
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let mut roots = rustls::RootCertStore::empty();
+    roots.add(CertificateDer::from(good_ca.cert.der().to_vec())).unwrap();
+    let builder = || {
+        rustls::ClientConfig::builder_with_provider(Arc::clone(&provider))
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_root_certificates(roots.clone())
+    };
+    let chain = vec![CertificateDer::from_pem_slice(client_id.0.as_bytes()).unwrap()];
+    let key = PrivateKeyDer::from_pem_slice(client_id.1.as_bytes()).unwrap();
+    let with_cert = Arc::new(builder().with_client_auth_cert(chain, key).unwrap());
+    let without_cert = Arc::new(builder().with_no_client_auth());
+    let get = |cfg: Arc<rustls::ClientConfig>, path: &'static str, token: Option<&'static str>| async move {
+        let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let name = ServerName::try_from("localhost").unwrap();
+        match tokio_rustls::TlsConnector::from(cfg).connect(name, tcp).await {
+            Ok(tls) => http::http_get_on(tls, path, token).await,
+            Err(e) => (0, e.to_string(), Vec::new()),
+        }
+    };
+
+    let (status, _, body) = get(Arc::clone(&with_cert), "/api/state", Some(OPERATOR)).await;
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let s: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!((s["tls"].as_bool(), s["auth"].as_bool()), (Some(true), Some(true)));
+    assert_eq!(get(Arc::clone(&with_cert), "/api/detects", None).await.0, 401, "no token, no data");
+    assert_eq!(get(Arc::clone(&with_cert), "/", None).await.0, 200, "the page itself is open");
+    let (status, why, _) = get(without_cert, "/api/state", Some(OPERATOR)).await;
+    assert_ne!(status, 200, "no client certificate must be refused ({why})");
+    let (status, head, _) = http::http_get(addr, "/api/state", Some(OPERATOR)).await;
+    assert_eq!(status, 0, "plain HTTP on the TLS listener gets no HTTP answer: {head}");
     let _ = tx.send(());
     server.await.unwrap().unwrap();
     std::fs::remove_dir_all(&dir).unwrap();

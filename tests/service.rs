@@ -18,6 +18,9 @@ use grindvis_synth::{builtin_part, generate, Scene, SceneParams};
 use tonic::transport::Channel;
 use tonic::Code;
 
+mod http;
+use http::http_get;
+
 struct Server {
     addr: SocketAddr,
     state: Arc<State>,
@@ -557,7 +560,6 @@ async fn reflection_lists_the_services() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_count_rpcs_by_method_and_code() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let dir = tmp("metrics");
     let server = Server::start(config(&dir)).await;
     let mut c = server.client().await;
@@ -565,16 +567,13 @@ async fn metrics_count_rpcs_by_method_and_code() {
     let _ = c.get_workpiece(proto::GetWorkpieceRequest { id: "absent".into() }).await;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let m = Arc::clone(&server.state.metrics);
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let h = tokio::spawn(grindvis_service::metrics::serve_metrics(listener, m, async {
+    let h = tokio::spawn(grindvis_service::page::serve_http(Arc::clone(&server.state), listener, async {
         let _ = rx.await;
     }));
-    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.unwrap();
-    let mut body = String::new();
-    s.read_to_string(&mut body).await.unwrap();
-    assert!(body.starts_with("HTTP/1.1 200"), "{body}");
+    let (status, _, body) = http_get(addr, "/metrics", None).await;
+    let body = String::from_utf8(body).unwrap();
+    assert_eq!(status, 200, "{body}");
     for want in [
         "grindvis_rpcs_total{method=\"ListWorkpieces\",code=\"Ok\"} 1",
         "grindvis_rpcs_total{method=\"GetWorkpiece\",code=\"NotFound\"} 1",
@@ -835,5 +834,190 @@ async fn a_7_9m_point_capture_passes_the_default_limits_inline_and_by_path() {
         .await,
     );
     assert_eq!(k, Code::FailedPrecondition, "{m}");
+    server.stop().await;
+}
+
+fn i16s(b64: &serde_json::Value) -> Vec<i16> {
+    use base64::Engine as _;
+    let b = base64::engine::general_purpose::STANDARD.decode(b64.as_str().unwrap()).unwrap();
+    b.chunks_exact(2).map(|c| i16::from_le_bytes([c[0], c[1]])).collect()
+}
+
+/// The commissioning page's API: the last Detects (accepted, refused, failed) with what
+/// they drew, checked against the RPCs' answers and the scan; the page itself open, its data
+/// behind the tokens.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_keeps_the_last_detects_behind_the_tokens() {
+    const ADMIN: &str = "admin-token-for-the-page-test";
+    const OPERATOR: &str = "operator-token-for-the-page";
+    let dir = tmp("page");
+    let tokens = dir.join("tokens.toml");
+    std::fs::write(
+        &tokens,
+        format!(
+            "[[token]]\nname = \"eng\"\nrole = \"admin\"\ntoken = \"{ADMIN}\"\n\
+             [[token]]\nname = \"page\"\nrole = \"operator\"\ntoken = \"{OPERATOR}\"\n"
+        ),
+    )
+    .unwrap();
+    let server =
+        Server::start(ServiceConfig { tokens_file: Some(tokens), page_history: 3, ..config(&dir.join("data")) }).await;
+    let ch = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut c = VisionServiceClient::with_interceptor(ch, |mut r: tonic::Request<()>| {
+        r.metadata_mut().insert("authorization", format!("Bearer {ADMIN}").parse().unwrap());
+        Ok(r)
+    })
+    .max_decoding_message_size(256 << 20)
+    .max_encoding_message_size(256 << 20);
+    let sc = scene(7);
+    c.put_workpiece(proto::PutWorkpieceRequest {
+        id: "cast-7".into(),
+        sample: Some(packed(&sc.sample)),
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    // 1: bad input (dropped from the history of three by the fourth), 2: accepted,
+    // 3: refused by a strict gate, 4: no such workpiece.
+    let (code1, _) = code(c.detect(proto::DetectRequest { scan: Some(packed(&sc.scan)), ..Default::default() }).await);
+    assert_eq!(code1, Code::InvalidArgument);
+    let accepted = c
+        .detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(packed(&sc.scan)),
+            return_deviation: true,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(!accepted.targets.is_empty());
+    let strict = proto::DetectParams { min_fitness: 0.999, ..Default::default() };
+    let (code3, refusal) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "cast-7".into(),
+            scan: Some(packed(&sc.scan)),
+            params: Some(strict),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(code3, Code::FailedPrecondition);
+    let (code4, _) = code(
+        c.detect(proto::DetectRequest {
+            workpiece: "absent".into(),
+            scan: Some(packed(&sc.scan)),
+            ..Default::default()
+        })
+        .await,
+    );
+    assert_eq!(code4, Code::NotFound);
+
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let h = tokio::spawn(grindvis_service::page::serve_http(Arc::clone(&server.state), listener, async {
+        let _ = rx.await;
+    }));
+
+    // The page holds no data and is open; the data needs a token.
+    let (status, head, body) = http_get(http, "/", None).await;
+    assert_eq!(status, 200);
+    assert!(head.to_ascii_lowercase().contains("content-type: text/html"), "{head}");
+    assert!(String::from_utf8_lossy(&body).contains(grindvis_service::page::VIEW_MARKER));
+    for (path, token) in [("/api/detects", None), ("/api/detects", Some("not-a-token-of-ours")), ("/api/state", None)] {
+        let (status, head, body) = http_get(http, path, token).await;
+        assert_eq!(status, 401, "{path} with {token:?}");
+        assert!(head.to_ascii_lowercase().contains("www-authenticate: bearer"), "{head}");
+        assert!(!String::from_utf8_lossy(&body).contains("\"id\""), "no data without a token");
+    }
+
+    let json = |b: &[u8]| serde_json::from_slice::<serde_json::Value>(b).unwrap();
+    let (status, _, body) = http_get(http, "/api/detects", Some(OPERATOR)).await;
+    assert_eq!(status, 200);
+    let list = json(&body);
+    let seen: Vec<(u64, &str, &str)> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| (d["id"].as_u64().unwrap(), d["verdict"].as_str().unwrap(), d["code"].as_str().unwrap()))
+        .collect();
+    assert_eq!(
+        seen,
+        vec![(4, "error", "NOT_FOUND"), (3, "refused", "FAILED_PRECONDITION"), (2, "accepted", "OK")],
+        "the last three, newest first"
+    );
+    assert_eq!(list[0]["workpiece"], "absent");
+    assert!(list[0]["caller"].as_str().unwrap().starts_with("eng@"));
+    assert_eq!(list[1]["message"], refusal.as_str(), "the refusal as the RPC said it");
+
+    // The accepted Detect: the paths as the RPC returned them, the scan points and their
+    // deviations as the RPC's map, within the quantisation.
+    let (status, _, body) = http_get(http, "/api/detects/2", Some(OPERATOR)).await;
+    assert_eq!(status, 200);
+    let v = json(&body);
+    assert_eq!(v["paths"].as_array().unwrap().len(), accepted.targets.len());
+    for (vt, t) in v["paths"].as_array().unwrap().iter().zip(&accepted.targets) {
+        let vp = vt["path"].as_array().unwrap();
+        assert_eq!(vp.len(), t.path.len());
+        for (a, b) in vp.iter().zip(&t.path) {
+            let p = b.position.unwrap();
+            let near = |v: &serde_json::Value, w: f64| (v.as_f64().unwrap() - w).abs() < 1e-9;
+            assert!(near(&a["position"]["x"], p.x) && near(&a["position"]["z"], p.z), "{a} vs {p:?}");
+            assert!(near(&a["excessMm"], b.excess_mm));
+        }
+    }
+    let layer = &v["scan"];
+    let n = sc.scan.len();
+    let stride = n.div_ceil(grindvis_service::page::view::MAX_SCAN_POINTS).max(1);
+    assert_eq!(layer["total"].as_u64(), Some(n as u64));
+    assert_eq!(layer["count"].as_u64(), Some(n.div_ceil(stride) as u64));
+    let (q, dev) = (i16s(&layer["positions"]), i16s(&layer["deviationUm"]));
+    let step = layer["stepMm"].as_f64().unwrap();
+    let origin: Vec<f64> = layer["origin"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let mut on_part = 0;
+    for (j, i) in (0..n).step_by(stride).enumerate() {
+        for k in 0..3 {
+            let back = origin[k] + step * f64::from(q[3 * j + k]);
+            assert!((back - f64::from(sc.scan.points[i][k])).abs() <= 0.5 * step + 1e-4, "point {i}");
+        }
+        let d = accepted.deviation[i];
+        if d.is_nan() {
+            assert_eq!(dev[j], grindvis_service::page::view::OFF_PART, "point {i} is off the part");
+        } else {
+            on_part += 1;
+            assert!((f64::from(dev[j]) - f64::from(d) * 1e3).abs() <= 0.51, "point {i}: {} µm vs {d} mm", dev[j]);
+        }
+    }
+    assert!(on_part > n / (2 * stride), "most of the scan is the part");
+    assert!(v["sample"]["count"].as_u64().unwrap() > 1000);
+
+    // The refused Detect: the refused registration, the gate that refused it, and the scan
+    // coloured by its distance to the refused pose (right here: the gate was only strict).
+    let (_, _, body) = http_get(http, "/api/detects/3", Some(OPERATOR)).await;
+    let r = json(&body);
+    let fitness = r["registration"]["fitness"].as_f64().unwrap();
+    assert!(fitness > 0.9 && fitness < 0.999, "{fitness}");
+    assert_eq!(r["gate"]["minFitness"].as_f64(), Some(0.999));
+    assert!(r["paths"].as_array().unwrap().is_empty());
+    let band = r["toleranceMm"].as_f64().unwrap();
+    let d = i16s(&r["scan"]["deviationUm"]);
+    let explained =
+        d.iter().filter(|&&x| x != grindvis_service::page::view::OFF_PART && f64::from(x).abs() <= band * 1e3).count();
+    assert!(explained as f64 > 0.8 * d.len() as f64, "{explained} of {} explained by the refused pose", d.len());
+
+    for (path, want) in [("/api/detects/1", 404), ("/api/detects/x", 400), ("/nope", 404)] {
+        assert_eq!(http_get(http, path, Some(OPERATOR)).await.0, want, "{path}");
+    }
+    let (_, _, body) = http_get(http, "/api/state", Some(OPERATOR)).await;
+    let s = json(&body);
+    assert_eq!(s["health"], "SERVING");
+    assert_eq!(s["robot"]["name"], server.state.robot.name.as_str());
+    assert_eq!(s["workpieces"][0]["id"], "cast-7");
+    assert_eq!((s["historyCapacity"].as_u64(), s["auth"].as_bool()), (Some(3), Some(true)));
+    let (status, _, body) = http_get(http, "/metrics", None).await;
+    assert!(status == 200 && String::from_utf8_lossy(&body).contains("grindvis_rpcs_total"), "scrapers need no token");
+    let _ = tx.send(());
+    h.await.unwrap().unwrap();
     server.stop().await;
 }

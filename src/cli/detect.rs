@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
+use grindvis_service::page;
 
 /// `grindvis detect` arguments.
 #[derive(clap::Args)]
@@ -33,8 +34,9 @@ pub struct DetectArgs {
     /// Draw a PNG report (three orthographic views).
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Write coloured PLYs (registered sample, difference cloud, deviation map, path) into
-    /// this directory.
+    /// Write coloured PLYs (registered sample, difference cloud, deviation map, path), their
+    /// E57 copies and `view.html` (the commissioning page's 3D view, self-contained) into this
+    /// directory; for a refused Detect, `view.html` alone, with the refused pose.
     #[arg(long)]
     export_dir: Option<PathBuf>,
 }
@@ -103,8 +105,21 @@ fn detect_files(
     ));
     let result = match detect(&model, &scan, &params) {
         Ok(r) => r,
-        Err(DetectError::Unreliable { failure, .. }) => {
+        Err(DetectError::Unreliable { failure, registration }) => {
             eprintln!("grindvis: {failure}");
+            if let Some(dir) = export_dir {
+                // The refused hypothesis and the rival, to see why.
+                let summary = page::view::refused(
+                    &registration,
+                    &params,
+                    tonic::Code::FailedPrecondition,
+                    failure.to_string(),
+                    scan.len(),
+                );
+                let layers = page::Layers::new(&model, &scan, &registration, None);
+                write_page(dir, &page::DetectView::new(summary, layers, Vec::new()))?;
+                progress.stage(&format!("exported the refused pose to {}", dir.join("view.html").display()));
+            }
             return Ok(ExitCode::from(3));
         }
         Err(e) => return Err(e.into()),
@@ -132,9 +147,22 @@ fn detect_files(
     }
     if let Some(dir) = export_dir {
         export(dir, &model, &scan, &result)?;
+        let (summary, paths) = page::view::accepted(&result, &params, &response, scan.len());
+        let layers = page::Layers::new(&model, &scan, &result.registration, Some(&result.height_mm));
+        write_page(dir, &page::DetectView::new(summary, layers, paths))?;
         progress.stage(&format!("exported to {}", dir.display()));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The commissioning page's view of this Detect as one self-contained HTML file
+/// (`view.html`): opens in a browser with no service and no network.
+fn write_page(dir: &Path, view: &page::DetectView) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("view.html");
+    let html = page::offline_page(view)?;
+    grindvis_io::atomic_write(&path, html.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }
 
 /// Coloured PLYs for CloudCompare / MeshLab: the registered sample (fine level, scan frame),

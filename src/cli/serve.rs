@@ -25,9 +25,13 @@ pub struct ServeArgs {
     /// Robot model file (TOML) [default: the embedded example].
     #[arg(long, env = "GRINDVIS_ROBOT")]
     robot: Option<PathBuf>,
-    /// Prometheus /metrics address, empty to disable [default: 127.0.0.1:9464].
+    /// HTTP address of the commissioning page (/) and Prometheus /metrics, empty to disable
+    /// [default: 127.0.0.1:9464].
     #[arg(long, env = "GRINDVIS_METRICS_LISTEN")]
     metrics_listen: Option<String>,
+    /// Detects the commissioning page keeps in memory [default: 10].
+    #[arg(long, env = "GRINDVIS_PAGE_HISTORY")]
+    page_history: Option<usize>,
     /// Log format: plain or json [default: plain].
     #[arg(long, env = "GRINDVIS_LOG_FORMAT")]
     log_format: Option<String>,
@@ -92,6 +96,7 @@ impl ServeArgs {
             max_message_mb,
             max_points,
             max_triangles,
+            page_history,
             mixed_pixel_angle_deg,
             min_confidence,
             model_cache_mb
@@ -163,20 +168,23 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
         }
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         if let Some(addr) = metrics_addr {
-            let l = grindvis_service::metrics::bind(addr)
+            let l = grindvis_service::page::bind(addr)
                 .await
-                .with_context(|| format!("binding the metrics address {addr} (metrics_listen)"))?;
-            let m = Arc::clone(&state.metrics);
+                .with_context(|| format!("binding the HTTP address {addr} (metrics_listen)"))?;
+            let s = Arc::clone(&state);
             let mut rx = stop_rx.clone();
+            let scheme = if state.config.tls() { "https" } else { "http" };
+            // Load the TLS files and tokens now, so a bad file stops the start, not the page.
+            grindvis_service::page::check_http_settings(&state.config)?;
             tokio::spawn(async move {
                 let stop = async move {
                     let _ = rx.wait_for(|v| *v).await;
                 };
-                if let Err(e) = grindvis_service::metrics::serve_metrics(l, m, stop).await {
-                    tracing::error!(error = %e, "metrics server failed");
+                if let Err(e) = grindvis_service::page::serve_http(s, l, stop).await {
+                    tracing::error!(error = %e, "HTTP server failed");
                 }
             });
-            tracing::info!(%addr, "metrics on http://{addr}/metrics");
+            tracing::info!(%addr, "commissioning page on {scheme}://{addr}/, metrics on {scheme}://{addr}/metrics");
         }
         tracing::info!(
             %listen,

@@ -109,6 +109,19 @@ impl Tokens {
     }
 }
 
+/// The tokens of `config.tokens_file`, or `None` when it names none (no authentication).
+///
+/// # Errors
+/// The file cannot be read or an entry is wrong; the message names the entry.
+pub fn load_tokens(config: &crate::config::ServiceConfig) -> Result<Option<Arc<Tokens>>, crate::ServeError> {
+    match &config.tokens_file {
+        Some(p) => Tokens::load(p)
+            .map(|t| Some(Arc::new(t)))
+            .map_err(|reason| crate::ServeError::Security { setting: "tokens_file", reason }),
+        None => Ok(None),
+    }
+}
+
 /// Byte-wise comparison whose time depends only on the lengths.
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     let n = a.len().max(b.len());

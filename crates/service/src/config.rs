@@ -32,8 +32,12 @@ pub struct ServiceConfig {
     pub scan_dir: Option<PathBuf>,
     /// Robot model file (default: the embedded example model).
     pub robot: Option<PathBuf>,
-    /// Prometheus metrics HTTP address (`/metrics`); empty string disables.
+    /// HTTP address of `/metrics` and the commissioning page (`/`, see [`crate::page`]);
+    /// empty string disables both.
     pub metrics_listen: Option<String>,
+    /// Detects the commissioning page keeps in memory, newest first (each about 2 MB at
+    /// most: its clouds are decimated); 0 keeps none.
+    pub page_history: usize,
     /// Log format.
     pub log_format: LogFormat,
     /// Heavy jobs (Detect, PutWorkpiece, Calibrate) run at once; each uses the whole
@@ -74,6 +78,7 @@ impl Default for ServiceConfig {
             scan_dir: None,
             robot: None,
             metrics_listen: Some("127.0.0.1:9464".into()),
+            page_history: 10,
             log_format: LogFormat::Plain,
             compute_concurrency: 1,
             queue_length: 8,
@@ -160,6 +165,9 @@ impl ServiceConfig {
         }
         if self.max_triangles == 0 {
             return Err(bad("max_triangles", "must be at least 1"));
+        }
+        if self.page_history > 1000 {
+            return Err(bad("page_history", "must be at most 1000 (each kept Detect holds up to ~2 MB)"));
         }
         if self.compute_threads > 1024 {
             return Err(bad("compute_threads", "must be at most 1024"));

@@ -20,7 +20,9 @@
 //! | `state.rs` | [`State`]: stores, cache, pool, metrics; the cloud and calibration loaders |
 //! | [`compute`] | the bounded compute queue on a rayon pool: deadlines, cancellation |
 //! | [`auth`] | TLS, bearer tokens and roles |
-//! | [`metrics`] | Prometheus metrics and the HTTP listener that serves them |
+//! | [`metrics`] | Prometheus metrics |
+//! | [`page`] | the HTTP listener: the commissioning page, its API, `/metrics`; the Detect history |
+//! | `tls.rs` | TLS for the HTTP listener (rustls, the gRPC port's files) |
 //! | [`config`] | service settings: file, `GRINDVIS_*` environment, flags |
 #![deny(missing_docs)]
 
@@ -29,8 +31,10 @@ pub mod compute;
 pub mod config;
 pub mod error;
 pub mod metrics;
+pub mod page;
 pub mod rpc;
 mod state;
+mod tls;
 pub mod wire;
 
 /// Generated wire types (`grindvis.v1`), with serde impls for the proto3 JSON mapping.
@@ -117,12 +121,7 @@ pub async fn serve(
         reporter2.set_service_status("", tonic_health::ServingStatus::NotServing).await;
         tracing::info!("shutting down: draining in-flight RPCs");
     };
-    let tokens = match &state.config.tokens_file {
-        Some(p) => Some(Arc::new(
-            auth::Tokens::load(p).map_err(|reason| ServeError::Security { setting: "tokens_file", reason })?,
-        )),
-        None => None,
-    };
+    let tokens = auth::load_tokens(&state.config)?;
     // Scans are tens of MB: HTTP/2's default 64 KiB windows would make the client wait for
     // a window update every 64 KiB, and its default 16 KiB frames cost a header and a copy
     // each (1 MiB frames: 18.8 MB scan transfer + decode 13.7 -> 9.8 ms, BENCHMARKS.md).

@@ -1,8 +1,6 @@
 //! Prometheus metrics: RPC counts and latencies by method and code, stage durations, queue
-//! depth, model-cache hits; served as text on a separate HTTP port at `/metrics`.
-
-use std::net::SocketAddr;
-use std::sync::Arc;
+//! depth, model-cache hits; served as text on the HTTP listener at `/metrics`
+//! ([`crate::page`]).
 
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
@@ -99,26 +97,4 @@ impl Metrics {
         }
         out
     }
-}
-
-/// Serves `/metrics` on `addr` until `shutdown` resolves.
-pub async fn serve_metrics(
-    listener: tokio::net::TcpListener,
-    metrics: Arc<Metrics>,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    use axum::routing::get;
-    let app = axum::Router::new().route(
-        "/metrics",
-        get(move || {
-            let m = Arc::clone(&metrics);
-            async move { ([("content-type", "text/plain; version=0.0.4")], m.encode()) }
-        }),
-    );
-    axum::serve(listener, app).with_graceful_shutdown(shutdown).await
-}
-
-/// Binds the metrics listener.
-pub async fn bind(addr: SocketAddr) -> std::io::Result<tokio::net::TcpListener> {
-    tokio::net::TcpListener::bind(addr).await
 }

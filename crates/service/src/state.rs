@@ -53,6 +53,8 @@ pub struct State {
     pub compute: compute::Compute,
     /// Metrics.
     pub metrics: Arc<metrics::Metrics>,
+    /// The last Detects, for the commissioning page.
+    pub history: crate::page::History,
 }
 
 impl State {
@@ -78,6 +80,7 @@ impl State {
         let compute = compute::Compute::new(config.compute_threads, config.compute_concurrency, config.queue_length)
             .map_err(|e| ServeError::Pool(e.to_string()))?;
         let cache = ModelCache::new(config.model_cache_mb.saturating_mul(1 << 20));
+        let history = crate::page::History::new(config.page_history);
         let state = Self {
             config,
             robot,
@@ -87,6 +90,7 @@ impl State {
             cache,
             compute,
             metrics: Arc::new(metrics::Metrics::default()),
+            history,
         };
         Ok((state, problems))
     }

@@ -8,13 +8,14 @@ use std::time::Instant;
 use prost::Message;
 
 use grindvis_core::calibration::base_from_scanner;
-use grindvis_core::inspect::detect_cancellable;
+use grindvis_core::inspect::{detect_cancellable, DetectError};
 use grindvis_core::math::{Iso3, Pt3, Vec3};
 
 use grindvis_io::store::StoredWorkpiece;
 
 use super::Call;
 use crate::error::RpcError;
+use crate::page::view::{self, DetectView, Layers};
 use crate::wire::{self, FieldError};
 use crate::{proto, State};
 
@@ -25,7 +26,117 @@ enum SampleSource {
     AdHoc(proto::PointCloud),
 }
 
-pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<proto::DetectResponse, RpcError> {
+/// Runs one Detect and records it for the commissioning page (accepted, refused with the
+/// refused registration, or failed with the reason).
+pub(super) async fn handle(call: Call, req: proto::DetectRequest) -> Result<proto::DetectResponse, RpcError> {
+    let t = Instant::now();
+    let state = Arc::clone(&call.state);
+    let (workpiece, caller) = (req.workpiece.clone(), call.caller.clone());
+    let keep = state.history.capacity() > 0;
+    let (out, view) = run(call, req, keep).await;
+    if keep {
+        let mut view = view.unwrap_or_else(|| {
+            let code = out.as_ref().err().map_or(tonic::Code::Ok, RpcError::code);
+            DetectView::new(view::failed(code, error_text(&out)), Layers::default(), Vec::new())
+        });
+        view.summary.workpiece = workpiece;
+        view.summary.caller = caller;
+        view.summary.ms = t.elapsed().as_secs_f64() * 1e3;
+        state.history.push(view);
+    }
+    out
+}
+
+fn error_text<T>(r: &Result<T, RpcError>) -> String {
+    r.as_ref().err().map(ToString::to_string).unwrap_or_default()
+}
+
+async fn run(
+    call: Call,
+    mut req: proto::DetectRequest,
+    keep: bool,
+) -> (Result<proto::DetectResponse, RpcError>, Option<DetectView>) {
+    let (params, job) = match prepare(&call, &mut req) {
+        Ok(p) => p,
+        Err(e) => return (Err(e), None),
+    };
+    let (source, base) = job;
+    let st = Arc::clone(&call.state);
+    // Moved, not copied: an inline scan is tens of MB.
+    let scan_msg = req.scan.take();
+    let (sample_scale, return_deviation) = (req.sample_scale, req.return_deviation);
+    let job_params = params.clone();
+    let ran = call
+        .state
+        .compute
+        .run(call.deadline, move |flag| {
+            let t = Instant::now();
+            let scan = st.load_cloud(scan_msg, "scan")?;
+            let params = job_params;
+            let model = match source {
+                SampleSource::Stored(w) => st.workpiece_model(&w, &params.registration)?,
+                SampleSource::AdHoc(s) => {
+                    let sample = st.load_sample(Some(s), "sample", sample_scale, "sample_scale")?;
+                    Arc::new(State::sample_model(&sample, &params.registration)?)
+                }
+            };
+            let load_ms = t.elapsed().as_secs_f64() * 1e3;
+            let r = detect_cancellable(&model, &scan, &params, &|| flag.is_set());
+            // The page's clouds, while the scan and the model are at hand.
+            let layers = match (&r, keep) {
+                (Ok(d), true) => Some(Layers::new(&model, &scan, &d.registration, Some(&d.height_mm))),
+                (Err(DetectError::Unreliable { registration, .. }), true) => {
+                    Some(Layers::new(&model, &scan, registration, None))
+                }
+                _ => None,
+            };
+            Ok::<_, RpcError>((r, load_ms, layers, scan.len()))
+        })
+        .await;
+    let (r, load_ms, layers, scan_points) = match ran {
+        Ok(Ok(x)) => x,
+        Ok(Err(e)) => return (Err(e), None),
+        Err(e) => return (Err(e.into()), None),
+    };
+    let result = match r {
+        Ok(result) => result,
+        Err(e) => {
+            let err = RpcError::Detect(e);
+            let view = match (&err, layers) {
+                (RpcError::Detect(DetectError::Unreliable { registration, .. }), Some(l)) => {
+                    let summary = view::refused(registration, &params, err.code(), err.to_string(), scan_points);
+                    Some(DetectView::new(summary, l, Vec::new()))
+                }
+                _ => None,
+            };
+            return (Err(err), view);
+        }
+    };
+    record_stages(&call, &result, load_ms);
+    let mut resp = wire::detect_response(&result, &params, load_ms);
+    if let Some((id, base_from_scanner)) = base {
+        for target in &mut resp.targets {
+            target.path_base = target.path.iter().map(|p| to_base(&base_from_scanner, p)).collect();
+        }
+        resp.calibration_id = id;
+    }
+    let view = layers.map(|l| {
+        let (summary, paths) = view::accepted(&result, &params, &resp, scan_points);
+        DetectView::new(summary, l, paths)
+    });
+    if return_deviation {
+        resp.deviation = result.height_mm;
+    }
+    (Ok(resp), view)
+}
+
+/// What a Detect needs before any compute is spent: the parameters, the sample's source and
+/// the base-frame transform when joints are given. Everything here is cheap.
+#[allow(clippy::type_complexity)]
+fn prepare(
+    call: &Call,
+    req: &mut proto::DetectRequest,
+) -> Result<(grindvis_core::inspect::DetectParams, (SampleSource, Option<(String, Iso3)>)), RpcError> {
     let bad = |field: &str, reason: &str| RpcError::Field(FieldError { field: field.into(), reason: reason.into() });
     // Everything cheap is checked before any compute is spent.
     let source = match (req.workpiece.is_empty(), req.sample.take()) {
@@ -52,42 +163,7 @@ pub(super) async fn handle(call: Call, mut req: proto::DetectRequest) -> Result<
         None if !req.calibration_id.is_empty() => return Err(bad("joints", "needed when calibration_id is given")),
         None => None,
     };
-    let st = Arc::clone(&call.state);
-    // Moved, not copied: an inline scan is tens of MB.
-    let scan_msg = req.scan;
-    let (sample_scale, return_deviation) = (req.sample_scale, req.return_deviation);
-    let job_params = params.clone();
-    let (result, load_ms) = call
-        .state
-        .compute
-        .run(call.deadline, move |flag| {
-            let t = Instant::now();
-            let scan = st.load_cloud(scan_msg, "scan")?;
-            let params = job_params;
-            let model = match source {
-                SampleSource::Stored(w) => st.workpiece_model(&w, &params.registration)?,
-                SampleSource::AdHoc(s) => {
-                    let sample = st.load_sample(Some(s), "sample", sample_scale, "sample_scale")?;
-                    Arc::new(State::sample_model(&sample, &params.registration)?)
-                }
-            };
-            let load_ms = t.elapsed().as_secs_f64() * 1e3;
-            let r = detect_cancellable(&model, &scan, &params, &|| flag.is_set())?;
-            Ok::<_, RpcError>((r, load_ms))
-        })
-        .await??;
-    record_stages(&call, &result, load_ms);
-    let mut resp = wire::detect_response(&result, &params, load_ms);
-    if return_deviation {
-        resp.deviation = result.height_mm;
-    }
-    if let Some((id, base_from_scanner)) = base {
-        for target in &mut resp.targets {
-            target.path_base = target.path.iter().map(|p| to_base(&base_from_scanner, p)).collect();
-        }
-        resp.calibration_id = id;
-    }
-    Ok(resp)
+    Ok((params, (source, base)))
 }
 
 /// Stage timings into the metrics and one log line.

@@ -11,7 +11,7 @@ pub use records::{now, system_time, timestamp};
 use crate::proto;
 use grindvis_core::inspect::{DetectParams, DetectResult, MachiningTarget, PathMode, PathPoint};
 use grindvis_core::math::iso_to_row_major;
-use grindvis_core::registration::{CoarseMethod, IcpMethod};
+use grindvis_core::registration::{CoarseMethod, IcpMethod, Registration};
 
 /// A wire field that cannot be converted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -154,6 +154,38 @@ fn target(t: &MachiningTarget) -> proto::MachiningTarget {
     }
 }
 
+/// Domain registration → wire `Registration` (the pose, its figures, the sample's
+/// symmetries and the rival pose the ambiguity test weighed).
+pub fn registration(reg: &Registration) -> proto::Registration {
+    proto::Registration {
+        sample_to_scan: iso_to_row_major(&reg.scan_from_sample).to_vec(),
+        fitness: reg.quality.fitness,
+        inlier_rmse_mm: reg.quality.inlier_rmse_mm,
+        iterations: reg.iterations as u32,
+        converged: reg.converged,
+        correspondences: reg.quality.inliers as u64,
+        coarse_fitness: reg.coarse.fitness,
+        coarse_rmse_mm: reg.coarse.rmse_mm,
+        local_fitness: reg.quality.local_fitness,
+        noise_mm: reg.quality.noise_mm,
+        support: reg.quality.support,
+        see_through: reg.quality.see_through,
+        symmetric: reg.symmetries.iter().any(|s| s.is_exact()),
+        symmetries: reg
+            .symmetries
+            .iter()
+            .map(|s| proto::SampleSymmetry {
+                motion: iso_to_row_major(&s.motion).to_vec(),
+                fitness: s.fitness,
+                exact: s.is_exact(),
+            })
+            .collect(),
+        clutter: reg.quality.clutter(),
+        support_plane: reg.quality.support_plane,
+        runner_up_to_scan: reg.runner_up.map(|p| iso_to_row_major(&p).to_vec()).unwrap_or_default(),
+    }
+}
+
 /// Domain result → wire `DetectResponse` (scanner frame; `path_base` left empty).
 /// `load_ms` is the time spent reading inputs, if any.
 pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) -> proto::DetectResponse {
@@ -203,33 +235,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         }),
     };
     proto::DetectResponse {
-        registration: Some(proto::Registration {
-            sample_to_scan: iso_to_row_major(&reg.scan_from_sample).to_vec(),
-            fitness: reg.quality.fitness,
-            inlier_rmse_mm: reg.quality.inlier_rmse_mm,
-            iterations: reg.iterations as u32,
-            converged: reg.converged,
-            correspondences: reg.quality.inliers as u64,
-            coarse_fitness: reg.coarse.fitness,
-            coarse_rmse_mm: reg.coarse.rmse_mm,
-            local_fitness: reg.quality.local_fitness,
-            noise_mm: reg.quality.noise_mm,
-            support: reg.quality.support,
-            see_through: reg.quality.see_through,
-            symmetric: reg.symmetries.iter().any(|s| s.is_exact()),
-            symmetries: reg
-                .symmetries
-                .iter()
-                .map(|s| proto::SampleSymmetry {
-                    motion: iso_to_row_major(&s.motion).to_vec(),
-                    fitness: s.fitness,
-                    exact: s.is_exact(),
-                })
-                .collect(),
-            clutter: reg.quality.clutter(),
-            support_plane: reg.quality.support_plane,
-            runner_up_to_scan: reg.runner_up.map(|p| iso_to_row_major(&p).to_vec()).unwrap_or_default(),
-        }),
+        registration: Some(registration(reg)),
         targets: r.targets.iter().map(target).collect(),
         difference_points: r.difference_points as u64,
         timings: Some(proto::StageTimings {
