@@ -76,7 +76,21 @@ fn detect_writes_a_detect_response_that_parses_back() {
     }
     let png = std::fs::read(&report).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(png.len() > 20_000, "report is only {} bytes", png.len());
+    // The report draws the part in the tolerance band's green, the path in black, and text
+    // (anti-aliased grey) in the caption under the views.
+    let mut dec = png::Decoder::new(std::io::Cursor::new(&png)).read_info().unwrap();
+    let mut px = vec![0; dec.output_buffer_size().unwrap()];
+    let info = dec.next_frame(&mut px).unwrap();
+    let (w, h) = (info.width as usize, info.height as usize);
+    let at = |x: usize, y: usize| &px[3 * (y * w + x)..3 * (y * w + x) + 3];
+    let count = |ys: std::ops::Range<usize>, f: &dyn Fn(&[u8]) -> bool| {
+        ys.flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| f(at(x, y))).count()
+    };
+    let views = 0..h * 3 / 4;
+    assert!(count(views.clone(), &|c| c == [40, 170, 60]) > 5_000, "the deviation map is drawn");
+    assert!(count(views, &|c| c == [0, 0, 0]) > 200, "the path is drawn");
+    let text = count(h * 3 / 4..h * 3 / 4 + 60, &|c| c[0] == c[1] && c[1] == c[2] && c[0] > 30 && c[0] < 220);
+    assert!(text > 200, "the caption's anti-aliased glyphs ({text} grey pixels)");
     for f in ["registered_sample.ply", "difference.ply", "path.ply"] {
         let loaded = grindvis_io::read_file(&export.join(f)).unwrap();
         assert!(!loaded.cloud.is_empty(), "{f} empty");

@@ -10,7 +10,7 @@
 //! | `register.rs` | `register`: the registration alone |
 //! | `calib.rs` | `calibrate`, `transform`, `fit-sphere` on files |
 //! | `demo.rs` | `demo`: Detect on a built-in synthetic workpiece |
-//! | `report.rs`, `font.rs` | the PNG report |
+//! | `report.rs` | the PNG report (plotters, DejaVu Sans) |
 //! | `sample.rs` | the sample of `detect` / `register`: a cloud or a CAD mesh |
 //! | `output.rs` | stdout that ends quietly on a closed pipe |
 
@@ -18,7 +18,6 @@ pub mod calib;
 pub mod client;
 pub mod demo;
 pub mod detect;
-pub mod font;
 pub mod output;
 pub mod register;
 pub mod report;

@@ -1,82 +1,30 @@
-//! The PNG report of a Detect: three orthographic views (XY, XZ, YZ, as the paper's
-//! figures 10–12) of the scan in grey, the difference cloud coloured by excess height, the
-//! path with its normals on top, a scale bar per view and a caption with the quality.
+//! The PNG report of a Detect, drawn with plotters: three orthographic views (XY, XZ, YZ, as
+//! the paper's figures 10–12) of the part's scan points coloured by their deviation in the
+//! tolerance band, each target's points by their excess height, the paths with their
+//! normals; axes in millimetres, a caption with the gate's figures and two colour bars. Text
+//! is set in DejaVu Sans (`assets/fonts`, embedded).
 
 use std::path::Path;
 
 use anyhow::Context;
-use nalgebra::Vector3;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 
 use grindvis_core::cloud::PointCloud;
 use grindvis_core::inspect::DetectResult;
 
-use super::font::glyph;
-
-const PANEL: usize = 560;
-const CAPTION: usize = 64;
-const BG: [u8; 3] = [255, 255, 255];
-
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
-}
-
-impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
-        Self { w, h, px: BG.iter().copied().cycle().take(w * h * 3).collect() }
-    }
-
-    fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = (y as usize * self.w + x as usize) * 3;
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn dot(&mut self, x: f64, y: f64, r: i64, c: [u8; 3]) {
-        let (cx, cy) = (x.round() as i64, y.round() as i64);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                if dx * dx + dy * dy <= r * r {
-                    self.set(cx + dx, cy + dy, c);
-                }
-            }
-        }
-    }
-
-    fn line(&mut self, a: (f64, f64), b: (f64, f64), c: [u8; 3]) {
-        let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
-        for k in 0..=n {
-            let t = k as f64 / n as f64;
-            self.set((a.0 + (b.0 - a.0) * t).round() as i64, (a.1 + (b.1 - a.1) * t).round() as i64, c);
-        }
-    }
-
-    fn text(&mut self, x: usize, y: usize, s: &str, scale: usize, c: [u8; 3]) {
-        let mut cx = x;
-        for ch in s.chars() {
-            if let Some(g) = glyph(ch) {
-                for (row, bits) in g.iter().enumerate() {
-                    for col in 0..5 {
-                        if bits & (1 << (4 - col)) != 0 {
-                            for sy in 0..scale {
-                                for sx in 0..scale {
-                                    self.set((cx + col * scale + sx) as i64, (y + row * scale + sy) as i64, c);
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            cx += 6 * scale;
-        }
-    }
-}
+const PANEL: u32 = 620;
+const FOOTER: u32 = 170;
+const FONT: &str = "sans-serif";
+/// DejaVu Sans cut to the characters the report draws (see `assets/fonts/README.md`).
+const FONT_BYTES: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
+/// Scan points drawn per view at most (a fixed stride over the rest).
+const MAX_POINTS: usize = 400_000;
 
 /// The colour of a deviation `d` (mm) against a tolerance band of ±`band` mm, as inspection
 /// tools draw a deviation map: green within the band, red for extra material beyond it, blue
-/// for missing material, each darker up to 4 bands beyond; grey for NaN (not the part).
+/// for missing material, each darker up to 4 bands beyond; grey for NaN (not the part). The
+/// commissioning page draws the same colours (`web/src/decode.js`).
 pub fn deviation_color(d: f32, band: f32) -> [u8; 3] {
     let lerp = |a: [f32; 3], b: [f32; 3], t: f32| [0, 1, 2].map(|k| (a[k] + (b[k] - a[k]) * t) as u8);
     let band = band.max(1e-6);
@@ -92,118 +40,217 @@ pub fn deviation_color(d: f32, band: f32) -> [u8; 3] {
 }
 
 /// Blue → cyan → yellow → red for `t` in [0, 1].
-fn heat(t: f64) -> [u8; 3] {
+fn heat(t: f64) -> RGBColor {
     let t = t.clamp(0.0, 1.0);
     let (r, g, b) = if t < 0.33 {
-        let u = t / 0.33;
-        (0.0, u, 1.0)
+        (0.0, t / 0.33, 1.0)
     } else if t < 0.66 {
         let u = (t - 0.33) / 0.33;
         (u, 1.0, 1.0 - u)
     } else {
-        let u = (t - 0.66) / 0.34;
-        (1.0, 1.0 - u, 0.0)
+        (1.0, 1.0 - (t - 0.66) / 0.34, 0.0)
     };
-    [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
+    RGBColor((r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8)
+}
+
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+/// A drawing error as an `anyhow` error (plotters' errors borrow the backend).
+fn draw_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("drawing the report: {e:?}")
+}
+
+/// What the views draw, in mm (scanner frame).
+struct Scene<'a> {
+    scan: &'a PointCloud,
+    result: &'a DetectResult,
+    /// The scan points on the part (deviation measured), every stride-th.
+    part: Vec<usize>,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    band: f32,
+    max_excess: f64,
+}
+
+impl Scene<'_> {
+    fn point(&self, i: usize) -> [f64; 3] {
+        self.scan.points[i].map(f64::from)
+    }
+}
+
+/// One orthographic view onto axes `a` (right) and `b` (up), equal scales.
+fn view(area: &DrawingArea<BitMapBackend<'_>, Shift>, s: &Scene<'_>, a: usize, b: usize) -> anyhow::Result<()> {
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    let span = (s.hi[a] - s.lo[a]).max(s.hi[b] - s.lo[b]).max(1e-3) * 1.06;
+    let (ca, cb) = (0.5 * (s.lo[a] + s.hi[a]), 0.5 * (s.lo[b] + s.hi[b]));
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("{}{} view", AXES[a].to_uppercase(), AXES[b].to_uppercase()), (FONT, 20))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(52)
+        .build_cartesian_2d(ca - span / 2.0..ca + span / 2.0, cb - span / 2.0..cb + span / 2.0)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .light_line_style(RGBColor(238, 238, 238))
+        .x_desc(format!("{} (mm)", AXES[a]))
+        .y_desc(format!("{} (mm)", AXES[b]))
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 14))
+        .draw()
+        .map_err(draw_err)?;
+    let r = s.result;
+    chart
+        .draw_series(s.part.iter().map(|&i| {
+            let p = s.point(i);
+            Pixel::new((p[a], p[b]), rgb(deviation_color(r.height_mm[i], s.band)))
+        }))
+        .map_err(draw_err)?;
+    let thr = r.scales.difference_threshold_mm;
+    for t in &r.targets {
+        chart
+            .draw_series(t.indices.iter().map(|&i| {
+                let p = s.point(i);
+                let c = heat((f64::from(r.height_mm[i]) - thr) / (s.max_excess - thr).max(1e-6));
+                Circle::new((p[a], p[b]), 1, c.filled())
+            }))
+            .map_err(draw_err)?;
+        let normal = span / 40.0;
+        chart
+            .draw_series(t.path.iter().map(|p| {
+                let tip = p.position + p.normal * normal;
+                PathElement::new(vec![(p.position[a], p.position[b]), (tip[a], tip[b])], RGBColor(200, 0, 200))
+            }))
+            .map_err(draw_err)?;
+        chart
+            .draw_series(LineSeries::new(t.path.iter().map(|p| (p.position[a], p.position[b])), BLACK.stroke_width(2)))
+            .map_err(draw_err)?;
+        chart
+            .draw_series(t.path.iter().map(|p| Circle::new((p.position[a], p.position[b]), 3, BLACK.filled())))
+            .map_err(draw_err)?;
+    }
+    Ok(())
+}
+
+/// A horizontal colour bar over `range` (mm) coloured by `color`, with its axis and title.
+fn colour_bar(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    title: &str,
+    range: std::ops::Range<f64>,
+    color: impl Fn(f64) -> RGBColor,
+) -> anyhow::Result<()> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, 15))
+        .margin_left(20)
+        .margin_right(30)
+        .x_label_area_size(28)
+        .build_cartesian_2d(range.clone(), 0.0..1.0)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .disable_y_axis()
+        .disable_mesh()
+        .x_labels(7)
+        .label_style((FONT, 12))
+        .draw()
+        .map_err(draw_err)?;
+    let n = 240;
+    let w = (range.end - range.start) / f64::from(n);
+    chart
+        .draw_series((0..n).map(|k| {
+            let x = range.start + w * f64::from(k);
+            Rectangle::new([(x, 0.0), (x + w, 1.0)], color(x + w / 2.0).filled())
+        }))
+        .map_err(draw_err)?;
+    Ok(())
 }
 
 /// Writes the report of `result` on `scan` to `path`.
+///
+/// # Errors
+/// No scan point lies on the sample, or the file cannot be written.
 pub fn write_report(path: &Path, scan: &PointCloud, result: &DetectResult) -> anyhow::Result<()> {
-    // Frame the part: the points inside the sample's support (height recorded), robustly.
-    let inside: Vec<Vector3<f64>> = scan
-        .points
-        .iter()
-        .zip(&result.height_mm)
-        .filter(|(_, h)| h.is_finite())
-        .map(|(p, _)| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-        .collect();
-    let pts: &[Vector3<f64>] = &inside;
-    if pts.is_empty() {
+    // Registering the same bytes again is harmless; a font that does not parse is a build bug.
+    plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES)
+        .map_err(|_| anyhow::anyhow!("the embedded report font does not parse"))?;
+    let on_part: Vec<usize> = (0..scan.len()).filter(|&i| result.height_mm[i].is_finite()).collect();
+    if on_part.is_empty() {
         anyhow::bail!("nothing to draw: no scan point lies on the sample");
     }
-    let mut lo = Vector3::repeat(f64::INFINITY);
-    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
-    for p in pts {
-        lo = lo.inf(p);
-        hi = hi.sup(p);
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for &i in &on_part {
+        for k in 0..3 {
+            lo[k] = lo[k].min(f64::from(scan.points[i][k]));
+            hi[k] = hi[k].max(f64::from(scan.points[i][k]));
+        }
     }
-    let views: [(usize, usize, &str); 3] = [(0, 1, "XY"), (0, 2, "XZ"), (1, 2, "YZ")];
-    let mut canvas = Canvas::new(PANEL * 3, PANEL + CAPTION);
-    let margin = 30.0;
-    let max_excess = result.targets.iter().map(|t| t.max_excess_mm).fold(0.0, f64::max).max(1e-3);
+    let stride = on_part.len().div_ceil(MAX_POINTS).max(1);
     let thr = result.scales.difference_threshold_mm;
-    let stride = (scan.len() / 400_000).max(1);
-    for (v, (a, b, name)) in views.iter().enumerate() {
-        let span = (hi[*a] - lo[*a]).max(hi[*b] - lo[*b]).max(1e-6);
-        let s = (PANEL as f64 - 2.0 * margin) / span;
-        let ox = (v * PANEL) as f64 + margin + ((PANEL as f64 - 2.0 * margin) - (hi[*a] - lo[*a]) * s) / 2.0;
-        let oy = margin + ((PANEL as f64 - 2.0 * margin) - (hi[*b] - lo[*b]) * s) / 2.0;
-        let map = |p: &Vector3<f64>| (ox + (p[*a] - lo[*a]) * s, oy + (hi[*b] - p[*b]) * s);
-        for (i, p) in scan.points.iter().enumerate().step_by(stride) {
-            let h = result.height_mm[i];
-            if !h.is_finite() {
-                continue;
-            }
-            let q = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            let (x, y) = map(&q);
-            canvas.set(x.round() as i64, y.round() as i64, deviation_color(h, thr as f32));
+    let max_excess = result.targets.iter().map(|t| t.max_excess_mm).fold(0.0, f64::max);
+    let scene = Scene {
+        scan,
+        result,
+        part: on_part.into_iter().step_by(stride).collect(),
+        lo,
+        hi,
+        band: thr as f32,
+        max_excess: max_excess.max(thr + 1e-3),
+    };
+
+    let (w, h) = (PANEL * 3, PANEL + FOOTER);
+    let mut px = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut px, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        let (top, footer) = root.split_vertically(PANEL);
+        let panels = top.split_evenly((1, 3));
+        for (area, (a, b)) in panels.iter().zip([(0, 1), (0, 2), (1, 2)]) {
+            view(area, &scene, a, b)?;
         }
-        for t in &result.targets {
-            for &i in &t.indices {
-                let p = scan.points[i];
-                let q = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                let (x, y) = map(&q);
-                let c = heat((f64::from(result.height_mm[i]) - thr) / (max_excess - thr).max(1e-6));
-                canvas.dot(x, y, 1, c);
-            }
-            for w in t.path.windows(2) {
-                canvas.line(map(&w[0].position), map(&w[1].position), [0, 0, 0]);
-            }
-            for p in &t.path {
-                let tip = p.position + p.normal * 6.0;
-                canvas.line(map(&p.position), map(&tip), [200, 0, 200]);
-                canvas.dot(map(&p.position).0, map(&p.position).1, 3, [0, 0, 0]);
-            }
-        }
-        // scale bar: a round length near a fifth of the panel
-        let target_mm = span / 5.0;
-        let bar = [1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
-            .into_iter()
-            .min_by(|x, y| (x - target_mm).abs().total_cmp(&(y - target_mm).abs()))
-            .unwrap_or(10.0);
-        let x0 = (v * PANEL) as f64 + 20.0;
-        let y0 = PANEL as f64 - 14.0;
-        for dy in 0..3 {
-            canvas.line((x0, y0 + f64::from(dy)), (x0 + bar * s, y0 + f64::from(dy)), [0, 0, 0]);
-        }
-        canvas.text(x0 as usize, (y0 - 12.0) as usize, &format!("{bar} MM"), 1, [0, 0, 0]);
-        canvas.text(v * PANEL + 10, 8, name, 2, [0, 0, 0]);
-        canvas.line(((v * PANEL) as f64, 0.0), ((v * PANEL) as f64, PANEL as f64), [210, 210, 210]);
+        let reg = &result.registration;
+        let q = &reg.quality;
+        let caption = format!(
+            "fitness {:.3}   inlier RMSE {:.4} mm   noise σ {:.4} mm   targets {}   difference points {}   \
+             max excess {:.2} mm   tolerance ±{:.2} mm",
+            q.fitness,
+            q.inlier_rmse_mm,
+            q.noise_mm,
+            result.targets.len(),
+            result.difference_points,
+            max_excess,
+            thr
+        );
+        footer.draw(&Text::new(caption, (20, 10), (FONT, 17).into_font())).map_err(draw_err)?;
+        footer
+            .draw(&Text::new(
+                "black: path (dots: path points)   magenta: normals (1/40 of the view)   circles: target points by excess",
+                (20, 34),
+                (FONT, 14).into_font().color(&RGBColor(70, 70, 70)),
+            ))
+            .map_err(draw_err)?;
+        let bars = footer.margin(60, 8, 0, 0);
+        let (left, right) = bars.split_horizontally(w / 2);
+        let b = f64::from(scene.band.max(1e-6));
+        colour_bar(
+            &left,
+            "deviation (mm): green within the tolerance band, red extra, blue missing",
+            -5.0 * b..5.0 * b,
+            |x| rgb(deviation_color(x as f32, scene.band)),
+        )?;
+        colour_bar(&right, "target points: excess height (mm)", thr..scene.max_excess, |x| {
+            heat((x - thr) / (scene.max_excess - thr).max(1e-6))
+        })?;
+        root.present().map_err(draw_err)?;
     }
-    let reg = &result.registration;
-    let caption = format!(
-        "FITNESS {:.3}  RMSE {:.3} MM  TARGETS {}  DIFFERENCE {} PTS  MAX EXCESS {:.2} MM  THRESHOLD {:.2} MM",
-        reg.quality.fitness,
-        reg.quality.inlier_rmse_mm,
-        result.targets.len(),
-        result.difference_points,
-        result.targets.iter().map(|t| t.max_excess_mm).fold(0.0, f64::max),
-        thr
-    );
-    canvas.text(12, PANEL + 12, &caption, 2, [0, 0, 0]);
-    canvas.text(
-        12,
-        PANEL + 40,
-        "GREY SCAN  COLOUR EXCESS (BLUE LOW - RED HIGH)  BLACK PATH  MAGENTA NORMALS (6 MM)",
-        1,
-        [60, 60, 60],
-    );
 
     let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), canvas.w as u32, canvas.h as u32);
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header().with_context(|| format!("writing {}", path.display()))?;
-    w.write_image_data(&canvas.px).with_context(|| format!("writing {}", path.display()))?;
+    let mut writer = enc.write_header().with_context(|| format!("writing {}", path.display()))?;
+    writer.write_image_data(&px).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
