@@ -288,13 +288,6 @@ pub fn accepted(
     scan_points: usize,
 ) -> (DetectSummary, Vec<proto::MachiningTarget>) {
     let summary = DetectSummary {
-        id: 0,
-        unix_ms: unix_ms(),
-        workpiece: String::new(),
-        caller: String::new(),
-        verdict: Verdict::Accepted,
-        code: "OK".into(),
-        message: String::new(),
         ms: resp.timings.as_ref().map_or(0.0, |t| t.total_ms),
         targets: resp.targets.len(),
         scan_points,
@@ -302,6 +295,7 @@ pub fn accepted(
         gate: Some(gate(&result.registration, params)),
         timings: resp.timings,
         tolerance_mm: result.scales.difference_threshold_mm,
+        ..outcome(Verdict::Accepted, tonic::Code::Ok, String::new())
     };
     (summary, resp.targets.clone())
 }
@@ -316,13 +310,6 @@ pub fn refused(
 ) -> DetectSummary {
     let t = &reg.timings;
     DetectSummary {
-        id: 0,
-        unix_ms: unix_ms(),
-        workpiece: String::new(),
-        caller: String::new(),
-        verdict: Verdict::Refused,
-        code: code_name(code).into(),
-        message,
         ms: t.total_ms,
         targets: 0,
         scan_points,
@@ -339,17 +326,23 @@ pub fn refused(
         }),
         // The scan is coloured by its distance to the refused pose, in inlier distances.
         tolerance_mm: reg.quality.inlier_distance_mm,
+        ..outcome(Verdict::Refused, code, message)
     }
 }
 
 /// The summary of a Detect that gave no registration.
 pub fn failed(code: tonic::Code, message: String) -> DetectSummary {
+    outcome(Verdict::Error, code, message)
+}
+
+/// A summary with the outcome alone, stamped now; the figures are filled by the caller.
+fn outcome(verdict: Verdict, code: tonic::Code, message: String) -> DetectSummary {
     DetectSummary {
         id: 0,
         unix_ms: unix_ms(),
         workpiece: String::new(),
         caller: String::new(),
-        verdict: Verdict::Error,
+        verdict,
         code: code_name(code).into(),
         message,
         ms: 0.0,
