@@ -16,7 +16,7 @@
 //! | `pcd.rs` | PCD reader (v0.5/v0.7, ascii, binary, binary_compressed) and [`write_pcd`] |
 //! | `lzf.rs` | bounds-checked LZF decompression (PCD `binary_compressed`) |
 //! | `xyz.rs` | ASCII `x y z [nx ny nz]` reader and [`write_xyz`] |
-//! | `e57.rs` | ASTM E57 reader (one scan; Cartesian or spherical; row/column grid, intensity, pose) and [`write_e57`], through the `e57` crate |
+//! | `e57/` | ASTM E57 reader (one scan; Cartesian or spherical; row/column grid, intensity, pose; the points decoded in parallel, `packets.rs`) and [`write_e57`], with the `e57` crate |
 //! | `atomic.rs` | [`atomic_write_with`]: the crash-safe writer every file goes through |
 //! | [`mesh`] | triangle meshes: STL (binary, ASCII), OBJ, PLY with faces → [`grindvis_core::mesh::TriMesh`] |
 //! | `sample.rs` | [`Sample`]: a qualified sample as a cloud or a mesh, [`read_sample_bytes`] |

@@ -35,14 +35,18 @@ impl PixelGrid {
     pub fn new(width: u32, height: u32, pixel: Vec<u32>) -> Option<Self> {
         let n = u64::from(width) * u64::from(height);
         let sparse = n > (MAX_PIXELS_PER_POINT * pixel.len() as u64).max(1 << 20);
-        if n == 0 || n >= u64::from(HOLE) || sparse || pixel.iter().any(|&p| u64::from(p) >= n) {
+        if n == 0 || n >= u64::from(HOLE) || sparse {
             return None;
         }
-        let mut seen = vec![false; n as usize];
+        // Every pixel inside the image and none twice; a bit per pixel (2 MB for a 16M-pixel
+        // image) stays in cache.
+        let mut seen = vec![0u64; (n as usize).div_ceil(64)];
         for &p in &pixel {
-            if std::mem::replace(&mut seen[p as usize], true) {
+            let (word, bit) = (p as usize / 64, 1u64 << (p % 64));
+            if u64::from(p) >= n || seen[word] & bit != 0 {
                 return None;
             }
+            seen[word] |= bit;
         }
         Some(Self { width, height, pixel })
     }

@@ -1,8 +1,12 @@
-//! ASTM E57 through the `e57` crate: one scan of a file (chosen by index or name when there
+//! ASTM E57: one scan of a file (chosen by index or name when there
 //! are several), Cartesian or spherical coordinates, invalid points as holes of the scan's
 //! row/column grid, the intensity, and the scan's pose reported (not applied: a grindvis
 //! scan stays in the scanner frame). E57 coordinates are metres; grindvis reads and writes
-//! millimetres.
+//! millimetres. The `e57` crate reads the file's structure (header, XML) and writes files;
+//! the points of the common scans are decoded in parallel by [`packets`], the rest by the
+//! crate's record reader.
+
+mod packets;
 
 use std::io::{Cursor, Read, Seek, Write};
 
@@ -92,9 +96,41 @@ pub(crate) fn read(
         let v = &t.translation;
         Iso3::from_parts(Translation3::new(v.x * MM_PER_M, v.y * MM_PER_M, v.z * MM_PER_M), q)
     });
+    let (points, intensity, grid, dropped) = match packets::read_scan(bytes, pc) {
+        Some(c) => (c.points, c.intensity, c.grid, c.dropped),
+        None => {
+            let (points, intensity, cells, dropped) =
+                crate_read(&mut reader, pc, index, bytes.len(), with_intensity, organized)?;
+            (points, intensity, cells.and_then(|c| grid_of(&c)), dropped)
+        }
+    };
+    let scan = E57Scan { index, name: pc.name.clone(), scans: clouds.len(), pose };
+    let loaded = LoadedCloud {
+        cloud: PointCloud::from_points(points),
+        dropped_non_finite: dropped,
+        format: CloudFormat::E57,
+        grid,
+        intensity,
+        scan: None,
+    };
+    Ok((loaded, scan))
+}
+
+/// The crate's record-at-a-time reader, for the scans [`packets`] does not decode: (points in
+/// mm, intensity, (row, column), dropped records).
+#[allow(clippy::type_complexity)]
+fn crate_read(
+    reader: &mut E57Reader<Cursor<&[u8]>>,
+    pc: &e57::PointCloud,
+    index: usize,
+    file_len: usize,
+    with_intensity: bool,
+    organized: bool,
+) -> Result<(Vec<[f32; 3]>, Option<Vec<f32>>, Option<Vec<(i64, i64)>>, usize), CloudIoError> {
+    let records = usize::try_from(pc.records).unwrap_or(usize::MAX);
     // Declared counts are not trusted for allocation beyond what the bytes could hold (a
     // record takes at least a bit per coordinate).
-    let cap = records.min(bytes.len().saturating_mul(8) / 3);
+    let cap = records.min(file_len.saturating_mul(8) / 3);
     let mut points = Vec::with_capacity(cap);
     let mut intensity = with_intensity.then(|| Vec::with_capacity(cap));
     let mut cells = organized.then(|| Vec::with_capacity(cap));
@@ -129,17 +165,7 @@ pub(crate) fn read(
             points.len() + dropped
         )));
     }
-    let grid = cells.and_then(|cells| grid_of(&cells));
-    let scan = E57Scan { index, name: pc.name.clone(), scans: clouds.len(), pose };
-    let loaded = LoadedCloud {
-        cloud: PointCloud::from_points(points),
-        dropped_non_finite: dropped,
-        format: CloudFormat::E57,
-        grid,
-        intensity,
-        scan: None,
-    };
-    Ok((loaded, scan))
+    Ok((points, intensity, cells, dropped))
 }
 
 /// The pixel grid of (row, column) indices, when they form one.
@@ -219,5 +245,104 @@ mod tests {
         assert!(e.contains("side") && e.contains("`back`"), "{e}");
         assert!(choose(&names, Some("7")).is_err());
         assert_eq!(choose(&names[..1], None).unwrap(), 0);
+    }
+
+    use e57::RecordDataType as T;
+
+    /// A scan of `n` records the crate's writer stores with every kind of field the packet
+    /// decoder reads: spherical coordinates as a scaled integer, a single and a double, an
+    /// invalid state, a 12-bit intensity with its own invalid flag, row and column indices.
+    fn synthetic(n: usize) -> Vec<u8> {
+        let mut buf = Cursor::new(Vec::new());
+        {
+            let mut w = E57Writer::new(&mut buf, "{packets}").unwrap();
+            let rec = |name, data_type| Record { name, data_type };
+            let proto = vec![
+                rec(RecordName::SphericalRange, T::ScaledInteger { min: 0, max: 1 << 20, scale: 1e-6, offset: 0.3 }),
+                rec(RecordName::SphericalAzimuth, T::Single { min: None, max: None }),
+                rec(RecordName::SphericalElevation, T::Double { min: None, max: None }),
+                rec(RecordName::SphericalInvalidState, T::Integer { min: 0, max: 2 }),
+                rec(RecordName::Intensity, T::Integer { min: 0, max: 4095 }),
+                rec(RecordName::IsIntensityInvalid, T::Integer { min: 0, max: 1 }),
+                rec(RecordName::RowIndex, T::Integer { min: 0, max: 999 }),
+                rec(RecordName::ColumnIndex, T::Integer { min: 0, max: 999 }),
+            ];
+            let mut pc = w.add_pointcloud("{scan}", proto).unwrap();
+            for i in 0..n as i64 {
+                pc.add_point(vec![
+                    RecordValue::ScaledInteger((i * 7919) % (1 << 20)),
+                    RecordValue::Single((i % 640) as f32 * 1e-3 - 0.3),
+                    RecordValue::Double((i / 640) as f64 * 1e-3 - 0.2),
+                    RecordValue::Integer(if i % 17 == 0 { 2 } else { 0 }),
+                    RecordValue::Integer((i * 31) % 4096),
+                    RecordValue::Integer(i64::from(i % 13 == 0)),
+                    RecordValue::Integer(i / 1000),
+                    RecordValue::Integer(i % 1000),
+                ])
+                .unwrap();
+            }
+            pc.finalize().unwrap();
+            w.finalize().unwrap();
+        }
+        buf.into_inner()
+    }
+
+    fn same_f32(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    /// The parallel decoder gives what the crate's reader gives, bit for bit: on the files of
+    /// another implementation (pye57 / libE57Format) and on a 150 000-record scan of every
+    /// field kind (records over several packets and several decoding chunks).
+    #[test]
+    fn the_packet_decoder_equals_the_crate_reader() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/e57");
+        let mut files: Vec<Vec<u8>> =
+            ["organized.e57", "two_scans.e57"].iter().map(|f| std::fs::read(dir.join(f)).unwrap()).collect();
+        files.push(synthetic(150_000));
+        let mut scans = 0;
+        for bytes in &files {
+            let mut reader = E57Reader::new(Cursor::new(&bytes[..])).unwrap();
+            for (i, pc) in reader.pointclouds().iter().enumerate() {
+                let has = |n: RecordName| pc.prototype.iter().any(|r| r.name == n);
+                let fast = packets::read_scan(bytes, pc).expect("a scan the packet decoder reads");
+                let (points, intensity, cells, dropped) = crate_read(
+                    &mut reader,
+                    pc,
+                    i,
+                    bytes.len(),
+                    has(RecordName::Intensity),
+                    has(RecordName::RowIndex) && has(RecordName::ColumnIndex),
+                )
+                .unwrap();
+                assert_eq!(fast.dropped, dropped, "scan {i}");
+                let flat = |p: &[[f32; 3]]| p.iter().flatten().copied().collect::<Vec<f32>>();
+                assert!(same_f32(&flat(&fast.points), &flat(&points)), "scan {i}: points differ");
+                match (&fast.intensity, &intensity) {
+                    (Some(a), Some(b)) => assert!(same_f32(a, b), "scan {i}: intensities differ"),
+                    (a, b) => assert_eq!(a.is_some(), b.is_some()),
+                }
+                assert_eq!(fast.grid, cells.and_then(|c| grid_of(&c)), "scan {i}");
+                scans += 1;
+            }
+        }
+        assert_eq!(scans, 4);
+        let big = packets::read_scan(&files[2], &E57Reader::new(Cursor::new(&files[2][..])).unwrap().pointclouds()[0])
+            .unwrap();
+        assert_eq!(big.dropped, 150_000usize.div_ceil(17), "the invalid records are dropped");
+        assert!(big.intensity.as_ref().unwrap().iter().filter(|v| v.is_nan()).count() > 10_000);
+    }
+
+    /// A data page whose CRC does not match is declined by the packet decoder, and the read
+    /// fails with the crate's checksum error.
+    #[test]
+    fn a_damaged_page_is_an_error() {
+        let mut bytes = synthetic(20_000);
+        let pc = E57Reader::new(Cursor::new(&bytes[..])).unwrap().pointclouds()[0].clone();
+        let at = usize::try_from(pc.file_offset).unwrap() + 2000;
+        bytes[at] ^= 0x5a;
+        assert!(packets::read_scan(&bytes, &pc).is_none());
+        let e = read(&bytes, None, None).expect_err("a damaged page");
+        assert!(e.to_string().contains("checksum"), "{e}");
     }
 }
