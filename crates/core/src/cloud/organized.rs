@@ -218,9 +218,19 @@ pub fn clean(
     out
 }
 
+/// Keeps the points (normals, curvature, pixels) with `keep[i]`, in place.
 fn retain(cloud: &mut super::PointCloud, grid: Option<&mut PixelGrid>, keep: &[bool]) {
-    let idx: Vec<usize> = (0..keep.len()).filter(|&i| keep[i]).collect();
-    *cloud = cloud.select(&idx);
+    fn keep_in<T>(v: &mut Vec<T>, keep: &[bool]) {
+        let mut k = keep.iter();
+        v.retain(|_| k.next().copied().unwrap_or(false));
+    }
+    keep_in(&mut cloud.points, keep);
+    if let Some(n) = cloud.normals.as_mut() {
+        keep_in(n, keep);
+    }
+    if let Some(c) = cloud.curvature.as_mut() {
+        keep_in(c, keep);
+    }
     if let Some(g) = grid {
         g.retain(keep);
     }
