@@ -345,4 +345,51 @@ mod tests {
         let e = read(&bytes, None, None).expect_err("a damaged page");
         assert!(e.to_string().contains("checksum"), "{e}");
     }
+
+    /// Damage the binary section anywhere — packet headers, buffer sizes, values — with the
+    /// page checksums made right again, so the decoder sees it: it never panics, and where it
+    /// and the crate's reader both decode the scan they agree.
+    #[test]
+    fn damaged_packets_with_right_checksums_never_panic() {
+        let clean = synthetic(3000);
+        let pc = E57Reader::new(Cursor::new(&clean[..])).unwrap().pointclouds()[0].clone();
+        let page = usize::try_from(u64::from_le_bytes(clean[40..48].try_into().unwrap())).unwrap();
+        let start = usize::try_from(pc.file_offset).unwrap();
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let (mut both, mut declined) = (0, 0);
+        for _ in 0..400 {
+            let mut bytes = clean.clone();
+            for _ in 0..1 + next() % 4 {
+                // Mostly the section's first packets (headers and sizes), sometimes anywhere.
+                let span = if next() % 2 == 0 { 200 } else { clean.len() - start };
+                let at = start + (next() as usize) % span.min(clean.len() - start);
+                if at % page < page - 4 {
+                    bytes[at] = next() as u8;
+                }
+            }
+            for p in bytes.chunks_exact_mut(page) {
+                let (data, crc) = p.split_at_mut(page - 4);
+                crc.copy_from_slice(&crc32c::crc32c(data).to_be_bytes());
+            }
+            let Ok(mut reader) = E57Reader::new(Cursor::new(&bytes[..])) else { continue };
+            let Some(pc) = reader.pointclouds().first().cloned() else { continue };
+            let fast = packets::read_scan(&bytes, &pc);
+            let slow = crate_read(&mut reader, &pc, 0, bytes.len(), true, true);
+            match (fast, slow) {
+                (Some(f), Ok((points, _, _, dropped))) => {
+                    both += 1;
+                    assert_eq!((f.points.len(), f.dropped), (points.len(), dropped));
+                }
+                (None, _) => declined += 1,
+                _ => {}
+            }
+        }
+        assert!(both > 0 && declined > 0, "{both} decoded by both, {declined} declined");
+    }
 }
