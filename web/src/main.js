@@ -98,7 +98,7 @@ function renderList(list) {
   ol.innerHTML = list
     .map(
       (d) => `<li data-id="${d.id}" class="${page.selected === d.id ? 'sel' : ''}">
-        <div>#${d.id} ${verdictBadge(d)} <b>${esc(d.workpiece || 'ad hoc sample')}</b></div>
+        <div>#${d.id} ${verdictBadge(d)} <b>${esc(d.workpiece || 'ad hoc sample')}</b>${d.repeats > 1 ? ` <small>× ${d.repeats}</small>` : ''}</div>
         <div class="sub">${new Date(d.unixMs).toLocaleTimeString()} · ${d.targets} target${d.targets === 1 ? '' : 's'} · fitness ${num(d.registration?.fitness)} · ${num(d.ms, 0)} ms</div>
       </li>`,
     )
@@ -114,7 +114,7 @@ function renderDetail(v) {
   const r = v.registration;
   const g = v.gate;
   const t = v.timings;
-  let html = `<h2>Detect #${v.id} ${verdictBadge(v)} <small>${esc(v.code)}</small></h2>`;
+  let html = `<h2>Detect #${v.id} ${verdictBadge(v)} <small>${esc(v.code)}${v.repeats > 1 ? `, ${v.repeats} times in a row` : ''}</small></h2>`;
   html += `<p class="meta">${esc(v.workpiece || 'ad hoc sample')} · ${v.scanPoints.toLocaleString()} scan points · ${esc(v.caller)} · ${new Date(v.unixMs).toLocaleString()}</p>`;
   if (v.message) html += `<p class="reason" id="reason">${esc(v.message)}</p>`;
   if (r && g) {

@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, PoisonError};
 
-use super::view::{DetectSummary, DetectView};
+use super::view::{DetectSummary, DetectView, Verdict};
 
 /// The last `capacity` Detects, newest last; ids count up from 1 and are never reused.
 #[derive(Debug)]
@@ -30,14 +30,30 @@ impl History {
     }
 
     /// Records `view` under the next id (which it returns), dropping the oldest beyond the
-    /// capacity.
+    /// capacity. A failed Detect that repeats the newest one (same workpiece, code and
+    /// message: a client retrying on a full queue) counts in that entry instead, so retries
+    /// do not push the Detects worth seeing out of the history; its id is that entry's.
     pub fn push(&self, mut view: DetectView) -> u64 {
         let mut g = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
+        if self.capacity == 0 {
+            g.next_id += 1;
+            return g.next_id - 1;
+        }
+        if let Some(last) = g.views.back_mut() {
+            let (a, b) = (&last.summary, &view.summary);
+            if a.verdict == Verdict::Error
+                && b.verdict == Verdict::Error
+                && (&a.workpiece, &a.code, &a.message) == (&b.workpiece, &b.code, &b.message)
+            {
+                let id = a.id;
+                view.summary.id = id;
+                view.summary.repeats = a.repeats + 1;
+                *last = Arc::new(view);
+                return id;
+            }
+        }
         let id = g.next_id;
         g.next_id += 1;
-        if self.capacity == 0 {
-            return id;
-        }
         view.summary.id = id;
         g.views.push_back(Arc::new(view));
         while g.views.len() > self.capacity {
@@ -78,6 +94,15 @@ mod tests {
         assert_eq!(s.iter().map(|s| (s.id, s.message.as_str())).collect::<Vec<_>>(), vec![(3, "c"), (2, "b")]);
         assert!(h.get(1).is_none());
         assert_eq!(h.get(2).map(|v| v.summary.message.clone()).as_deref(), Some("b"));
+        // A retried error counts in the newest entry; another outcome starts a new one.
+        let h = History::new(3);
+        assert_eq!(h.push(view("queue full")), 1);
+        assert_eq!(h.push(view("queue full")), 1);
+        assert_eq!(h.push(view("queue full")), 1);
+        assert_eq!(h.push(view("bad scan")), 2);
+        assert_eq!(h.push(view("queue full")), 3);
+        let s = h.summaries();
+        assert_eq!(s.iter().map(|s| (s.id, s.repeats)).collect::<Vec<_>>(), vec![(3, 1), (2, 1), (1, 3)]);
         let off = History::new(0);
         assert_eq!(off.push(view("a")), 1);
         assert!(off.summaries().is_empty());

@@ -97,6 +97,9 @@ pub struct DetectSummary {
     pub timings: Option<proto::StageTimings>,
     /// Half-width of the tolerance band (mm): the difference threshold.
     pub tolerance_mm: f64,
+    /// How many Detects in a row ended like this one (an error repeated by a client that
+    /// retries is kept once, counted); 1 for the others.
+    pub repeats: u64,
 }
 
 /// One cloud of a view, decimated and quantised.
@@ -352,6 +355,7 @@ fn outcome(verdict: Verdict, code: tonic::Code, message: String) -> DetectSummar
         gate: None,
         timings: None,
         tolerance_mm: 0.0,
+        repeats: 1,
     }
 }
 
