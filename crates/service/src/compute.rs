@@ -148,7 +148,25 @@ impl Compute {
         self.pool.spawn(move || {
             let _permit = permit;
             let _admission = admission;
-            let out = if job_flag.is_set() { None } else { Some(job(&job_flag)) };
+            let out = if job_flag.is_set() {
+                None
+            } else {
+                // A panic in a job (a bug, here or in a dependency, reached by some input) must
+                // not abort the process: a panic on a rayon pool without a handler does. It is
+                // logged and the caller gets `Lost` (INTERNAL).
+                match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(&job_flag))) {
+                    Ok(v) => Some(v),
+                    Err(panic) => {
+                        let what = panic
+                            .downcast_ref::<&str>()
+                            .map(|s| (*s).to_string())
+                            .or_else(|| panic.downcast_ref::<String>().cloned())
+                            .unwrap_or_default();
+                        tracing::error!(panic = %what, "a compute job panicked; its request gets INTERNAL");
+                        return;
+                    }
+                }
+            };
             let _ = tx.send(out);
         });
         let result = match deadline {
@@ -309,6 +327,16 @@ mod tests {
         assert!(stopped.load(Ordering::SeqCst), "the deadline asked the job to stop");
         tokio::time::sleep(Duration::from_millis(20)).await;
         assert_eq!(c.depth(), 0);
+    }
+
+    /// A job that panics answers `Lost` (INTERNAL), frees its slot, and the pool goes on.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_panicking_job_is_an_error_not_an_abort() {
+        let c = Compute::new(2, 1, 1).unwrap();
+        let r: Result<u32, _> = c.run(None, |_| panic!("a bug reached by some input")).await;
+        assert_eq!(r.unwrap_err(), ComputeError::Lost);
+        assert_eq!(c.depth(), 0);
+        assert_eq!(c.run(None, |_| 7).await.unwrap(), 7);
     }
 
     #[test]
