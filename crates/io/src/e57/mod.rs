@@ -96,11 +96,27 @@ pub(crate) fn read(
         let v = &t.translation;
         Iso3::from_parts(Translation3::new(v.x * MM_PER_M, v.y * MM_PER_M, v.z * MM_PER_M), q)
     });
+    // A record takes at least a bit per coordinate; a scan whose fields all have a single
+    // value (zero bits) holds no data, and the crate's reader would fill memory with it.
+    if records > bytes.len().saturating_mul(8) / 3 {
+        return Err(e57_err(format!(
+            "scan {index} declares {records} points, more than its {} bytes can hold",
+            bytes.len()
+        )));
+    }
+    if pc.prototype.iter().all(|r| single_valued(&r.data_type)) {
+        return Err(e57_err(format!("scan {index}: every field of its points has a single value (no data)")));
+    }
     let (points, intensity, grid, dropped) = match packets::read_scan(bytes, pc) {
         Some(c) => (c.points, c.intensity, c.grid, c.dropped),
         None => {
+            // The crate's reader panics on some malformed files (a NaN intensity limit):
+            // that is a bad file, not a crash.
+            let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                crate_read(&mut reader, pc, index, bytes.len(), with_intensity, organized)
+            }));
             let (points, intensity, cells, dropped) =
-                crate_read(&mut reader, pc, index, bytes.len(), with_intensity, organized)?;
+                read.map_err(|_| e57_err(format!("scan {index}: the file's point data cannot be decoded")))??;
             (points, intensity, cells.and_then(|c| grid_of(&c)), dropped)
         }
     };
@@ -168,6 +184,14 @@ fn crate_read(
     Ok((points, intensity, cells, dropped))
 }
 
+/// Whether a field of type `t` can hold one value only (it then takes no bits).
+fn single_valued(t: &RecordDataType) -> bool {
+    match *t {
+        RecordDataType::Integer { min, max } | RecordDataType::ScaledInteger { min, max, .. } => min >= max,
+        RecordDataType::Single { .. } | RecordDataType::Double { .. } => false,
+    }
+}
+
 /// The pixel grid of (row, column) indices, when they form one.
 fn grid_of(cells: &[(i64, i64)]) -> Option<PixelGrid> {
     let (r0, r1) = cells.iter().fold((i64::MAX, i64::MIN), |(a, b), c| (a.min(c.0), b.max(c.0)));
@@ -175,10 +199,15 @@ fn grid_of(cells: &[(i64, i64)]) -> Option<PixelGrid> {
     if cells.is_empty() || r0 < 0 || c0 < 0 {
         return None;
     }
-    let width = u32::try_from(c1 - c0 + 1).ok()?;
-    let height = u32::try_from(r1 - r0 + 1).ok()?;
-    let pixel: Option<Vec<u32>> =
-        cells.iter().map(|&(r, c)| u32::try_from((r - r0) * i64::from(width) + (c - c0)).ok()).collect();
+    let width = u32::try_from(c1.checked_sub(c0)?.checked_add(1)?).ok()?;
+    let height = u32::try_from(r1.checked_sub(r0)?.checked_add(1)?).ok()?;
+    let pixel: Option<Vec<u32>> = cells
+        .iter()
+        .map(|&(r, c)| {
+            let px = (r - r0).checked_mul(i64::from(width))?.checked_add(c - c0)?;
+            u32::try_from(px).ok()
+        })
+        .collect();
     PixelGrid::new(width, height, pixel?)
 }
 

@@ -8,9 +8,11 @@
 //! field's bytestream, and the records are decoded in parallel chunks by random access into
 //! the streams (value `k` of a field `b` bits wide starts at bit `k·b`). The result is the
 //! same as the crate's simple reader with spherical-to-Cartesian conversion and intensity
-//! normalisation, which the tests check. Whatever this decoder does not recognise — another
-//! packet type, a stream shorter than its records, an invalid-state value outside 0–2 —
-//! makes it return `None`, and the crate's reader decodes the scan (and words its error).
+//! normalisation, which the tests check. Whatever this decoder does not recognise — a field
+//! beyond those above, an index or ignored packet, a packet or section the crate would not
+//! accept, a stream shorter than its records, an invalid state or flag out of range, a row
+//! or column beyond `i32` — makes it return `None`, and the crate's reader decodes the scan
+//! (and words its error).
 
 use e57::{PointCloud, RecordDataType, RecordName, RecordValue};
 use grindvis_core::cloud::organized::PixelGrid;
@@ -210,6 +212,10 @@ fn streams(paged: &Paged<'_>, offset: u64, kinds: &[Kind], records: usize) -> Op
     }
     let section_len = usize::try_from(u64::from_le_bytes(h[8..16].try_into().ok()?)).ok()?;
     let mut at = paged.logical(u64::from_le_bytes(h[16..24].try_into().ok()?))?;
+    // As the crate requires: an aligned section whose data follows its header.
+    if section_len % 4 != 0 || at < header + 32 {
+        return None;
+    }
     let end = header.checked_add(section_len)?.min(paged.logical_len());
     let need: Vec<usize> = kinds
         .iter()
@@ -234,9 +240,12 @@ fn streams(paged: &Paged<'_>, offset: u64, kinds: &[Kind], records: usize) -> Op
         }
         let head: [u8; 4] = paged.read(at)?;
         let len = usize::from(u16::from_le_bytes([head[2], head[3]])) + 1;
+        if len % 4 != 0 {
+            return None;
+        }
         match head[0] {
-            // Index and ignored packets carry no data.
-            0 | 2 => {}
+            // Index and ignored packets are for the crate's reader (capture writers put none
+            // among the data).
             1 => {
                 let count: [u8; 2] = paged.read(at + 4)?;
                 if usize::from(u16::from_le_bytes(count)) != n {
@@ -250,7 +259,10 @@ fn streams(paged: &Paged<'_>, offset: u64, kinds: &[Kind], records: usize) -> Op
                     *s = usize::from(u16::from_le_bytes([b[0], b[1]]));
                 }
                 let mut pos = at + 6 + 2 * n;
-                if pos + sizes.iter().sum::<usize>() > (at + len).min(end) {
+                // The crate moves past a packet by its contents aligned to 4 bytes: the packet
+                // must be exactly that long, and inside the section.
+                let used = 6 + 2 * n + sizes.iter().sum::<usize>();
+                if used.div_ceil(4) * 4 != len || at + len > end {
                     return None;
                 }
                 for ((p, h), &s) in pieces.iter_mut().zip(&mut have).zip(&sizes) {
@@ -290,6 +302,25 @@ pub(super) fn read_scan(bytes: &[u8], pc: &PointCloud) -> Option<Columns> {
     // A record takes at least a bit per coordinate: a larger count is not of this file
     // (constant, zero-bit fields would let the loop below run over it).
     if records > bytes.len().saturating_mul(8) / 3 {
+        return None;
+    }
+    // The fields a capture carries; anything else (colour, time stamps, returns) is the
+    // crate's, which checks them as it reads them.
+    let known = [
+        RecordName::CartesianX,
+        RecordName::CartesianY,
+        RecordName::CartesianZ,
+        RecordName::CartesianInvalidState,
+        RecordName::SphericalRange,
+        RecordName::SphericalAzimuth,
+        RecordName::SphericalElevation,
+        RecordName::SphericalInvalidState,
+        RecordName::Intensity,
+        RecordName::IsIntensityInvalid,
+        RecordName::RowIndex,
+        RecordName::ColumnIndex,
+    ];
+    if pc.prototype.iter().any(|r| !known.contains(&r.name)) {
         return None;
     }
     let kinds: Vec<Kind> = pc.prototype.iter().map(|r| kind(&r.data_type)).collect::<Option<_>>()?;
@@ -358,6 +389,13 @@ pub(super) fn read_scan(bytes: &[u8], pc: &PointCloud) -> Option<Columns> {
                 Some((rf, cf)) => (column(Some(rf)), column(Some(cf))),
                 None => (Vec::new(), Vec::new()),
             };
+            // The crate checks the intensity flag of every record, dropped ones too.
+            if intensity.is_some()
+                && intensity_invalid.is_some()
+                && !inten_bad.iter().all(|&v| matches!(v as i64, 0 | 1))
+            {
+                return None;
+            }
             let mut part = Part::with_capacity(n, intensity.is_some(), cell.is_some());
             for k in 0..n {
                 let xyz = if cart.is_some() && cs[k] as i64 == 0 {
@@ -377,17 +415,18 @@ pub(super) fn read_scan(bytes: &[u8], pc: &PointCloud) -> Option<Columns> {
                 part.points.push(p);
                 if let Some((lo, hi)) = norm {
                     let bad = if intensity_invalid.is_some() { inten_bad[k] as i64 } else { 0 };
-                    part.intensity.push(match bad {
-                        0 => ((inten[k].clamp(lo, hi) - lo) * (1.0 / (hi - lo))) as f32,
-                        1 => f32::NAN,
-                        _ => return None,
+                    part.intensity.push(if bad == 0 {
+                        ((inten[k].clamp(lo, hi) - lo) * (1.0 / (hi - lo))) as f32
+                    } else {
+                        f32::NAN
                     });
                 }
                 if cell.is_some() {
                     part.cell(rows[k] as i64, cols[k] as i64);
                 }
             }
-            Some(part)
+            // Indices beyond `i32` are the crate's to judge (its grid works in `i64`).
+            (cell.is_none() || part.cells.is_some()).then_some(part)
         })
         .collect();
     let parts = parts?;
@@ -398,7 +437,8 @@ pub(super) fn read_scan(bytes: &[u8], pc: &PointCloud) -> Option<Columns> {
 struct Part {
     points: Vec<[f32; 3]>,
     intensity: Vec<f32>,
-    /// (row, column) per point; `None` once one is beyond `i32` (no grid then).
+    /// (row, column) per point; `None` once one is beyond `i32` (the scan is then left to
+    /// the crate's reader).
     cells: Option<Vec<[i32; 2]>>,
     /// The smallest and largest row and column seen.
     bounds: [i64; 4],
