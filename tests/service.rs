@@ -860,8 +860,14 @@ async fn the_page_keeps_the_last_detects_behind_the_tokens() {
         ),
     )
     .unwrap();
-    let server =
-        Server::start(ServiceConfig { tokens_file: Some(tokens), page_history: 3, ..config(&dir.join("data")) }).await;
+    // The history is kept when the HTTP listener that serves it is configured.
+    let server = Server::start(ServiceConfig {
+        tokens_file: Some(tokens),
+        page_history: 3,
+        metrics_listen: Some("127.0.0.1:0".into()),
+        ..config(&dir.join("data"))
+    })
+    .await;
     let ch = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
     let mut c = VisionServiceClient::with_interceptor(ch, |mut r: tonic::Request<()>| {
         r.metadata_mut().insert("authorization", format!("Bearer {ADMIN}").parse().unwrap());

@@ -246,11 +246,21 @@ pub fn write_report(path: &Path, scan: &PointCloud, result: &DetectResult) -> an
         root.present().map_err(draw_err)?;
     }
 
-    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header().with_context(|| format!("writing {}", path.display()))?;
-    writer.write_image_data(&px).with_context(|| format!("writing {}", path.display()))?;
+    // Through the atomic writer, as every file grindvis writes: a crash leaves the old
+    // report or none, never half of one.
+    grindvis_io::atomic_write_with(path, |out| {
+        let mut enc = png::Encoder::new(out, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let io = |e: png::EncodingError| grindvis_io::FileError {
+            op: "writing",
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        };
+        let mut writer = enc.write_header().map_err(io)?;
+        writer.write_image_data(&px).map_err(io)?;
+        writer.finish().map_err(io)
+    })
+    .with_context(|| format!("writing the report {}", path.display()))?;
     Ok(())
 }

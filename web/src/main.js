@@ -162,6 +162,8 @@ async function select(id, pinned) {
   renderList(page.detects);
   try {
     const v = await api(`/api/detects/${id}`);
+    // Another Detect was picked while this one loaded: show that one, not this.
+    if (page.selected !== id) return;
     showView(v);
   } catch (e) {
     handle(e);

@@ -35,7 +35,7 @@ pub struct ServiceConfig {
     /// HTTP address of `/metrics` and the commissioning page (`/`, see [`crate::page`]);
     /// empty string disables both.
     pub metrics_listen: Option<String>,
-    /// Detects the commissioning page keeps in memory, newest first (each about 2 MB at
+    /// Detects the commissioning page keeps in memory, newest first (each about 3 MB at
     /// most: its clouds are decimated); 0 keeps none.
     pub page_history: usize,
     /// Log format.
@@ -167,7 +167,7 @@ impl ServiceConfig {
             return Err(bad("max_triangles", "must be at least 1"));
         }
         if self.page_history > 1000 {
-            return Err(bad("page_history", "must be at most 1000 (each kept Detect holds up to ~2 MB)"));
+            return Err(bad("page_history", "must be at most 1000 (each kept Detect holds up to ~3 MB)"));
         }
         if self.compute_threads > 1024 {
             return Err(bad("compute_threads", "must be at most 1024"));

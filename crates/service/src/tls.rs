@@ -16,6 +16,8 @@ use crate::ServeError;
 
 /// A handshake that takes longer than this is dropped (a stalled client holds nothing).
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+/// TLS handshakes in progress at most; connections beyond are dropped at once.
+const MAX_HANDSHAKES: usize = 64;
 
 fn security(setting: &'static str, p: &Path, reason: impl std::fmt::Display) -> ServeError {
     ServeError::Security { setting, reason: format!("{}: {reason}", p.display()) }
@@ -75,9 +77,17 @@ impl TlsListener {
         let local = listener.local_addr();
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         let acceptor = tokio_rustls::TlsAcceptor::from(config);
+        // At most this many handshakes at once: each holds a socket up to HANDSHAKE_TIMEOUT.
+        let handshakes = Arc::new(tokio::sync::Semaphore::new(MAX_HANDSHAKES));
         tokio::spawn(async move {
             loop {
-                let (tcp, peer) = match listener.accept().await {
+                // Stop (and free the port) as soon as the server is gone, not at the next
+                // connection.
+                let accepted = tokio::select! {
+                    a = listener.accept() => a,
+                    () = tx.closed() => break,
+                };
+                let (tcp, peer) = match accepted {
                     Ok(c) => c,
                     Err(e) => {
                         tracing::debug!(error = %e, "accept failed");
@@ -85,9 +95,14 @@ impl TlsListener {
                         continue;
                     }
                 };
+                let Ok(permit) = Arc::clone(&handshakes).try_acquire_owned() else {
+                    tracing::debug!(%peer, "too many TLS handshakes in progress: connection dropped");
+                    continue;
+                };
                 let _ = tcp.set_nodelay(true);
                 let (acceptor, out) = (acceptor.clone(), tx.clone());
                 tokio::spawn(async move {
+                    let _permit = permit;
                     match tokio::time::timeout(HANDSHAKE_TIMEOUT, acceptor.accept(tcp)).await {
                         Ok(Ok(tls)) => {
                             let _ = out.send((tls, peer)).await;
@@ -96,9 +111,6 @@ impl TlsListener {
                         Err(_) => tracing::debug!(%peer, "TLS handshake timed out"),
                     }
                 });
-                if tx.is_closed() {
-                    break;
-                }
             }
         });
         Self { rx, local }

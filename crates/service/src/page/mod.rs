@@ -104,9 +104,23 @@ fn error(status: StatusCode, message: &str) -> Response {
 }
 
 impl App {
-    /// `Ok` when no tokens are configured or the request carries a known one.
+    /// `Ok` when the request carries a known token or, with no tokens configured, when it is
+    /// addressed to an IP address or `localhost`: a web page the operator opens elsewhere
+    /// could otherwise point a DNS name of its own at this listener and read the API
+    /// (DNS rebinding).
     fn authorize(&self, headers: &HeaderMap) -> Result<(), Response> {
-        let Some(tokens) = &self.tokens else { return Ok(()) };
+        let Some(tokens) = &self.tokens else {
+            let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+            return if host_is_address(host) {
+                Ok(())
+            } else {
+                Err(error(
+                    StatusCode::FORBIDDEN,
+                    "without tokens the API answers only requests addressed to an IP address or localhost; \
+                     open the page by address, or configure tokens_file",
+                ))
+            };
+        };
         let presented = headers
             .get(header::AUTHORIZATION)
             .map(HeaderValue::as_bytes)
@@ -150,6 +164,15 @@ impl App {
             history_capacity: s.history.capacity(),
         }
     }
+}
+
+/// Whether a `Host` header names an IP address or `localhost` (with or without a port).
+fn host_is_address(host: &str) -> bool {
+    let name = match host.strip_prefix('[') {
+        Some(v6) => return v6.split(']').next().is_some_and(|a| a.parse::<std::net::Ipv6Addr>().is_ok()),
+        None => host.rsplit_once(':').map_or(host, |(h, port)| if port.parse::<u16>().is_ok() { h } else { host }),
+    };
+    name.eq_ignore_ascii_case("localhost") || name.parse::<std::net::Ipv4Addr>().is_ok()
 }
 
 /// The page's router over `state`; `tokens` guard the API.
@@ -293,6 +316,16 @@ mod tests {
         let bytes = serde_json::to_vec(&view).unwrap().len();
         assert!(bytes < 5_000_000, "{bytes} bytes");
         assert!(view.scan.as_ref().unwrap().count <= MAX_SCAN_POINTS);
+    }
+
+    #[test]
+    fn only_addresses_and_localhost_pass_without_tokens() {
+        for ok in ["127.0.0.1:9464", "10.0.0.7", "localhost:9464", "LOCALHOST", "[::1]:9464", "[fe80::1]"] {
+            assert!(host_is_address(ok), "{ok}");
+        }
+        for bad in ["evil.example:9464", "evil.example", "", "127.0.0.1.evil.example", "[nope]:1"] {
+            assert!(!host_is_address(bad), "{bad}");
+        }
     }
 
     /// The offline page carries the view inside its script element, whatever its strings hold.

@@ -359,6 +359,23 @@ fn outcome(verdict: Verdict, code: tonic::Code, message: String) -> DetectSummar
     }
 }
 
+/// Strings kept in the history at most this long (bytes): a request may carry a workpiece id
+/// or provoke a message of megabytes, which the page needs no more of.
+pub const MAX_TEXT: usize = 512;
+
+/// `s` cut to [`MAX_TEXT`] bytes at a character boundary, marked with `…` when cut.
+pub fn clip(mut s: String) -> String {
+    if s.len() > MAX_TEXT {
+        let mut end = MAX_TEXT;
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        s.truncate(end);
+        s.push('…');
+    }
+    s
+}
+
 /// The canonical (`SCREAMING_SNAKE`) name of a gRPC code, as grpcurl prints it.
 pub fn code_name(code: tonic::Code) -> &'static str {
     use tonic::Code as C;
@@ -427,6 +444,14 @@ mod tests {
         }
         // 5 µm steps or finer for a part 300 mm across.
         assert!(l.step_mm < 0.005, "step {}", l.step_mm);
+    }
+
+    #[test]
+    fn long_texts_are_clipped_at_a_character_boundary() {
+        assert_eq!(clip("short".into()), "short");
+        let long = "é".repeat(MAX_TEXT);
+        let c = clip(long);
+        assert!(c.len() <= MAX_TEXT + '…'.len_utf8() && c.ends_with('…'));
     }
 
     #[test]

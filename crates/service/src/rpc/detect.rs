@@ -32,15 +32,17 @@ pub(super) async fn handle(call: Call, req: proto::DetectRequest) -> Result<prot
     let t = Instant::now();
     let state = Arc::clone(&call.state);
     let (workpiece, caller) = (req.workpiece.clone(), call.caller.clone());
-    let keep = state.history.capacity() > 0;
+    // The page is served by the HTTP listener: without it nothing would read the history.
+    let keep = state.history.capacity() > 0 && matches!(state.config.metrics_addr(), Ok(Some(_)));
     let (out, view) = run(call, req, keep).await;
     if keep {
         let mut view = view.unwrap_or_else(|| {
             let code = out.as_ref().err().map_or(tonic::Code::Ok, RpcError::code);
             DetectView::new(view::failed(code, error_text(&out)), Layers::default(), Vec::new())
         });
-        view.summary.workpiece = workpiece;
-        view.summary.caller = caller;
+        view.summary.workpiece = view::clip(workpiece);
+        view.summary.caller = view::clip(caller);
+        view.summary.message = view::clip(std::mem::take(&mut view.summary.message));
         view.summary.ms = t.elapsed().as_secs_f64() * 1e3;
         state.history.push(view);
     }
@@ -83,7 +85,7 @@ async fn run(
             let load_ms = t.elapsed().as_secs_f64() * 1e3;
             let r = detect_cancellable(&model, &scan, &params, &|| flag.is_set());
             // The page's clouds, while the scan and the model are at hand.
-            let layers = match (&r, keep) {
+            let layers = match (&r, keep && !flag.is_set()) {
                 (Ok(d), true) => Some(Layers::new(&model, &scan, &d.registration, Some(&d.height_mm))),
                 (Err(DetectError::Unreliable { registration, .. }), true) => {
                     Some(Layers::new(&model, &scan, registration, None))
