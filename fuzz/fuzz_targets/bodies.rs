@@ -60,8 +60,32 @@ pub fn xyz(data: &[u8]) {
 
 /// An E57 file: when a scan parses it satisfies the reader's contract (a grid has one pixel
 /// per point, inside the image; one intensity per point) and survives the PLY round trip;
-/// a file with several scans is read by index too.
+/// a file with several scans is read by index too. The same file with its pages' checksums
+/// made right is read again, so that a mutation reaches the packet decoder rather than only
+/// the checksum test.
 pub fn e57(data: &[u8]) {
+    e57_file(data);
+    if let Some(fixed) = with_page_checksums(data) {
+        e57_file(&fixed);
+    }
+}
+
+/// `data` with every page's CRC-32C (big-endian, the last 4 bytes of each page, as E57
+/// stores it) recomputed; `None` when the header gives no usable page size.
+fn with_page_checksums(data: &[u8]) -> Option<Vec<u8>> {
+    let page = usize::try_from(u64::from_le_bytes(data.get(40..48)?.try_into().ok()?)).ok()?;
+    if page <= 4 || page > 1 << 20 || data.len() % page != 0 {
+        return None;
+    }
+    let mut v = data.to_vec();
+    for p in v.chunks_exact_mut(page) {
+        let (body, crc) = p.split_at_mut(page - 4);
+        crc.copy_from_slice(&crc32c::crc32c(body).to_be_bytes());
+    }
+    Some(v)
+}
+
+fn e57_file(data: &[u8]) {
     cloud_file(data, CloudFormat::E57);
     for scan in ["0", "1"] {
         let opts = grindvis_io::ReadOptions { max_points: Some(1 << 20), scan: Some(scan.into()) };
