@@ -56,6 +56,7 @@ try {
     check(await page.evaluate(() => window.grindvis.unauthorized === true), 'the page says a token is needed');
     check(await page.isVisible('#login'), 'the token form is shown');
     check((await page.locator('#detects li[data-id]').count()) === 0, 'no Detect is listed without a token');
+    await page.screenshot({ path: join(out, 'no-token.png') });
     await page.fill('#token', 'not-a-token-of-this-service');
     await page.click('#login button');
     await page.waitForFunction(() => document.getElementById('login-error').textContent.length > 0);
@@ -65,7 +66,6 @@ try {
     await page.click('#login button');
     await page.waitForFunction(() => document.querySelectorAll('#detects li[data-id]').length > 0);
     check(await page.isHidden('#login'), 'the right token opens the page');
-    await page.screenshot({ path: join(out, 'no-token.png') });
     await ctx.close();
   }
 
