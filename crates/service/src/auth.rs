@@ -143,11 +143,17 @@ pub fn required_role(path: &str) -> Option<Role> {
     })
 }
 
+/// The token of an `authorization` header value (`Bearer <token>`), for gRPC metadata and
+/// HTTP headers alike.
+pub fn bearer(authorization: &[u8]) -> Option<&[u8]> {
+    authorization.strip_prefix(b"Bearer ").or_else(|| authorization.strip_prefix(b"bearer "))
+}
+
 /// Checks an `authorization` header value for a method path.
 pub fn check(tokens: &Tokens, path: &str, authorization: Option<&[u8]>) -> Result<Option<Caller>, Status> {
     let Some(need) = required_role(path) else { return Ok(None) };
     let presented = authorization
-        .and_then(|v| v.strip_prefix(b"Bearer ").or_else(|| v.strip_prefix(b"bearer ")))
+        .and_then(bearer)
         .ok_or_else(|| Status::unauthenticated("missing `authorization: Bearer <token>` metadata"))?;
     let caller = tokens.identify(presented).ok_or_else(|| Status::unauthenticated("unknown token"))?;
     if caller.role < need {

@@ -20,8 +20,9 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::Path as UrlPath;
+use axum::extract::{Path as UrlPath, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use serde::Serialize;
@@ -30,7 +31,7 @@ pub use history::History;
 pub use view::{DetectSummary, DetectView, Layer, Layers, Verdict};
 
 use crate::auth::Tokens;
-use crate::{proto, ServeError, State};
+use crate::{proto, ServeError};
 
 /// The page: `web/dist/index.html`, the output of `npm run build` in `web/` (committed, so
 /// building the service needs no Node).
@@ -80,7 +81,7 @@ struct RobotSummary {
 
 #[derive(Clone)]
 struct App {
-    state: Arc<State>,
+    state: Arc<crate::State>,
     tokens: Option<Arc<Tokens>>,
     started: Instant,
 }
@@ -121,10 +122,7 @@ impl App {
                 ))
             };
         };
-        let presented = headers
-            .get(header::AUTHORIZATION)
-            .map(HeaderValue::as_bytes)
-            .and_then(|v| v.strip_prefix(b"Bearer ").or_else(|| v.strip_prefix(b"bearer ")));
+        let presented = headers.get(header::AUTHORIZATION).map(HeaderValue::as_bytes).and_then(crate::auth::bearer);
         let Some(presented) = presented else {
             return Err(error(
                 StatusCode::UNAUTHORIZED,
@@ -175,75 +173,70 @@ fn host_is_address(host: &str) -> bool {
     name.eq_ignore_ascii_case("localhost") || name.parse::<std::net::Ipv4Addr>().is_ok()
 }
 
+/// The page: one HTML file with its scripts and styles inlined.
+async fn page() -> impl IntoResponse {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-cache"),
+            (
+                header::CONTENT_SECURITY_POLICY,
+                "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; \
+                 img-src 'self' data: blob:; connect-src 'self'",
+            ),
+        ],
+        PAGE_HTML,
+    )
+}
+
+async fn metrics(State(a): State<App>) -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], a.state.metrics.encode())
+}
+
+/// In front of every `/api` route: [`App::authorize`].
+async fn guard(State(a): State<App>, req: axum::extract::Request, next: Next) -> Response {
+    match a.authorize(req.headers()) {
+        Ok(()) => next.run(req).await,
+        Err(r) => r,
+    }
+}
+
+async fn service_state(State(a): State<App>) -> Response {
+    json(&a.service_state())
+}
+
+async fn detects(State(a): State<App>) -> Response {
+    json(&a.state.history.summaries())
+}
+
+async fn detect(State(a): State<App>, UrlPath(id): UrlPath<String>) -> Response {
+    let Ok(n) = id.parse::<u64>() else {
+        return error(StatusCode::BAD_REQUEST, &format!("detect id `{id}` is not a number"));
+    };
+    match a.state.history.get(n) {
+        Some(v) => json(&*v),
+        None => error(
+            StatusCode::NOT_FOUND,
+            &format!("detect {n} is not kept (the last {} are)", a.state.history.capacity()),
+        ),
+    }
+}
+
 /// The page's router over `state`; `tokens` guard the API.
-pub fn router(state: Arc<State>, tokens: Option<Arc<Tokens>>) -> axum::Router {
+pub fn router(state: Arc<crate::State>, tokens: Option<Arc<Tokens>>) -> axum::Router {
     let app = App { state, tokens, started: Instant::now() };
-    let page = || async {
-        (
-            [
-                (header::CONTENT_TYPE, "text/html; charset=utf-8"),
-                (header::CACHE_CONTROL, "no-cache"),
-                (
-                    header::CONTENT_SECURITY_POLICY,
-                    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; \
-                     img-src 'self' data: blob:; connect-src 'self'",
-                ),
-            ],
-            PAGE_HTML,
-        )
-    };
-    let a = app.clone();
-    let metrics = move || {
-        let m = Arc::clone(&a.state.metrics);
-        async move { ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], m.encode()) }
-    };
-    let a = app.clone();
-    let state = move |headers: HeaderMap| {
-        let a = a.clone();
-        async move {
-            match a.authorize(&headers) {
-                Ok(()) => json(&a.service_state()),
-                Err(r) => r,
-            }
-        }
-    };
-    let a = app.clone();
-    let detects = move |headers: HeaderMap| {
-        let a = a.clone();
-        async move {
-            match a.authorize(&headers) {
-                Ok(()) => json(&a.state.history.summaries()),
-                Err(r) => r,
-            }
-        }
-    };
-    let a = app;
-    let detect = move |headers: HeaderMap, UrlPath(id): UrlPath<String>| {
-        let a = a.clone();
-        async move {
-            if let Err(r) = a.authorize(&headers) {
-                return r;
-            }
-            let Ok(n) = id.parse::<u64>() else {
-                return error(StatusCode::BAD_REQUEST, &format!("detect id `{id}` is not a number"));
-            };
-            match a.state.history.get(n) {
-                Some(v) => json(&*v),
-                None => error(
-                    StatusCode::NOT_FOUND,
-                    &format!("detect {n} is not kept (the last {} are)", a.state.history.capacity()),
-                ),
-            }
-        }
-    };
+    let api = axum::Router::new()
+        .route("/api/state", get(service_state))
+        .route("/api/detects", get(detects))
+        .route("/api/detects/{id}", get(detect))
+        .route_layer(middleware::from_fn_with_state(app.clone(), guard));
     axum::Router::new()
         .route("/", get(page))
         .route("/index.html", get(page))
         .route("/metrics", get(metrics))
-        .route("/api/state", get(state))
-        .route("/api/detects", get(detects))
-        .route("/api/detects/{id}", get(detect))
+        .merge(api)
         .fallback(|| async { error(StatusCode::NOT_FOUND, "no such page: try / or /metrics") })
+        .with_state(app)
 }
 
 /// Serves the page and `/metrics` on `listener` until `shutdown` resolves: TLS when the
@@ -252,7 +245,7 @@ pub fn router(state: Arc<State>, tokens: Option<Arc<Tokens>>) -> axum::Router {
 /// # Errors
 /// The TLS files or the tokens file cannot be loaded.
 pub async fn serve_http(
-    state: Arc<State>,
+    state: Arc<crate::State>,
     listener: tokio::net::TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
