@@ -53,7 +53,7 @@ pub struct State {
     pub compute: compute::Compute,
     /// Metrics.
     pub metrics: Arc<metrics::Metrics>,
-    /// The last Detects, for the commissioning page.
+    /// The last Detects, for the commissioning page (capacity 0 without the HTTP listener).
     pub history: crate::page::History,
 }
 
@@ -80,7 +80,9 @@ impl State {
         let compute = compute::Compute::new(config.compute_threads, config.compute_concurrency, config.queue_length)
             .map_err(|e| ServeError::Pool(e.to_string()))?;
         let cache = ModelCache::new(config.model_cache_mb.saturating_mul(1 << 20));
-        let history = crate::page::History::new(config.page_history);
+        // The history is for the page the HTTP listener serves: none without it.
+        let listener = matches!(config.metrics_addr(), Ok(Some(_)));
+        let history = crate::page::History::new(if listener { config.page_history } else { 0 });
         let state = Self {
             config,
             robot,

@@ -32,8 +32,8 @@ pub(super) async fn handle(call: Call, req: proto::DetectRequest) -> Result<prot
     let t = Instant::now();
     let state = Arc::clone(&call.state);
     let (workpiece, caller) = (req.workpiece.clone(), call.caller.clone());
-    // The page is served by the HTTP listener: without it nothing would read the history.
-    let keep = state.history.capacity() > 0 && matches!(state.config.metrics_addr(), Ok(Some(_)));
+    // Capacity 0 when the page is off (no HTTP listener, or `page_history = 0`).
+    let keep = state.history.capacity() > 0;
     let (out, view) = run(call, req, keep).await;
     if keep {
         let mut view = view.unwrap_or_else(|| {
