@@ -122,25 +122,34 @@ pub struct Layer {
     pub deviation_um: Option<String>,
 }
 
+/// The indices of a cloud of `n` points a layer of at most `max` draws: every
+/// `ceil(n / max)`-th one.
+fn drawn(n: usize, max: usize) -> Vec<usize> {
+    (0..n).step_by(n.div_ceil(max.max(1)).max(1)).collect()
+}
+
 impl Layer {
     /// The points of `cloud` (moved by `iso` when given), every `ceil(n / max)`-th one, with
-    /// the deviation (mm, NaN off the part) of each when given.
+    /// the deviation (mm, NaN off the part) of each when given (one per point of `cloud`).
     pub fn new(cloud: &PointCloud, iso: Option<&Iso3>, deviation_mm: Option<&[f32]>, max: usize) -> Self {
-        let n = cloud.len();
-        let stride = n.div_ceil(max.max(1)).max(1);
-        let pts: Vec<[f64; 3]> = (0..n)
-            .step_by(stride)
-            .map(|i| {
-                let p = nalgebra::Point3::new(
-                    f64::from(cloud.points[i][0]),
-                    f64::from(cloud.points[i][1]),
-                    f64::from(cloud.points[i][2]),
-                );
+        let idx = drawn(cloud.len(), max);
+        let dev: Option<Vec<f32>> =
+            deviation_mm.map(|d| idx.iter().map(|&i| d.get(i).copied().unwrap_or(f32::NAN)).collect());
+        Self::of(cloud, iso, &idx, dev.as_deref())
+    }
+
+    /// The points `idx` of `cloud` (moved by `iso`), with `deviation_mm[k]` for `idx[k]`;
+    /// non-finite points are left out with their deviation.
+    fn of(cloud: &PointCloud, iso: Option<&Iso3>, idx: &[usize], deviation_mm: Option<&[f32]>) -> Self {
+        let (pts, kept): (Vec<[f64; 3]>, Vec<usize>) = idx
+            .iter()
+            .enumerate()
+            .filter_map(|(k, &i)| {
+                let p = nalgebra::Point3::from(cloud.points[i].map(f64::from));
                 let p = iso.map_or(p, |m| m.transform_point(&p));
-                [p.x, p.y, p.z]
+                [p.x, p.y, p.z].iter().all(|v| v.is_finite()).then_some(([p.x, p.y, p.z], k))
             })
-            .filter(|p| p.iter().all(|v| v.is_finite()))
-            .collect();
+            .unzip();
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
         for p in &pts {
@@ -160,13 +169,9 @@ impl Layer {
             }
         }
         let deviation_um = deviation_mm.map(|d| {
-            let mut out = Vec::with_capacity(pts.len() * 2);
-            for i in (0..n).step_by(stride) {
-                let p = cloud.points[i];
-                if !p.iter().all(|v| v.is_finite()) {
-                    continue;
-                }
-                let v = d.get(i).copied().unwrap_or(f32::NAN);
+            let mut out = Vec::with_capacity(kept.len() * 2);
+            for &k in &kept {
+                let v = d[k];
                 let q =
                     if v.is_finite() { (f64::from(v) * 1e3).round().clamp(-32767.0, 32767.0) as i16 } else { OFF_PART };
                 out.extend_from_slice(&q.to_le_bytes());
@@ -175,7 +180,7 @@ impl Layer {
         });
         Self {
             count: pts.len(),
-            total: n,
+            total: cloud.len(),
             origin,
             step_mm,
             positions: base64::engine::general_purpose::STANDARD.encode(bytes),
@@ -225,46 +230,38 @@ impl Layers {
     /// pose (a refused Detect: what the refused pose explains); the sample at the chosen pose
     /// and at the rival pose.
     pub fn new(model: &SampleModel, scan: &PointCloud, reg: &Registration, deviation_mm: Option<&[f32]>) -> Self {
-        let fallback;
-        let deviation_mm = match deviation_mm {
-            Some(d) => d,
-            None => {
-                fallback = distance_to_pose(model, scan, &reg.scan_from_sample, reg.quality.inlier_distance_mm);
-                &fallback
-            }
+        let idx = drawn(scan.len(), MAX_SCAN_POINTS);
+        let dev: Vec<f32> = match deviation_mm {
+            Some(d) => idx.iter().map(|&i| d.get(i).copied().unwrap_or(f32::NAN)).collect(),
+            None => distance_to_pose(model, scan, &idx, &reg.scan_from_sample, reg.quality.inlier_distance_mm),
         };
         Self {
-            scan: Some(Layer::new(scan, None, Some(deviation_mm), MAX_SCAN_POINTS)),
+            scan: Some(Layer::of(scan, None, &idx, Some(&dev))),
             sample: Some(Layer::new(&model.fine.cloud, Some(&reg.scan_from_sample), None, MAX_SAMPLE_POINTS)),
             rival: reg.runner_up.map(|p| Layer::new(&model.fine.cloud, Some(&p), None, MAX_RIVAL_POINTS)),
         }
     }
 }
 
-/// Signed distance (mm) of the drawn scan points (every stride-th, as [`Layer::new`] takes
-/// them) to the sample at `pose`, along the nearest fine sample point's normal; NaN beyond
-/// five `band`s and for the points not drawn.
-fn distance_to_pose(model: &SampleModel, scan: &PointCloud, pose: &Iso3, band_mm: f64) -> Vec<f32> {
+/// Signed distance (mm) of the scan points `idx` to the sample at `pose`, along the nearest
+/// fine sample point's normal; NaN beyond five `band`s.
+fn distance_to_pose(model: &SampleModel, scan: &PointCloud, idx: &[usize], pose: &Iso3, band_mm: f64) -> Vec<f32> {
     use rayon::prelude::*;
-    let n = scan.len();
-    let stride = n.div_ceil(MAX_SCAN_POINTS).max(1);
     let inv = pose.inverse();
     let normals = model.fine.normals();
     let cutoff = (5.0 * band_mm) as f32;
-    let mut out = vec![f32::NAN; n];
-    out.par_iter_mut().enumerate().filter(|(i, _)| i % stride == 0).for_each(|(i, d)| {
-        let p = scan.points[i];
-        let q = inv.transform_point(&nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
-        let q = [q.x as f32, q.y as f32, q.z as f32];
-        if let Some(nb) = model.fine.grid.nearest_within(&q, cutoff) {
+    idx.par_iter()
+        .map(|&i| {
+            let q = inv.transform_point(&nalgebra::Point3::from(scan.points[i].map(f64::from)));
+            let q = [q.x as f32, q.y as f32, q.z as f32];
+            let Some(nb) = model.fine.grid.nearest_within(&q, cutoff) else { return f32::NAN };
             let s = model.fine.cloud.points[nb.index];
-            *d = match normals.get(nb.index) {
+            match normals.get(nb.index) {
                 Some(nrm) => (0..3).map(|k| (q[k] - s[k]) * nrm[k]).sum(),
                 None => nb.distance,
-            };
-        }
-    });
-    out
+            }
+        })
+        .collect()
 }
 
 /// The gate in force for `reg` under `params`.
