@@ -107,15 +107,18 @@ struct Field {
     stream: Vec<u8>,
 }
 
-impl Field {
-    fn bits(&self) -> u64 {
-        match self.kind {
+impl Kind {
+    /// Bits a value takes in the stream.
+    fn bits(self) -> u64 {
+        match self {
             Kind::Single => 32,
             Kind::Double => 64,
             Kind::Packed { bits, .. } => u64::from(bits),
         }
     }
+}
 
+impl Field {
     /// Values `range` into `out` (cleared first), as the crate's `RecordValue::to_f64`
     /// gives them; the stream holds them (checked by [`read_scan`]).
     fn decode(&self, range: std::ops::Range<usize>, out: &mut Vec<f64>) {
@@ -219,14 +222,7 @@ fn streams(paged: &Paged<'_>, offset: u64, kinds: &[Kind], records: usize) -> Op
     let end = header.checked_add(section_len)?.min(paged.logical_len());
     let need: Vec<usize> = kinds
         .iter()
-        .map(|k| {
-            let bits = match *k {
-                Kind::Single => 32,
-                Kind::Double => 64,
-                Kind::Packed { bits, .. } => u64::from(bits),
-            };
-            usize::try_from((records as u64).checked_mul(bits)?.div_ceil(8)).ok()
-        })
+        .map(|k| usize::try_from((records as u64).checked_mul(k.bits())?.div_ceil(8)).ok())
         .collect::<Option<_>>()?;
     // One walk over the packet headers finds each stream's pieces; the copies then run in
     // parallel, a stream each.
@@ -356,7 +352,7 @@ pub(super) fn read_scan(bytes: &[u8], pc: &PointCloud) -> Option<Columns> {
         .zip(&kinds)
         .map(|(stream, &kind)| Field { kind, stream })
         .collect();
-    if fields.iter().any(|f| (f.stream.len() as u64) * 8 < records as u64 * f.bits()) {
+    if fields.iter().any(|f| (f.stream.len() as u64) * 8 < records as u64 * f.kind.bits()) {
         return None;
     }
     // Each chunk decodes its records a field at a time, then assembles the points.
@@ -467,8 +463,8 @@ impl Part {
     }
 }
 
-/// Copies `src`'s pieces into one vector, in parallel, in order.
-fn concat<T: Copy + Default + Send + Sync>(src: &[&[T]]) -> Vec<T> {
+/// `src`'s pieces mapped by `f` into one vector, in order, a piece per parallel task.
+fn concat_map<S: Sync, T: Copy + Default + Send>(src: &[&[S]], f: impl Fn(&S) -> T + Sync) -> Vec<T> {
     let mut out = vec![T::default(); src.iter().map(|s| s.len()).sum()];
     let mut rest = &mut out[..];
     let mut dst = Vec::with_capacity(src.len());
@@ -477,15 +473,19 @@ fn concat<T: Copy + Default + Send + Sync>(src: &[&[T]]) -> Vec<T> {
         dst.push(a);
         rest = b;
     }
-    dst.into_par_iter().zip(src.par_iter()).for_each(|(d, s)| d.copy_from_slice(s));
+    dst.into_par_iter().zip(src.par_iter()).for_each(|(d, s)| {
+        for (o, x) in d.iter_mut().zip(s.iter()) {
+            *o = f(x);
+        }
+    });
     out
 }
 
 /// The chunks joined: points, intensities, and the pixel grid of the (row, column) indices
 /// when they form one (as [`super::grid_of`] decides for the crate's reader).
 fn assemble(parts: &[Part], intensity: bool, cells: bool) -> Columns {
-    let points = concat(&parts.iter().map(|p| &p.points[..]).collect::<Vec<_>>());
-    let intensity = intensity.then(|| concat(&parts.iter().map(|p| &p.intensity[..]).collect::<Vec<_>>()));
+    let points = concat_map(&parts.iter().map(|p| &p.points[..]).collect::<Vec<_>>(), |&p| p);
+    let intensity = intensity.then(|| concat_map(&parts.iter().map(|p| &p.intensity[..]).collect::<Vec<_>>(), |&i| i));
     let grid = if cells { grid(parts, points.len()) } else { None };
     Columns { points, intensity, grid, dropped: parts.iter().map(|p| p.dropped).sum() }
 }
@@ -502,19 +502,7 @@ fn grid(parts: &[Part], n: usize) -> Option<PixelGrid> {
     // Every (row, column) lies in the bounds, so every pixel index is below width × height.
     u32::try_from(u64::from(width) * u64::from(height)).ok()?;
     let cells: Vec<&[[i32; 2]]> = parts.iter().map(|p| p.cells.as_deref()).collect::<Option<_>>()?;
-    let mut pixel = vec![0u32; n];
-    let mut rest = &mut pixel[..];
-    let mut dst = Vec::with_capacity(cells.len());
-    for c in &cells {
-        let (a, r) = rest.split_at_mut(c.len());
-        dst.push(a);
-        rest = r;
-    }
     let (r0, c0, w) = (b[0], b[2], i64::from(width));
-    dst.into_par_iter().zip(cells.par_iter()).for_each(|(d, c)| {
-        for (px, &[r, col]) in d.iter_mut().zip(c.iter()) {
-            *px = ((i64::from(r) - r0) * w + (i64::from(col) - c0)) as u32;
-        }
-    });
+    let pixel = concat_map(&cells, |&[r, col]| ((i64::from(r) - r0) * w + (i64::from(col) - c0)) as u32);
     PixelGrid::new(width, height, pixel)
 }
