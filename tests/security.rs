@@ -42,6 +42,20 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     p
 }
 
+/// Mutual TLS with `ca` and the server's `(cert, key)`, and the `tokens` file, in `dir`.
+fn secured(dir: &Path, ca: &Ca, server: &(String, String), tokens: &str) -> ServiceConfig {
+    ServiceConfig {
+        data_dir: dir.join("data"),
+        metrics_listen: None,
+        compute_threads: 2,
+        tls_cert: Some(write(dir, "server.pem", &server.0)),
+        tls_key: Some(write(dir, "server.key", &server.1)),
+        tls_client_ca: Some(write(dir, "ca.pem", &ca.cert.pem())),
+        tokens_file: Some(write(dir, "tokens.toml", tokens)),
+        ..ServiceConfig::default()
+    }
+}
+
 const OPERATOR: &str = "operator-token-0123456789";
 const ADMIN: &str = "admin-token-abcdefghijklmn";
 
@@ -78,17 +92,7 @@ async fn mtls_and_roles() {
         "[[token]]\nname = \"plc\"\nrole = \"operator\"\ntoken = \"{OPERATOR}\"\n\
          [[token]]\nname = \"engineer\"\nrole = \"admin\"\ntoken = \"{ADMIN}\"\n"
     );
-    let config = ServiceConfig {
-        data_dir: dir.join("data"),
-        metrics_listen: None,
-        compute_threads: 2,
-        tls_cert: Some(write(&dir, "server.pem", &server_cert)),
-        tls_key: Some(write(&dir, "server.key", &server_key)),
-        tls_client_ca: Some(write(&dir, "ca.pem", &good_ca.cert.pem())),
-        tokens_file: Some(write(&dir, "tokens.toml", &tokens)),
-        ..ServiceConfig::default()
-    };
-    let (state, _) = State::open(config).unwrap();
+    let (state, _) = State::open(secured(&dir, &good_ca, &(server_cert, server_key), &tokens)).unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
@@ -154,17 +158,7 @@ async fn the_page_over_tls_needs_the_client_certificate_and_a_token() {
     let (server_cert, server_key) = leaf(&good_ca, &["localhost"]);
     let client_id = leaf(&good_ca, &["commissioning-laptop"]);
     let tokens = format!("[[token]]\nname = \"page\"\nrole = \"operator\"\ntoken = \"{OPERATOR}\"\n");
-    let config = ServiceConfig {
-        data_dir: dir.join("data"),
-        metrics_listen: None,
-        compute_threads: 2,
-        tls_cert: Some(write(&dir, "server.pem", &server_cert)),
-        tls_key: Some(write(&dir, "server.key", &server_key)),
-        tls_client_ca: Some(write(&dir, "ca.pem", &good_ca.cert.pem())),
-        tokens_file: Some(write(&dir, "tokens.toml", &tokens)),
-        ..ServiceConfig::default()
-    };
-    let (state, _) = State::open(config).unwrap();
+    let (state, _) = State::open(secured(&dir, &good_ca, &(server_cert, server_key), &tokens)).unwrap();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();

@@ -129,7 +129,10 @@ try {
   await page.waitForFunction((id) => window.grindvis.view && window.grindvis.view.id === id, refused.id);
   const reason = await page.textContent('#reason');
   check(reason.includes('registration'), `a refused Detect shows why: “${reason.slice(0, 90)}…”`);
-  check(await page.evaluate(() => window.grindvis.drawn > 0), 'and draws its best hypothesis over the scan');
+  check(
+    await page.evaluate(() => window.grindvis.view.sample.count > 0 && window.grindvis.viewer.visible.sample && window.grindvis.drawn > window.grindvis.view.scan.count),
+    'and draws its best hypothesis (the sample layer, on) over the scan',
+  );
   await page.screenshot({ path: join(out, 'refused.png') });
 
   const failed = list.find((d) => d.verdict === 'error');
