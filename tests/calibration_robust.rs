@@ -229,7 +229,7 @@ fn suggested_poses_beat_random_ones() {
 
 #[test]
 fn the_predicted_error_matches_the_held_out_error() {
-    for seed in [1, 2, 3, 4, 5, 6] {
+    for seed in 1..=12 {
         let cell = simulate_cell(&CellParams { seed, ..CellParams::default() });
         let r = calibrate(&cell.model, &obs(&cell), &working(&cell)).unwrap();
         let p = r.predicted.unwrap();
@@ -244,7 +244,7 @@ fn the_predicted_error_matches_the_held_out_error() {
             r.cross_validation.unwrap().max_mm
         );
         assert!((p.mean_mm / got.mean_mm - 1.0).abs() <= 0.3, "seed {seed}: {} vs {}", p.mean_mm, got.mean_mm);
-        assert!(p.max_mm >= got.max_mm * 0.7, "seed {seed}: the max is not underestimated much");
+        assert!((p.max_mm / got.max_mm - 1.0).abs() <= 0.3, "seed {seed}: max {} vs {}", p.max_mm, got.max_mm);
         assert!(p.grid_points >= 16);
     }
 }

@@ -24,8 +24,9 @@ use crate::robot::{base_from_mount, JointParams, RobotModel};
 pub struct Prediction {
     /// Mean over the grid of the expected error distance, mm.
     pub mean_mm: f64,
-    /// Largest over the grid of the error's 99th percentile, mm: what the worst of some
-    /// 50–100 held-out observations reaches.
+    /// The median of the largest error among as many new observations as the fit had,
+    /// spread uniformly over the grid, mm: what the worst of a held-out set of the
+    /// experiment's size reaches.
     pub max_mm: f64,
     /// The same two with exact parameters (the sensors' noise alone), mm.
     pub floor_mean_mm: f64,
@@ -68,8 +69,6 @@ pub struct SuggestedPose {
 /// Mean of the χ distribution with 3 degrees of freedom over `√3`: `E‖e‖ = 0.921 √tr S` for
 /// an isotropic 3D Gaussian error of covariance `S`.
 const MEAN_OVER_RMS: f64 = 0.9213;
-/// 99th percentile of χ₃ over `√3` (`√11.345 / √3`).
-const P99_OVER_RMS: f64 = 1.9446;
 /// Most grid configurations of the working volume.
 const GRID_MAX: usize = 1296;
 
@@ -78,6 +77,8 @@ const GRID_MAX: usize = 1296;
 struct Volume {
     configs: Vec<Vec<f64>>,
     point: Pt3,
+    /// Observations of the fit: the size of the held-out set the max is predicted for.
+    observations: usize,
 }
 
 impl Volume {
@@ -117,7 +118,7 @@ impl Volume {
         }
         let n = obs.len() as f64;
         let point = Pt3::from(obs.iter().map(|o| o.center_scanner.coords).sum::<Vec3>() / n);
-        Some(Self { configs, point })
+        Some(Self { configs, point, observations: obs.len() })
     }
 }
 
@@ -186,20 +187,61 @@ fn traces(normal: &DMatrix<f64>, jg: &[DMatrix<f64>]) -> Option<Vec<f64>> {
 }
 
 /// Mean and max of the predicted error from the parameters' share `σ̂² · trace` per grid
-/// point and the noise.
-fn summarize(tr: &[f64], sigma: f64) -> (f64, f64) {
+/// point and the noise, for a held-out set of `n` observations (see [`Prediction::max_mm`]).
+fn summarize(tr: &[f64], sigma: f64, n: usize) -> (f64, f64) {
     let noise = 3.0 * sigma * sigma;
     let rms: Vec<f64> = tr.iter().map(|t| (sigma * sigma * t + noise).sqrt()).collect();
     let mean = MEAN_OVER_RMS * rms.iter().sum::<f64>() / rms.len().max(1) as f64;
-    let max = P99_OVER_RMS * rms.iter().copied().fold(0.0, f64::max);
-    (mean, max)
+    (mean, median_of_max(&rms, n.max(1)))
+}
+
+/// The median of the largest of `n` error distances, each drawn at a grid point chosen
+/// uniformly, where the error at grid point `g` is an isotropic 3D Gaussian of RMS
+/// `rms[g]`: the `x` with `(mean_g F(x / s_g))ⁿ = ½`, `F` the χ₃ distribution function and
+/// `s_g = rms[g] / √3` the per-axis σ. Bisection, to 1e-6 of the answer.
+fn median_of_max(rms: &[f64], n: usize) -> f64 {
+    let top = rms.iter().copied().fold(0.0, f64::max);
+    if rms.is_empty() || top <= 0.0 {
+        return 0.0;
+    }
+    // The per-draw probability the median of the max leaves below it.
+    let target = 0.5f64.powf(1.0 / n as f64);
+    let cdf = |x: f64| rms.iter().map(|&r| chi3_cdf(x * 3f64.sqrt() / r.max(1e-300))).sum::<f64>() / rms.len() as f64;
+    let (mut lo, mut hi) = (0.0, 10.0 * top);
+    while hi - lo > 1e-6 * hi {
+        let mid = 0.5 * (lo + hi);
+        if cdf(mid) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The χ distribution function with 3 degrees of freedom: `P(‖z‖ ≤ r)` for a standard
+/// normal `z` in 3D, `erf(r/√2) − √(2/π) r e^{−r²/2}`.
+fn chi3_cdf(r: f64) -> f64 {
+    if r <= 0.0 {
+        return 0.0;
+    }
+    (erf(r / std::f64::consts::SQRT_2) - (2.0 / std::f64::consts::PI).sqrt() * r * (-0.5 * r * r).exp()).clamp(0.0, 1.0)
+}
+
+/// The error function, Abramowitz & Stegun 7.1.26 (absolute error under 1.5e-7), `x ≥ 0`.
+fn erf(x: f64) -> f64 {
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly =
+        t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    1.0 - poly * (-x * x).exp()
 }
 
 /// The predicted error over the working volume of the fit with information `info`.
 pub(crate) fn predict(grid: &Grid, info: &Information) -> Option<Prediction> {
     let tr = traces(&info.normal, &grid.jg)?;
-    let (mean_mm, max_mm) = summarize(&tr, info.sigma_mm);
-    let (floor_mean_mm, floor_max_mm) = summarize(&vec![0.0; tr.len()], info.sigma_mm);
+    let n = grid.vol.observations;
+    let (mean_mm, max_mm) = summarize(&tr, info.sigma_mm, n);
+    let (floor_mean_mm, floor_max_mm) = summarize(&vec![0.0; tr.len()], info.sigma_mm, n);
     let parameter_max_mm = info.sigma_mm * tr.iter().copied().fold(0.0, f64::max).sqrt();
     Some(Prediction { mean_mm, max_mm, floor_mean_mm, floor_max_mm, parameter_max_mm, grid_points: tr.len() })
 }
@@ -480,7 +522,7 @@ pub(crate) fn suggest(
         taken[best] = true;
         normal += jc[best].transpose() * &jc[best];
         let tr = traces(&normal, jg).unwrap_or_default();
-        let (_, predicted_max_mm) = summarize(&tr, info.sigma_mm);
+        let (_, predicted_max_mm) = summarize(&tr, info.sigma_mm, vol.observations);
         out.push(SuggestedPose {
             joints_deg: cands[best].joints_deg.clone(),
             sphere_base: cands[best].sphere,
@@ -494,4 +536,31 @@ pub(crate) fn suggest(
 /// A 3 × 3 dynamic matrix as a fixed one.
 fn to3(m: &DMatrix<f64>) -> Matrix3<f64> {
     Matrix3::from_fn(|r, c| m[(r, c)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi3_distribution_function_at_known_quantiles() {
+        // Median 1.5382, 99th percentile 3.3682 of χ₃.
+        assert!((chi3_cdf(1.538_2) - 0.5).abs() < 1e-4);
+        assert!((chi3_cdf(3.368_2) - 0.99).abs() < 1e-4);
+        assert_eq!(chi3_cdf(0.0), 0.0);
+    }
+
+    #[test]
+    fn the_median_of_the_max_grows_with_the_set_and_follows_the_worst_points() {
+        let s = 0.02; // per-axis σ, mm
+        let rms = s * 3f64.sqrt();
+        // One draw: the χ₃ median.
+        assert!((median_of_max(&[rms], 1) / s - 1.538_2).abs() < 1e-3);
+        // n draws at one point: the quantile 0.5^(1/n); for n = 69 that is the 99th percentile.
+        assert!((median_of_max(&[rms], 69) / s - 3.368_2).abs() < 2e-3);
+        // Half the volume twice as noisy: between the two uniform answers, nearer the worse.
+        let mixed = median_of_max(&[rms, 2.0 * rms], 60);
+        let (low, high) = (median_of_max(&[rms], 60), median_of_max(&[2.0 * rms], 60));
+        assert!(mixed > 0.85 * high && mixed < high && mixed > low, "{low} {mixed} {high}");
+    }
 }
