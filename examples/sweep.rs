@@ -5,7 +5,7 @@
 //! of their kind, and the five procedural families (`grindvis_synth::parts`: a new part per
 //! scene). `SWEEP_PART=name` keeps the parts whose name contains it.
 //!
-//! Each scene draws its own conditions from its seed: 0–3 beads of any course (line, arc,
+//! Each scene draws its own conditions from its seed ([`SceneParams::random`]): 0–3 beads of any course (line, arc,
 //! wave, spline; 0.3–3 mm high, 1–4 mm wide, 20–80 mm long, some across a fillet or beside an
 //! edge), 1–2 pits (0.3–2 mm deep) in a third of the scenes, a table behind the part in a
 //! third, and a random pose. Two thirds are measured with the realistic `ScannerModel` (range-
@@ -14,7 +14,9 @@
 //! the ideal scanner (isotropic range noise 0.02–0.05 mm, 0–3 % outliers);
 //! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal; `SWEEP_SEEDS=2008,3002`
 //! reruns those scenes alone; `SWEEP_SAMPLE=mesh` takes the part's mesh as the sample (a CAD
-//! model: [`SampleModel::from_mesh`]) instead of points sampled from it.
+//! model: [`SampleModel::from_mesh`]) instead of points sampled from it; `SWEEP_TRUTH=1`
+//! prints, under a wrong pose, the registration started at the truth and how the two compare
+//! (the truth never found, or found and ranked below).
 //!
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
 //! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
@@ -37,10 +39,9 @@ use std::time::Instant;
 use grindvis_core::inspect::{detect, DetectError, DetectParams};
 use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
-use grindvis_core::rng::Rng;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, load_mesh, procedural_part, PartFamily, PitSpec, PointKind,
-    RidgeSpec, ScannerModel, Scene, SceneParams, TriMesh,
+    builtin_part, distance_to_polyline, generate, load_mesh, procedural_part, PartFamily, PointKind, Scene,
+    SceneParams, TriMesh,
 };
 use nalgebra::{Point3, Vector3};
 
@@ -119,29 +120,6 @@ fn quantile(v: &[f64], q: f64) -> f64 {
     s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
-fn scene_params(seed: u64, scanner: Option<bool>) -> SceneParams {
-    let mut rng = Rng::new(seed ^ 0x5eed);
-    let ridges = (0..rng.below(4)).map(|_| RidgeSpec::random(&mut rng)).collect();
-    let realistic = scanner.unwrap_or(rng.below(3) != 0);
-    let sp = SceneParams {
-        seed,
-        noise_mm: rng.range(0.02, 0.05),
-        outlier_fraction: if realistic { 0.0 } else { rng.range(0.0, 0.03) },
-        table: rng.below(3) == 0,
-        ridges,
-        ..SceneParams::default()
-    };
-    let model = ScannerModel {
-        dropouts: rng.below(4),
-        fixture: rng.below(2) == 0,
-        organized: rng.below(2) == 0,
-        ..ScannerModel::default()
-    };
-    let pits =
-        if rng.below(3) == 0 { (0..1 + rng.below(2)).map(|_| PitSpec::random(&mut rng)).collect() } else { Vec::new() };
-    SceneParams { scanner: realistic.then_some(model), pits, ..sp }
-}
-
 fn main() {
     let mut args = std::env::args().skip(1);
     let per_part: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
@@ -193,7 +171,7 @@ fn main() {
             if only_seeds.as_ref().is_some_and(|list| !list.contains(&seed)) {
                 continue;
             }
-            let sp = scene_params(seed, scanner);
+            let sp = SceneParams::random(seed, scanner);
             let (mesh, family_note) = match source {
                 Source::Mesh(m) => (m.clone(), String::new()),
                 Source::Family(f) => {
@@ -536,9 +514,55 @@ fn judge(
         r.targets.len(),
         covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
     );
+    if !ok && !pose_ok && std::env::var_os("SWEEP_TRUTH").is_some() {
+        truth_against_choice(model, scene, params, &r.registration);
+    }
     if ok {
         0
     } else {
         1
     }
+}
+
+/// `SWEEP_TRUTH=1`: for a wrong pose, the registration started at the truth, and how the two
+/// compare on the measures the rival screen uses — whether the truth was never among the
+/// hypotheses or was found and ranked below the wrong pose.
+fn truth_against_choice(
+    model: &SampleModel,
+    scene: &Scene,
+    params: &DetectParams,
+    chosen: &grindvis_core::registration::Registration,
+) {
+    use grindvis_core::registration::{quality, register, RegistrationParams, RegistrationTimings, ScanFeatures};
+    let rp = RegistrationParams { initial: Some(scene.scan_from_sample), ..params.registration.clone() };
+    let Ok(at_truth) = register(model, &scene.scan, &rp) else { return };
+    let q = &at_truth.quality;
+    let feats = ScanFeatures::build(model, &scene.scan, &params.registration, &mut RegistrationTimings::default());
+    let Ok(feats) = feats else { return };
+    let d_in = feats.inlier_distance_mm;
+    let noise = quality::noise_floor(model, &feats.icp_source, &chosen.scan_from_sample, d_in);
+    let apart = quality::exclusive_inliers(
+        model,
+        &feats.icp_source,
+        &chosen.scan_from_sample,
+        &at_truth.scan_from_sample,
+        d_in,
+        noise,
+    );
+    // The motion from the truth to the choice, in the sample frame.
+    let rel = scene.scan_from_sample.inverse() * chosen.scan_from_sample;
+    println!(
+        "    chosen = truth · motion: a turn of {:.4}° and a shift of {:.3?} mm",
+        rel.rotation.angle().to_degrees(),
+        rel.translation.vector.as_slice()
+    );
+    println!(
+        "    from the truth: pose {:.3} mm off, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.3}, support {:.3}; against the choice {apart:?}",
+        rms_between(&scene.sample.points, &at_truth.scan_from_sample, &scene.scan_from_sample),
+        q.fitness,
+        q.local_fitness,
+        q.inlier_rmse_mm,
+        q.see_through,
+        q.support,
+    );
 }

@@ -176,6 +176,38 @@ impl SceneParams {
         Self { seed, ..Self::default() }
     }
 
+    /// Conditions of a cell's day, drawn from `seed`: 0–3 beads of any course (see
+    /// [`RidgeSpec::random`]), 1–2 pits in a third of the scenes, a table in a third, range
+    /// noise 0.02–0.05 mm, a random pose. Two thirds are measured with the realistic
+    /// [`ScannerModel`] (0–3 dropout patches, a fixture beside the part in half of them,
+    /// row/column order in half), the rest with the ideal scanner and 0–3 % outliers;
+    /// `realistic` forces one or the other.
+    pub fn random(seed: u64, realistic: Option<bool>) -> Self {
+        let mut rng = Rng::new(seed ^ 0x5eed);
+        let ridges = (0..rng.below(4)).map(|_| RidgeSpec::random(&mut rng)).collect();
+        let realistic = realistic.unwrap_or(rng.below(3) != 0);
+        let sp = SceneParams {
+            seed,
+            noise_mm: rng.range(0.02, 0.05),
+            outlier_fraction: if realistic { 0.0 } else { rng.range(0.0, 0.03) },
+            table: rng.below(3) == 0,
+            ridges,
+            ..SceneParams::default()
+        };
+        let model = ScannerModel {
+            dropouts: rng.below(4),
+            fixture: rng.below(2) == 0,
+            organized: rng.below(2) == 0,
+            ..ScannerModel::default()
+        };
+        let pits = if rng.below(3) == 0 {
+            (0..1 + rng.below(2)).map(|_| PitSpec::random(&mut rng)).collect()
+        } else {
+            Vec::new()
+        };
+        SceneParams { scanner: realistic.then_some(model), pits, ..sp }
+    }
+
     /// The parameters with non-finite or out-of-range values replaced or clamped (see each
     /// field).
     pub(crate) fn sanitized(&self) -> Self {
