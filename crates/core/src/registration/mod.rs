@@ -13,6 +13,8 @@
 //! - [`icp`]: point-to-point (sec. 3.4) and point-to-plane with a robust kernel.
 //! - [`quality`]: fitness, inlier RMSE and the gate Detect uses to refuse.
 //! - [`visibility`]: the free-space check (a scan cannot see through the sample).
+//! - [`slide`]: the search along the directions ICP leaves weakly determined (a plate's
+//!   in-plane position), by the points each pose explains.
 //! - [`support`]: the table the part lies on, found and set aside before registration.
 //!
 //! # Layout
@@ -27,6 +29,7 @@
 //! | `ransac.rs`, `sac_ia.rs`, `icp.rs`, `kabsch.rs` | the algorithms |
 //! | `quality.rs`, `visibility.rs`, `scale.rs` | measures, the gate, derived scales |
 //! | `support.rs` | the support plane (table) of a scan |
+//! | `slide.rs` | the slide search along weakly determined directions |
 
 mod clique;
 pub mod icp;
@@ -36,6 +39,7 @@ pub mod quality;
 pub mod ransac;
 pub mod sac_ia;
 mod scale;
+pub mod slide;
 pub mod support;
 pub mod visibility;
 

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::congruent::congruent_alternatives;
 use super::{
-    icp, quality, ransac, sac_ia, visibility, CoarseMethod, Registration, RegistrationError, RegistrationParams,
+    icp, quality, ransac, sac_ia, slide, visibility, CoarseMethod, Registration, RegistrationError, RegistrationParams,
     RegistrationTimings, SampleModel, ScanFeatures,
 };
 use crate::cloud::PointCloud;
@@ -229,6 +229,40 @@ pub fn register(
             chosen_view = rival_view;
         } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
             rival = Some((q_fitness, offset, q_rmse, apart, twin, r.scan_from_sample));
+        }
+    }
+    // The choice may sit slid along faces that constrain it weakly (a plate seen from
+    // above): searched along those directions after the rivals are weighed, so the rivals
+    // stay what the coarse stage and ICP found; the free space must agree with the move.
+    if let Some(u) = slide::unslide(model, &feats, &fine.scan_from_sample, params) {
+        let view = view_of(&u.scan_from_sample);
+        if !contradicts(&view) || contradicts(&chosen_view) {
+            fine = icp::IcpResult { scan_from_sample: u.scan_from_sample, ..fine };
+            let before = quality;
+            quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, d_in);
+            chosen_view = view;
+            // The rival gets the same search, so the ambiguity test weighs the two at their
+            // best, and is measured against the moved choice as the screen measured it.
+            let noise = noise_of(&fine.scan_from_sample);
+            let chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
+            // A search that moved only the choice must not make an ambiguous view look
+            // decided: the rival is credited with at least the choice's own gain.
+            let gain = quality.fitness - before.fitness;
+            let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
+            rival = rival.and_then(|(f0, _, rmse0, _, twin, pose)| {
+                let pose = slide::unslide(model, &feats, &pose, params)
+                    .filter(|u| !contradicts(&view_of(&u.scan_from_sample)))
+                    .map_or(pose, |u| u.scan_from_sample);
+                let offset = math::rms_between(fpts, &pose, &fine.scan_from_sample);
+                (offset > d_in).then(|| {
+                    let q = quality::measure(model, subset, &pose, d_in);
+                    let f = (quality.fitness + (q.fitness - chosen_sub.fitness)).max(f0 + gain);
+                    let rmse = (quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9))
+                        .min(rmse0 * tighter);
+                    let apart = quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &pose, d_in, noise);
+                    (f, offset, rmse, apart, twin, pose)
+                })
+            });
         }
     }
     quality.runner_up_fitness = rival.map(|r| r.0);
