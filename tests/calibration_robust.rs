@@ -63,12 +63,15 @@ fn the_prior_keeps_a_weak_design_near_the_floor() {
         let m = calibrate(&cell.model, &o, &working(&cell)).unwrap();
         let (gp, floor) = held_out(&cell, &p.calibration);
         let (gm, _) = held_out(&cell, &m.calibration);
+        let predicted = m.predicted.unwrap();
         eprintln!(
-            "seed {seed}: held-out mean / max over the floor: plain {:.2} / {:.2}, with the prior {:.2} / {:.2}",
+            "seed {seed}: held-out mean / max over the floor: plain {:.2} / {:.2}, with the prior {:.2} / {:.2} \
+             (its covariance predicts {:.2} for the mean)",
             gp.mean_mm / floor.mean_mm,
             gp.max_mm / floor.max_mm,
             gm.mean_mm / floor.mean_mm,
-            gm.max_mm / floor.max_mm
+            gm.max_mm / floor.max_mm,
+            predicted.mean_mm / predicted.floor_mean_mm
         );
         assert!(gm.max_mm <= 1.5 * floor.max_mm, "seed {seed}: max {:.4} vs floor {:.4}", gm.max_mm, floor.max_mm);
         sum_plain += gp.mean_mm / floor.mean_mm;
