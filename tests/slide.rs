@@ -39,15 +39,15 @@ fn a_pose_icp_slides_along_the_plate_is_brought_back() {
         slides += 1;
         let u = unslide(&model, &feats, &start, &params)
             .unwrap_or_else(|| panic!("seed {seed}: ICP slid {before:.2} mm off and the search found nothing"));
-        let after = rms_between(&scene.sample.points, &u.scan_from_sample, &truth);
+        let after = rms_between(&scene.sample.points, &u.icp.scan_from_sample, &truth);
         eprintln!(
             "seed {seed}: ICP slid {before:.3} mm off, the search brought it to {after:.4} mm ({:?})",
             u.explained
         );
         assert!(after < 0.2, "seed {seed}: {after:.3} mm off after the search");
         // And a right pose is left where it is.
-        if let Some(u) = unslide(&model, &feats, &u.scan_from_sample, &params) {
-            let again = rms_between(&scene.sample.points, &u.scan_from_sample, &truth);
+        if let Some(u) = unslide(&model, &feats, &u.icp.scan_from_sample, &params) {
+            let again = rms_between(&scene.sample.points, &u.icp.scan_from_sample, &truth);
             assert!(again < 0.2, "seed {seed}: the search moved a right pose {again:.3} mm off");
         }
     }
@@ -65,5 +65,7 @@ fn register_finds_the_plate_on_weak_views() {
         let off = rms_between(&scene.sample.points, &r.scan_from_sample, &scene.scan_from_sample);
         eprintln!("seed {seed}: registered {off:.4} mm off");
         assert!(off < 0.2, "seed {seed}: {off:.3} mm off");
+        // And answered: the gate passes it (a refusal would be safe, but these views are solvable).
+        assert_eq!(params.gate.check(&r.quality), Ok(()), "seed {seed}");
     }
 }

@@ -61,8 +61,9 @@ pub struct SuggestedPose {
     pub sphere_base: Pt3,
     /// Where the scanner will then see it, scanner frame, mm.
     pub center_scanner: Pt3,
-    /// The predicted max error (as [`Prediction::max_mm`]) once this pose and the ones
-    /// before it are added, mm.
+    /// The predicted max error once this pose and the ones before it are added, mm: as
+    /// [`Prediction::max_mm`], for a held-out set as large as the experiment before the
+    /// additions, so it compares with the fit's own prediction.
     pub predicted_max_mm: f64,
 }
 
@@ -199,6 +200,12 @@ fn summarize(tr: &[f64], sigma: f64, n: usize) -> (f64, f64) {
 /// uniformly, where the error at grid point `g` is an isotropic 3D Gaussian of RMS
 /// `rms[g]`: the `x` with `(mean_g F(x / s_g))ⁿ = ½`, `F` the χ₃ distribution function and
 /// `s_g = rms[g] / √3` the per-axis σ. Bisection, to 1e-6 of the answer.
+///
+/// The parameters' share of the error is taken as isotropic too, where a weak design makes
+/// it nearly one-dimensional (a 1-D error's tail is longer: its 99th percentile is 2.58 ×
+/// its RMS against 1.94 × in 3-D); on such designs the prediction leans low where that
+/// share dominates. On the paper's design the noise dominates and it is within 24 % of the
+/// measured held-out max.
 fn median_of_max(rms: &[f64], n: usize) -> f64 {
     let top = rms.iter().copied().fold(0.0, f64::max);
     if rms.is_empty() || top <= 0.0 {
@@ -457,9 +464,10 @@ fn candidates(model: &RobotModel, state: &State, obs: &[Observation], q: &[Vec<f
         .collect()
 }
 
-/// Suggests `count` poses that most reduce the predicted max error (G-optimal design,
-/// greedy over the candidate set: each pick minimises the largest parameter-induced error
-/// variance over the working volume, by a rank-3 update of the fit's information).
+/// Suggests `count` poses that most reduce the parameters' share of the worst error over the
+/// working volume (G-optimal design, greedy over the candidate set: each pick minimises the
+/// largest parameter-induced error variance over the grid, by a rank-3 update of the fit's
+/// information); each pose reports the predicted max it leads to.
 pub(crate) fn suggest(
     model: &RobotModel,
     f: &Fitted,

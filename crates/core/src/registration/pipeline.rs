@@ -235,9 +235,9 @@ pub fn register(
     // above): searched along those directions after the rivals are weighed, so the rivals
     // stay what the coarse stage and ICP found; the free space must agree with the move.
     if let Some(u) = slide::unslide(model, &feats, &fine.scan_from_sample, params) {
-        let view = view_of(&u.scan_from_sample);
+        let view = view_of(&u.icp.scan_from_sample);
         if !contradicts(&view) || contradicts(&chosen_view) {
-            fine = icp::IcpResult { scan_from_sample: u.scan_from_sample, ..fine };
+            fine = icp::IcpResult { iterations: fine.iterations + u.icp.iterations, ..u.icp };
             let before = quality;
             quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, d_in);
             chosen_view = view;
@@ -246,20 +246,29 @@ pub fn register(
             let noise = noise_of(&fine.scan_from_sample);
             let chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
             // A search that moved only the choice must not make an ambiguous view look
-            // decided: the rival is credited with at least the choice's own gain.
+            // decided: the rival is credited with at least the choice's own gain in fitness
+            // and RMSE, and of the points told apart before and after the search the
+            // comparison less in the choice's favour stands.
             let gain = quality.fitness - before.fitness;
             let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
-            rival = rival.and_then(|(f0, _, rmse0, _, twin, pose)| {
+            rival = rival.and_then(|(f0, _, rmse0, apart0, _, pose)| {
                 let pose = slide::unslide(model, &feats, &pose, params)
-                    .filter(|u| !contradicts(&view_of(&u.scan_from_sample)))
-                    .map_or(pose, |u| u.scan_from_sample);
+                    .filter(|u| !contradicts(&view_of(&u.icp.scan_from_sample)))
+                    .map_or(pose, |u| u.icp.scan_from_sample);
                 let offset = math::rms_between(fpts, &pose, &fine.scan_from_sample);
                 (offset > d_in).then(|| {
                     let q = quality::measure(model, subset, &pose, d_in);
                     let f = (quality.fitness + (q.fitness - chosen_sub.fitness)).max(f0 + gain);
                     let rmse = (quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9))
                         .min(rmse0 * tighter);
-                    let apart = quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &pose, d_in, noise);
+                    let now = quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &pose, d_in, noise);
+                    let lead = |e: &quality::Exclusive| e.chosen_only as i64 - e.rival_only as i64;
+                    let apart = if lead(&now) <= lead(&apart0) { now } else { apart0 };
+                    let twin = model
+                        .symmetries
+                        .iter()
+                        .find(|s| math::rms_between(fpts, &pose, &(fine.scan_from_sample * s.motion)) <= twin_radius)
+                        .map(|s| s.fitness);
                     (f, offset, rmse, apart, twin, pose)
                 })
             });

@@ -139,8 +139,8 @@ fn explained_serial(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: 
 /// What [`unslide`] found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Unslid {
-    /// The better pose, refined.
-    pub scan_from_sample: Iso3,
+    /// The better pose: the last ICP level's result from the best grid cell.
+    pub icp: icp::IcpResult,
     /// ICP points explained at the start and at the better pose.
     pub explained: (usize, usize),
     /// Pose evaluations the search made.
@@ -218,7 +218,7 @@ pub fn unslide(
         let r = icp::refine_levels(model, feats, at(&u), params, REFINE_ITERATIONS, icp::Levels::Last);
         let after = explained(model, pts, &r.scan_from_sample, tau);
         if after >= start + gain && best.is_none_or(|b| after > b.explained.1) {
-            best = Some(Unslid { scan_from_sample: r.scan_from_sample, explained: (start, after), evaluations });
+            best = Some(Unslid { icp: r, explained: (start, after), evaluations });
         }
     }
     best
