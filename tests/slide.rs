@@ -69,3 +69,28 @@ fn register_finds_the_plate_on_weak_views() {
         assert_eq!(params.gate.check(&r.quality), Ok(()), "seed {seed}");
     }
 }
+
+#[test]
+fn the_search_gives_the_same_pose_at_any_thread_count() {
+    let mesh = plate();
+    let params = RegistrationParams::default();
+    // A view the search moves (8016: 2.5 mm from the truth under ICP alone).
+    let scene = generate(&mesh, &SceneParams::random(8016, None));
+    let model = SampleModel::build(&scene.sample, &params).unwrap();
+    let poses: Vec<_> = [1, 2, 3]
+        .into_iter()
+        .map(|threads| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let feats =
+                    ScanFeatures::build(&model, &scene.scan, &params, &mut RegistrationTimings::default()).unwrap();
+                let start = icp::refine(&model, &feats, scene.scan_from_sample, &params, 50).scan_from_sample;
+                let moved = unslide(&model, &feats, &start, &params).map(|u| u.icp.scan_from_sample);
+                (moved, register(&model, &scene.scan, &params).unwrap().scan_from_sample)
+            })
+        })
+        .collect();
+    assert!(poses[0].0.is_some(), "the search must move this view");
+    assert_eq!(poses[0], poses[1], "1 and 2 threads");
+    assert_eq!(poses[0], poses[2], "1 and 3 threads");
+}
