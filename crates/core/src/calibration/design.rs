@@ -248,7 +248,8 @@ pub(crate) fn predict(grid: &Grid, info: &Information) -> Option<Prediction> {
     let tr = traces(&info.normal, &grid.jg)?;
     let n = grid.vol.observations;
     let (mean_mm, max_mm) = summarize(&tr, info.sigma_mm, n);
-    let (floor_mean_mm, floor_max_mm) = summarize(&vec![0.0; tr.len()], info.sigma_mm, n);
+    // The noise alone is the same at every grid point: one point stands for all.
+    let (floor_mean_mm, floor_max_mm) = summarize(&[0.0], info.sigma_mm, n);
     let parameter_max_mm = info.sigma_mm * tr.iter().copied().fold(0.0, f64::max).sqrt();
     Some(Prediction { mean_mm, max_mm, floor_mean_mm, floor_max_mm, parameter_max_mm, grid_points: tr.len() })
 }

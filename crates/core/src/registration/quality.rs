@@ -172,6 +172,27 @@ pub fn measure(
     }
 }
 
+/// Whether the sample at `scan_from_sample` explains a scan point (scan frame): a fine sample
+/// point lies within `reach_mm` and the scan point is within `tolerance_mm` of its tangent
+/// plane (of the point itself, for a sample without normals). The test behind
+/// [`exclusive_inliers`] and the slide search.
+pub(crate) fn explains<'a>(
+    model: &'a SampleModel,
+    scan_from_sample: &Iso3,
+    reach_mm: f32,
+    tolerance_mm: f64,
+) -> impl Fn(&[f32; 3]) -> bool + 'a {
+    let normals = model.fine.normals();
+    let inv = scan_from_sample.inverse();
+    move |q: &[f32; 3]| {
+        let p = inv.transform_point(&to_point(q));
+        let Some(nb) = model.fine.grid.nearest_within(&to_f32(&p), reach_mm) else { return false };
+        let Some(n) = normals.get(nb.index).map(to_vec) else { return true };
+        let s = to_point(&model.fine.cloud.points[nb.index]);
+        n.dot(&(p - s)).abs() <= tolerance_mm
+    }
+}
+
 /// Counts the points of `scan_fine` (scan frame) that the sample explains at the noise
 /// floor under pose `a` (the chosen one) and not under `b` (a rival), and the other way: a point is explained
 /// when a sample point lies within `inlier_distance_mm` and its point-to-plane residual is at
@@ -186,22 +207,11 @@ pub fn exclusive_inliers(
     inlier_distance_mm: f64,
     noise_mm: f64,
 ) -> Exclusive {
-    let normals = model.fine.normals();
     let d_in = inlier_distance_mm as f32;
     // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
     // level averages points per voxel) differs between two poses by a few hundredths of a mm.
     let tight = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);
-    let explains = |pose: &Iso3| {
-        let inv = pose.inverse();
-        move |q: &[f32; 3]| -> bool {
-            let p = inv.transform_point(&to_point(q));
-            let Some(nb) = model.fine.grid.nearest_within(&to_f32(&p), d_in) else { return false };
-            let Some(n) = normals.get(nb.index).map(to_vec) else { return true };
-            let s = to_point(&model.fine.cloud.points[nb.index]);
-            n.dot(&(p - s)).abs() <= tight
-        }
-    };
-    let (in_a, in_b) = (explains(a), explains(b));
+    let (in_a, in_b) = (explains(model, a, d_in, tight), explains(model, b, d_in, tight));
     let parts: Vec<(usize, usize)> = scan_fine
         .par_chunks(4096)
         .map(|chunk| {

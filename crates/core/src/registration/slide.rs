@@ -121,19 +121,8 @@ fn explained(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &Iso3, 
 
 /// [`explained`] on one thread (the grid search runs its poses in parallel).
 fn explained_serial(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &Iso3, tau: f64) -> usize {
-    let normals = model.fine.normals();
-    let inv = scan_from_sample.inverse();
-    let reach = (2.0 * model.scales.fine_voxel_mm) as f32;
-    points
-        .iter()
-        .filter(|q| {
-            let p = inv.transform_point(&to_point(q));
-            model.fine.grid.nearest_within(&to_f32(&p), reach).is_some_and(|nb| {
-                let s = to_point(&model.fine.cloud.points[nb.index]);
-                to_vec(&normals[nb.index]).dot(&(p - s)).abs() <= tau
-            })
-        })
-        .count()
+    let explains = quality::explains(model, scan_from_sample, (2.0 * model.scales.fine_voxel_mm) as f32, tau);
+    points.iter().filter(|q| explains(q)).count()
 }
 
 /// What [`unslide`] found.
@@ -143,8 +132,6 @@ pub struct Unslid {
     pub icp: icp::IcpResult,
     /// ICP points explained at the start and at the better pose.
     pub explained: (usize, usize),
-    /// Pose evaluations the search made.
-    pub evaluations: usize,
 }
 
 /// The translations of the weak directions: an orthonormal basis (sample frame) of at most
@@ -194,7 +181,6 @@ pub fn unslide(
     let tau_grid = tau.max(GRID_TOLERANCE * d_in);
     let mut scored: Vec<([f64; 2], usize)> =
         cells.par_iter().map(|u| (*u, explained_serial(model, &few, &at(u), tau_grid))).collect();
-    let evaluations = scored.len();
     let here = scored.iter().find(|(u, _)| *u == [0.0, 0.0]).map_or(0, |s| s.1);
     // Most explained first; among equals the nearer cell (a fixed order).
     scored.sort_by(|a, b| b.1.cmp(&a.1).then((a.0[0].abs() + a.0[1].abs()).total_cmp(&(b.0[0].abs() + b.0[1].abs()))));
@@ -218,7 +204,7 @@ pub fn unslide(
         let r = icp::refine_levels(model, feats, at(&u), params, REFINE_ITERATIONS, icp::Levels::Last);
         let after = explained(model, pts, &r.scan_from_sample, tau);
         if after >= start + gain && best.is_none_or(|b| after > b.explained.1) {
-            best = Some(Unslid { icp: r, explained: (start, after), evaluations });
+            best = Some(Unslid { icp: r, explained: (start, after) });
         }
     }
     best
