@@ -279,7 +279,8 @@ pub struct QualityGate {
     /// Maximum inlier RMSE (mm). Default: 0.15 × the inlier distance — about 0.17 mm at
     /// 0.4 mm spacing, where right registrations measure 0.07–0.13 mm (noise of both clouds
     /// plus weld-bead flanks inside the inlier distance) and the wrong-but-plausible poses
-    /// of symmetric CAD views 0.22 mm and more.
+    /// of symmetric CAD views 0.22 mm and more — raised where the scan near the sample is
+    /// explained almost entirely ([`RMSE_RELIEF_FROM`]).
     pub max_rmse_mm: Option<f64>,
     /// Minimum inlier count. Default 200.
     pub min_inliers: usize,
@@ -300,6 +301,19 @@ pub struct QualityGate {
     /// measured 0.42 and had passed every other test.
     pub min_support: f64,
 }
+
+/// Local fitness above which the default RMSE limit grows: by [`RMSE_RELIEF_SLOPE`] × the
+/// inlier distance per unit of local fitness beyond this, to 0.25 × at 1. Where nearly every
+/// scan point near the sample lies within the inlier distance, a high RMSE is the flanks of
+/// tall beads inside that distance (the scans a cell must answer), not a loose fit: over the
+/// sweep (`examples/sweep.rs -- 24 1000`) right poses refused for their RMSE — three beads
+/// up to 2.9 mm high — had local fitness 0.984 and 0.998 and RMSE 0.153–0.155 × the inlier
+/// distance, while every wrong pose the RMSE test refused had 0.945 or less.
+pub const RMSE_RELIEF_FROM: f64 = 0.95;
+
+/// See [`RMSE_RELIEF_FROM`]: the limit's growth (× the inlier distance) per unit of local
+/// fitness.
+pub const RMSE_RELIEF_SLOPE: f64 = 2.0;
 
 /// Least fitness over the whole scan, clutter included, with any local fitness.
 pub const MIN_SCAN_FITNESS: f64 = 0.1;
@@ -394,7 +408,8 @@ pub enum GateFailure {
 impl QualityGate {
     /// The maximum RMSE (mm) in force for `q`.
     pub fn max_rmse_for(&self, q: &Quality) -> f64 {
-        self.max_rmse_mm.unwrap_or(0.15 * q.inlier_distance_mm)
+        let relief = RMSE_RELIEF_SLOPE * (q.local_fitness.clamp(0.0, 1.0) - RMSE_RELIEF_FROM).max(0.0);
+        self.max_rmse_mm.unwrap_or((0.15 + relief) * q.inlier_distance_mm)
     }
 
     /// Passes `q` or says why not.
@@ -512,6 +527,27 @@ mod tests {
         assert_eq!(gate.check(&q), Ok(()));
         q.fitness = 0.05;
         assert!(matches!(gate.check(&q), Err(GateFailure::LowFitness { .. })), "below the floor on the whole");
+    }
+
+    /// Tall beads inflate the RMSE of a pose that explains nearly every scan point near the
+    /// sample; a loose fit explains less, and keeps the plain limit.
+    #[test]
+    fn the_rmse_limit_grows_only_where_the_scan_near_the_sample_is_explained() {
+        let gate = QualityGate::default();
+        let mut q = quality(0.3, None);
+        q.inlier_rmse_mm = 0.2;
+        q.local_fitness = 0.93;
+        assert!((gate.max_rmse_for(&q) - 0.15).abs() < 1e-12);
+        assert_eq!(gate.check(&q), Err(GateFailure::HighRmse { rmse_mm: 0.2, max_mm: 0.15 }));
+        q.local_fitness = 0.99;
+        assert!((gate.max_rmse_for(&q) - 0.23).abs() < 1e-12);
+        assert_eq!(gate.check(&q), Ok(()));
+        q.local_fitness = 1.0;
+        q.inlier_rmse_mm = 0.26;
+        assert!(matches!(gate.check(&q), Err(GateFailure::HighRmse { .. })), "at most 0.25 × the inlier distance");
+        // An explicit limit is the limit.
+        let fixed = QualityGate { max_rmse_mm: Some(0.1), ..QualityGate::default() };
+        assert_eq!(fixed.max_rmse_for(&q), 0.1);
     }
 
     #[test]
