@@ -23,11 +23,11 @@ use crate::math::{self, Iso3};
 const ALTERNATIVES: usize = 8;
 
 /// Runner-up hypotheses taken through the fine ICP at most, strongest first. Each costs
-/// 40–80 ms on a 2-core machine, and the slowest registrations refined all they were
-/// allowed: over the sweep (`examples/sweep.rs -- 24 1000`) 5 instead of 8 changed one
-/// scene's outcome (an eight-fold flange refused as ambiguous, now right) and took the
-/// slowest registration from 1.59 to 1.18 s (median 417 → 379 ms).
-const REFINED: usize = 5;
+/// 40–80 ms on a 2-core machine, and the slowest registrations refine all eight; but 5 let a
+/// flange's wrong twin through (its rival twin ranked sixth and went unrefined), and
+/// refining every twin besides five others cost more time than the cut saved (sweep,
+/// BENCHMARKS.md).
+const REFINED: usize = 8;
 
 /// A rival whose fitness (on the ICP subset) after the middle ICP level is this far below
 /// the choice's is dropped there: the rules that let a rival win or refuse the choice all
