@@ -5,13 +5,14 @@
 //! of their kind, and the five procedural families (`grindvis_synth::parts`: a new part per
 //! scene). `SWEEP_PART=name` keeps the parts whose name contains it.
 //!
-//! Each scene draws its own conditions from its seed ([`SceneParams::random`]): 0–3 beads of any course (line, arc,
-//! wave, spline; 0.3–3 mm high, 1–4 mm wide, 20–80 mm long, some across a fillet or beside an
-//! edge), 1–2 pits (0.3–2 mm deep) in a third of the scenes, a table behind the part in a
-//! third, and a random pose. Two thirds are measured with the realistic `ScannerModel` (range-
-//! and incidence-dependent noise along the ray, mixed pixels, multipath, 0–3 dropout patches,
-//! a fixture block beside the part in half of them, row/column order in half), the rest with
-//! the ideal scanner (isotropic range noise 0.02–0.05 mm, 0–3 % outliers);
+//! Each scene draws its own conditions from its seed ([`SceneParams::random`]): 0–3 beads
+//! of any course (line, arc, wave, spline; 0.3–3 mm high, 1–4 mm wide, 20–80 mm long, some
+//! across a fillet or beside an edge), 1–2 pits (0.3–2 mm deep) in a third of the scenes, a
+//! table behind the part in a third, and a random pose. Two thirds are measured with the
+//! realistic `ScannerModel` (range- and incidence-dependent noise along the ray, mixed
+//! pixels, multipath, 0–3 dropout patches, a fixture block beside the part in half of them,
+//! row/column order in half), the rest with the ideal scanner (isotropic range noise
+//! 0.02–0.05 mm, 0–3 % outliers);
 //! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal; `SWEEP_SEEDS=2008,3002`
 //! reruns those scenes alone; `SWEEP_SAMPLE=mesh` takes the part's mesh as the sample (a CAD
 //! model: [`SampleModel::from_mesh`]) instead of points sampled from it; `SWEEP_TRUTH=1`
