@@ -3,12 +3,14 @@
 //! mesh in metres scaled into mm, and broken meshes refused with the triangle named.
 
 use grindvis_core::inspect::{detect, DetectParams, DetectResult};
-use grindvis_core::math::Iso3;
+use grindvis_core::math::{rms_between, Iso3};
 use grindvis_core::mesh::TriMesh;
 use grindvis_core::registration::SampleModel;
 use grindvis_io::mesh::{write_stl, MeshError};
 use grindvis_io::{read_sample_bytes, Sample, SampleError, SampleLimits};
-use grindvis_synth::{boss_box, distance_to_polyline, generate, PointKind, RidgeSpec, Scene, SceneParams};
+use grindvis_synth::{
+    boss_box, distance_to_polyline, generate, procedural_part, PartFamily, PointKind, RidgeSpec, Scene, SceneParams,
+};
 use nalgebra::{Point3, Vector3};
 
 const LIMITS: SampleLimits = SampleLimits { max_points: 5_000_000, max_triangles: 2_000_000 };
@@ -258,4 +260,39 @@ fn broken_meshes_are_refused_with_the_triangle_named_and_repairs_are_reported() 
     assert_eq!((repairs.degenerate, repairs.duplicated, repairs.reoriented), (1, 1, 1), "{repairs}");
     assert_eq!(fixed.triangles.len(), 12);
     assert!(fixed.is_closed_and_consistent() && (fixed.signed_volume() - 800.0).abs() < 1e-9);
+}
+
+/// Pocketed blocks from CAD (no symmetry) in random scenes where the coarse stage's choice
+/// is replaced by a better rival that is the truth turned half-way round: the truth is that
+/// rival's own half turn, which is screened once it is the choice, and found.
+#[test]
+fn a_choice_replaced_by_a_rival_gets_its_own_twins_tried() {
+    let params = DetectParams::default();
+    for seed in [10005u64, 10020, 10021] {
+        let part = procedural_part(PartFamily::PocketedBlock, seed);
+        let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+        let model = SampleModel::from_mesh(&part.mesh, &params.registration).unwrap();
+        let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let err = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+        assert!(err <= 0.5, "seed {seed}: pose {err:.3} mm off the truth");
+        assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
+        for t in &r.targets {
+            let off = t
+                .path
+                .iter()
+                .map(|p| {
+                    scene
+                        .ridges
+                        .iter()
+                        .map(|ridge| {
+                            let crest: Vec<Vector3<f64>> =
+                                ridge.crest.iter().map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+                            distance_to_polyline(&p.position, &crest).0
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .fold(0.0, f64::max);
+            assert!(off <= 1.0, "seed {seed}: a path point {off:.2} mm off every crest");
+        }
+    }
 }

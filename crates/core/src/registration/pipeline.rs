@@ -143,97 +143,176 @@ pub fn register(
     let mut chosen_view = view_of(&fine.scan_from_sample);
     let twin_radius = model.scales.feature_radius_mm;
     let fpts = &model.feature_level.cloud.points;
+    // A rival pose measured against `choice` (its full-level quality, its quality and noise
+    // floor on the ICP subset): (fitness and RMSE on the choice's full-level scale, offset,
+    // points told apart, twin), or None where it is the choice itself.
+    let against = |pose: &Iso3,
+                   choice: &Iso3,
+                   full: &quality::Quality,
+                   sub: &quality::Quality,
+                   noise: f64|
+     -> Option<(f64, f64, f64, quality::Exclusive, Option<f64>, Iso3)> {
+        let offset = math::rms_between(fpts, pose, choice);
+        (offset > d_in).then(|| {
+            let q = quality::measure(model, subset, pose, d_in);
+            let fitness = full.fitness + (q.fitness - sub.fitness);
+            let rmse = full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9);
+            let apart = quality::exclusive_inliers(model, subset, choice, pose, d_in, noise);
+            let twin = model
+                .symmetries
+                .iter()
+                .find(|s| math::rms_between(fpts, pose, &(choice * s.motion)) <= twin_radius)
+                .map(|s| s.fitness);
+            (fitness, offset, rmse, apart, twin, *pose)
+        })
+    };
+    // Of two rivals the one the gate must weigh: one the points each pose explains alone do
+    // not tell apart from the choice before one they do (a twin putting the same surface
+    // under the scan), then the one explaining more of the scan.
+    type Rival = (f64, f64, f64, quality::Exclusive, Option<f64>, Iso3);
+    let stronger =
+        |a: &Rival, b: &Rival| (!quality::told_apart(&a.3, a.4), a.0) > (!quality::told_apart(&b.3, b.4), b.0);
     // Every candidate through the cheap screens (in parallel, each on its own): the pose as
     // it is (the coarse stage's own), then after one short ICP at the feature level, scored
     // there. The strongest go on first and at most REFINED of them through the fine ICP: one
     // that screens weaker cannot win, and the count, not a clock, bounds the cost of a scan
     // with many rivals, so the answer stays the same on any machine.
-    let mut screened: Vec<(usize, Iso3, f64)> = candidates
-        .par_iter()
-        .enumerate()
-        .filter_map(|(k, alt)| {
-            if k < verified && ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
-                return None;
-            }
-            let pose = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
-            let f = ransac::evaluate(model, &feats, pose).fitness;
-            (f >= main_screen - 0.05).then_some((k, pose, f))
-        })
-        .collect();
-    screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
     let mut refined: Vec<Iso3> = Vec::new();
-    for (_, screened, _) in screened {
-        // Already in the chosen pose's basin (the feature-level ICP lands within a few
-        // hundredths of a mm of it), or in one refined before: the fine refinement would only
-        // confirm that.
-        if math::rms_between(fpts, &screened, &fine.scan_from_sample) <= d_in
-            || refined.iter().any(|r| math::rms_between(fpts, &screened, r) <= d_in)
-        {
-            continue;
+    let (mut verified, mut main_screen) = (verified, main_screen);
+    // Two rounds at most: the twins and half turns above are those of the first choice, so
+    // when a rival replaces it, the new choice's own are screened and refined in a second
+    // round (a pocketed block's coarse choice off by 62°, replaced by the truth's half turn:
+    // the truth is that pose's half turn, never among the first round's candidates).
+    for round in 0..2 {
+        let choice_before = fine.scan_from_sample;
+        let mut this_round = 0;
+        let mut screened: Vec<(usize, Iso3, f64)> = candidates
+            .par_iter()
+            .enumerate()
+            .filter_map(|(k, alt)| {
+                if k < verified && ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
+                    return None;
+                }
+                let pose = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
+                let f = ransac::evaluate(model, &feats, pose).fitness;
+                (f >= main_screen - 0.05).then_some((k, pose, f))
+            })
+            .collect();
+        screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
+        for (_, screened, _) in screened {
+            // Already in the chosen pose's basin (the feature-level ICP lands within a few
+            // hundredths of a mm of it), or in one refined before: the fine refinement would
+            // only confirm that.
+            if math::rms_between(fpts, &screened, &fine.scan_from_sample) <= d_in
+                || refined.iter().any(|r| math::rms_between(fpts, &screened, r) <= d_in)
+            {
+                continue;
+            }
+            if this_round == REFINED {
+                break;
+            }
+            refined.push(screened);
+            this_round += 1;
+            // A rival that explains clearly less than the choice once in the fine basin can
+            // neither replace it nor make it ambiguous (every rule below asks for at least the
+            // choice's fitness less 0.1): the last level would only pin down a loser.
+            let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
+            let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
+            if q_mid.fitness < chosen_sub.fitness - HOPELESS {
+                continue;
+            }
+            let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
+            let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
+            let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
+            if offset <= d_in {
+                continue; // the same pose, reached from elsewhere
+            }
+            let rival_view = view_of(&r.scan_from_sample);
+            if contradicts(&rival_view) {
+                continue;
+            }
+            let twin = model
+                .symmetries
+                .iter()
+                .find(|s| {
+                    math::rms_between(fpts, &r.scan_from_sample, &(fine.scan_from_sample * s.motion)) <= twin_radius
+                })
+                .map(|s| s.fitness);
+            let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
+            // The rival's fitness and RMSE on the chosen pose's full-level scale.
+            let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
+            let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
+            // A rival wins when it explains more of the scan as precisely, or about as much of
+            // it markedly more precisely (the chosen pose then fails the ambiguity test as a
+            // rival). At the noise floor, the points each pose explains and the other does not
+            // decide first: a rival explaining clearly more wins, one explaining clearly less
+            // never.
+            let apart = quality::exclusive_inliers(
+                model,
+                subset,
+                &fine.scan_from_sample,
+                &r.scan_from_sample,
+                d_in,
+                chosen_noise,
+            );
+            // Explaining a tenth more of the scan outweighs a looser fit (the part's own beads
+            // and pits against a fixture's clean faces), up to the ambiguity test's ratio.
+            let looser = if q_fitness > quality.fitness + CLEARLY_MORE { quality::AMBIGUOUS_RMSE_RATIO } else { 1.2 };
+            let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * looser;
+            let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
+                && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
+            // A rival consistent with the free space replaces a choice that is not.
+            let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
+            // Between twins everything but the feature that breaks the symmetry is the same
+            // surface, so the few points only one of them explains decide.
+            let twin_better = twin.is_some() && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
+            if freer
+                || twin_better
+                || apart.rival_clearly_better()
+                || ((more || tighter) && !apart.chosen_clearly_better())
+            {
+                let swapped =
+                    quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
+                // A choice that contradicts the scan is no rival of its replacement.
+                let demoted = (!contradicts(&chosen_view)).then_some((
+                    quality.fitness,
+                    offset,
+                    quality.inlier_rmse_mm,
+                    swapped,
+                    twin,
+                    fine.scan_from_sample,
+                ));
+                quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
+                fine = r;
+                chosen_sub = q;
+                chosen_noise = noise_of(&fine.scan_from_sample);
+                chosen_view = rival_view;
+                // The rival kept so far, measured against the new choice, stays if the gate
+                // must weigh it rather than the demoted choice.
+                let kept =
+                    rival.and_then(|k| against(&k.5, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise));
+                rival = match (demoted, kept) {
+                    (Some(d), Some(k)) => Some(if stronger(&k, &d) { k } else { d }),
+                    (d, k) => d.or(k),
+                };
+            } else {
+                let this = (q_fitness, offset, q_rmse, apart, twin, r.scan_from_sample);
+                if rival.as_ref().is_none_or(|k| stronger(&this, k)) {
+                    rival = Some(this);
+                }
+            }
         }
-        if refined.len() == REFINED {
+        if round == 1 || params.initial.is_some() || fine.scan_from_sample == choice_before {
             break;
         }
-        refined.push(screened);
-        // A rival that explains clearly less than the choice once in the fine basin can
-        // neither replace it nor make it ambiguous (every rule below asks for at least the
-        // choice's fitness less 0.1): the last level would only pin down a loser.
-        let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
-        let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
-        if q_mid.fitness < chosen_sub.fitness - HOPELESS {
-            continue;
-        }
-        let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
-        let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
-        let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
-        if offset <= d_in {
-            continue; // the same pose, reached from elsewhere
-        }
-        let rival_view = view_of(&r.scan_from_sample);
-        if contradicts(&rival_view) {
-            continue;
-        }
-        let twin = model
+        candidates = model
             .symmetries
             .iter()
-            .find(|s| math::rms_between(fpts, &r.scan_from_sample, &(fine.scan_from_sample * s.motion)) <= twin_radius)
-            .map(|s| s.fitness);
-        let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
-        // The rival's fitness and RMSE on the chosen pose's full-level scale.
-        let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
-        let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
-        // A rival wins when it explains more of the scan as precisely, or about as much of it
-        // markedly more precisely (the chosen pose then fails the ambiguity test as a rival).
-        // At the noise floor, the points each pose explains and the other does not decide
-        // first: a rival explaining clearly more wins, one explaining clearly less never.
-        let apart =
-            quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &r.scan_from_sample, d_in, chosen_noise);
-        // Explaining a tenth more of the scan outweighs a looser fit (the part's own beads and
-        // pits against a fixture's clean faces), up to the ambiguity test's ratio.
-        let looser = if q_fitness > quality.fitness + CLEARLY_MORE { quality::AMBIGUOUS_RMSE_RATIO } else { 1.2 };
-        let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * looser;
-        let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
-            && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
-        // A rival consistent with the free space replaces a choice that is not.
-        let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
-        // Between twins everything but the feature that breaks the symmetry is the same
-        // surface, so the few points only one of them explains decide.
-        let twin_better = twin.is_some() && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
-        if freer || twin_better || apart.rival_clearly_better() || ((more || tighter) && !apart.chosen_clearly_better())
-        {
-            let swapped = quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
-            // A choice that contradicts the scan is no rival of its replacement.
-            if !contradicts(&chosen_view) {
-                rival = Some((quality.fitness, offset, quality.inlier_rmse_mm, swapped, twin, fine.scan_from_sample));
-            }
-            quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
-            fine = r;
-            chosen_sub = q;
-            chosen_noise = noise_of(&fine.scan_from_sample);
-            chosen_view = rival_view;
-        } else if rival.is_none_or(|(f, ..)| q_fitness > f) {
-            rival = Some((q_fitness, offset, q_rmse, apart, twin, r.scan_from_sample));
-        }
+            .map(|s| fine.scan_from_sample * s.motion)
+            .chain(model.half_turns.iter().map(|m| fine.scan_from_sample * m))
+            .collect();
+        verified = 0;
+        main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
     }
     // The choice may sit slid along faces that constrain it weakly (a plate seen from
     // above): searched along those directions after the rivals are weighed, so the rivals

@@ -437,16 +437,7 @@ impl QualityGate {
             // At the noise floor: the same surface under the scan (a symmetry of the part:
             // the same difference, the same path), or the chosen pose explaining clearly more
             // of it, is no ambiguity.
-            // A twin by an exact symmetry of the sample is the same answer when the two
-            // differ only by the sampling of their surfaces; a twin by a near symmetry is told
-            // apart only by the feature that breaks it.
-            let told_apart = q.runner_up_exclusive.is_some_and(|e| match q.runner_up_twin {
-                Some(f) if f >= super::EXACT_SYMMETRY => {
-                    e.same_surface() || e.nearly_same_surface() || e.chosen_clearly_better()
-                }
-                Some(_) => e.chosen_only >= 2 * e.rival_only + TWIN_POINTS,
-                None => e.same_surface() || e.chosen_clearly_better(),
-            });
+            let told_apart = q.runner_up_exclusive.is_some_and(|e| told_apart(&e, q.runner_up_twin));
             if rival >= q.fitness - self.ambiguity_margin && as_precise && !told_apart {
                 return Err(match q.runner_up_twin.filter(|f| *f < super::EXACT_SYMMETRY) {
                     Some(symmetry_fitness) => GateFailure::HiddenAsymmetry { offset_mm, symmetry_fitness },
@@ -459,6 +450,22 @@ impl QualityGate {
             return Err(GateFailure::HighRmse { rmse_mm: q.inlier_rmse_mm, max_mm: max });
         }
         Ok(())
+    }
+}
+
+/// Whether the points the chosen pose and a rival each explain alone (at the noise floor)
+/// tell the two apart, so that the rival makes no ambiguity: the same surface under the scan,
+/// or the choice explaining clearly more of it. `twin` is the self-fitness of the sample's
+/// symmetry relating the two, if any: a twin by an exact symmetry is the same answer when the
+/// two differ only by the sampling of their surfaces; a twin by a near symmetry is told apart
+/// only by the feature that breaks it.
+pub fn told_apart(e: &Exclusive, twin: Option<f64>) -> bool {
+    match twin {
+        Some(f) if f >= super::EXACT_SYMMETRY => {
+            e.same_surface() || e.nearly_same_surface() || e.chosen_clearly_better()
+        }
+        Some(_) => e.chosen_only >= 2 * e.rival_only + TWIN_POINTS,
+        None => e.same_surface() || e.chosen_clearly_better(),
     }
 }
 
