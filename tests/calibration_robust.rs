@@ -251,3 +251,32 @@ fn the_predicted_error_matches_the_held_out_error() {
         assert!(p.grid_points >= 16);
     }
 }
+
+/// The weak design's figures over many cells, for BENCHMARKS.md (prints, asserts nothing
+/// beyond the fits succeeding): `cargo test --release --test calibration_robust -- --ignored
+/// --nocapture`. Joint 4 within ±20°, ±30° and ±45° while calibrating, ±100° in use.
+#[test]
+#[ignore]
+fn weak_designs_over_forty_cells() {
+    for spread in [20.0, 30.0, 45.0] {
+        let (mut plain_mean, mut map_mean, mut map_max, mut above) = (0.0, 0.0, 0.0f64, 0);
+        let seeds = 1..=40u64;
+        let n = seeds.clone().count() as f64;
+        for seed in seeds {
+            let cell = simulate_cell(&CellParams { seed, roll_spread_deg: spread, ..CellParams::default() });
+            let o = obs(&cell);
+            let p = calibrate(&cell.model, &o, &plain_working(&cell)).unwrap();
+            let m = calibrate(&cell.model, &o, &working(&cell)).unwrap();
+            let (gp, floor) = held_out(&cell, &p.calibration);
+            let (gm, _) = held_out(&cell, &m.calibration);
+            plain_mean += gp.mean_mm / floor.mean_mm / n;
+            map_mean += gm.mean_mm / floor.mean_mm / n;
+            map_max = map_max.max(gm.max_mm / floor.max_mm);
+            above += usize::from(gm.mean_mm > 1.1 * floor.mean_mm);
+        }
+        eprintln!(
+            "±{spread}°, seeds 1–40: held-out mean over the floor averaged: plain {plain_mean:.3}, with the prior \
+             {map_mean:.3} ({above} cells above 1.1); with the prior the largest max over the floor {map_max:.2}"
+        );
+    }
+}
