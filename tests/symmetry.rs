@@ -12,8 +12,8 @@ use grindvis_core::registration::{
     register, GateFailure, RegistrationParams, RegistrationTimings, SampleModel, SampleSymmetry, ScanFeatures,
 };
 use grindvis_synth::{
-    boss_box, builtin_part, distance_to_polyline, generate, PointKind, RidgeSpec, ScannerModel, Scene, SceneParams,
-    TriMesh,
+    boss_box, builtin_part, distance_to_polyline, generate, procedural_part, PartFamily, PointKind, RidgeSpec,
+    ScannerModel, Scene, SceneParams, TriMesh,
 };
 use nalgebra::Vector3;
 
@@ -225,5 +225,36 @@ fn a_table_and_a_second_object_do_not_sink_the_registration() {
             (clutter - clutter_truth).abs() <= 0.1,
             "seed {seed}: clutter {clutter:.3} reported, {clutter_truth:.3} true"
         );
+    }
+}
+
+/// Housings with a fixture beside them in random scenes, where a pose off the truth and a
+/// rival that explains the scan as well from elsewhere were both found, and then a twin of
+/// the choice (the part is symmetric under a half turn, or but for its boss) was refined
+/// too: the twin, which the points each pose explains alone tell apart from the choice,
+/// must not hide the rival from the gate. Detect refuses, or answers with the right pose.
+#[test]
+fn a_twin_of_the_choice_never_hides_a_rival_that_makes_the_view_ambiguous() {
+    let params = DetectParams::default();
+    for (seed, from_mesh) in [(9012u64, false), (9017, true)] {
+        let part = procedural_part(PartFamily::Housing, seed);
+        let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+        let model = if from_mesh {
+            SampleModel::from_mesh(&part.mesh, &params.registration).unwrap()
+        } else {
+            SampleModel::build(&scene.sample, &params.registration).unwrap()
+        };
+        match detect(&model, &scene.scan, &params) {
+            Err(DetectError::Unreliable { failure, .. }) => assert!(
+                matches!(failure, GateFailure::Ambiguous { .. } | GateFailure::HiddenAsymmetry { .. }),
+                "seed {seed}: refused for another reason: {failure}"
+            ),
+            Err(e) => panic!("seed {seed}: {e}"),
+            Ok(r) => {
+                let exact: Vec<SampleSymmetry> = model.symmetries.iter().filter(|s| s.is_exact()).cloned().collect();
+                let err = pose_error_up_to(&scene, &r.registration.scan_from_sample, &exact);
+                assert!(err <= 0.5, "seed {seed}: accepted {err:.3} mm off the truth and its exact twins");
+            }
+        }
     }
 }
