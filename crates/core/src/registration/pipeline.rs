@@ -146,26 +146,22 @@ pub fn register(
     // A rival pose measured against `choice` (its full-level quality, its quality and noise
     // floor on the ICP subset): (fitness and RMSE on the choice's full-level scale, offset,
     // points told apart, twin), or None where it is the choice itself.
-    let against = |pose: &Iso3,
-                   choice: &Iso3,
-                   full: &quality::Quality,
-                   sub: &quality::Quality,
-                   noise: f64|
-     -> Option<(f64, f64, f64, quality::Exclusive, Option<f64>, Iso3)> {
-        let offset = math::rms_between(fpts, pose, choice);
-        (offset > d_in).then(|| {
-            let q = quality::measure(model, subset, pose, d_in);
-            let fitness = full.fitness + (q.fitness - sub.fitness);
-            let rmse = full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9);
-            let apart = quality::exclusive_inliers(model, subset, choice, pose, d_in, noise);
-            let twin = model
-                .symmetries
-                .iter()
-                .find(|s| math::rms_between(fpts, pose, &(choice * s.motion)) <= twin_radius)
-                .map(|s| s.fitness);
-            (fitness, offset, rmse, apart, twin, *pose)
-        })
-    };
+    let against =
+        |pose: &Iso3, choice: &Iso3, full: &quality::Quality, sub: &quality::Quality, noise: f64| -> Option<Rival> {
+            let offset = math::rms_between(fpts, pose, choice);
+            (offset > d_in).then(|| {
+                let q = quality::measure(model, subset, pose, d_in);
+                let fitness = full.fitness + (q.fitness - sub.fitness);
+                let rmse = full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9);
+                let apart = quality::exclusive_inliers(model, subset, choice, pose, d_in, noise);
+                let twin = model
+                    .symmetries
+                    .iter()
+                    .find(|s| math::rms_between(fpts, pose, &(choice * s.motion)) <= twin_radius)
+                    .map(|s| s.fitness);
+                (fitness, offset, rmse, apart, twin, *pose)
+            })
+        };
     // Of two rivals the one the gate must weigh: one the points each pose explains alone do
     // not tell apart from the choice before one they do (a twin putting the same surface
     // under the scan), then the one explaining more of the scan.
@@ -181,8 +177,9 @@ pub fn register(
     let (mut verified, mut main_screen) = (verified, main_screen);
     // Two rounds at most: the twins and half turns above are those of the first choice, so
     // when a rival replaces it, the new choice's own are screened and refined in a second
-    // round (a pocketed block's coarse choice off by 62°, replaced by the truth's half turn:
-    // the truth is that pose's half turn, never among the first round's candidates).
+    // round (a pocketed block's coarse choice, 62° off, replaced by the truth turned
+    // half-way round: the truth is that pose's half turn, never among the first round's
+    // candidates).
     for round in 0..2 {
         let choice_before = fine.scan_from_sample;
         let mut this_round = 0;
