@@ -276,21 +276,13 @@ fn a_choice_replaced_by_a_rival_gets_its_own_twins_tried() {
         let err = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
         assert!(err <= 0.5, "seed {seed}: pose {err:.3} mm off the truth");
         assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
+        let crests: Vec<Vec<Vector3<f64>>> =
+            scene.ridges.iter().map(|ridge| ridge.crest.iter().map(|c| Vector3::from(*c)).collect()).collect();
         for t in &r.targets {
             let off = t
                 .path
                 .iter()
-                .map(|p| {
-                    scene
-                        .ridges
-                        .iter()
-                        .map(|ridge| {
-                            let crest: Vec<Vector3<f64>> =
-                                ridge.crest.iter().map(|c| Vector3::new(c[0], c[1], c[2])).collect();
-                            distance_to_polyline(&p.position, &crest).0
-                        })
-                        .fold(f64::INFINITY, f64::min)
-                })
+                .map(|p| crests.iter().map(|c| distance_to_polyline(&p.position, c).0).fold(f64::INFINITY, f64::min))
                 .fold(0.0, f64::max);
             assert!(off <= 1.0, "seed {seed}: a path point {off:.2} mm off every crest");
         }

@@ -44,6 +44,33 @@ const NOISE_POINTS: usize = 20_000;
 /// Least coarse fitness of a runner-up, relative to the best hypothesis.
 const ALTERNATIVE_FITNESS: f64 = 0.6;
 
+/// A refined pose other than the choice, as the gate weighs it against the choice.
+#[derive(Debug, Clone, Copy)]
+struct Rival {
+    /// Fitness on the choice's full-level scale.
+    fitness: f64,
+    /// RMS distance (mm) of the sample's feature points between it and the choice.
+    offset_mm: f64,
+    /// Inlier RMSE (mm) on the choice's full-level scale.
+    rmse_mm: f64,
+    /// The scan points it and the choice each explain alone, at the choice's noise floor.
+    apart: quality::Exclusive,
+    /// Self-fitness of the sample's symmetry relating it to the choice, if any.
+    twin: Option<f64>,
+    /// The pose.
+    pose: Iso3,
+}
+
+impl Rival {
+    /// Of two rivals the one the gate must weigh: one the points each pose explains alone do
+    /// not tell apart from the choice before one they do (a twin putting the same surface
+    /// under the scan), then the one explaining more of the scan.
+    fn weighs_more_than(&self, other: &Rival) -> bool {
+        (!quality::told_apart(&self.apart, self.twin), self.fitness)
+            > (!quality::told_apart(&other.apart, other.twin), other.fitness)
+    }
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -85,7 +112,7 @@ pub fn register(
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
     // (fitness, offset from the chosen pose, RMSE, points told apart, self-fitness of the
     // symmetry relating the two if any) of the strongest other pose.
-    let mut rival: Option<(f64, f64, f64, quality::Exclusive, Option<f64>, Iso3)> = None;
+    let mut rival: Option<Rival> = None;
     let coarse_target = icp::Target {
         points: &model.feature_level.cloud.points,
         normals: model.feature_level.normals(),
@@ -143,31 +170,29 @@ pub fn register(
     let mut chosen_view = view_of(&fine.scan_from_sample);
     let twin_radius = model.scales.feature_radius_mm;
     let fpts = &model.feature_level.cloud.points;
-    // A rival pose measured against `choice` (its full-level quality, its quality and noise
-    // floor on the ICP subset): (fitness and RMSE on the choice's full-level scale, offset,
-    // points told apart, twin), or None where it is the choice itself.
-    let against =
-        |pose: &Iso3, choice: &Iso3, full: &quality::Quality, sub: &quality::Quality, noise: f64| -> Option<Rival> {
-            let offset = math::rms_between(fpts, pose, choice);
-            (offset > d_in).then(|| {
-                let q = quality::measure(model, subset, pose, d_in);
-                let fitness = full.fitness + (q.fitness - sub.fitness);
-                let rmse = full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9);
-                let apart = quality::exclusive_inliers(model, subset, choice, pose, d_in, noise);
-                let twin = model
-                    .symmetries
-                    .iter()
-                    .find(|s| math::rms_between(fpts, pose, &(choice * s.motion)) <= twin_radius)
-                    .map(|s| s.fitness);
-                (fitness, offset, rmse, apart, twin, *pose)
-            })
-        };
-    // Of two rivals the one the gate must weigh: one the points each pose explains alone do
-    // not tell apart from the choice before one they do (a twin putting the same surface
-    // under the scan), then the one explaining more of the scan.
-    type Rival = (f64, f64, f64, quality::Exclusive, Option<f64>, Iso3);
-    let stronger =
-        |a: &Rival, b: &Rival| (!quality::told_apart(&a.3, a.4), a.0) > (!quality::told_apart(&b.3, b.4), b.0);
+    // `pose` measured as a rival of `choice` (`full`: the choice's full-level quality;
+    // `sub` and `noise`: its quality and noise floor on the ICP subset), with the pose's own
+    // quality on the subset; None where it is the choice itself.
+    let against = |pose: &Iso3, choice: &Iso3, full: &quality::Quality, sub: &quality::Quality, noise: f64| {
+        let offset_mm = math::rms_between(fpts, pose, choice);
+        (offset_mm > d_in).then(|| {
+            let q = quality::measure(model, subset, pose, d_in);
+            let twin = model
+                .symmetries
+                .iter()
+                .find(|s| math::rms_between(fpts, pose, &(choice * s.motion)) <= twin_radius)
+                .map(|s| s.fitness);
+            let rival = Rival {
+                fitness: full.fitness + (q.fitness - sub.fitness),
+                offset_mm,
+                rmse_mm: full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9),
+                apart: quality::exclusive_inliers(model, subset, choice, pose, d_in, noise),
+                twin,
+                pose: *pose,
+            };
+            (rival, q)
+        })
+    };
     // Every candidate through the cheap screens (in parallel, each on its own): the pose as
     // it is (the coarse stage's own), then after one short ICP at the feature level, scored
     // there. The strongest go on first and at most REFINED of them through the fine ICP: one
@@ -181,8 +206,7 @@ pub fn register(
     // half-way round: the truth is that pose's half turn, never among the first round's
     // candidates).
     for round in 0..2 {
-        let choice_before = fine.scan_from_sample;
-        let mut this_round = 0;
+        let (mut this_round, mut replaced) = (0, false);
         let mut screened: Vec<(usize, Iso3, f64)> = candidates
             .par_iter()
             .enumerate()
@@ -228,30 +252,18 @@ pub fn register(
             if contradicts(&rival_view) {
                 continue;
             }
-            let twin = model
-                .symmetries
-                .iter()
-                .find(|s| {
-                    math::rms_between(fpts, &r.scan_from_sample, &(fine.scan_from_sample * s.motion)) <= twin_radius
-                })
-                .map(|s| s.fitness);
-            let q = quality::measure(model, subset, &r.scan_from_sample, d_in);
-            // The rival's fitness and RMSE on the chosen pose's full-level scale.
-            let q_fitness = quality.fitness + (q.fitness - chosen_sub.fitness);
-            let q_rmse = quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9);
+            // The rival on the chosen pose's full-level scale, and its own quality.
+            let Some((this, q)) =
+                against(&r.scan_from_sample, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise)
+            else {
+                continue;
+            };
+            let (q_fitness, twin, apart) = (this.fitness, this.twin, this.apart);
             // A rival wins when it explains more of the scan as precisely, or about as much of
             // it markedly more precisely (the chosen pose then fails the ambiguity test as a
             // rival). At the noise floor, the points each pose explains and the other does not
             // decide first: a rival explaining clearly more wins, one explaining clearly less
             // never.
-            let apart = quality::exclusive_inliers(
-                model,
-                subset,
-                &fine.scan_from_sample,
-                &r.scan_from_sample,
-                d_in,
-                chosen_noise,
-            );
             // Explaining a tenth more of the scan outweighs a looser fit (the part's own beads
             // and pits against a fixture's clean faces), up to the ambiguity test's ratio.
             let looser = if q_fitness > quality.fitness + CLEARLY_MORE { quality::AMBIGUOUS_RMSE_RATIO } else { 1.2 };
@@ -271,35 +283,34 @@ pub fn register(
                 let swapped =
                     quality::Exclusive { chosen_only: apart.rival_only, rival_only: apart.chosen_only, ..apart };
                 // A choice that contradicts the scan is no rival of its replacement.
-                let demoted = (!contradicts(&chosen_view)).then_some((
-                    quality.fitness,
-                    offset,
-                    quality.inlier_rmse_mm,
-                    swapped,
+                let demoted = (!contradicts(&chosen_view)).then_some(Rival {
+                    fitness: quality.fitness,
+                    offset_mm: offset,
+                    rmse_mm: quality.inlier_rmse_mm,
+                    apart: swapped,
                     twin,
-                    fine.scan_from_sample,
-                ));
+                    pose: fine.scan_from_sample,
+                });
                 quality = quality::measure(model, &feats.fine.points, &r.scan_from_sample, d_in);
                 fine = r;
                 chosen_sub = q;
                 chosen_noise = noise_of(&fine.scan_from_sample);
                 chosen_view = rival_view;
+                replaced = true;
                 // The rival kept so far, measured against the new choice, stays if the gate
                 // must weigh it rather than the demoted choice.
-                let kept =
-                    rival.and_then(|k| against(&k.5, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise));
+                let kept = rival
+                    .and_then(|k| against(&k.pose, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise))
+                    .map(|(k, _)| k);
                 rival = match (demoted, kept) {
-                    (Some(d), Some(k)) => Some(if stronger(&k, &d) { k } else { d }),
+                    (Some(d), Some(k)) => Some(if k.weighs_more_than(&d) { k } else { d }),
                     (d, k) => d.or(k),
                 };
-            } else {
-                let this = (q_fitness, offset, q_rmse, apart, twin, r.scan_from_sample);
-                if rival.as_ref().is_none_or(|k| stronger(&this, k)) {
-                    rival = Some(this);
-                }
+            } else if rival.as_ref().is_none_or(|k| this.weighs_more_than(k)) {
+                rival = Some(this);
             }
         }
-        if round == 1 || params.initial.is_some() || fine.scan_from_sample == choice_before {
+        if round == 1 || params.initial.is_some() || !replaced {
             break;
         }
         candidates = model
@@ -331,34 +342,26 @@ pub fn register(
             // comparison less in the choice's favour stands.
             let gain = quality.fitness - before.fitness;
             let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
-            rival = rival.and_then(|(f0, _, rmse0, apart0, _, pose)| {
-                let pose = slide::unslide(model, &feats, &pose, params)
+            rival = rival.and_then(|old| {
+                let pose = slide::unslide(model, &feats, &old.pose, params)
                     .filter(|u| !contradicts(&view_of(&u.icp.scan_from_sample)))
-                    .map_or(pose, |u| u.icp.scan_from_sample);
-                let offset = math::rms_between(fpts, &pose, &fine.scan_from_sample);
-                (offset > d_in).then(|| {
-                    let q = quality::measure(model, subset, &pose, d_in);
-                    let f = (quality.fitness + (q.fitness - chosen_sub.fitness)).max(f0 + gain);
-                    let rmse = (quality.inlier_rmse_mm * q.inlier_rmse_mm / chosen_sub.inlier_rmse_mm.max(1e-9))
-                        .min(rmse0 * tighter);
-                    let now = quality::exclusive_inliers(model, subset, &fine.scan_from_sample, &pose, d_in, noise);
-                    let lead = |e: &quality::Exclusive| e.chosen_only as i64 - e.rival_only as i64;
-                    let apart = if lead(&now) <= lead(&apart0) { now } else { apart0 };
-                    let twin = model
-                        .symmetries
-                        .iter()
-                        .find(|s| math::rms_between(fpts, &pose, &(fine.scan_from_sample * s.motion)) <= twin_radius)
-                        .map(|s| s.fitness);
-                    (f, offset, rmse, apart, twin, pose)
+                    .map_or(old.pose, |u| u.icp.scan_from_sample);
+                let (now, _) = against(&pose, &fine.scan_from_sample, &quality, &chosen_sub, noise)?;
+                let lead = |e: &quality::Exclusive| e.chosen_only as i64 - e.rival_only as i64;
+                Some(Rival {
+                    fitness: now.fitness.max(old.fitness + gain),
+                    rmse_mm: now.rmse_mm.min(old.rmse_mm * tighter),
+                    apart: if lead(&now.apart) <= lead(&old.apart) { now.apart } else { old.apart },
+                    ..now
                 })
             });
         }
     }
-    quality.runner_up_fitness = rival.map(|r| r.0);
-    quality.runner_up_offset_mm = rival.map(|r| r.1);
-    quality.runner_up_rmse_mm = rival.map(|r| r.2);
-    quality.runner_up_exclusive = rival.map(|r| r.3);
-    quality.runner_up_twin = rival.and_then(|r| r.4);
+    quality.runner_up_fitness = rival.map(|r| r.fitness);
+    quality.runner_up_offset_mm = rival.map(|r| r.offset_mm);
+    quality.runner_up_rmse_mm = rival.map(|r| r.rmse_mm);
+    quality.runner_up_exclusive = rival.map(|r| r.apart);
+    quality.runner_up_twin = rival.and_then(|r| r.twin);
     timings.icp_ms += ms(t);
     let t = Instant::now();
     let view = chosen_view;
@@ -382,7 +385,7 @@ pub fn register(
         scales: model.scales,
         scan_spacing_mm: feats.spacing_mm,
         timings,
-        runner_up: rival.map(|r| r.5),
+        runner_up: rival.map(|r| r.pose),
         symmetries: model.symmetries.clone(),
         support_planes: feats.support_planes.clone(),
         support_tolerance_mm: feats.support_tolerance_mm,
