@@ -305,3 +305,27 @@ fn tall_beads_are_not_taken_for_clutter() {
     }
     assert!(accepted * 6 >= scenes * 5, "only {accepted} of {scenes} scenes accepted");
 }
+
+/// A veil of mixed pixels hanging from a step of the part stands up to a few millimetres
+/// above the face behind it, in a scan without the sensor's pixel grid: it is no target, and
+/// each bead still gets one (a machined block with pockets; a CAD part with steps — scenes
+/// of the sweep where the veil was a target of its own).
+#[test]
+fn a_veil_of_mixed_pixels_along_a_step_is_no_target() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let featuretype = grindvis_synth::load_mesh(&data.join("featuretype.STL")).unwrap().scaled_to_longest_side(150.0);
+    for (mesh, seed) in [(procedural_part(PartFamily::PocketedBlock, 14000).mesh, 14000), (featuretype, 3020)] {
+        let scene = generate(&mesh, &SceneParams::random(seed, None));
+        assert!(scene.kinds.contains(&PointKind::MixedPixel), "seed {seed}: the scene has mixed pixels");
+        let r = run(&scene).unwrap_or_else(|| panic!("seed {seed}: refused"));
+        assert!(r.mixed_points > 0, "seed {seed}: mixed pixels above the surface were dropped");
+        assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
+        for (t, target) in r.targets.iter().enumerate() {
+            let k = kinds_of(&scene, &target.indices);
+            let ridge = k.get("Ridge").copied().unwrap_or(0);
+            assert!(ridge * 10 >= target.indices.len() * 9, "seed {seed}: target {t} is not on a bead: {k:?}");
+            let off = off_crest(&scene, &r, t);
+            assert!(off <= 1.0, "seed {seed}: target {t} path {off:.2} mm off the crest");
+        }
+    }
+}

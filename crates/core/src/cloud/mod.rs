@@ -7,10 +7,12 @@
 //! - [`estimate_normals`]: PCA normals with curvature, oriented toward a viewpoint.
 //! - [`plane`]: the largest plane of a cloud (seeded RANSAC), widths and diameters.
 //! - [`organized`]: the sensor's pixel grid of an organized capture, grid normals, mixed pixels.
+//! - [`mixed`]: mixed pixels of an unorganized cloud, from the rays alone.
 
 mod grid;
 mod hash;
 mod knn;
+pub mod mixed;
 mod normals;
 pub mod organized;
 pub mod plane;

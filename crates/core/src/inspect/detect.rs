@@ -5,6 +5,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
+use crate::cloud::mixed::{mixed_among, MixedParams};
 use crate::cloud::{FastMap, PointCloud};
 use crate::math::{to_point, to_vec};
 use crate::registration::{register, GateFailure, Registration, RegistrationError, RegistrationParams, SampleModel};
@@ -151,6 +152,10 @@ pub struct DetectResult {
     pub missing_points: usize,
     /// Scan points outside the sample's support.
     pub outside_points: usize,
+    /// Scan points above the surface that are mixed pixels, returns between a near and a far
+    /// surface along rays that graze a silhouette ([`crate::cloud::mixed`]): not material
+    /// (NaN in `height_mm`).
+    pub mixed_points: usize,
     /// Signed deviation of every scan point from the registered sample surface (mm, scan
     /// order; positive = extra material), NaN where the point is not on the part (outside
     /// the sample's support: clutter, table, beyond an edge). The deviation map.
@@ -221,7 +226,7 @@ pub fn detect_cancellable(
     };
 
     let t = Instant::now();
-    let diff = difference(
+    let mut diff = difference(
         model,
         &scan.points,
         &registration.scan_from_sample,
@@ -235,6 +240,9 @@ pub fn detect_cancellable(
             support_tolerance_mm: registration.support_tolerance_mm,
         },
     );
+    // A veil of mixed pixels hanging from a silhouette stands above the surface behind it
+    // like material; the rays tell it apart.
+    let mixed_points = drop_mixed(&mut diff, &scan.points, params.registration.viewpoint, spacing, &scales);
     let difference_ms = ms(t);
     if stop() {
         return Err(DetectError::Cancelled { stage: "difference" });
@@ -308,15 +316,55 @@ pub fn detect_cancellable(
         difference_points: diff.extra.len(),
         missing_points: diff.missing,
         outside_points: diff.outside,
+        mixed_points,
         height_mm: diff
             .height_mm
             .iter()
             .zip(&diff.class)
-            .map(|(&h, &c)| if c == super::difference::PointClass::Outside { f32::NAN } else { h })
+            .map(|(&h, &c)| if matches!(c, PointClass::Outside | PointClass::Mixed) { f32::NAN } else { h })
             .collect(),
         scales,
         timings: DetectTimings { difference_ms, targets_ms, total_ms: ms(t0) },
     })
+}
+
+/// Reclassifies the mixed pixels among the extra-material points of `diff` as
+/// [`PointClass::Mixed`] and returns their count: a point nearer by more than the difference
+/// threshold and two scan spacings within 1.5 spacings of its ray and 15° of it (the
+/// organized captures' default), and fewer than 3 neighbours within two spacings, where a
+/// surface has about 12.
+fn drop_mixed(
+    diff: &mut super::difference::Difference,
+    points: &[[f32; 3]],
+    viewpoint: [f64; 3],
+    spacing_mm: f64,
+    scales: &InspectScales,
+) -> usize {
+    let s = spacing_mm as f32;
+    let mixed = mixed_among(
+        points,
+        &diff.extra,
+        &MixedParams {
+            viewpoint: viewpoint.map(|v| v as f32),
+            lateral_mm: 1.5 * s,
+            min_depth_mm: (2.0 * s).max(scales.difference_threshold_mm as f32),
+            max_angle_deg: 15.0,
+            neighbour_radius_mm: 2.0 * s,
+            min_neighbours: 3,
+        },
+    );
+    let mut kept = Vec::with_capacity(diff.extra.len());
+    for (&i, &m) in diff.extra.iter().zip(&mixed) {
+        if m {
+            diff.class[i] = PointClass::Mixed;
+            diff.height_mm[i] = 0.0;
+        } else {
+            kept.push(i);
+        }
+    }
+    let dropped = diff.extra.len() - kept.len();
+    diff.extra = kept;
+    dropped
 }
 
 /// Voxels (edge = cluster distance) holding at least `min_count` out-of-support scan points:

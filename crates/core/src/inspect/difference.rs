@@ -42,6 +42,10 @@ pub enum PointClass {
     Missing,
     /// Outside the registered sample's support.
     Outside,
+    /// A mixed pixel: a return between a near and a far surface along a ray that grazes a
+    /// silhouette, standing above the surface like material (set by the target stage,
+    /// [`crate::cloud::mixed`]). Neither material nor clutter.
+    Mixed,
 }
 
 /// Settings of [`difference`] (mm).
