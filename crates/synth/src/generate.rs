@@ -116,6 +116,15 @@ fn make_scan(
     let mut excess: Vec<f32> = excess.iter().map(|&e| e as f32).collect();
     let mut surface = vis;
     sink_pits(&mut surface, &mut kinds, &mut excess, &placed, p, &mut Rng::stream(p.seed, stream::PITS));
+    // What the beads hide from the sensor (their own far flanks, the surface behind them).
+    if !placed.is_empty() {
+        let pts: Vec<V3> = surface.iter().map(|v| v.p).collect();
+        let grid = PointGrid::new(&pts, 2.0 * s.max(0.5));
+        let keep: Vec<bool> = ridge::hidden_by(&placed, &pts, &grid).iter().map(|h| !h).collect();
+        retain_by(&mut surface, &keep);
+        retain_by(&mut kinds, &keep);
+        retain_by(&mut excess, &keep);
+    }
     surface.extend_from_slice(&clutter);
     kinds.extend(clutter.iter().map(|_| PointKind::Clutter));
     excess.extend(clutter.iter().map(|_| 0.0));

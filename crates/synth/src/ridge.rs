@@ -292,3 +292,80 @@ pub(crate) fn raise(
     }
     (out, excess)
 }
+
+/// Where `x` is over the bead `r`: the base line's nearest segment among `lo..hi`, the
+/// height above it along the surface normal and whether that is under the cross-section at
+/// the lateral distance (inside the bead).
+fn over(r: &Placed, x: V3, lo: usize, hi: usize) -> Option<(usize, f64, bool)> {
+    let f = &r.footing;
+    let mut best: Option<(f64, usize, V3, V3)> = None;
+    for k in lo..hi.min(f.base.len().saturating_sub(1)) {
+        let (a, b) = (f.base[k], f.base[k + 1]);
+        let ab = sub(b, a);
+        let l2 = dot(ab, ab);
+        let s = if l2 > 0.0 { (dot(sub(x, a), ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        let foot = axpy(a, ab, s);
+        let d2 = dist2(x, foot);
+        if best.is_none_or(|q| d2 < q.0) {
+            best = Some((d2, k, foot, add(scale(f.normals[k], 1.0 - s), scale(f.normals[k + 1], s))));
+        }
+    }
+    let (d2, k, foot, n) = best?;
+    let n = normalize(n)?;
+    let z = dot(sub(x, foot), n);
+    let lateral = (d2 - z * z).max(0.0).sqrt();
+    let inside = z > 0.0 && lateral < 0.5 * r.width && z < r.height * profile(lateral / (0.5 * r.width));
+    Some((k, z, inside))
+}
+
+/// Which of `points` (scanner frame: the sensor at the origin) the beads hide: the ray from
+/// the point to the sensor passes through a bead. A scanner sees the first surface along each
+/// ray, so a tall bead seen obliquely hides its own far flank and a strip of the surface
+/// behind it; raising the points under a bead after the visibility test leaves those in.
+pub(crate) fn hidden_by(ridges: &[Placed], points: &[V3], grid: &PointGrid) -> Vec<bool> {
+    const STEP_ALONG_RAY: f64 = 0.05;
+    let mut hidden = vec![false; points.len()];
+    for r in ridges {
+        let f = &r.footing;
+        if f.base.len() < 2 {
+            continue;
+        }
+        // A ray rising at 15° over the surface clears the bead within 4 heights of it.
+        let reach = 4.0 * r.height + 0.5 * r.width + STEP;
+        let window = ((reach + 0.5 * r.width) / STEP).ceil() as usize + 2;
+        let mut near: Vec<(usize, usize)> = Vec::new();
+        let mut seen = vec![false; points.len()];
+        for (k, b) in f.base.iter().enumerate() {
+            grid.for_each_within(points, *b, reach, |i, _| {
+                if !seen[i] {
+                    seen[i] = true;
+                    near.push((i, k));
+                }
+            });
+        }
+        for (i, k) in near {
+            if hidden[i] {
+                continue;
+            }
+            let p = points[i];
+            let Some(ray) = normalize(scale(p, -1.0)) else { continue };
+            // The nearest segment moves by at most one per step along the ray once found.
+            let mut at = (k.saturating_sub(window), k + window);
+            for s in 2..=(reach / STEP_ALONG_RAY).ceil() as usize {
+                let Some((seg, z, inside)) = over(r, axpy(p, ray, s as f64 * STEP_ALONG_RAY), at.0, at.1) else {
+                    break;
+                };
+                if inside {
+                    hidden[i] = true;
+                    break;
+                }
+                // Above the crest height: the ray only climbs away from the surface.
+                if z > r.height + STEP_ALONG_RAY {
+                    break;
+                }
+                at = (seg.saturating_sub(2), seg + 3);
+            }
+        }
+    }
+    hidden
+}

@@ -328,3 +328,45 @@ fn beads_cross_fillets_and_run_beside_edges_when_asked() {
     let (e, s) = (median(&mut edge_gap), median(&mut smooth_gap));
     assert!(e < 8.0 && 2.0 * e < s, "beside an edge the crest is {e} mm from one, on smooth ground {s} mm");
 }
+
+/// A bead 2 mm high and 2 mm wide on a plane 400 mm from the sensor: seen straight on it
+/// hides nothing; seen at 60° it hides its own far flank and a strip of the plane behind it,
+/// no wider than the shadow its height casts, and never its crest or near flank.
+#[test]
+fn a_tall_bead_seen_obliquely_hides_its_far_flank_and_the_surface_behind_it() {
+    use super::grid::PointGrid;
+    use super::ridge::{hidden_by, Footing, Placed};
+    let (h, w) = (2.0, 2.0);
+    for tilt_deg in [0.0f64, 60.0] {
+        // The plane through (0, 0, 400) tilted about the y axis (the bead runs along y).
+        let (c, s) = (tilt_deg.to_radians().cos(), tilt_deg.to_radians().sin());
+        let n = [-s, 0.0, -c]; // towards the sensor
+        let u = [c, 0.0, -s]; // across the bead, in the plane
+        let on = |a: f64, y: f64, z: f64| [u[0] * a + n[0] * z, y + n[1] * z, 400.0 + u[2] * a + n[2] * z];
+        let footing = Footing {
+            base: (0..=40).map(|k| on(0.0, -10.0 + 0.5 * f64::from(k), 0.0)).collect(),
+            normals: vec![n; 41],
+        };
+        let bead = Placed { footing, height: h, width: w };
+        // Points across the bead at y = 0: on the plane, raised by the profile under the bead.
+        let profile = |a: f64| if a.abs() < 0.5 * w { h * (std::f64::consts::PI * a / w).cos().powi(2) } else { 0.0 };
+        let across: Vec<f64> = (-80..=80).map(|k| f64::from(k) * 0.05).collect();
+        let pts: Vec<V3> = across.iter().map(|&a| on(a, 0.0, profile(a))).collect();
+        let hidden = hidden_by(&[bead], &pts, &PointGrid::new(&pts, 1.0));
+        let hidden_at: Vec<f64> = across.iter().zip(&hidden).filter(|(_, h)| **h).map(|(a, _)| *a).collect();
+        if tilt_deg == 0.0 {
+            assert!(hidden_at.is_empty(), "seen straight on nothing is hidden: {hidden_at:?}");
+            continue;
+        }
+        // The far side is the one turned away from the sensor (at the origin).
+        let far = -dot(u, [0.0, 0.0, -400.0]).signum();
+        assert!(!hidden_at.is_empty(), "at {tilt_deg}° the far flank is hidden");
+        for &a in &hidden_at {
+            assert!(a * far > 0.0, "only the far side is hidden, not {a}");
+            // The crest's shadow on the plane reaches h·tan(60°) past the crest.
+            assert!(a.abs() <= h * 60f64.to_radians().tan() + 0.1, "hidden at {a}, beyond the shadow");
+        }
+        assert!(hidden_at.iter().any(|a| a.abs() > 0.5 * w), "a strip of the plane behind the bead is hidden");
+        assert!(!hidden[across.iter().position(|a| a.abs() < 1e-9).unwrap()], "the crest is seen");
+    }
+}
