@@ -236,13 +236,17 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
     }
     // The path's stations are scan points, a noise's width off the crest line, so the
     // segments between them stray across the bead. The center line is rebuilt through each
-    // station's own center: the height-weighted mean offset of the points within half a
-    // segment of it (the cross-section is symmetric); distances are taken from it.
+    // station's own center: the mean offset of the points within half a segment of it,
+    // weighted by (e / h)¹⁶ so that the crest's points decide (those within a fifth of the
+    // half width carry most of it). A tall bead seen obliquely hides its far flank from the
+    // scanner, and the near flank's points alone would pull a mean over the whole section
+    // off the crest; distances are taken from it.
     let mut sums = vec![(0.0f64, 0.0f64); path.len()];
     for &(k, s, y, r, _) in &across_path {
         let node = if s < 0.5 { k } else { k + 1 };
-        sums[node].0 += r * r * y;
-        sums[node].1 += r * r;
+        let w = r.powi(16);
+        sums[node].0 += w * y;
+        sums[node].1 += w;
     }
     let center: Vec<f64> = sums.iter().map(|&(wy, w)| if w > 0.0 { wy / w } else { 0.0 }).collect();
     let samples: Vec<(f64, f64, f64)> = across_path
@@ -357,6 +361,26 @@ mod tests {
             for (kind, got) in [("parabola", width(&parabola)), ("circular segment", width(&circle))] {
                 assert!(got >= w - 0.1 && got <= 1.75 * w, "{kind} {h} × {w}: width {got:.3} mm");
             }
+        }
+    }
+
+    /// A tall bead seen obliquely: the scanner does not see its far flank below the point
+    /// where its rays graze the section (here the flank at y > 0 below 85 % of the crest's
+    /// height is missing, as a view 60° off the normal leaves a cos² bead about as high as
+    /// wide). The width still comes from the seen flank and the crest, within
+    /// 0.3 mm.
+    #[test]
+    fn a_bead_seen_from_one_side_keeps_its_width() {
+        let cos2 = |t: f64| (0.5 * std::f64::consts::PI * t).cos().powi(2);
+        for (h, w) in [(2.8, 3.4), (2.0, 2.2), (1.5, 3.8)] {
+            let (all, all_excess) = bead(h, w, cos2, 0.03, 0.12);
+            let (points, excess): (Vec<Vector3<f64>>, Vec<f64>) =
+                all.into_iter().zip(all_excess).filter(|(p, e)| p.y <= 0.0 || *e >= 0.85 * h).unzip();
+            let normals = vec![Vector3::z(); points.len()];
+            let t = TargetPoints { points: &points, excess: &excess, normals: &normals };
+            let path = extract_path(&t, PathMode::Refined { spacing_mm: 2.5 });
+            let got = bead_width(&t, &path, 0.12).expect("a bead this size has a width");
+            assert!((got - w).abs() <= 0.3, "{h} × {w} seen from one side: width {got:.3} mm");
         }
     }
 }
