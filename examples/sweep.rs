@@ -19,7 +19,8 @@
 //! prints, under a wrong pose, the registration started at the truth and how the two compare
 //! (the truth never found, or found and ranked below).
 //!
-//! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest,
+//! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest
+//! (at a bead's ends the path may follow the rounded end down to half height),
 //! every bead is covered (≥ 80 % of the crest the scan saw within 1 mm of a target path) and
 //! the pose is within 0.5 mm RMS — or the chosen pose carries the sample onto the same surface
 //! under the scan (a symmetry of the part: as many of the scan's part points on the sample as
@@ -41,7 +42,7 @@ use grindvis_core::inspect::{detect, DetectError, DetectParams};
 use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
 use grindvis_synth::{
-    builtin_part, distance_to_polyline, generate, load_mesh, procedural_part, PartFamily, PointKind, Scene,
+    builtin_part, distance_to_polyline, generate, load_mesh, procedural_part, PartFamily, PointKind, Ridge, Scene,
     SceneParams, TriMesh,
 };
 use nalgebra::{Point3, Vector3};
@@ -110,6 +111,34 @@ struct Accuracy {
     path_max: Vec<f64>,
     height_err: Vec<f64>,
     width_err: Vec<f64>,
+}
+
+/// The line a path over `r` may follow: its crest, and at each end the centre line of the
+/// rounded cap from the crest down to half height, a quarter of the width past the end of
+/// the base (the profile is `cos²(π d / width)` at distance `d` from the base line).
+fn crest_with_ends(r: &Ridge) -> Vec<Vector3<f64>> {
+    let crest: Vec<Vector3<f64>> = r.crest.iter().map(v).collect();
+    let n = r.base.len().min(r.normals.len());
+    if n < 2 {
+        return crest;
+    }
+    let cap = |end: usize, inner: usize| -> Vec<Vector3<f64>> {
+        let (b, towards) = (v(&r.base[end]), v(&r.base[inner]));
+        let Some(out) = (b - towards).try_normalize(1e-9) else { return Vec::new() };
+        let normal = v(&r.normals[end]);
+        (1..=8)
+            .map(|k| {
+                let d = 0.25 * r.width_mm * f64::from(k) / 8.0;
+                let c = (std::f64::consts::PI * d / r.width_mm).cos();
+                b + out * d + normal * (r.height_mm * c * c)
+            })
+            .collect()
+    };
+    let mut line = cap(0, 1);
+    line.reverse();
+    line.extend(crest);
+    line.extend(cap(n - 1, n - 2));
+    line
 }
 
 fn quantile(v: &[f64], q: f64) -> f64 {
@@ -373,10 +402,11 @@ fn judge(
     let on_sample = on_sample_at(&r.registration.scan_from_sample);
     let pose_ok = pose <= 0.5 || on_sample >= on_sample_at(&scene.scan_from_sample) - 0.01;
     let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
-    // Each target: the nearest crest and the path's distances to it.
+    let ground: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(crest_with_ends).collect();
+    // Each target: the nearest crest (with its rounded ends) and the path's distances to it.
     let mut target_ok = Vec::new();
     for t in &r.targets {
-        let best = crests
+        let best = ground
             .iter()
             .enumerate()
             .map(|(k, c)| {
@@ -482,7 +512,7 @@ fn judge(
             let off: Vec<f64> = t
                 .path
                 .iter()
-                .map(|p| crests.iter().map(|c| distance_to_polyline(&p.position, c).0).fold(f64::INFINITY, f64::min))
+                .map(|p| ground.iter().map(|c| distance_to_polyline(&p.position, c).0).fold(f64::INFINITY, f64::min))
                 .collect();
             let worst = off.iter().copied().enumerate().max_by(|a, b| a.1.total_cmp(&b.1));
             println!(
