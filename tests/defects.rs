@@ -303,7 +303,10 @@ fn tall_beads_are_not_taken_for_clutter() {
             }
         }
     }
-    assert!(accepted * 6 >= scenes * 5, "only {accepted} of {scenes} scenes accepted");
+    // Three such beads cover much of a view, and their toes, within the inlier distance of
+    // the surface they stand on, raise the inlier RMSE: where the beads hide the surface
+    // behind them, two of the six views exceed the gate's RMSE limit and are refused.
+    assert!(accepted * 3 >= scenes * 2, "only {accepted} of {scenes} scenes accepted");
 }
 
 /// A veil of mixed pixels hanging from a step of the part stands up to a few millimetres
@@ -328,4 +331,37 @@ fn a_veil_of_mixed_pixels_along_a_step_is_no_target() {
             assert!(off <= 1.0, "seed {seed}: target {t} path {off:.2} mm off the crest");
         }
     }
+}
+
+/// A specular spot 5 mm across on the middle of a bead leaves no data there: the two ends of
+/// the bead are still one target, whose path runs on the crest on both sides of the gap.
+#[test]
+fn a_bead_cut_by_a_dropout_is_one_target() {
+    let mut accepted = 0;
+    for seed in [61u64, 62, 63] {
+        let spec = RidgeSpec { height_mm: 1.2, width_mm: 2.5, length_mm: 50.0, ..RidgeSpec::default() };
+        let mut scene = generate(&builtin_part(), &SceneParams { ridges: vec![spec], ..SceneParams::with_seed(seed) });
+        let crest = &scene.ridges[0].crest;
+        let middle = Vector3::from(crest[crest.len() / 2]);
+        let keep: Vec<bool> =
+            scene.scan.points.iter().map(|p| (Vector3::from(p.map(f64::from)) - middle).norm() > 2.5).collect();
+        let mut k = keep.iter();
+        scene.scan.points.retain(|_| *k.next().unwrap());
+        let mut k = keep.iter();
+        scene.kinds.retain(|_| *k.next().unwrap());
+        let mut k = keep.iter();
+        scene.excess_mm.retain(|_| *k.next().unwrap());
+        let Some(r) = run(&scene) else { continue };
+        accepted += 1;
+        assert_eq!(r.targets.len(), 1, "seed {seed}: one target for the bead, {} found", r.targets.len());
+        let off = off_crest(&scene, &r, 0);
+        assert!(off <= 1.0, "seed {seed}: path {off:.2} mm off the crest");
+        let path = &r.targets[0].path;
+        let along =
+            |p: &Vector3<f64>| distance_to_polyline(p, &crest.iter().map(|q| Vector3::from(*q)).collect::<Vec<_>>()).1;
+        let (first, last) = (along(&path[0].position), along(&path[path.len() - 1].position));
+        let mid = crest.len() / 2;
+        assert!(first.min(last) < mid && first.max(last) > mid, "seed {seed}: the path spans the gap");
+    }
+    assert!(accepted >= 2, "only {accepted} of 3 scenes accepted");
 }

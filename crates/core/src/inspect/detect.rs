@@ -261,22 +261,9 @@ pub fn detect_cancellable(
         ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm, (0.5 * surface_count).ceil().max(3.0) as u32);
     let rot = registration.scan_from_sample.rotation;
     let vp = Vector3::from(params.registration.viewpoint);
-    let mut targets = Vec::new();
-    for cluster in clusters {
-        let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
-        // A difference region that runs into out-of-support geometry (a table or fixture
-        // meeting the part) is clutter, not material on the part.
-        let external = clutter.external_near(&indices, &scan.points);
-        let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i], &external)).count();
-        if touching * 10 >= indices.len() {
-            continue;
-        }
+    // A target from its scan points: normals, path and width.
+    let build_target = |indices: Vec<usize>, length_mm: f64| -> MachiningTarget {
         let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
-        let Some(obb) = min_volume_obb(&points) else { continue };
-        let length = 2.0 * obb.half_extents.x;
-        if length < params.min_cluster_extent_mm {
-            continue;
-        }
         let excess: Vec<f64> = indices.iter().map(|&i| f64::from(diff.height_mm[i])).collect();
         let normals: Vec<Vector3<f64>> = indices
             .par_iter()
@@ -299,16 +286,39 @@ pub fn detect_cancellable(
         let target_points = TargetPoints { points: &points, excess: &excess, normals: &normals };
         let path = extract_path(&target_points, params.path);
         let width_mm = bead_width(&target_points, &path, scales.difference_threshold_mm).unwrap_or(0.0);
-        let max_excess = excess.iter().copied().fold(0.0, f64::max);
-        targets.push(MachiningTarget {
-            path,
-            points: indices.len(),
-            max_excess_mm: max_excess,
-            length_mm: length,
-            width_mm,
-            indices,
-        });
+        let max_excess_mm = excess.iter().copied().fold(0.0, f64::max);
+        MachiningTarget { path, points: indices.len(), max_excess_mm, length_mm, width_mm, indices }
+    };
+    let mut targets = Vec::new();
+    for cluster in clusters {
+        let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
+        // A difference region that runs into out-of-support geometry (a table or fixture
+        // meeting the part) is clutter, not material on the part.
+        let external = clutter.external_near(&indices, &scan.points);
+        let touching = indices.par_iter().filter(|&&i| clutter.touches(&scan.points[i], &external)).count();
+        if touching * 10 >= indices.len() {
+            continue;
+        }
+        let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
+        let Some(obb) = min_volume_obb(&points) else { continue };
+        let length = 2.0 * obb.half_extents.x;
+        if length < params.min_cluster_extent_mm {
+            continue;
+        }
+        targets.push(build_target(indices, length));
     }
+    // A bead a specular spot, a crease or a dip below the threshold cuts in two is one bead:
+    // fragments that continue each other end to end are one target with one path.
+    while let Some((a, b)) = continuing_pair(&targets) {
+        let mut indices = std::mem::take(&mut targets[a].indices);
+        indices.extend(std::mem::take(&mut targets[b].indices));
+        targets.remove(b.max(a));
+        targets.remove(b.min(a));
+        let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
+        let length = min_volume_obb(&points).map_or(0.0, |o| 2.0 * o.half_extents.x);
+        targets.push(build_target(indices, length));
+    }
+    targets.sort_by_key(|x| std::cmp::Reverse(x.points));
     let targets_ms = ms(t);
     Ok(DetectResult {
         registration,
@@ -325,6 +335,56 @@ pub fn detect_cancellable(
             .collect(),
         scales,
         timings: DetectTimings { difference_ms, targets_ms, total_ms: ms(t0) },
+    })
+}
+
+/// Largest gap (mm) between the path ends of two fragments of one bead: a dropout patch
+/// (up to 6 mm across) and the end stations' inset on either side.
+const MERGE_GAP_MM: f64 = 8.0;
+
+/// Two targets whose paths continue each other (see [`continuing`]), the first found.
+fn continuing_pair(targets: &[MachiningTarget]) -> Option<(usize, usize)> {
+    (0..targets.len())
+        .find_map(|a| ((a + 1)..targets.len()).find(|&b| continuing(&targets[a], &targets[b])).map(|b| (a, b)))
+}
+
+/// Does one end of `a`'s path continue into one end of `b`'s: within [`MERGE_GAP_MM`], the
+/// gap within 30° of both ends' outward tangents, the two heading the same way within 45°,
+/// less than half a bead width (at least 1 mm) aside of their mean heading, and bead
+/// heights within a factor 2?
+fn continuing(a: &MachiningTarget, b: &MachiningTarget) -> bool {
+    let height = |t: &MachiningTarget| {
+        let mut h: Vec<f64> = t.path.iter().map(|p| p.excess_mm).collect();
+        h.sort_by(f64::total_cmp);
+        h.get(h.len() / 2).copied().unwrap_or(0.0)
+    };
+    let (ha, hb) = (height(a), height(b));
+    if a.path.is_empty() || b.path.is_empty() || !(ha > 0.0 && hb > 0.0) || ha > 2.0 * hb || hb > 2.0 * ha {
+        return false;
+    }
+    // (position, outward tangent) of both ends of a path.
+    let ends = |t: &MachiningTarget| {
+        let (first, last) = (t.path[0], t.path[t.path.len() - 1]);
+        [(first.position, -first.tangent), (last.position, last.tangent)]
+    };
+    let aside = (0.5 * a.width_mm.max(b.width_mm)).max(1.0);
+    let cos30 = 30f64.to_radians().cos();
+    let cos45 = 45f64.to_radians().cos();
+    ends(a).iter().any(|&(pa, ta)| {
+        ends(b).iter().any(|&(pb, tb)| {
+            let gap = pb - pa;
+            let len = gap.norm();
+            if len > MERGE_GAP_MM {
+                return false;
+            }
+            if len < 1e-9 {
+                return true;
+            }
+            // Aside of the line the two ends share (their mean heading).
+            let heading = (ta - tb).try_normalize(1e-12).unwrap_or(ta);
+            let lateral = (gap - heading * gap.dot(&heading)).norm();
+            gap.dot(&ta) >= cos30 * len && -gap.dot(&tb) >= cos30 * len && -ta.dot(&tb) >= cos45 && lateral <= aside
+        })
     })
 }
 

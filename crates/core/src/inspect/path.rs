@@ -99,19 +99,34 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
             let n = (span / spacing).ceil().max(1.0) as usize + 1;
             let step = span / (n - 1).max(1) as f64;
             let win = 0.5 * step.max(2.0 * CREST_RADIUS_MM);
+            let high = {
+                let mut e = t.excess.to_vec();
+                e.sort_by(f64::total_cmp);
+                e.get(e.len().saturating_sub(1) * 95 / 100).copied().unwrap_or(0.0)
+            };
             for s in 0..n {
                 let at = -half + inset + s as f64 * step;
                 let window: Vec<usize> = (0..t.points.len()).filter(|&i| (along[i] - at).abs() <= win).collect();
                 // A stray point above the bead (an outlier the cluster took in) must neither
                 // set the band nor be snapped to: points more than 20 % above the third
-                // highest excess are spikes and left out of this station.
+                // highest excess here and above the whole target's 95th percentile are
+                // spikes and left out of this station. (A sparse scan of a bead seen from
+                // one side may hold only two crest points in a window, above the rest.)
                 let mut ranked: Vec<f64> = window.iter().map(|&i| t.excess[i]).collect();
                 ranked.sort_by(|a, b| b.total_cmp(a));
                 let Some(&third) = ranked.get(2.min(ranked.len().saturating_sub(1))) else { continue };
-                let window: Vec<usize> = window.into_iter().filter(|&i| t.excess[i] <= 1.2 * third.max(0.0)).collect();
+                let limit = 1.2 * third.max(high).max(0.0);
+                let window: Vec<usize> = window.into_iter().filter(|&i| t.excess[i] <= limit).collect();
                 let Some(top) = window.iter().map(|&i| t.excess[i]).max_by(f64::total_cmp) else { continue };
                 let band: Vec<usize> = window.iter().copied().filter(|&i| t.excess[i] >= 0.8 * top).collect();
-                let c = band.iter().map(|&i| t.points[i]).sum::<Vector3<f64>>() / band.len().max(1) as f64;
+                // The crest: the band's mean weighted by (e / top)¹⁶, so that the points
+                // nearest the top decide. A steep bead seen obliquely shows the scanner
+                // one flank only, even within the band, and a plain mean leans onto it.
+                let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &i| {
+                    let r = (t.excess[i] / top).powi(16);
+                    (s + t.points[i] * r, w + r)
+                });
+                let c = if weight > 0.0 { sum / weight } else { t.points[band[0]] };
                 // The band's centroid lies under the curved crest; snap along the surface
                 // normal, i.e. to the window point with the smallest offset across it.
                 let n = band
