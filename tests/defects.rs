@@ -47,6 +47,19 @@ fn off_crest(scene: &Scene, r: &DetectResult, t: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// As many targets as beads, each of at least 90 % bead points, with its path within 1 mm of
+/// a true crest.
+fn one_target_per_bead_on_its_crest(scene: &Scene, r: &DetectResult, seed: u64) {
+    assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
+    for (t, target) in r.targets.iter().enumerate() {
+        let k = kinds_of(scene, &target.indices);
+        let ridge = k.get("Ridge").copied().unwrap_or(0);
+        assert!(ridge * 10 >= target.indices.len() * 9, "seed {seed}: target {t} is not on a bead: {k:?}");
+        let off = off_crest(scene, r, t);
+        assert!(off <= 1.0, "seed {seed}: target {t} path {off:.2} mm off the crest");
+    }
+}
+
 #[test]
 fn three_beads_give_three_targets_on_their_crests() {
     let spec = |len: f64| RidgeSpec { height_mm: 1.5, width_mm: 3.0, length_mm: len, ..RidgeSpec::default() };
@@ -109,14 +122,7 @@ fn no_target_on_the_table_the_fixture_or_mixed_pixels() {
         assert!(count(PointKind::Clutter) > 0 && count(PointKind::MixedPixel) > 0 && count(PointKind::Table) > 0);
         let Some(r) = run(&scene) else { continue };
         accepted += 1;
-        assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
-        for (t, target) in r.targets.iter().enumerate() {
-            let k = kinds_of(&scene, &target.indices);
-            let ridge = k.get("Ridge").copied().unwrap_or(0);
-            assert!(ridge * 10 >= target.indices.len() * 9, "seed {seed}: target {t} is not on the bead: {k:?}");
-            let off = off_crest(&scene, &r, t);
-            assert!(off <= 1.0, "seed {seed}: target {t} path {off} mm off the crest");
-        }
+        one_target_per_bead_on_its_crest(&scene, &r, seed);
     }
     assert!(accepted >= 3, "only {accepted} of 4 cluttered scenes accepted");
 }
@@ -322,14 +328,7 @@ fn a_veil_of_mixed_pixels_along_a_step_is_no_target() {
         assert!(scene.kinds.contains(&PointKind::MixedPixel), "seed {seed}: the scene has mixed pixels");
         let r = run(&scene).unwrap_or_else(|| panic!("seed {seed}: refused"));
         assert!(r.mixed_points > 0, "seed {seed}: mixed pixels above the surface were dropped");
-        assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
-        for (t, target) in r.targets.iter().enumerate() {
-            let k = kinds_of(&scene, &target.indices);
-            let ridge = k.get("Ridge").copied().unwrap_or(0);
-            assert!(ridge * 10 >= target.indices.len() * 9, "seed {seed}: target {t} is not on a bead: {k:?}");
-            let off = off_crest(&scene, &r, t);
-            assert!(off <= 1.0, "seed {seed}: target {t} path {off:.2} mm off the crest");
-        }
+        one_target_per_bead_on_its_crest(&scene, &r, seed);
     }
 }
 

@@ -261,9 +261,9 @@ pub fn detect_cancellable(
         ClutterGrid::new(scan, &diff.class, scales.cluster_distance_mm, (0.5 * surface_count).ceil().max(3.0) as u32);
     let rot = registration.scan_from_sample.rotation;
     let vp = Vector3::from(params.registration.viewpoint);
-    // A target from its scan points: normals, path and width.
-    let build_target = |indices: Vec<usize>, length_mm: f64| -> MachiningTarget {
-        let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
+    // A target from its scan points (with their positions and box length): normals, path
+    // and width.
+    let build_target = |indices: Vec<usize>, points: Vec<Vector3<f64>>, length_mm: f64| -> MachiningTarget {
         let excess: Vec<f64> = indices.iter().map(|&i| f64::from(diff.height_mm[i])).collect();
         let normals: Vec<Vector3<f64>> = indices
             .par_iter()
@@ -305,7 +305,7 @@ pub fn detect_cancellable(
         if length < params.min_cluster_extent_mm {
             continue;
         }
-        targets.push(build_target(indices, length));
+        targets.push(build_target(indices, points, length));
     }
     // A bead a specular spot, a crease or a dip below the threshold cuts in two is one bead:
     // fragments that continue each other end to end are one target with one path.
@@ -316,7 +316,7 @@ pub fn detect_cancellable(
         targets.remove(b.min(a));
         let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
         let length = min_volume_obb(&points).map_or(0.0, |o| 2.0 * o.half_extents.x);
-        targets.push(build_target(indices, length));
+        targets.push(build_target(indices, points, length));
     }
     targets.sort_by_key(|x| std::cmp::Reverse(x.points));
     let targets_ms = ms(t);
