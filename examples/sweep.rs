@@ -290,6 +290,38 @@ fn symmetry_fits(model: &SampleModel) -> Vec<f64> {
     model.symmetries.iter().map(|s| (s.fitness * 1000.0).round() / 1000.0).collect()
 }
 
+/// The scan's own part points (truth: neither bead, pit nor clutter).
+fn part_points(scene: &Scene) -> Vec<&[f32; 3]> {
+    scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect()
+}
+
+/// Which of `part` the sample at `pose` explains: within 0.3 mm of the tangent plane of a
+/// fine-level point at most two fine voxels away (the distance to the nearest voxel centroid
+/// alone is up to half a voxel on a perfect fit, and grows where the sample's own scan is
+/// sparse).
+fn explained_by(model: &SampleModel, part: &[&[f32; 3]], pose: &grindvis_core::math::Iso3) -> Vec<bool> {
+    let reach = (2.0 * model.scales.fine_voxel_mm) as f32;
+    let normals = model.fine.normals();
+    let inv = pose.inverse();
+    part.iter()
+        .map(|q| {
+            let p = inv.transform_point(&Point3::from(vf(q)));
+            model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], reach).is_some_and(|nb| {
+                let s = model.fine.cloud.points[nb.index];
+                let n = normals.get(nb.index).map_or(Vector3::zeros(), vf);
+                (p.coords - vf(&s)).dot(&n).abs() <= 0.3
+            })
+        })
+        .collect()
+}
+
+/// Whether `pose` is the truth moved by a near symmetry of the sample (one a feature breaks).
+fn near_twin(model: &SampleModel, scene: &Scene, pose: &grindvis_core::math::Iso3) -> bool {
+    model.symmetries.iter().filter(|s| !s.is_exact()).any(|s| {
+        rms_between(&scene.sample.points, pose, &(scene.scan_from_sample * s.motion)) <= model.scales.feature_radius_mm
+    })
+}
+
 /// Is a refused view truly ambiguous? The chosen pose and the rival the refusal weighed are
 /// held against the truth on the scan's own part points (within 0.3 mm of the sample's
 /// surface): a
@@ -297,33 +329,17 @@ fn symmetry_fits(model: &SampleModel) -> Vec<f64> {
 /// truth does not as the truth explains that it does not, with one of the two sets at least
 /// 1 % of the part, puts a different surface under the scan that fits it as well — no
 /// registration can choose. Two poses explaining the same points put the same surface
-/// there: that view was solvable (answering either was right). Returns the counts of the
+/// there: that view was solvable (answering either was right), unless they differ by a near
+/// symmetry of the sample (a feature breaks it, out of view): then the pose is undetermined
+/// and a refusal is the answer the contract asks for. Returns the counts of the
 /// ambiguous pose `(its own points, the truth's own)`, if any.
 fn ambiguity(
     model: &SampleModel,
     scene: &Scene,
     reg: &grindvis_core::registration::Registration,
 ) -> Option<(usize, usize)> {
-    let part: Vec<&[f32; 3]> =
-        scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect();
-    // On the sample's surface: within 0.3 mm of the tangent plane of a fine-level point at
-    // most two fine voxels away (the distance to the nearest voxel centroid alone is up to
-    // half a voxel on a perfect fit).
-    let reach = (2.0 * model.scales.fine_voxel_mm) as f32;
-    let normals = model.fine.normals();
-    let explained = |pose: &grindvis_core::math::Iso3| -> Vec<bool> {
-        let inv = pose.inverse();
-        part.iter()
-            .map(|q| {
-                let p = inv.transform_point(&Point3::from(vf(q)));
-                model.fine.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], reach).is_some_and(|nb| {
-                    let s = model.fine.cloud.points[nb.index];
-                    let n = normals.get(nb.index).map_or(Vector3::zeros(), vf);
-                    (p.coords - vf(&s)).dot(&n).abs() <= 0.3
-                })
-            })
-            .collect()
-    };
+    let part = part_points(scene);
+    let explained = |pose: &grindvis_core::math::Iso3| explained_by(model, &part, pose);
     let truth = explained(&scene.scan_from_sample);
     std::iter::once(reg.scan_from_sample).chain(reg.runner_up).find_map(|pose| {
         if rms_between(&scene.sample.points, &pose, &scene.scan_from_sample) <= 0.5 {
@@ -333,7 +349,10 @@ fn ambiguity(
         let own = other.iter().zip(&truth).filter(|(o, t)| **o && !**t).count();
         let truths = other.iter().zip(&truth).filter(|(o, t)| !**o && **t).count();
         let distinct = own.max(truths) * 100 >= part.len();
-        (distinct && 2 * own >= truths).then_some((own, truths))
+        // A different surface that fits as well, or the truth's twin by a near symmetry
+        // putting the same surface under the scan: the feature that breaks the symmetry is
+        // out of view, and the contract is to refuse.
+        ((distinct && 2 * own >= truths) || (!distinct && near_twin(model, scene, &pose))).then_some((own, truths))
     })
 }
 
@@ -384,10 +403,10 @@ fn judge(
         }
     };
     let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
-    // A symmetry of the part: the scan's part points lie on the sample at the chosen pose as
-    // well as at the true one.
-    let part: Vec<&[f32; 3]> =
-        scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Part).map(|(p, _)| p).collect();
+    // A symmetry of the part: the chosen pose explains the scan's part points the true one
+    // does (all but 1 % of them), so it puts the same surface under the scan — but not the
+    // truth's twin by a near symmetry, whose feature would then be out of view (a refusal).
+    let part = part_points(scene);
     let on_sample_at = |pose: &grindvis_core::math::Iso3| {
         let inv = pose.inverse();
         let on = part
@@ -400,7 +419,14 @@ fn judge(
         on as f64 / part.len().max(1) as f64
     };
     let on_sample = on_sample_at(&r.registration.scan_from_sample);
-    let pose_ok = pose <= 0.5 || on_sample >= on_sample_at(&scene.scan_from_sample) - 0.01;
+    let pose_ok = pose <= 0.5 || {
+        let (at_truth, at_pose) = (
+            explained_by(model, &part, &scene.scan_from_sample),
+            explained_by(model, &part, &r.registration.scan_from_sample),
+        );
+        let lost = at_truth.iter().zip(&at_pose).filter(|(t, p)| **t && !**p).count();
+        lost * 100 <= part.len() && !near_twin(model, scene, &r.registration.scan_from_sample)
+    };
     let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
     let ground: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(crest_with_ends).collect();
     // Each target: the nearest crest (with its rounded ends) and the path's distances to it.
@@ -579,6 +605,7 @@ fn truth_against_choice(
         &at_truth.scan_from_sample,
         d_in,
         noise,
+        d_in,
     );
     // The motion from the truth to the choice, in the sample frame.
     let rel = scene.scan_from_sample.inverse() * chosen.scan_from_sample;
