@@ -5,10 +5,11 @@
 
 use std::path::Path;
 
-use grindvis_core::math::rms_between;
+use grindvis_core::math::{rms_between, Iso3};
 use grindvis_core::registration::slide::unslide;
 use grindvis_core::registration::{icp, register, RegistrationParams, RegistrationTimings, SampleModel, ScanFeatures};
-use grindvis_synth::{generate, load_mesh, SceneParams, TriMesh};
+use grindvis_synth::{generate, load_mesh, procedural_part, PartFamily, SceneParams, TriMesh};
+use nalgebra::{Translation3, Vector3};
 
 /// The octagonal-pocket plate of `tests/data` at 180 mm, as the sweep takes it.
 fn plate() -> TriMesh {
@@ -93,4 +94,27 @@ fn the_search_gives_the_same_pose_at_any_thread_count() {
     assert!(poses[0].0.is_some(), "the search must move this view");
     assert_eq!(poses[0], poses[1], "1 and 2 threads");
     assert_eq!(poses[0], poses[2], "1 and 3 threads");
+}
+
+/// A housing seen along its pocket: a pose slid 11 mm along the part's length, past the reach
+/// of the near grid, explains all but the end of the pocket and the floor beyond it, and ICP
+/// stays there. The far grid finds the end again.
+#[test]
+fn a_pose_slid_by_most_of_a_pocket_is_brought_back() {
+    let params = RegistrationParams::default();
+    let seed = 9015;
+    let part = procedural_part(PartFamily::Housing, seed);
+    let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+    let model = SampleModel::build(&scene.sample, &params).unwrap();
+    let feats = ScanFeatures::build(&model, &scene.scan, &params, &mut RegistrationTimings::default()).unwrap();
+    let truth = scene.scan_from_sample;
+    let slid = truth * Iso3::from_parts(Translation3::from(Vector3::new(11.4, 0.0, 0.0)), Default::default());
+    let start = icp::refine(&model, &feats, slid, &params, 50).scan_from_sample;
+    let before = rms_between(&scene.sample.points, &start, &truth);
+    assert!(before > 5.0, "ICP alone brought the slid pose back ({before:.2} mm): the test shows nothing");
+    let u = unslide(&model, &feats, &start, &params)
+        .unwrap_or_else(|| panic!("ICP left the pose {before:.2} mm off and the search found nothing"));
+    let after = rms_between(&scene.sample.points, &u.icp.scan_from_sample, &truth);
+    eprintln!("slid {before:.2} mm under ICP, {after:.4} mm after the search ({:?})", u.explained);
+    assert!(after < 0.2, "{after:.3} mm off after the search");
 }

@@ -258,3 +258,46 @@ fn a_twin_of_the_choice_never_hides_a_rival_that_makes_the_view_ambiguous() {
         }
     }
 }
+
+/// Nearly symmetric parts (a housing's one boss, a flange's odd hole) seen with the feature
+/// that breaks the symmetry barely in view: a few dozen of the scan's 40k points. The choice
+/// and its twin are told apart on every fine scan point, not on the ICP subset alone, where
+/// the feature is a handful of points on both sides. Detect answers, with the right pose and
+/// every bead's path on its crest.
+#[test]
+fn a_feature_barely_in_view_decides_between_near_twins() {
+    let params = DetectParams::default();
+    for (family, seed) in [(PartFamily::Housing, 9019u64), (PartFamily::Flange, 12019)] {
+        let part = procedural_part(family, seed);
+        let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+        let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+        assert!(
+            model.symmetries.iter().any(|s| !s.is_exact()),
+            "seed {seed}: no near symmetry found ({:?}): the test shows nothing",
+            model.symmetries.iter().map(|s| s.fitness).collect::<Vec<_>>()
+        );
+        let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let off = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+        assert!(off <= 0.1, "seed {seed}: {off:.3} mm off the truth");
+        assert_eq!(r.targets.len(), scene.ridges.len(), "seed {seed}: one target per bead");
+        for t in 0..r.targets.len() {
+            let (max, mean) = off_crest(&scene, &r, t);
+            assert!(max <= 1.0 && mean <= 0.3, "seed {seed}: target {t} path {mean:.2} / {max:.2} mm off the crest");
+        }
+    }
+}
+
+/// A pocketed block whose coarse choice is replaced twice before the truth, the half turn of
+/// the second replacement, is among the candidates: each choice that changes gets its own
+/// twins and half turns tried.
+#[test]
+fn a_choice_replaced_twice_still_gets_its_half_turn_tried() {
+    let params = DetectParams::default();
+    let seed = 10010;
+    let part = procedural_part(PartFamily::PocketedBlock, seed);
+    let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+    let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+    let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+    let off = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+    assert!(off <= 0.1, "seed {seed}: {off:.3} mm off the truth");
+}

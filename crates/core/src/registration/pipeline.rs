@@ -38,6 +38,13 @@ const HOPELESS: f64 = 0.15;
 /// [`quality::AMBIGUOUS_RMSE_RATIO`] × the choice's, not only 1.2 ×.
 const CLEARLY_MORE: f64 = 0.1;
 
+/// Rounds of the runner-up screen at most: the first screens the coarse stage's hypotheses
+/// and the choice's twins and half turns; each further one the twins and half turns of a
+/// choice that changed in the round before (replaced by a rival, or moved by the slide
+/// search). A pocketed block's choice was replaced twice before the truth, its half turn,
+/// was among the candidates.
+const ROUNDS: usize = 3;
+
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
 
@@ -186,12 +193,69 @@ pub fn register(
                 fitness: full.fitness + (q.fitness - sub.fitness),
                 offset_mm,
                 rmse_mm: full.inlier_rmse_mm * q.inlier_rmse_mm / sub.inlier_rmse_mm.max(1e-9),
-                apart: quality::exclusive_inliers(model, subset, choice, pose, d_in, noise),
+                // Twins differ only where the feature that breaks the symmetry is: on every
+                // fine point, not the ICP subset (a flange's odd hole is a few dozen of 40k
+                // points), and within two fine voxels of a sample point, so that where the
+                // sample's own scan has a gap under one twin the points there count against it.
+                apart: match twin {
+                    Some(_) => quality::exclusive_inliers(
+                        model,
+                        &feats.fine.points,
+                        choice,
+                        pose,
+                        d_in,
+                        noise,
+                        2.0 * model.scales.fine_voxel_mm,
+                    ),
+                    None => quality::exclusive_inliers(model, subset, choice, pose, d_in, noise, d_in),
+                },
                 twin,
                 pose: *pose,
             };
             (rival, q)
         })
+    };
+    // The choice may sit slid along faces that constrain it weakly (a plate seen from
+    // above): searched along those directions once the rivals of the coarse stage are
+    // weighed, so they stay what the coarse stage and ICP found; the free space must agree
+    // with the move. True when the choice moved.
+    let slide_choice = |fine: &mut icp::IcpResult,
+                        quality: &mut quality::Quality,
+                        chosen_view: &mut visibility::SeeThrough,
+                        rival: &mut Option<Rival>| {
+        let Some(u) = slide::unslide(model, &feats, &fine.scan_from_sample, params) else { return false };
+        let view = view_of(&u.icp.scan_from_sample);
+        if contradicts(&view) && !contradicts(chosen_view) {
+            return false;
+        }
+        *fine = icp::IcpResult { iterations: fine.iterations + u.icp.iterations, ..u.icp };
+        let before = *quality;
+        *quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, d_in);
+        *chosen_view = view;
+        // The rival gets the same search, so the ambiguity test weighs the two at their
+        // best, and is measured against the moved choice as the screen measured it.
+        let noise = noise_of(&fine.scan_from_sample);
+        let chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
+        // A search that moved only the choice must not make an ambiguous view look
+        // decided: the rival is credited with at least the choice's own gain in fitness
+        // and RMSE, and of the points told apart before and after the search the
+        // comparison less in the choice's favour stands.
+        let gain = quality.fitness - before.fitness;
+        let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
+        *rival = rival.and_then(|old| {
+            let pose = slide::unslide(model, &feats, &old.pose, params)
+                .filter(|u| !contradicts(&view_of(&u.icp.scan_from_sample)))
+                .map_or(old.pose, |u| u.icp.scan_from_sample);
+            let (now, _) = against(&pose, &fine.scan_from_sample, quality, &chosen_sub, noise)?;
+            let lead = |e: &quality::Exclusive| e.chosen_only as i64 - e.rival_only as i64;
+            Some(Rival {
+                fitness: now.fitness.max(old.fitness + gain),
+                rmse_mm: now.rmse_mm.min(old.rmse_mm * tighter),
+                apart: if lead(&now.apart) <= lead(&old.apart) { now.apart } else { old.apart },
+                ..now
+            })
+        });
+        true
     };
     // Every candidate through the cheap screens (in parallel, each on its own): the pose as
     // it is (the coarse stage's own), then after one short ICP at the feature level, scored
@@ -199,13 +263,15 @@ pub fn register(
     // that screens weaker cannot win, and the count, not a clock, bounds the cost of a scan
     // with many rivals, so the answer stays the same on any machine.
     let mut refined: Vec<Iso3> = Vec::new();
+    // The choice the slide search last ran on (its result, when it moved the choice).
+    let mut searched: Option<Iso3> = None;
     let (mut verified, mut main_screen) = (verified, main_screen);
-    // Two rounds at most: the twins and half turns above are those of the first choice, so
-    // when a rival replaces it, the new choice's own are screened and refined in a second
-    // round (a pocketed block's coarse choice, 62° off, replaced by the truth turned
-    // half-way round: the truth is that pose's half turn, never among the first round's
-    // candidates).
-    for round in 0..2 {
+    // [`ROUNDS`] at most: the twins and half turns above are those of the first choice, so
+    // when a rival replaces it (or the slide search moves it), the new choice's own are
+    // screened and refined in the next round (a pocketed block's coarse choice, 62° off,
+    // replaced by the truth turned half-way round: the truth is that pose's half turn, never
+    // among the first round's candidates).
+    for round in 0..ROUNDS {
         let (mut this_round, mut replaced) = (0, false);
         let mut screened: Vec<(usize, Iso3, f64)> = candidates
             .par_iter()
@@ -310,8 +376,20 @@ pub fn register(
                 rival = Some(this);
             }
         }
-        if round == 1 || params.initial.is_some() || !replaced {
+        if round + 1 == ROUNDS || params.initial.is_some() {
             break;
+        }
+        if !replaced {
+            // The choice stands: its slide search now, and when it moved, the twins and half
+            // turns of the moved choice in the second round (a pocketed block's choice, a half
+            // turn of the truth slid 0.8 mm: its half turn before the move missed the truth).
+            searched = Some(fine.scan_from_sample);
+            if !slide_choice(&mut fine, &mut quality, &mut chosen_view, &mut rival) {
+                break;
+            }
+            searched = Some(fine.scan_from_sample);
+            chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
+            chosen_noise = noise_of(&fine.scan_from_sample);
         }
         candidates = model
             .symmetries
@@ -322,40 +400,9 @@ pub fn register(
         verified = 0;
         main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
     }
-    // The choice may sit slid along faces that constrain it weakly (a plate seen from
-    // above): searched along those directions after the rivals are weighed, so the rivals
-    // stay what the coarse stage and ICP found; the free space must agree with the move.
-    if let Some(u) = slide::unslide(model, &feats, &fine.scan_from_sample, params) {
-        let view = view_of(&u.icp.scan_from_sample);
-        if !contradicts(&view) || contradicts(&chosen_view) {
-            fine = icp::IcpResult { iterations: fine.iterations + u.icp.iterations, ..u.icp };
-            let before = quality;
-            quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, d_in);
-            chosen_view = view;
-            // The rival gets the same search, so the ambiguity test weighs the two at their
-            // best, and is measured against the moved choice as the screen measured it.
-            let noise = noise_of(&fine.scan_from_sample);
-            let chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
-            // A search that moved only the choice must not make an ambiguous view look
-            // decided: the rival is credited with at least the choice's own gain in fitness
-            // and RMSE, and of the points told apart before and after the search the
-            // comparison less in the choice's favour stands.
-            let gain = quality.fitness - before.fitness;
-            let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
-            rival = rival.and_then(|old| {
-                let pose = slide::unslide(model, &feats, &old.pose, params)
-                    .filter(|u| !contradicts(&view_of(&u.icp.scan_from_sample)))
-                    .map_or(old.pose, |u| u.icp.scan_from_sample);
-                let (now, _) = against(&pose, &fine.scan_from_sample, &quality, &chosen_sub, noise)?;
-                let lead = |e: &quality::Exclusive| e.chosen_only as i64 - e.rival_only as i64;
-                Some(Rival {
-                    fitness: now.fitness.max(old.fitness + gain),
-                    rmse_mm: now.rmse_mm.min(old.rmse_mm * tighter),
-                    apart: if lead(&now.apart) <= lead(&old.apart) { now.apart } else { old.apart },
-                    ..now
-                })
-            });
-        }
+    // Searched once more when the choice changed after the first search.
+    if searched != Some(fine.scan_from_sample) {
+        slide_choice(&mut fine, &mut quality, &mut chosen_view, &mut rival);
     }
     quality.runner_up_fitness = rival.map(|r| r.fitness);
     quality.runner_up_offset_mm = rival.map(|r| r.offset_mm);

@@ -195,8 +195,9 @@ pub(crate) fn explains<'a>(
 
 /// Counts the points of `scan_fine` (scan frame) that the sample explains at the noise
 /// floor under pose `a` (the chosen one) and not under `b` (a rival), and the other way: a point is explained
-/// when a sample point lies within `inlier_distance_mm` and its point-to-plane residual is at
-/// most 3 × `noise_mm` (at least a tenth of the inlier distance). Two poses
+/// when a sample point lies within `reach_mm` (the inlier distance, or less where the
+/// sample's own gaps must count) and its point-to-plane residual is at most 3 × `noise_mm`
+/// (at least a tenth of `inlier_distance_mm`). Two poses
 /// that differ by a symmetry of the sample put the same surface under the scan and explain
 /// the same points; a rival that is really different explains points of its own.
 pub fn exclusive_inliers(
@@ -206,8 +207,9 @@ pub fn exclusive_inliers(
     b: &Iso3,
     inlier_distance_mm: f64,
     noise_mm: f64,
+    reach_mm: f64,
 ) -> Exclusive {
-    let d_in = inlier_distance_mm as f32;
+    let d_in = reach_mm as f32;
     // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
     // level averages points per voxel) differs between two poses by a few hundredths of a mm.
     let tight = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);

@@ -15,8 +15,11 @@
 //! are a small fraction of the largest. Over the span of their translations a grid of poses
 //! is scored by the number of ICP points the sample explains — within two fine voxels of a
 //! sample point and near its tangent plane, which the slid pose's stray floor points are
-//! not. The best cells are refined by the last ICP level, and the best of those is kept only
-//! if it explains clearly more than the start at the noise floor.
+//! not. A second, far grid at a step of one feature voxel reaches slides by most of a
+//! pocket's length (a housing's coarse pose 11 mm along it), and its best cells are searched
+//! again at the fine step about themselves. The best cells are refined by the last ICP
+//! level, and the best of those is kept only if it explains clearly more than the start at
+//! the noise floor.
 //!
 //! Every sum is a count, every order fixed: the result is the same at any thread count.
 
@@ -43,6 +46,10 @@ const COARSE_STEP_FINE: f64 = 2.0;
 
 /// How far the grid reaches along each direction, in feature voxels.
 const REACH_VOXELS: f64 = 3.0;
+
+/// How far the far grid reaches along each direction, in feature voxels (its step is one):
+/// a housing's coarse pose slid 11 mm along its pocket, past the near grid.
+const WIDE_REACH_VOXELS: f64 = 8.0;
 
 /// Best grid cells (a step and a half apart, each explaining more than the pose itself)
 /// refined by the last ICP level.
@@ -151,6 +158,38 @@ fn slide_basis(dirs: &[Vector6<f64>]) -> Vec<Vector3<f64>> {
     basis
 }
 
+/// The best cells of a square grid of translations `center + (i, j) · step` (`|i|, |j| ≤ n`,
+/// along the first `dims` ≤ 2 directions), scored by `score`: at most `keep` cells a step and
+/// a half apart, each scoring more than `floor`, the highest first (among equals the cell
+/// nearer the centre; a fixed order).
+fn grid_peaks(
+    dims: usize,
+    center: [f64; 2],
+    step: f64,
+    n: i64,
+    floor: usize,
+    keep: usize,
+    score: &(dyn Fn(&[f64; 2]) -> usize + Sync),
+) -> Vec<[f64; 2]> {
+    let axis = |k: usize| if k < dims { -n..=n } else { 0..=0 };
+    let cells: Vec<[f64; 2]> = axis(0)
+        .flat_map(|i| axis(1).map(move |j| [center[0] + i as f64 * step, center[1] + j as f64 * step]))
+        .collect();
+    let mut scored: Vec<([f64; 2], usize)> = cells.par_iter().map(|u| (*u, score(u))).collect();
+    let from = |u: &[f64; 2]| (u[0] - center[0]).abs() + (u[1] - center[1]).abs();
+    scored.sort_by(|a, b| b.1.cmp(&a.1).then(from(&a.0).total_cmp(&from(&b.0))));
+    let mut peaks: Vec<[f64; 2]> = Vec::new();
+    for (u, count) in &scored {
+        if peaks.len() == keep || *count <= floor {
+            break;
+        }
+        if peaks.iter().all(|p| (p[0] - u[0]).abs().max((p[1] - u[1]).abs()) > 1.5 * step) {
+            peaks.push(*u);
+        }
+    }
+    peaks
+}
+
 /// Searches the weak directions of `scan_from_sample` for a pose that explains clearly more
 /// of the scan's ICP points (see the module docs): a grid of translations over their span,
 /// scored on an even subset, the best cells refined by the last ICP level and scored on all.
@@ -172,27 +211,24 @@ pub fn unslide(
     let stride = pts.len().div_ceil(SEARCH_POINTS).max(1);
     let few: Vec<[f32; 3]> = pts.iter().step_by(stride).copied().collect();
     let at = |u: &[f64; 2]| shifted(scan_from_sample, &basis.iter().zip(u).map(|(b, x)| b * *x).sum());
-    let step = COARSE_STEP_FINE * model.scales.fine_voxel_mm;
-    let n = (REACH_VOXELS * model.scales.voxel_mm / step).floor() as i64;
-    let axis = |k: usize| if k < basis.len() { -n..=n } else { 0..=0 };
-    let cells: Vec<[f64; 2]> = axis(0).flat_map(|i| axis(1).map(move |j| [i as f64 * step, j as f64 * step])).collect();
     // The grid scores at a looser tolerance: a cell near the right pose but turned a little
     // (the grid moves only along translations) still stands out.
     let tau_grid = tau.max(GRID_TOLERANCE * d_in);
-    let mut scored: Vec<([f64; 2], usize)> =
-        cells.par_iter().map(|u| (*u, explained_serial(model, &few, &at(u), tau_grid))).collect();
-    let here = scored.iter().find(|(u, _)| *u == [0.0, 0.0]).map_or(0, |s| s.1);
-    // Most explained first; among equals the nearer cell (a fixed order).
-    scored.sort_by(|a, b| b.1.cmp(&a.1).then((a.0[0].abs() + a.0[1].abs()).total_cmp(&(b.0[0].abs() + b.0[1].abs()))));
-    let mut peaks: Vec<[f64; 2]> = Vec::new();
-    for (u, count) in &scored {
-        // Only cells that explain more than the pose itself are worth refining.
-        if peaks.len() == PEAKS || *count <= here {
-            break;
+    let score = |u: &[f64; 2]| explained_serial(model, &few, &at(u), tau_grid);
+    let here = score(&[0.0, 0.0]);
+    let step = COARSE_STEP_FINE * model.scales.fine_voxel_mm;
+    let near = (REACH_VOXELS * model.scales.voxel_mm / step).floor() as i64;
+    let mut peaks = grid_peaks(basis.len(), [0.0, 0.0], step, near, here, PEAKS, &score);
+    // Far slides, a step of a feature voxel: the best far cells are then searched at the fine
+    // step about themselves, so a slide by a pocket's length lands as close as a near one.
+    let wide = model.scales.voxel_mm;
+    let far = (WIDE_REACH_VOXELS * model.scales.voxel_mm / wide).floor() as i64;
+    for c in grid_peaks(basis.len(), [0.0, 0.0], wide, far, here, PEAKS, &score) {
+        if c[0].abs().max(c[1].abs()) <= near as f64 * step {
+            continue; // the near grid covered it
         }
-        if peaks.iter().all(|p| (p[0] - u[0]).abs().max((p[1] - u[1]).abs()) > 1.5 * step) {
-            peaks.push(*u);
-        }
+        let half = (wide / step).ceil() as i64;
+        peaks.extend(grid_peaks(basis.len(), c, step, half, here, 1, &score));
     }
     if peaks.is_empty() {
         return None;
