@@ -16,8 +16,11 @@
 //! `SWEEP_SCANNER=1` or `=0` makes every scene realistic or ideal; `SWEEP_SEEDS=2008,3002`
 //! reruns those scenes alone; `SWEEP_SAMPLE=mesh` takes the part's mesh as the sample (a CAD
 //! model: [`SampleModel::from_mesh`]) instead of points sampled from it; `SWEEP_TRUTH=1`
-//! prints, under a wrong pose, the registration started at the truth and how the two compare
-//! (the truth never found, or found and ranked below).
+//! prints, under a wrong pose (accepted or refused), the registration started at the truth
+//! and how the two compare (the truth never found, or found and ranked below), with the FPFH
+//! matches the truth bears out and the coarse hypothesis nearest it; `SWEEP_RANKS=1` prints
+//! that for every scene, with where each scan feature's true partner ranks among the
+//! sample's descriptors (brute force: slow).
 //!
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest
 //! (at a bead's ends the path may follow the rounded end down to half height),
@@ -315,9 +318,9 @@ fn explained_by(model: &SampleModel, part: &[&[f32; 3]], pose: &grindvis_core::m
         .collect()
 }
 
-/// Whether `pose` is the truth moved by a near symmetry of the sample (one a feature breaks).
-fn near_twin(model: &SampleModel, scene: &Scene, pose: &grindvis_core::math::Iso3) -> bool {
-    model.symmetries.iter().filter(|s| !s.is_exact()).any(|s| {
+/// Whether `pose` is the truth moved by an exact symmetry of the sample: the same answer.
+fn exact_twin(model: &SampleModel, scene: &Scene, pose: &grindvis_core::math::Iso3) -> bool {
+    model.symmetries.iter().filter(|s| s.is_exact()).any(|s| {
         rms_between(&scene.sample.points, pose, &(scene.scan_from_sample * s.motion)) <= model.scales.feature_radius_mm
     })
 }
@@ -329,9 +332,10 @@ fn near_twin(model: &SampleModel, scene: &Scene, pose: &grindvis_core::math::Iso
 /// truth does not as the truth explains that it does not, with one of the two sets at least
 /// 1 % of the part, puts a different surface under the scan that fits it as well — no
 /// registration can choose. Two poses explaining the same points put the same surface
-/// there: that view was solvable (answering either was right), unless they differ by a near
-/// symmetry of the sample (a feature breaks it, out of view): then the pose is undetermined
-/// and a refusal is the answer the contract asks for. Returns the counts of the
+/// there: unless an exact symmetry of the sample relates them (one answer, so the view was
+/// solvable), the scan does not determine the pose — the feature that tells them apart is out
+/// of view — and a refusal is the answer the contract asks for (answering with the same
+/// surface gives the same paths, and the judge calls that right too). Returns the counts of the
 /// ambiguous pose `(its own points, the truth's own)`, if any.
 fn ambiguity(
     model: &SampleModel,
@@ -349,10 +353,10 @@ fn ambiguity(
         let own = other.iter().zip(&truth).filter(|(o, t)| **o && !**t).count();
         let truths = other.iter().zip(&truth).filter(|(o, t)| !**o && **t).count();
         let distinct = own.max(truths) * 100 >= part.len();
-        // A different surface that fits as well, or the truth's twin by a near symmetry
-        // putting the same surface under the scan: the feature that breaks the symmetry is
-        // out of view, and the contract is to refuse.
-        ((distinct && 2 * own >= truths) || (!distinct && near_twin(model, scene, &pose))).then_some((own, truths))
+        // A different surface that fits as well, or the same surface under the scan from a
+        // pose no exact symmetry relates to the truth (what breaks the symmetry is out of
+        // view): the scan does not determine the pose.
+        ((distinct && 2 * own >= truths) || (!distinct && !exact_twin(model, scene, &pose))).then_some((own, truths))
     })
 }
 
@@ -399,13 +403,19 @@ fn judge(
                 }
                 None => println!("{name}{note} {seed}: refused: {e}{detail}"),
             }
+            if let DetectError::Unreliable { registration, .. } = &e {
+                let off = rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
+                if off > 0.5 && std::env::var_os("SWEEP_TRUTH").is_some() {
+                    truth_against_choice(model, scene, params, registration);
+                }
+            }
             return 2;
         }
     };
     let pose = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
-    // A symmetry of the part: the chosen pose explains the scan's part points the true one
-    // does (all but 1 % of them), so it puts the same surface under the scan — but not the
-    // truth's twin by a near symmetry, whose feature would then be out of view (a refusal).
+    // A symmetry of the part, or of the view: the chosen pose explains the scan's part points
+    // the true one does (all but 1 % of them), so it puts the same surface under the scan and
+    // gives the same paths.
     let part = part_points(scene);
     let on_sample_at = |pose: &grindvis_core::math::Iso3| {
         let inv = pose.inverse();
@@ -425,7 +435,7 @@ fn judge(
             explained_by(model, &part, &r.registration.scan_from_sample),
         );
         let lost = at_truth.iter().zip(&at_pose).filter(|(t, p)| **t && !**p).count();
-        lost * 100 <= part.len() && !near_twin(model, scene, &r.registration.scan_from_sample)
+        lost * 100 <= part.len()
     };
     let crests: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(|r| r.crest.iter().map(v).collect()).collect();
     let ground: Vec<Vec<Vector3<f64>>> = scene.ridges.iter().map(crest_with_ends).collect();
@@ -571,7 +581,7 @@ fn judge(
         r.targets.len(),
         covered.iter().map(|c| (c * 100.0).round() / 100.0).collect::<Vec<_>>(),
     );
-    if !ok && !pose_ok && std::env::var_os("SWEEP_TRUTH").is_some() {
+    if (!ok && !pose_ok && std::env::var_os("SWEEP_TRUTH").is_some()) || std::env::var_os("SWEEP_RANKS").is_some() {
         truth_against_choice(model, scene, params, &r.registration);
     }
     if ok {
@@ -581,7 +591,7 @@ fn judge(
     }
 }
 
-/// `SWEEP_TRUTH=1`: for a wrong pose, the registration started at the truth, and how the two
+/// `SWEEP_TRUTH=1`: for a wrong pose (accepted or refused), the registration started at the truth, and how the two
 /// compare on the measures the rival screen uses — whether the truth was never among the
 /// hypotheses or was found and ranked below the wrong pose.
 fn truth_against_choice(
@@ -607,6 +617,46 @@ fn truth_against_choice(
         noise,
         d_in,
     );
+    // The feature matches the truth bears out (within two feature voxels), and the coarse
+    // hypothesis nearest the truth.
+    let matches = grindvis_core::registration::ransac::feature_matches(model, &feats);
+    let (sp, qp) = (&model.feature_level.cloud.points, &feats.feature_level.cloud.points);
+    let right = matches
+        .iter()
+        .filter(|&&(j, i)| {
+            let p = scene.scan_from_sample.transform_point(&Point3::from(vf(&sp[j])));
+            (p.coords - vf(&qp[i])).norm() <= 2.0 * model.scales.voxel_mm
+        })
+        .count();
+    let c = &chosen.coarse;
+    let nearest = std::iter::once((c.scan_from_sample, c.fitness))
+        .chain(c.alternatives.iter().copied())
+        .enumerate()
+        .map(|(k, (pose, f))| (k, rms_between(&scene.sample.points, &pose, &scene.scan_from_sample), f))
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    println!(
+        "    feature matches {} ({right} right under the truth); coarse hypotheses {} (best fitness {:.3}), the nearest the truth {nearest:.3?} (rank, mm off, fitness)",
+        matches.len(),
+        1 + c.alternatives.len(),
+        c.fitness
+    );
+    if std::env::var_os("SWEEP_RANKS").is_some() {
+        use rayon::prelude::*;
+        let inv = scene.scan_from_sample.inverse();
+        let ranks: Vec<Option<usize>> = (0..qp.len())
+            .into_par_iter()
+            .map(|i| {
+                let p = inv.transform_point(&Point3::from(vf(&qp[i])));
+                let nb = model.feature_level.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], model.scales.voxel_mm as f32)?;
+                let d = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
+                let own = d(&feats.projected[i], &model.projected[nb.index]);
+                Some(model.projected.iter().filter(|m| d(&feats.projected[i], &m[..]) < own).count())
+            })
+            .collect();
+        let with = ranks.iter().flatten().count();
+        let at = |k: usize| ranks.iter().flatten().filter(|&&r| r < k).count();
+        println!("    scan feature points {} ({with} on the sample under the truth): partner ranked first {}, top 5 {}, top 20 {}, top 100 {} of {} sample features", qp.len(), at(1), at(5), at(20), at(100), model.projected.len());
+    }
     // The motion from the truth to the choice, in the sample frame.
     let rel = scene.scan_from_sample.inverse() * chosen.scan_from_sample;
     println!(
