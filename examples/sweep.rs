@@ -647,7 +647,10 @@ fn truth_against_choice(
             .into_par_iter()
             .map(|i| {
                 let p = inv.transform_point(&Point3::from(vf(&qp[i])));
-                let nb = model.feature_level.grid.nearest_within(&[p.x as f32, p.y as f32, p.z as f32], model.scales.voxel_mm as f32)?;
+                let nb = model
+                    .feature_level
+                    .grid
+                    .nearest_within(&[p.x as f32, p.y as f32, p.z as f32], model.scales.voxel_mm as f32)?;
                 let d = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
                 let own = d(&feats.projected[i], &model.projected[nb.index]);
                 Some(model.projected.iter().filter(|m| d(&feats.projected[i], &m[..]) < own).count())

@@ -201,3 +201,45 @@ fn fandisk_views_register_or_are_refused() {
     eprintln!("fandisk: {right} of 6 registered");
     assert!(right >= 5, "only {right} of 6 fandisk views registered to 0.05 mm");
 }
+
+/// Machined parts seen where their FPFH matches bear out nothing (mutual matches right under
+/// the truth: 0 of 61 on a featuretype view, 0 of 771 on an angle block seen edge-on, 1 of 114
+/// on a housing): the point-pair vote proposes the pose, and it registers and passes the gate.
+#[test]
+fn views_without_a_right_fpfh_match_are_found_by_the_point_pair_vote() {
+    use grindvis_synth::{procedural_part, PartFamily};
+    let params = RegistrationParams::default();
+    let scenes: [(TriMesh, u64); 3] = [
+        (mesh("featuretype.STL", 150.0), 3007),
+        (mesh("angle_block.STL", 110.0), 6019),
+        (procedural_part(PartFamily::Housing, 9007).mesh, 9007),
+    ];
+    for (part, seed) in scenes {
+        let scene = generate(&part, &SceneParams::random(seed, None));
+        let (reg, err) = run(&scene, &params);
+        eprintln!("seed {seed}: {err:.4} mm off, fitness {:.3}", reg.quality.fitness);
+        assert!(err <= 0.2, "seed {seed}: {err:.3} mm off the truth");
+        assert_eq!(params.gate.check(&reg.quality), Ok(()), "seed {seed}: the right pose is refused");
+    }
+}
+
+/// A fandisk on a table with a fixture beside it, where a pose 165 mm off explains a little
+/// more of the scan than the truth: a looser rival explaining more of it outranked the truth
+/// as the rival the gate weighs, then a replacement of the choice kept only that one, and the
+/// pose was accepted. Every rival weighed is measured against the final choice: the gate
+/// refuses the view as ambiguous, or the pose is right.
+#[test]
+fn a_loose_rival_never_hides_a_precise_one_from_the_gate() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fandisk.obj");
+    let part = grindvis_synth::load_mesh(&path).unwrap().scaled_to_longest_side(160.0);
+    let params = RegistrationParams::default();
+    let scene = generate(&part, &SceneParams::random(2019, None));
+    let (reg, err) = run(&scene, &params);
+    match params.gate.check(&reg.quality) {
+        Ok(()) => assert!(err <= 0.5, "accepted {err:.3} mm off the truth"),
+        Err(failure) => assert!(
+            matches!(failure, grindvis_core::registration::GateFailure::Ambiguous { .. }),
+            "refused for another reason: {failure}"
+        ),
+    }
+}

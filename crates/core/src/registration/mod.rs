@@ -35,6 +35,7 @@ mod clique;
 pub mod icp;
 pub mod kabsch;
 mod model;
+pub mod ppf;
 pub mod quality;
 pub mod ransac;
 pub mod sac_ia;

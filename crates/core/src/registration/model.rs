@@ -89,6 +89,8 @@ pub struct SampleModel {
     /// The sample's triangles when it came from a mesh ([`SampleModel::from_mesh`]): the
     /// difference cloud then measures each scan point's signed distance to them exactly.
     pub surface: Option<MeshSurface>,
+    /// The sample's point pairs by feature ([`super::ppf`]): the coarse stage's vote.
+    pub ppf: super::ppf::PpfTable,
 }
 
 /// Points of the scan's fine level used by ICP.
@@ -119,6 +121,7 @@ impl SampleModel {
             + level(&self.fine)
             + self.features.len() * std::mem::size_of::<Fpfh>()
             + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
+            + self.ppf.heap_bytes()
             + 4096
     }
 
@@ -182,12 +185,19 @@ impl SampleModel {
             half_turns: Vec::new(),
             diameter_mm: 0.0,
             surface: None,
+            ppf: super::ppf::PpfTable::default(),
         };
         // Over the feature level (a few thousand voxel centroids; each sample point lies
         // within a voxel diagonal of its voxel's centroid), widened by two voxel diagonals:
         // an upper bound still, at a twentieth of the cost of the fine level.
         model.diameter_mm = crate::cloud::plane::diameter_bound(&model.feature_level.cloud.points, DIAMETER_DIRECTIONS)
             + 2.0 * 3f64.sqrt() * voxel;
+        model.ppf = super::ppf::PpfTable::build(
+            &model.feature_level.cloud.points,
+            model.feature_level.normals(),
+            model.diameter_mm,
+            voxel,
+        );
         model.half_turns = principal_half_turns(&model.fine.cloud.points);
         model.symmetries = super::congruent::self_symmetries(&model, params);
         Ok(model)

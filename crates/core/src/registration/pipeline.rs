@@ -69,12 +69,24 @@ struct Rival {
 }
 
 impl Rival {
-    /// Of two rivals the one the gate must weigh: one the points each pose explains alone do
-    /// not tell apart from the choice before one they do (a twin putting the same surface
-    /// under the scan), then the one explaining more of the scan.
-    fn weighs_more_than(&self, other: &Rival) -> bool {
-        (!quality::told_apart(&self.apart, self.twin), self.fitness)
-            > (!quality::told_apart(&other.apart, other.twin), other.fitness)
+    /// Whether the gate's ambiguity test would refuse `chosen` for this rival: about as much
+    /// of the scan explained, about as precisely, and not told apart by the points each
+    /// explains alone.
+    fn refuses(&self, chosen: &quality::Quality, margin: f64) -> bool {
+        self.fitness >= chosen.fitness - margin
+            && self.rmse_mm <= quality::AMBIGUOUS_RMSE_RATIO * chosen.inlier_rmse_mm
+            && !quality::told_apart(&self.apart, self.twin)
+    }
+
+    /// Of two rivals the one the gate must weigh (`chosen` and `margin` as the gate sees
+    /// them): one that makes the view ambiguous before one that does not (a looser fit
+    /// explaining more of the scan must not hide a precise one explaining as much, a fandisk
+    /// seen with a fixture: accepted 165 mm off), then one the points each pose explains
+    /// alone do not tell apart from the choice before one they do (a twin putting the same
+    /// surface under the scan), then the one explaining more of the scan.
+    fn weighs_more_than(&self, other: &Rival, chosen: &quality::Quality, margin: f64) -> bool {
+        let key = |r: &Rival| (r.refuses(chosen, margin), !quality::told_apart(&r.apart, r.twin), r.fitness);
+        key(self) > key(other)
     }
 }
 
@@ -263,6 +275,8 @@ pub fn register(
     // that screens weaker cannot win, and the count, not a clock, bounds the cost of a scan
     // with many rivals, so the answer stays the same on any machine.
     let mut refined: Vec<Iso3> = Vec::new();
+    // The refined rivals weighed against the choice, and the choices a rival replaced.
+    let mut weighed: Vec<Iso3> = Vec::new();
     // The choice the slide search last ran on (its result, when it moved the choice).
     let mut searched: Option<Iso3> = None;
     let (mut verified, mut main_screen) = (verified, main_screen);
@@ -363,17 +377,24 @@ pub fn register(
                 chosen_noise = noise_of(&fine.scan_from_sample);
                 chosen_view = rival_view;
                 replaced = true;
-                // The rival kept so far, measured against the new choice, stays if the gate
-                // must weigh it rather than the demoted choice.
-                let kept = rival
-                    .and_then(|k| against(&k.pose, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise))
-                    .map(|(k, _)| k);
-                rival = match (demoted, kept) {
-                    (Some(d), Some(k)) => Some(if k.weighs_more_than(&d) { k } else { d }),
-                    (d, k) => d.or(k),
-                };
-            } else if rival.as_ref().is_none_or(|k| this.weighs_more_than(k)) {
-                rival = Some(this);
+                // Every rival weighed so far, measured against the new choice, and the demoted
+                // choice: the one the gate must weigh stays (the kept one alone is not enough:
+                // it was the strongest against the old choice, and a precise rival it
+                // outranked there may make the new choice ambiguous).
+                let margin = params.gate.ambiguity_margin;
+                rival = weighed
+                    .iter()
+                    .filter_map(|p| against(p, &fine.scan_from_sample, &quality, &chosen_sub, chosen_noise))
+                    .map(|(k, _)| k)
+                    .chain(demoted)
+                    .reduce(|a, b| if b.weighs_more_than(&a, &quality, margin) { b } else { a });
+                weighed.push(this.pose);
+                weighed.extend(demoted.map(|d| d.pose));
+            } else {
+                if rival.as_ref().is_none_or(|k| this.weighs_more_than(k, &quality, params.gate.ambiguity_margin)) {
+                    rival = Some(this);
+                }
+                weighed.push(this.pose);
             }
         }
         if round + 1 == ROUNDS || params.initial.is_some() {

@@ -139,10 +139,30 @@ pub fn coarse_ransac(model: &SampleModel, feats: &ScanFeatures, params: &Registr
     let mut result = ransac_over(model, feats, &sets.for_ransac(), params);
     let graph = super::clique::clique_hypotheses(model, feats, &sets.ranked());
     let voxel = model.scales.voxel_mm;
+    // The point-pair vote, each pose brought into its basin by a short feature-level ICP
+    // (the vote's bins are 12° and a few voxels wide).
+    let voted = model.ppf.hypotheses(&feats.feature_level.cloud.points, feats.feature_level.normals(), voxel);
+    let target = super::icp::Target {
+        points: &model.feature_level.cloud.points,
+        normals: model.feature_level.normals(),
+        index: &model.feature_level.grid,
+        spacing_mm: voxel,
+    };
+    let settle = super::icp::IcpSettings::new(params.icp, 4.0 * voxel, PPF_ICP_ITERATIONS, 1e-3);
+    let stride = feats.feature_level.cloud.len().div_ceil(PPF_ICP_POINTS).max(1);
+    let source: Vec<[f32; 3]> = feats.feature_level.cloud.points.iter().step_by(stride).copied().collect();
+    let voted: Vec<(Iso3, usize)> = voted
+        .into_par_iter()
+        .map(|(pose, votes)| (super::icp::icp(&source, &target, pose, &settle).scan_from_sample, votes))
+        .collect();
     let known: Vec<Iso3> =
         std::iter::once(result.scan_from_sample).chain(result.alternatives.iter().map(|a| a.0)).collect();
-    let fresh: Vec<(Iso3, usize)> =
-        graph.into_iter().filter(|(pose, _)| !known.iter().any(|k| same_pose(k, pose, voxel))).collect();
+    let mut fresh: Vec<(Iso3, usize)> = Vec::new();
+    for (pose, size) in graph.into_iter().chain(voted) {
+        if !known.iter().chain(fresh.iter().map(|f| &f.0)).any(|k| same_pose(k, &pose, voxel)) {
+            fresh.push((pose, size));
+        }
+    }
     let scored: Vec<(CoarseResult, usize)> =
         fresh.into_par_iter().map(|(pose, size)| (evaluate(model, feats, pose), size)).collect();
     for (r, size) in scored {
@@ -183,6 +203,12 @@ fn merge(result: &mut CoarseResult, r: CoarseResult, inliers: usize) {
         result.alternatives.insert(at, (r.scan_from_sample, r.fitness));
     }
 }
+
+/// Iterations of the short ICP that settles each point-pair hypothesis.
+const PPF_ICP_ITERATIONS: usize = 10;
+
+/// Scan feature-level points that ICP runs on.
+const PPF_ICP_POINTS: usize = 2000;
 
 /// Least share of the scan's feature level the best hypothesis must leave unexplained for
 /// the second pass to run: below it there is no room for another object the part's size.
