@@ -243,3 +243,20 @@ fn a_loose_rival_never_hides_a_precise_one_from_the_gate() {
         ),
     }
 }
+
+/// Parts beside a fixture or on a table, where a wrong pose explains more of the scan than
+/// the part itself but fails the gate on its own (a housing: 0.50 of the scan at 0.20 mm RMSE
+/// against the truth's 0.37 at 0.06 mm; an angle block: 40 % of the scan seen through it).
+/// The screens let the weaker candidates through, and the one the gate's tests pass wins.
+#[test]
+fn a_choice_the_gate_would_refuse_gives_way_to_a_clean_rival() {
+    use grindvis_synth::{procedural_part, PartFamily};
+    let params = RegistrationParams::default();
+    for (family, seed) in [(PartFamily::Housing, 9009u64), (PartFamily::AngleBlock, 11001)] {
+        let part = procedural_part(family, seed);
+        let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+        let (reg, err) = run(&scene, &params);
+        assert!(err <= 0.1, "seed {seed}: {err:.3} mm off the truth");
+        assert_eq!(params.gate.check(&reg.quality), Ok(()), "seed {seed}: the right pose is refused");
+    }
+}

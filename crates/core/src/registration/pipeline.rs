@@ -34,6 +34,18 @@ const REFINED: usize = 8;
 /// ask for at least the choice's fitness less 0.1.
 const HOPELESS: f64 = 0.15;
 
+/// The screens' margins when the choice would fail the gate on its own: a candidate
+/// explaining up to this much less of the scan (fitness) than the choice is screened, and
+/// refined to the end (for a sound choice, 0.05 and [`HOPELESS`]).
+const WEAK_SCREEN: f64 = 0.2;
+
+/// See [`WEAK_SCREEN`].
+const WEAK_HOPELESS: f64 = 0.3;
+
+/// A rival the gate's own tests pass replaces a choice they fail when it explains at least
+/// this share of the scan the choice explains.
+const CLEANER_SHARE: f64 = 0.6;
+
 /// A rival explaining this much more of the scan (fitness) wins with an RMSE up to
 /// [`quality::AMBIGUOUS_RMSE_RATIO`] × the choice's, not only 1.2 ×.
 const CLEARLY_MORE: f64 = 0.1;
@@ -186,6 +198,10 @@ pub fn register(
     let contradicts = |v: &visibility::SeeThrough| {
         v.fraction() > params.gate.max_see_through || v.support() < params.gate.min_support
     };
+    // Would the gate refuse a pose with this view and quality on its own?
+    let weak = |v: &visibility::SeeThrough, q: &quality::Quality| {
+        contradicts(v) || q.inlier_rmse_mm > params.gate.max_rmse_for(q)
+    };
     let mut chosen_view = view_of(&fine.scan_from_sample);
     let twin_radius = model.scales.feature_radius_mm;
     let fpts = &model.feature_level.cloud.points;
@@ -287,6 +303,12 @@ pub fn register(
     // among the first round's candidates).
     for round in 0..ROUNDS {
         let (mut this_round, mut replaced) = (0, false);
+        // A choice the gate would refuse on its own (it contradicts the free space, or fits
+        // looser than the RMSE limit) lets weaker candidates through the screens: a pose
+        // explaining more of the scan with a fixture can outscore the part itself (a
+        // housing: 0.50 of the scan at 0.20 mm, refused, against the truth's 0.37 at 0.06 mm).
+        let weak_choice = weak(&chosen_view, &quality);
+        let (screen_margin, hopeless) = if weak_choice { (WEAK_SCREEN, WEAK_HOPELESS) } else { (0.05, HOPELESS) };
         let mut screened: Vec<(usize, Iso3, f64)> = candidates
             .par_iter()
             .enumerate()
@@ -296,7 +318,7 @@ pub fn register(
                 }
                 let pose = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
                 let f = ransac::evaluate(model, &feats, pose).fitness;
-                (f >= main_screen - 0.05).then_some((k, pose, f))
+                (f >= main_screen - screen_margin).then_some((k, pose, f))
             })
             .collect();
         screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
@@ -319,7 +341,7 @@ pub fn register(
             // choice's fitness less 0.1): the last level would only pin down a loser.
             let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
-            if q_mid.fitness < chosen_sub.fitness - HOPELESS {
+            if q_mid.fitness < chosen_sub.fitness - hopeless {
                 continue;
             }
             let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
@@ -352,10 +374,18 @@ pub fn register(
                 && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
             // A rival consistent with the free space replaces a choice that is not.
             let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
+            // A rival the gate's own tests pass replaces a choice they fail, if it explains
+            // a fair share of what the choice explains and the points each explains alone
+            // do not speak for the choice.
+            let cleaner = weak(&chosen_view, &quality)
+                && !weak(&rival_view, &q)
+                && q_fitness >= CLEANER_SHARE * quality.fitness
+                && !apart.chosen_clearly_better();
             // Between twins everything but the feature that breaks the symmetry is the same
             // surface, so the few points only one of them explains decide.
             let twin_better = twin.is_some() && apart.rival_only >= 2 * apart.chosen_only + quality::TWIN_POINTS;
             if freer
+                || cleaner
                 || twin_better
                 || apart.rival_clearly_better()
                 || ((more || tighter) && !apart.chosen_clearly_better())
