@@ -20,7 +20,7 @@
 //! Every loop runs in a fixed order and the votes are counts: the hypotheses are the same at
 //! any thread count.
 
-use std::collections::HashMap;
+use std::collections::HashSet;
 
 use rayon::prelude::*;
 
@@ -62,8 +62,9 @@ pub struct PpfTable {
     points: Vec<(Pt3, Vec3)>,
     /// For each point, the transform that moves it to the origin with its normal along +x.
     frames: Vec<Iso3>,
-    /// Feature key → (reference point, α of the second point in the reference's frame).
-    table: HashMap<u32, Vec<(u32, f32)>>,
+    /// Every pair as (feature key, reference point, α of the second point in the
+    /// reference's frame), sorted by key (then by reference point): a key's pairs are one run.
+    table: Vec<(u32, u32, f32)>,
     /// Distance step (mm) of the feature and the sampling.
     step_mm: f64,
     /// Largest pair distance (mm): the sample's diameter.
@@ -110,7 +111,7 @@ fn key(p1: &Pt3, n1: &Vec3, p2: &Pt3, n2: &Vec3, step_mm: f64, diameter_mm: f64)
 /// One point per cell of `step_mm` (the first in index order), of the points with a unit
 /// normal, at most `max` of them (every k-th cell's point beyond that).
 fn sampled(points: &[[f32; 3]], normals: &[[f32; 3]], step_mm: f64, max: usize) -> Vec<(Pt3, Vec3)> {
-    let mut seen: HashMap<[i64; 3], ()> = HashMap::new();
+    let mut seen: HashSet<[i64; 3]> = HashSet::new();
     let mut out = Vec::new();
     for (p, n) in points.iter().zip(normals) {
         let n = to_vec(n);
@@ -119,7 +120,7 @@ fn sampled(points: &[[f32; 3]], normals: &[[f32; 3]], step_mm: f64, max: usize) 
             continue;
         }
         let cell = p.map(|x| (f64::from(x) / step_mm).floor() as i64);
-        if seen.insert(cell, ()).is_none() {
+        if seen.insert(cell) {
             out.push((to_point(p), n.normalize()));
         }
     }
@@ -137,10 +138,11 @@ impl PpfTable {
         let step_mm = (SAMPLING_SHARE * diameter_mm).max(2.0 * voxel_mm);
         let pts = sampled(points, normals, step_mm, MAX_MODEL_POINTS);
         let frames: Vec<Iso3> = pts.iter().map(|(p, n)| frame(p, n)).collect();
-        // Rows built in parallel, merged in reference order.
-        let rows: Vec<Vec<(u32, u32, f32)>> = (0..pts.len())
+        // Rows built in parallel, flattened in reference order; the stable sort keeps that
+        // order within a key.
+        let mut table: Vec<(u32, u32, f32)> = (0..pts.len())
             .into_par_iter()
-            .map(|r| {
+            .flat_map_iter(|r| {
                 let (pr, nr) = pts[r];
                 (0..pts.len())
                     .filter(|&i| i != r)
@@ -149,15 +151,10 @@ impl PpfTable {
                         let k = key(&pr, &nr, &pi, &ni, step_mm, diameter_mm)?;
                         Some((k, r as u32, alpha_of(&(frames[r] * pi)) as f32))
                     })
-                    .collect()
+                    .collect::<Vec<_>>()
             })
             .collect();
-        let mut table: HashMap<u32, Vec<(u32, f32)>> = HashMap::new();
-        for row in rows {
-            for (k, r, a) in row {
-                table.entry(k).or_default().push((r, a));
-            }
-        }
+        table.par_sort_by_key(|e| e.0);
         Self { points: pts, frames, table, step_mm, diameter_mm }
     }
 
@@ -168,7 +165,14 @@ impl PpfTable {
 
     /// Approximate heap size in bytes.
     pub fn heap_bytes(&self) -> usize {
-        self.points.len() * (48 + 56) + self.table.values().map(|v| 8 * v.len() + 32).sum::<usize>()
+        self.points.len() * (48 + 56) + self.table.len() * std::mem::size_of::<(u32, u32, f32)>()
+    }
+
+    /// The pairs whose feature is `key`.
+    fn bucket(&self, key: u32) -> &[(u32, u32, f32)] {
+        let from = self.table.partition_point(|e| e.0 < key);
+        let to = from + self.table[from..].partition_point(|e| e.0 == key);
+        &self.table[from..to]
     }
 
     /// Poses (`scan_from_sample`) voted for by the scan's feature level (`points`,
@@ -183,37 +187,44 @@ impl PpfTable {
         let m = self.points.len();
         let votes: Vec<Option<(Iso3, usize)>> = refs
             .par_iter()
-            .map(|&r| {
-                let (sr, nr) = scene[r];
-                let to_frame = frame(&sr, &nr);
-                let mut acc = vec![0u32; m * ALPHA_BINS];
-                for (i, (si, ni)) in scene.iter().enumerate() {
-                    if i == r {
-                        continue;
+            // One accumulator per worker, cleared for each reference.
+            .map_init(
+                || vec![0u32; m * ALPHA_BINS],
+                |acc, &r| {
+                    let (sr, nr) = scene[r];
+                    let to_frame = frame(&sr, &nr);
+                    acc.fill(0);
+                    for (i, (si, ni)) in scene.iter().enumerate() {
+                        if i == r {
+                            continue;
+                        }
+                        let Some(k) = key(&sr, &nr, si, ni, self.step_mm, self.diameter_mm) else { continue };
+                        let bucket = self.bucket(k);
+                        if bucket.is_empty() {
+                            continue;
+                        }
+                        let alpha_s = alpha_of(&(to_frame * si));
+                        for &(_, mr, alpha_m) in bucket {
+                            let a = f64::from(alpha_m) - alpha_s;
+                            let bin = ((a.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU)
+                                * ALPHA_BINS as f64) as usize
+                                % ALPHA_BINS;
+                            acc[mr as usize * ALPHA_BINS + bin] += 1;
+                        }
                     }
-                    let Some(k) = key(&sr, &nr, si, ni, self.step_mm, self.diameter_mm) else { continue };
-                    let Some(bucket) = self.table.get(&k) else { continue };
-                    let alpha_s = alpha_of(&(to_frame * si));
-                    for &(mr, alpha_m) in bucket {
-                        let a = f64::from(alpha_m) - alpha_s;
-                        let bin = ((a.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU) * ALPHA_BINS as f64)
-                            as usize
-                            % ALPHA_BINS;
-                        acc[mr as usize * ALPHA_BINS + bin] += 1;
+                    let (best, &count) = acc.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
+                    if count < 3 {
+                        return None;
                     }
-                }
-                let (best, &count) = acc.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
-                if count < 3 {
-                    return None;
-                }
-                let (mr, bin) = (best / ALPHA_BINS, best % ALPHA_BINS);
-                let alpha = (bin as f64 + 0.5) / ALPHA_BINS as f64 * std::f64::consts::TAU;
-                let turn = Iso3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&Vector3::x_axis(), alpha)),
-                );
-                Some((to_frame.inverse() * turn * self.frames[mr], count as usize))
-            })
+                    let (mr, bin) = (best / ALPHA_BINS, best % ALPHA_BINS);
+                    let alpha = (bin as f64 + 0.5) / ALPHA_BINS as f64 * std::f64::consts::TAU;
+                    let turn = Iso3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&Vector3::x_axis(), alpha)),
+                    );
+                    Some((to_frame.inverse() * turn * self.frames[mr], count as usize))
+                },
+            )
             .collect();
         let mut all: Vec<(Iso3, usize)> = votes.into_iter().flatten().collect();
         all.sort_by_key(|a| std::cmp::Reverse(a.1));
