@@ -20,7 +20,10 @@
 //! and how the two compare (the truth never found, or found and ranked below), with the FPFH
 //! matches the truth bears out and the coarse hypothesis nearest it; `SWEEP_RANKS=1` prints
 //! that for every scene, with where each scan feature's true partner ranks among the
-//! sample's descriptors (brute force: slow).
+//! sample's descriptors (brute force: slow). `SWEEP_VERBOSE=1` prints, under a wrong
+//! scene, each bead along its crest: covered by a path, seen but not covered, unseen, and the
+//! highest excess measured there; `SWEEP_WHY=1` adds, for every crest point seen and not
+//! covered, what became of the scan points around it.
 //!
 //! An accepted Detect is **right** when every target's path lies within 1 mm of a true crest
 //! (at a bead's ends the path may follow the rounded end down to half height),
@@ -534,8 +537,55 @@ fn judge(
                     }
                 }
             }
+            // Along the crest: '#' covered by a path, '.' seen but not covered, ' ' unseen;
+            // the digit under it is the highest measured excess within 1 mm, in tenths of mm.
+            let (mut map, mut lift) = (String::new(), String::new());
+            for q in c {
+                let near: Vec<usize> = (0..scene.scan.points.len())
+                    .filter(|&i| scene.kinds[i] == PointKind::Ridge && (vf(&scene.scan.points[i]) - q).norm() <= 1.0)
+                    .collect();
+                let on_path = paths.iter().any(|line| distance_to_polyline(q, line).0 <= 1.0);
+                map.push(if near.is_empty() {
+                    ' '
+                } else if on_path {
+                    '#'
+                } else {
+                    '.'
+                });
+                if !near.is_empty() && !on_path && std::env::var_os("SWEEP_WHY").is_some() {
+                    let nan = near.iter().filter(|&&i| r.height_mm[i].is_nan()).count();
+                    let up = near.iter().filter(|&&i| r.height_mm[i] > thr).count();
+                    let tg = near.iter().filter(|&&i| member.contains_key(&i)).count();
+                    println!(
+                        "      uncovered crest point: {} near, {nan} outside/mixed, {up} above, {tg} in a target",
+                        near.len()
+                    );
+                    if let Some(&i) = near.iter().find(|&&i| r.height_mm[i].is_nan()) {
+                        let inv = r.registration.scan_from_sample.inverse();
+                        let q = inv.transform_point(&Point3::from(vf(&scene.scan.points[i])));
+                        let eye = inv.transform_point(&Point3::origin());
+                        let qf = [q.x as f32, q.y as f32, q.z as f32];
+                        if let Some(nb) = model.fine.grid.nearest(&qf) {
+                            let sp = model.fine.cloud.points[nb.index];
+                            let n = model.fine.normals()[nb.index];
+                            let n = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
+                            let off = q - Point3::new(f64::from(sp[0]), f64::from(sp[1]), f64::from(sp[2]));
+                            let d = n.dot(&off);
+                            let to_eye = (eye - q).normalize();
+                            println!(
+                                "        outside point: dist {:.2} height {d:.2} lateral {:.2} facing cos {:.3}",
+                                off.norm(),
+                                (off.norm_squared() - d * d).max(0.0).sqrt(),
+                                n.dot(&to_eye)
+                            );
+                        }
+                    }
+                }
+                let top = near.iter().map(|&i| r.height_mm[i]).fold(f32::NEG_INFINITY, f32::max);
+                lift.push(if near.is_empty() { ' ' } else { char::from(b'0' + (top * 10.0).clamp(0.0, 9.0) as u8) });
+            }
             println!(
-                "    bead {k}: {:.2} mm high, {:.2} wide, {:.0} long, {:?}; {seen} scan points, {above} above the {thr:.3} mm threshold, in targets {in_target:?}, covered {:.2}",
+                "    bead {k}: {:.2} mm high, {:.2} wide, {:.0} long, {:?}; {seen} scan points, {above} above the {thr:.3} mm threshold, in targets {in_target:?}, covered {:.2}\n      |{map}|\n      |{lift}|",
                 ridge.height_mm, ridge.width_mm, ridge.length_mm, scene.params.ridges.get(k).map(|s| (s.shape, s.ground)), covered[k]
             );
         }

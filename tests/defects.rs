@@ -364,3 +364,41 @@ fn a_bead_cut_by_a_dropout_is_one_target() {
     }
     assert!(accepted >= 2, "only {accepted} of 3 scenes accepted");
 }
+
+/// A dropout patch near a bead's end leaves a piece of it too small to be a target on its
+/// own: it is still part of the bead's target, and the path runs to the bead's end.
+#[test]
+fn the_piece_of_a_bead_beyond_a_dropout_near_its_end_is_followed() {
+    let mut accepted = 0;
+    for seed in [64u64, 65, 66] {
+        let spec = RidgeSpec { height_mm: 1.2, width_mm: 2.5, length_mm: 40.0, ..RidgeSpec::default() };
+        let mut scene = generate(&builtin_part(), &SceneParams { ridges: vec![spec], ..SceneParams::with_seed(seed) });
+        let crest: Vec<Vector3<f64>> = scene.ridges[0].crest.iter().map(|q| Vector3::from(*q)).collect();
+        // Arc length along the crest at each of its points.
+        let mut arc = vec![0.0];
+        for w in crest.windows(2) {
+            arc.push(arc[arc.len() - 1] + (w[1] - w[0]).norm());
+        }
+        let end = arc[arc.len() - 1];
+        let at = |s: f64| crest[arc.iter().position(|&a| a >= s).unwrap_or(crest.len() - 1)];
+        // A spot 5 mm across whose edge lies 2 mm before the bead's end.
+        let spot = at(end - 4.5);
+        let keep: Vec<bool> =
+            scene.scan.points.iter().map(|p| (Vector3::from(p.map(f64::from)) - spot).norm() > 2.5).collect();
+        let mut k = keep.iter();
+        scene.scan.points.retain(|_| *k.next().unwrap());
+        let mut k = keep.iter();
+        scene.kinds.retain(|_| *k.next().unwrap());
+        let mut k = keep.iter();
+        scene.excess_mm.retain(|_| *k.next().unwrap());
+        let Some(r) = run(&scene) else { continue };
+        accepted += 1;
+        assert_eq!(r.targets.len(), 1, "seed {seed}: one target for the bead, {} found", r.targets.len());
+        let off = off_crest(&scene, &r, 0);
+        assert!(off <= 1.0, "seed {seed}: path {off:.2} mm off the crest");
+        let reach =
+            r.targets[0].path.iter().map(|p| arc[distance_to_polyline(&p.position, &crest).1]).fold(0.0, f64::max);
+        assert!(reach >= end - 2.0, "seed {seed}: the path stops {:.1} mm before the bead's end", end - reach);
+    }
+    assert!(accepted >= 2, "only {accepted} of 3 scenes accepted");
+}

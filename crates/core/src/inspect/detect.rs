@@ -250,9 +250,16 @@ pub fn detect_cancellable(
 
     let t = Instant::now();
     let extra_pts: Vec<[f32; 3]> = diff.extra.iter().map(|&i| scan.points[i]).collect();
+    // Clusters down to a fragment's size: a low bead shows the threshold only along a thin
+    // band of its crest, which noise and dropouts cut into pieces smaller than a target.
+    // Those pieces count only where they continue a full target (below).
+    let fragment_points = (scales.min_cluster_points / FRAGMENT_SHARE).max(MIN_FRAGMENT_POINTS);
     let clusters = euclidean_clusters(
         &extra_pts,
-        &ClusterParams { distance_mm: scales.cluster_distance_mm, min_points: scales.min_cluster_points },
+        &ClusterParams {
+            distance_mm: scales.cluster_distance_mm,
+            min_points: fragment_points.min(scales.min_cluster_points),
+        },
     );
     // A surface crossing a voxel holds about (edge / spacing)² points: half of that marks
     // one; silhouette returns are a point or two per voxel.
@@ -290,7 +297,9 @@ pub fn detect_cancellable(
         MachiningTarget { path, points: indices.len(), max_excess_mm, length_mm, width_mm, indices }
     };
     let mut targets = Vec::new();
+    let mut fragments = Vec::new();
     for cluster in clusters {
+        let full = cluster.len() >= scales.min_cluster_points;
         let indices: Vec<usize> = cluster.iter().map(|&k| diff.extra[k]).collect();
         // A difference region that runs into out-of-support geometry (a table or fixture
         // meeting the part) is clutter, not material on the part.
@@ -302,21 +311,37 @@ pub fn detect_cancellable(
         let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
         let Some(obb) = min_volume_obb(&points) else { continue };
         let length = 2.0 * obb.half_extents.x;
-        if length < params.min_cluster_extent_mm {
-            continue;
+        if !full {
+            fragments.push(build_target(indices, points, length));
+        } else if length >= params.min_cluster_extent_mm {
+            targets.push(build_target(indices, points, length));
         }
-        targets.push(build_target(indices, points, length));
     }
     // A bead a specular spot, a crease or a dip below the threshold cuts in two is one bead:
-    // fragments that continue each other end to end are one target with one path.
-    while let Some((a, b)) = continuing_pair(&targets) {
-        let mut indices = std::mem::take(&mut targets[a].indices);
-        indices.extend(std::mem::take(&mut targets[b].indices));
-        targets.remove(b.max(a));
-        targets.remove(b.min(a));
+    // pieces that continue each other end to end are one target with one path — two
+    // targets, or a target and a fragment too small to stand alone.
+    let rebuild = |indices: Vec<usize>| {
         let points: Vec<Vector3<f64>> = indices.iter().map(|&i| to_vec(&scan.points[i])).collect();
         let length = min_volume_obb(&points).map_or(0.0, |o| 2.0 * o.half_extents.x);
-        targets.push(build_target(indices, points, length));
+        build_target(indices, points, length)
+    };
+    loop {
+        if let Some((a, b)) = continuing_pair(&targets) {
+            let mut indices = std::mem::take(&mut targets[a].indices);
+            indices.extend(std::mem::take(&mut targets[b].indices));
+            targets.remove(b.max(a));
+            targets.remove(b.min(a));
+            targets.push(rebuild(indices));
+        } else if let Some((a, f)) =
+            (0..targets.len()).find_map(|a| fragments.iter().position(|f| continued_by(&targets[a], f)).map(|f| (a, f)))
+        {
+            let mut indices = std::mem::take(&mut targets[a].indices);
+            indices.extend(fragments.swap_remove(f).indices);
+            targets.swap_remove(a);
+            targets.push(rebuild(indices));
+        } else {
+            break;
+        }
     }
     targets.sort_by_key(|x| std::cmp::Reverse(x.points));
     let targets_ms = ms(t);
@@ -338,6 +363,12 @@ pub fn detect_cancellable(
     })
 }
 
+/// A fragment (a cluster too small to be a target, joined to one it continues) holds at
+/// least this share of a target's least point count …
+const FRAGMENT_SHARE: usize = 4;
+/// … and at least this many points.
+const MIN_FRAGMENT_POINTS: usize = 5;
+
 /// Largest gap (mm) between the path ends of two fragments of one bead: a dropout patch
 /// (up to 6 mm across) and the end stations' inset on either side.
 const MERGE_GAP_MM: f64 = 8.0;
@@ -353,12 +384,7 @@ fn continuing_pair(targets: &[MachiningTarget]) -> Option<(usize, usize)> {
 /// less than half a bead width (at least 1 mm) aside of their mean heading, and bead
 /// heights within a factor 2?
 fn continuing(a: &MachiningTarget, b: &MachiningTarget) -> bool {
-    let height = |t: &MachiningTarget| {
-        let mut h: Vec<f64> = t.path.iter().map(|p| p.excess_mm).collect();
-        h.sort_by(f64::total_cmp);
-        h.get(h.len() / 2).copied().unwrap_or(0.0)
-    };
-    let (ha, hb) = (height(a), height(b));
+    let (ha, hb) = (median_height(a), median_height(b));
     if a.path.is_empty() || b.path.is_empty() || !(ha > 0.0 && hb > 0.0) || ha > 2.0 * hb || hb > 2.0 * ha {
         return false;
     }
@@ -386,6 +412,40 @@ fn continuing(a: &MachiningTarget, b: &MachiningTarget) -> bool {
             gap.dot(&ta) >= cos30 * len && -gap.dot(&tb) >= cos30 * len && -ta.dot(&tb) >= cos45 && lateral <= aside
         })
     })
+}
+
+/// Does `fragment` continue one end of `target`'s path? As [`continuing`]; or, for a
+/// fragment no longer than twice the bead's width (whose own box may lie across the bead),
+/// its path's mean within [`MERGE_GAP_MM`] of the end, within 30° of its outward tangent,
+/// less than half a bead width (at least 1 mm) aside of it, at a height within a factor 2.
+fn continued_by(target: &MachiningTarget, fragment: &MachiningTarget) -> bool {
+    if continuing(target, fragment) {
+        return true;
+    }
+    if target.path.is_empty() || fragment.path.is_empty() || fragment.length_mm > 2.0 * target.width_mm {
+        return false;
+    }
+    let (ht, hf) = (median_height(target), median_height(fragment));
+    if !(ht > 0.0 && hf > 0.0) || ht > 2.0 * hf || hf > 2.0 * ht {
+        return false;
+    }
+    let centre = fragment.path.iter().map(|p| p.position).sum::<Vector3<f64>>() / fragment.path.len() as f64;
+    let (first, last) = (target.path[0], target.path[target.path.len() - 1]);
+    let aside = (0.5 * target.width_mm).max(1.0);
+    let cos30 = 30f64.to_radians().cos();
+    [(first.position, -first.tangent), (last.position, last.tangent)].iter().any(|&(end, out)| {
+        let gap = centre - end;
+        let len = gap.norm();
+        let lateral = (gap - out * gap.dot(&out)).norm();
+        len <= MERGE_GAP_MM && gap.dot(&out) >= cos30 * len && lateral <= aside
+    })
+}
+
+/// The median excess height (mm) of a target's path points.
+fn median_height(t: &MachiningTarget) -> f64 {
+    let mut h: Vec<f64> = t.path.iter().map(|p| p.excess_mm).collect();
+    h.sort_by(f64::total_cmp);
+    h.get(h.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// Reclassifies the mixed pixels among the extra-material points of `diff` as

@@ -10,8 +10,8 @@
 //!   (≥ 80% of the window's highest excess, spikes more than 20 % above its third highest left out) are averaged — the crest line, not the bead's
 //!   hollow centroid — and that mean snapped along the surface normal to the window point
 //!   least offset across it; the height reported is the mean of the three highest points within 1 mm of it.
-//!   End stations lower than half the median station height (on a rounded end, past the
-//!   crest) are dropped.
+//!   Stations lower than half the median station height (on a rounded end past the crest,
+//!   or beside a gap in the data where only a flank's toe is left) are dropped.
 //!
 //! Every point carries the sample surface's normal under it (in the scan frame, toward the
 //! scanner: the surface the tool restores; a PCA normal of a bead's crest tilts with its
@@ -162,14 +162,14 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         }
     }
     // The rounded ends of a bead run down to its toes: the path follows them down to half
-    // the bead's height (the median station height), no further.
+    // the bead's height (the median station height), no further. Inside the bead, a station
+    // that low stands beside a gap in the data (a dropout patch took the crest, a flank's toe
+    // is left): the path goes on from its neighbours.
     if matches!(mode, PathMode::Refined { .. }) && picks.len() > 2 {
         let mut heights: Vec<f64> = picks.iter().map(|p| p.1).collect();
         heights.sort_by(f64::total_cmp);
         let half = 0.5 * heights[heights.len() / 2];
-        let first = picks.iter().position(|p| p.1 >= half).unwrap_or(0);
-        let last = picks.iter().rposition(|p| p.1 >= half).unwrap_or(picks.len() - 1);
-        picks = picks[first..=last].to_vec();
+        picks.retain(|p| p.1 >= half);
     }
     // Path order: along the box's longest side (already), tangents by central differences.
     let pos: Vec<Vector3<f64>> = picks.iter().map(|&(i, _)| t.points[i]).collect();
