@@ -332,6 +332,18 @@ fn a_veil_of_mixed_pixels_along_a_step_is_no_target() {
     }
 }
 
+/// Removes every scan point within `radius_mm` of `centre` (a specular spot), with its truth.
+fn cut_spot(scene: &mut Scene, centre: Vector3<f64>, radius_mm: f64) {
+    let keep: Vec<bool> =
+        scene.scan.points.iter().map(|p| (Vector3::from(p.map(f64::from)) - centre).norm() > radius_mm).collect();
+    let mut k = keep.iter();
+    scene.scan.points.retain(|_| *k.next().unwrap());
+    let mut k = keep.iter();
+    scene.kinds.retain(|_| *k.next().unwrap());
+    let mut k = keep.iter();
+    scene.excess_mm.retain(|_| *k.next().unwrap());
+}
+
 /// A specular spot 5 mm across on the middle of a bead leaves no data there: the two ends of
 /// the bead are still one target, whose path runs on the crest on both sides of the gap.
 #[test]
@@ -340,16 +352,9 @@ fn a_bead_cut_by_a_dropout_is_one_target() {
     for seed in [61u64, 62, 63] {
         let spec = RidgeSpec { height_mm: 1.2, width_mm: 2.5, length_mm: 50.0, ..RidgeSpec::default() };
         let mut scene = generate(&builtin_part(), &SceneParams { ridges: vec![spec], ..SceneParams::with_seed(seed) });
-        let crest = &scene.ridges[0].crest;
+        let crest = scene.ridges[0].crest.clone();
         let middle = Vector3::from(crest[crest.len() / 2]);
-        let keep: Vec<bool> =
-            scene.scan.points.iter().map(|p| (Vector3::from(p.map(f64::from)) - middle).norm() > 2.5).collect();
-        let mut k = keep.iter();
-        scene.scan.points.retain(|_| *k.next().unwrap());
-        let mut k = keep.iter();
-        scene.kinds.retain(|_| *k.next().unwrap());
-        let mut k = keep.iter();
-        scene.excess_mm.retain(|_| *k.next().unwrap());
+        cut_spot(&mut scene, middle, 2.5);
         let Some(r) = run(&scene) else { continue };
         accepted += 1;
         assert_eq!(r.targets.len(), 1, "seed {seed}: one target for the bead, {} found", r.targets.len());
@@ -382,15 +387,7 @@ fn the_piece_of_a_bead_beyond_a_dropout_near_its_end_is_followed() {
         let end = arc[arc.len() - 1];
         let at = |s: f64| crest[arc.iter().position(|&a| a >= s).unwrap_or(crest.len() - 1)];
         // A spot 5 mm across whose edge lies 2 mm before the bead's end.
-        let spot = at(end - 4.5);
-        let keep: Vec<bool> =
-            scene.scan.points.iter().map(|p| (Vector3::from(p.map(f64::from)) - spot).norm() > 2.5).collect();
-        let mut k = keep.iter();
-        scene.scan.points.retain(|_| *k.next().unwrap());
-        let mut k = keep.iter();
-        scene.kinds.retain(|_| *k.next().unwrap());
-        let mut k = keep.iter();
-        scene.excess_mm.retain(|_| *k.next().unwrap());
+        cut_spot(&mut scene, at(end - 4.5), 2.5);
         let Some(r) = run(&scene) else { continue };
         accepted += 1;
         assert_eq!(r.targets.len(), 1, "seed {seed}: one target for the bead, {} found", r.targets.len());
