@@ -14,9 +14,11 @@
 //! scanner (a return the scanner cannot have measured on that face: mixed pixels along a
 //! silhouette) is outside the sample's support and ignored.
 //!
-//! A CAD sample ([`SampleModel::from_mesh`]) keeps its triangles: there the height of a point
-//! inside the support is its exact signed distance to the nearest triangle
-//! ([`crate::mesh::MeshSurface`]), not a tangent plane's.
+//! A CAD sample ([`SampleModel::from_mesh`]) keeps its triangles: there no sample point is
+//! searched; each scan point's nearest triangle is found exactly
+//! ([`crate::mesh::MeshSurface`]), the same support tests are made against that triangle (its
+//! plane for the lateral offset, its normal for the facing), and the height is the exact
+//! signed distance to it, not a tangent plane's.
 
 use rayon::prelude::*;
 
@@ -24,6 +26,7 @@ use crate::cloud::plane::Plane;
 use crate::cloud::{Bucketed, FastMap};
 use crate::math::dist2;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
+use crate::mesh::{CellCache, MeshSurface};
 use crate::registration::SampleModel;
 
 /// Chebyshev radius (fine cells) of the block searched for a sample point whose own tangent
@@ -80,8 +83,9 @@ pub struct Difference {
     pub height_mm: Vec<f32>,
     /// Class of every scan point.
     pub class: Vec<PointClass>,
-    /// Index (in the model's fine level) of every scan point's nearest sample point, or
-    /// `u32::MAX` for points outside the support.
+    /// Index (in the model's fine level) of every scan point's nearest sample point (for a
+    /// CAD sample: the fine point nearest its nearest triangle), or `u32::MAX` for points
+    /// outside the support.
     pub nearest: Vec<u32>,
     /// Indices of the extra-material points, ascending.
     pub extra: Vec<usize>,
@@ -123,7 +127,8 @@ pub fn difference(
     // Which sample points face the scanner, once per call (the sample is far smaller than a
     // dense scan, and each scan point asks about several sample points).
     let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(params.viewpoint));
-    let facing: Vec<bool> = if params.min_facing_cos <= -1.0 || normals.len() != sample.len() {
+    let facing: Vec<bool> = if params.min_facing_cos <= -1.0 || normals.len() != sample.len() || model.surface.is_some()
+    {
         Vec::new()
     } else {
         sample
@@ -157,6 +162,26 @@ pub fn difference(
         } else {
             by_height(d)
         }
+    };
+    // A CAD sample: the nearest triangle, exactly, from the cell's list (no nearest sample
+    // point is searched), then the same support tests against the triangle — its plane for
+    // the lateral offset (nonzero only beyond an open mesh's border or a corner), its normal
+    // for the facing — and the signed distance as the height. The point's sample point is
+    // its triangle's anchor.
+    let on_mesh = |surface: &MeshSurface, q: &[f32; 3], cache: &mut CellCache| -> Option<(u32, f32, PointClass)> {
+        let sd = surface.signed_distance_within(*q, reach as f32, cache)?;
+        let n = to_vec(&surface.normal(sd.triangle));
+        let foot = to_point(&sd.foot);
+        let off = to_point(q) - foot;
+        let along = n.dot(&off);
+        let to_eye = eye - foot;
+        let faces = params.min_facing_cos <= -1.0 || n.dot(&to_eye) > params.min_facing_cos * to_eye.norm();
+        let s = surface.anchor(sd.triangle);
+        if off.norm_squared() - along * along > margin2 || !faces {
+            return Some((s, 0.0, PointClass::Outside));
+        }
+        let (h, c) = by_height(f64::from(sd.distance_mm));
+        Some((s, h, c))
     };
     // Scan points come in any order (the synthetic ones shuffled), and a nearest search in
     // random order misses the cache on every lookup. So the work is done bucket by bucket:
@@ -196,8 +221,15 @@ pub fn difference(
             let mut out = Vec::new();
             let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
             let mut arena: Vec<u32> = Vec::new();
+            let mut cell_cache = CellCache::default();
             for ch in &chunks {
                 for &(i, ref q) in ch.bucket(b) {
+                    if let Some(surface) = &model.surface {
+                        if let Some((s, h, c)) = on_mesh(surface, q, &mut cell_cache) {
+                            out.push((i, s, h, c));
+                        }
+                        continue;
+                    }
                     let cands = match grid.key_of(q) {
                         Some(key) => {
                             let (s, e) = *blocks.entry(key).or_insert_with(|| {
@@ -227,16 +259,6 @@ pub fn difference(
                     };
                     if let Some((s, dist)) = found {
                         let (mut h, mut c) = classify(q, s);
-                        // A mesh sample: the height is the exact signed distance to its
-                        // triangles (the sample point settled only the support), from the
-                        // sample point's list of nearby triangles.
-                        if let Some(surface) = model.surface.as_ref().filter(|_| c != PointClass::Outside) {
-                            if let Some(sd) = surface.signed_distance_near(*q, s, dist as f32) {
-                                (h, c) = by_height(f64::from(sd.distance_mm));
-                            }
-                            out.push((i, s as u32, h, c));
-                            continue;
-                        }
                         // Near a sharp edge the nearest sample point can lie on the other
                         // face, whose tangent plane puts a point of this face up to
                         // ~spacing · sin(dihedral) above or below it (and a voxel straddling

@@ -5,42 +5,91 @@
 //! also keeps the angle-weighted pseudo-normals of edges and vertices, which give the side of
 //! a point whose foot lies on an edge or a corner (Bærentzen & Aanæs, *IEEE TVCG* 2005).
 //! Walking the tree for every point of a dense scan costs several times the point-cloud
-//! difference, so [`MeshSurface::with_hints`] also lists, per fine sample point, the
-//! triangles near it: a scan point on the surface is answered from its nearest sample
-//! point's list, exactly, and the tree only answers the rest (BENCHMARKS.md).
-//! Everything else in grindvis sees plain arrays.
+//! difference, so [`MeshSurface::with_cells`] also lists, per cell of a grid over the
+//! surface, the triangles near the cell: a scan point on the surface is answered from its
+//! own cell's list, exactly, with one hash lookup and no nearest-point search, and the tree
+//! only answers the rest (BENCHMARKS.md). Everything else in grindvis sees plain arrays.
 
-use parry3d::bounding_volume::Aabb;
 use parry3d::math::Vector;
-use parry3d::query::{PointQuery, PointQueryWithLocation};
+use parry3d::query::PointQueryWithLocation;
 use parry3d::shape::{TriMesh as ParryMesh, TriMeshFlags, TrianglePointLocation};
 use rayon::prelude::*;
 
 use super::TriMesh;
+use crate::cloud::FastMap;
 
 /// A mesh prepared for point queries: the triangles (f32, mm) in a BVH with their
-/// pseudo-normals.
+/// pseudo-normals, and the triangle lists of the cells the surface passes through.
 pub struct MeshSurface {
     mesh: ParryMesh,
     normals: Vec<[f32; 3]>,
-    /// The triangles within `hint_radius` of each point given to
-    /// [`MeshSurface::with_hints`], as ranges of `hint_triangles` (`u32::MAX` as the start:
-    /// too many to list).
-    hint_ranges: Vec<(u32, u32)>,
-    /// `(distance to the hint point, triangle)`, nearest first within each range.
-    hint_triangles: Vec<(f32, u32)>,
-    hint_radius: f32,
     /// Per triangle: corner `a` and the edges `b − a`, `c − a` (mm), for the list walk.
     corners: Vec<[Vector; 3]>,
+    cells: CellLists,
+    /// Per triangle: a caller's point index near it ([`MeshSurface::with_anchors`]).
+    anchors: Vec<u32>,
 }
 
-/// Most triangles listed for one hint point; a point near more (a very fine mesh) is
+/// The triangles within `radius` of the center of each listed cell (cubes of edge `cell`
+/// from `origin`), nearest first.
+#[derive(Default)]
+struct CellLists {
+    origin: [f32; 3],
+    inv: f32,
+    cell: f32,
+    radius: f32,
+    /// Packed cell key → range of `entries` (`u32::MAX` as the start: too many to list).
+    map: FastMap<u64, (u32, u32)>,
+    /// `(distance to the cell's center, triangle)`.
+    entries: Vec<(f32, u32)>,
+}
+
+/// The cell lists a run of queries has looked up (see
+/// [`MeshSurface::signed_distance_within`]); start one per region of queries.
+#[derive(Default)]
+pub struct CellCache(FastMap<u64, (u32, u32)>);
+
+/// Bits per axis of a packed cell key.
+const KEY_BITS: u32 = 21;
+
+impl CellLists {
+    /// Integer coordinates of the cell holding `p`, `None` outside the keyable range.
+    #[inline]
+    fn key(&self, p: &[f32; 3]) -> Option<u64> {
+        let mut key = 0u64;
+        for (v, o) in p.iter().zip(self.origin) {
+            let c = ((v - o) * self.inv).floor();
+            if !(c >= 0.0 && c < (1u32 << KEY_BITS) as f32) {
+                return None;
+            }
+            key = (key << KEY_BITS) | c as u64;
+        }
+        Some(key)
+    }
+
+    /// Center (mm) of the cell with `key`.
+    #[inline]
+    fn center(&self, key: u64) -> Vector {
+        let mask = (1u64 << KEY_BITS) - 1;
+        let c = |k: usize| ((key >> ((2 - k as u32) * KEY_BITS)) & mask) as f32;
+        Vector::new(
+            (c(0) + 0.5) * self.cell + self.origin[0],
+            (c(1) + 0.5) * self.cell + self.origin[1],
+            (c(2) + 0.5) * self.cell + self.origin[2],
+        )
+    }
+}
+
+/// Most triangles listed for one cell; a point in a cell near more (a very fine mesh) is
 /// answered by the BVH.
-const MAX_HINT_TRIANGLES: usize = 64;
+const MAX_CELL_TRIANGLES: usize = 64;
 
 impl std::fmt::Debug for MeshSurface {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("MeshSurface").field("triangles", &self.normals.len()).finish()
+        f.debug_struct("MeshSurface")
+            .field("triangles", &self.normals.len())
+            .field("cells", &self.cells.map.len())
+            .finish()
     }
 }
 
@@ -71,78 +120,195 @@ impl MeshSurface {
         let normals = (0..mesh.triangles.len()).map(|t| mesh.face_normal(t).map(|c| c as f32)).collect();
         let mesh = ParryMesh::with_flags(vertices, mesh.triangles.clone(), TriMeshFlags::ORIENTED).ok()?;
         let corners = mesh.triangles().map(|tri| [tri.a, tri.b - tri.a, tri.c - tri.a]).collect();
-        Some(Self { mesh, normals, hint_ranges: Vec::new(), hint_triangles: Vec::new(), hint_radius: 0.0, corners })
+        Some(Self { mesh, normals, corners, cells: CellLists::default(), anchors: Vec::new() })
     }
 
-    /// Lists, for each of `points` (mm, mesh frame: a model's fine level), the triangles
-    /// within `radius_mm` of it, for [`MeshSurface::signed_distance_near`]. Parallel; 8 bytes
-    /// per listed triangle, at most 64 per point (`MAX_HINT_TRIANGLES`).
-    pub fn with_hints(mut self, points: &[[f32; 3]], radius_mm: f64) -> Self {
-        let r = radius_mm as f32;
-        let lists: Vec<Option<Vec<(f32, u32)>>> = points
-            .par_iter()
-            .map(|p| {
-                let q = Vector::new(p[0], p[1], p[2]);
-                let aabb = Aabb::new(q - Vector::splat(r), q + Vector::splat(r));
-                let mut near: Vec<(f32, u32)> = self
-                    .mesh
-                    .bvh()
-                    .intersect_aabb(&aabb)
-                    .map(|t| (self.mesh.triangle(t).distance_to_local_point(q, false), t))
-                    .filter(|&(d, _)| d <= r)
-                    .collect();
-                near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                (near.len() <= MAX_HINT_TRIANGLES).then_some(near)
+    /// Lists, for every cell of edge `cell_mm` whose center lies within
+    /// `margin_mm + ½√3·cell_mm` of the surface, the triangles within that radius of the
+    /// center, for [`MeshSurface::signed_distance_within`]: every point within `margin_mm`
+    /// of the surface finds its cell listed, and the list holds its nearest triangle. Built
+    /// from the triangles (each tests the cells around it), so no part of the surface is
+    /// missed however finely it is meshed. Parallel and deterministic; 8 bytes per listed
+    /// triangle, at most 64 per cell (`MAX_CELL_TRIANGLES`; a cell near more is answered by
+    /// the BVH).
+    pub fn with_cells(mut self, cell_mm: f64, margin_mm: f64) -> Self {
+        let cell = cell_mm as f32;
+        let radius = margin_mm as f32 + 0.5 * 3f32.sqrt() * cell;
+        let lo = self.corners.iter().fold([f32::INFINITY; 3], |lo, [a, ab, ac]| {
+            let (b, c) = (*a + *ab, *a + *ac);
+            [0, 1, 2].map(|k| lo[k].min(a[k]).min(b[k]).min(c[k]))
+        });
+        if !lo.iter().all(|v| v.is_finite()) || cell.is_nan() || cell <= 0.0 {
+            return self;
+        }
+        let mut cells =
+            CellLists { origin: lo.map(|v| v - radius - cell), inv: 1.0 / cell, cell, radius, ..CellLists::default() };
+        // (cell, distance of its center to the triangle, triangle) for every cell within
+        // reach of every triangle.
+        // (cell, (distance of its center to the triangle as f32 bits, triangle)) for every
+        // cell within reach of every triangle; distances are non-negative, so their bits sort
+        // as the values do.
+        let per_chunk: Vec<Vec<(u64, u64)>> = (0..self.corners.len() as u32)
+            .collect::<Vec<_>>()
+            .par_chunks(2048)
+            .map(|ts| {
+                let mut out = Vec::new();
+                for &t in ts {
+                    self.cells_near_triangle(&cells, t, &mut out);
+                }
+                out
             })
             .collect();
-        self.hint_ranges = Vec::with_capacity(points.len());
-        self.hint_triangles.clear();
-        for list in lists {
-            match list {
-                Some(l) => {
-                    let start = self.hint_triangles.len() as u32;
-                    self.hint_triangles.extend_from_slice(&l);
-                    self.hint_ranges.push((start, self.hint_triangles.len() as u32));
-                }
-                None => self.hint_ranges.push((u32::MAX, 0)),
-            }
+        let mut near: Vec<(u64, u64)> = Vec::with_capacity(per_chunk.iter().map(Vec::len).sum());
+        for chunk in per_chunk {
+            near.extend_from_slice(&chunk);
         }
-        self.hint_radius = r;
+        near.par_sort_unstable();
+        let mut first = 0;
+        while first < near.len() {
+            let key = near[first].0;
+            let end = first + near[first..].iter().take_while(|e| e.0 == key).count();
+            let range = if end - first <= MAX_CELL_TRIANGLES {
+                let start = cells.entries.len() as u32;
+                cells
+                    .entries
+                    .extend(near[first..end].iter().map(|&(_, e)| (f32::from_bits((e >> 32) as u32), e as u32)));
+                (start, cells.entries.len() as u32)
+            } else {
+                (u32::MAX, 0)
+            };
+            cells.map.insert(key, range);
+            first = end;
+        }
+        cells.entries.shrink_to_fit();
+        self.cells = cells;
         self
     }
 
-    /// [`MeshSurface::signed_distance`] of `p`, which lies `near_mm` from the hinted point
-    /// `near` (an index into the points given to [`MeshSurface::with_hints`]). Every
-    /// triangle within `d` of `p` lies within `d + near_mm` of the hinted point, so when the
-    /// nearest listed triangle is at `d ≤ radius − near_mm` the list holds the answer and no
-    /// tree is walked — the case of every scan point on or near the surface. Otherwise (tall
-    /// material, no list) the BVH answers. Exact either way.
-    pub fn signed_distance_near(&self, p: [f32; 3], near: usize, near_mm: f32) -> Option<SurfaceDistance> {
-        let q = Vector::new(p[0], p[1], p[2]);
-        if let Some(&(start, end)) = self.hint_ranges.get(near).filter(|r| r.0 != u32::MAX) {
-            // Nearest to the hint point first: a triangle `D` from it is at least
-            // `D − near_mm` from `p`, so the walk stops once that exceeds the best found.
-            let mut best: Option<(f32, u32, Vector, TrianglePointLocation)> = None;
-            for &(from_hint, t) in &self.hint_triangles[start as usize..end as usize] {
-                if best.as_ref().is_some_and(|b| from_hint - near_mm > b.0) {
-                    break;
+    /// Appends to `out` every cell of `cells` whose center lies within its radius of
+    /// triangle `t`, as `(key, (distance bits << 32) | t)`. The cells are walked in columns
+    /// along the axis the triangle's normal is closest to, each column cut to the slab
+    /// within the radius of the triangle's plane, so few cells are tested in vain.
+    fn cells_near_triangle(&self, cells: &CellLists, t: u32, out: &mut Vec<(u64, u64)>) {
+        let [a, ab, ac] = self.corners[t as usize];
+        let (b, c) = (a + ab, a + ac);
+        let r = cells.radius;
+        let top = (1i64 << KEY_BITS) - 1;
+        let span = |k: usize| {
+            let (lo, hi) = (a[k].min(b[k]).min(c[k]) - r, a[k].max(b[k]).max(c[k]) + r);
+            let to = |v: f32| ((v - cells.origin[k]) * cells.inv).floor() as i64;
+            (to(lo).max(0), to(hi).min(top))
+        };
+        let spans = [span(0), span(1), span(2)];
+        let n = ab.cross(ac).normalize_or_zero();
+        // The column axis: the normal's largest component.
+        let w = if n.x.abs() >= n.y.abs() && n.x.abs() >= n.z.abs() {
+            0
+        } else if n.y.abs() >= n.z.abs() {
+            1
+        } else {
+            2
+        };
+        let (u, v) = ((w + 1) % 3, (w + 2) % 3);
+        let center = |i: i64, k: usize| (i as f32 + 0.5) * cells.cell + cells.origin[k];
+        for i in spans[u].0..=spans[u].1 {
+            for j in spans[v].0..=spans[v].1 {
+                let (mut lo, mut hi) = spans[w];
+                if n[w].abs() > 1e-3 {
+                    // n · (c − a) within ±r, solved for the column coordinate.
+                    let s = n[u] * (center(i, u) - a[u]) + n[v] * (center(j, v) - a[v]);
+                    let (z0, z1) = ((-r - s) / n[w] + a[w], (r - s) / n[w] + a[w]);
+                    let to = |z: f32| (z - cells.origin[w]) * cells.inv - 0.5;
+                    lo = lo.max(to(z0.min(z1)).ceil() as i64);
+                    hi = hi.min(to(z0.max(z1)).floor() as i64);
                 }
-                let (foot, loc) = self.closest_on_triangle(q, t);
-                let d = (q - foot).length();
-                if best.as_ref().is_none_or(|b| d < b.0) {
-                    best = Some((d, t, foot, loc));
+                for k in lo..=hi {
+                    let mut ijk = [0i64; 3];
+                    (ijk[u], ijk[v], ijk[w]) = (i, j, k);
+                    let p = Vector::new(center(ijk[0], 0), center(ijk[1], 1), center(ijk[2], 2));
+                    let d = (p - self.closest_on_triangle(p, t).0).length();
+                    if d <= r {
+                        let key = ((ijk[0] as u64) << (2 * KEY_BITS)) | ((ijk[1] as u64) << KEY_BITS) | ijk[2] as u64;
+                        out.push((key, (u64::from(d.to_bits()) << 32) | u64::from(t)));
+                    }
                 }
-            }
-            if let Some((d, t, foot, loc)) = best.filter(|b| b.0 + near_mm <= self.hint_radius) {
-                let inside = (q - foot).dot(self.pseudo_normal(t, loc)) <= 0.0;
-                return Some(SurfaceDistance {
-                    distance_mm: if inside { -d } else { d },
-                    foot: [foot.x, foot.y, foot.z],
-                    triangle: t,
-                });
             }
         }
-        self.signed_distance(p, f32::MAX)
+    }
+
+    /// Records, for every triangle, `anchor(centroid)`: an index of the caller's (the
+    /// model's fine point nearest the triangle), returned by [`MeshSurface::anchor`].
+    pub fn with_anchors(mut self, anchor: impl Fn(&[f32; 3]) -> u32 + Sync) -> Self {
+        self.anchors = self
+            .corners
+            .par_iter()
+            .map(|[a, ab, ac]| {
+                let c = *a + (*ab + *ac) / 3.0;
+                anchor(&[c.x, c.y, c.z])
+            })
+            .collect();
+        self
+    }
+
+    /// The anchor of triangle `t` ([`MeshSurface::with_anchors`]), `u32::MAX` when none was
+    /// recorded.
+    pub fn anchor(&self, t: u32) -> u32 {
+        self.anchors.get(t as usize).copied().unwrap_or(u32::MAX)
+    }
+
+    /// [`MeshSurface::signed_distance`] of `p` from the list of the cell holding it. Every
+    /// triangle within `d` of `p` lies within `d + |p − c|` of the cell's center `c`, so when
+    /// the nearest listed triangle is at `d ≤ radius − |p − c|` the list holds the answer
+    /// and no tree is walked — the case of every scan point on or near the surface. `None`
+    /// when the list cannot vouch for its answer (tall material, no list).
+    fn in_cell(&self, p: &[f32; 3], cache: &mut CellCache) -> Option<SurfaceDistance> {
+        let cells = &self.cells;
+        let key = cells.key(p)?;
+        let (start, end) = *cache.0.entry(key).or_insert_with(|| cells.map.get(&key).copied().unwrap_or((u32::MAX, 0)));
+        if start == u32::MAX {
+            return None;
+        }
+        let q = Vector::new(p[0], p[1], p[2]);
+        let near_mm = (q - cells.center(key)).length();
+        // Nearest to the center first: a triangle `D` from it is at least `D − near_mm` from
+        // `p`, so the walk stops once that exceeds the best found.
+        let mut best: Option<(f32, u32, Vector, TrianglePointLocation)> = None;
+        for &(from_center, t) in &cells.entries[start as usize..end as usize] {
+            if best.as_ref().is_some_and(|b| from_center - near_mm > b.0) {
+                break;
+            }
+            let (foot, loc) = self.closest_on_triangle(q, t);
+            let d = (q - foot).length();
+            if best.as_ref().is_none_or(|b| d < b.0) {
+                best = Some((d, t, foot, loc));
+            }
+        }
+        let (d, t, foot, loc) = best.filter(|b| b.0 + near_mm <= cells.radius)?;
+        let inside = (q - foot).dot(self.pseudo_normal(t, loc)) <= 0.0;
+        Some(SurfaceDistance { distance_mm: if inside { -d } else { d }, foot: [foot.x, foot.y, foot.z], triangle: t })
+    }
+
+    /// [`MeshSurface::signed_distance`] of `p` within `max_mm`, from its cell's list where
+    /// that list holds the answer ([`MeshSurface::with_cells`]), from the BVH otherwise.
+    /// Exact either way.
+    ///
+    /// `cache` keeps the cell lists already looked up: queries that come region by region
+    /// (as the difference cloud asks them) then find most of their cells in it.
+    pub fn signed_distance_within(&self, p: [f32; 3], max_mm: f32, cache: &mut CellCache) -> Option<SurfaceDistance> {
+        match self.in_cell(&p, cache) {
+            Some(sd) => (sd.distance_mm.abs() <= max_mm).then_some(sd),
+            None => self.signed_distance(p, max_mm),
+        }
+    }
+
+    /// Approximate heap size in bytes (triangles, BVH, pseudo-normals, cell lists).
+    pub fn heap_bytes(&self) -> usize {
+        // Per triangle: indices, corners, normal, BVH leaf and node, edge pseudo-normals,
+        // anchor; per vertex: position and pseudo-normal.
+        self.normals.len() * (12 + 36 + 12 + 64 + 36 + 4)
+            + self.mesh.vertices().len() * 24
+            + self.cells.entries.len() * 8
+            + self.cells.map.capacity() * 17
     }
 
     /// The closest point of triangle `t` to `q` and where it lies (vertex, edge or face,
@@ -190,7 +356,10 @@ impl MeshSurface {
     /// triangle `t`: the face's normal inside it, the angle-weighted pseudo-normal on an
     /// edge or a corner (as parry3d's own projection takes it).
     fn pseudo_normal(&self, t: u32, loc: TrianglePointLocation) -> Vector {
-        let face = || self.mesh.triangle(t).scaled_normal();
+        let face = || {
+            let n = self.normals[t as usize];
+            Vector::new(n[0], n[1], n[2])
+        };
         let Some(pn) = self.mesh.pseudo_normals() else { return face() };
         match loc {
             TrianglePointLocation::OnEdge(i, _) => {
@@ -258,25 +427,43 @@ mod tests {
         assert!(surface.signed_distance([f32::NAN, 0.0, 0.0], 10.0).is_none());
     }
 
-    /// The hinted search gives the same answer as the unbounded one, whichever point hints.
+    /// The cell lists give the same answer as the unbounded search, wherever the point is.
     #[test]
-    fn a_hint_bounds_the_search_without_changing_the_answer() {
+    fn cell_lists_bound_the_search_without_changing_the_answer() {
         let mut rng = crate::rng::Rng::new(5);
-        let hints: Vec<[f32; 3]> = (0..50).map(|_| [0, 1, 2].map(|_| rng.range(-12.0, 12.0) as f32)).collect();
-        let surface = MeshSurface::new(&TriMesh::cuboid([20.0, 10.0, 4.0])).unwrap().with_hints(&hints, 3.0);
-        let mut listed = 0;
+        let mesh = TriMesh::cuboid([20.0, 10.0, 4.0]);
+        let seeds: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                let t = rng.below(12);
+                let [a, b, c] = mesh.corners(t);
+                let (u, v) = (rng.uniform(), rng.uniform());
+                let (u, v) = if u + v > 1.0 { (1.0 - u, 1.0 - v) } else { (u, v) };
+                [0, 1, 2].map(|k| (a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k])) as f32)
+            })
+            .collect();
+        let surface = MeshSurface::new(&mesh).unwrap().with_cells(1.0, 0.5);
+        let (mut listed, mut near, mut cache) = (0, 0, CellCache::default());
         for _ in 0..4000 {
-            let near = rng.below(hints.len());
-            // Near the hint point (often within the radius, so the list answers).
-            let p = [0, 1, 2].map(|k| hints[near][k] + rng.range(-2.0, 2.0) as f32);
-            let h = hints[near];
-            let near_mm = ((p[0] - h[0]).powi(2) + (p[1] - h[1]).powi(2) + (p[2] - h[2]).powi(2)).sqrt();
+            // Near the surface (often within the lists' reach) and farther off.
+            let s = seeds[rng.below(seeds.len())];
+            let spread = if rng.uniform() < 0.8 { 0.5 } else { 4.0 };
+            let p = s.map(|c| c + rng.range(-spread, spread) as f32);
             let a = surface.signed_distance(p, f32::MAX).unwrap();
-            let b = surface.signed_distance_near(p, near, near_mm).unwrap();
+            let b = surface.signed_distance_within(p, f32::MAX, &mut cache).unwrap();
             assert!((a.distance_mm - b.distance_mm).abs() < 1e-5, "{p:?}: {a:?} vs {b:?}");
-            listed += usize::from(a.distance_mm.abs() + near_mm <= 3.0);
+            assert!((0..3).all(|k| (a.foot[k] - b.foot[k]).abs() < 1e-4), "{p:?}: {a:?} vs {b:?}");
+            // Within the margin of the surface, the lists always answer.
+            let from_list = surface.in_cell(&p, &mut cache);
+            if a.distance_mm.abs() <= 0.5 {
+                assert!(from_list.is_some(), "{p:?} {a:?}");
+                near += 1;
+            }
+            listed += usize::from(from_list.is_some());
+            // Within a bound: the same, or nothing when the surface is farther.
+            let c = surface.signed_distance_within(p, 1.0, &mut CellCache::default());
+            assert_eq!(c.is_some(), a.distance_mm.abs() <= 1.0, "{p:?}: {a:?} vs {c:?}");
         }
-        assert!(listed > 200, "{listed} points answered by the lists");
+        assert!(near > 2000 && listed >= near, "{listed} answered by the lists, {near} near the surface");
         // The list walk's own point-triangle distance agrees with parry3d's in every region.
         for _ in 0..4000 {
             let q =

@@ -122,6 +122,7 @@ impl SampleModel {
             + self.features.len() * std::mem::size_of::<Fpfh>()
             + self.projected.len() * (std::mem::size_of::<[f32; PROJECTED_DIMS]>() + 16)
             + self.ppf.heap_bytes()
+            + self.surface.as_ref().map_or(0, MeshSurface::heap_bytes)
             + 4096
     }
 
@@ -235,10 +236,15 @@ impl SampleModel {
         let mut params = params.clone();
         params.voxel_mm = Some(voxel);
         let mut model = Self::build(&cloud, &params)?;
-        // Lists of the triangles within two fine voxels of each fine point: a scan point on
-        // the surface is answered from its nearest fine point's list.
-        let radius = HINT_VOXELS * model.scales.fine_voxel_mm;
-        model.surface = MeshSurface::new(mesh).map(|s| s.with_hints(&model.fine.cloud.points, radius));
+        // Lists of the triangles near each fine-voxel cell the surface passes through: a scan
+        // point on the surface is answered from its own cell's list. Each triangle is anchored
+        // to its nearest fine point, whose normal the target stage reads.
+        let fine = model.scales.fine_voxel_mm;
+        let grid = &model.fine.grid;
+        model.surface = MeshSurface::new(mesh).map(|s| {
+            s.with_cells(fine, CELL_LIST_MARGIN * fine)
+                .with_anchors(|c| grid.nearest(c).map_or(u32::MAX, |n| n.index as u32))
+        });
         Ok(model)
     }
 }
@@ -246,8 +252,10 @@ impl SampleModel {
 /// Most points [`SampleModel::from_mesh`] samples from a mesh (a larger part is sampled
 /// more coarsely).
 pub const MESH_SAMPLE_POINTS: usize = 2_000_000;
-/// Radius (fine voxels) of the triangle lists [`MeshSurface::with_hints`] keeps per fine point.
-const HINT_VOXELS: f64 = 2.0;
+/// Distance (fine voxels) from the surface within which [`MeshSurface::with_cells`] answers
+/// a point from its cell's list (cells one fine voxel wide); farther points (tall material)
+/// ask the BVH.
+const CELL_LIST_MARGIN: f64 = 0.5;
 /// Seed of the stratified mesh sampling.
 const MESH_SAMPLE_SEED: u64 = 0x3e54_cad0;
 
