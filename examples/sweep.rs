@@ -386,8 +386,8 @@ fn judge(
                     let pose =
                         rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
                     format!(
-                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4}, support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms]",
-                        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.support, q.runner_up_rmse_mm, q.runner_up_exclusive, q.runner_up_twin,
+                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4} (region {:.4}), support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms]",
+                        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.see_through_region, q.support, q.runner_up_rmse_mm, q.runner_up_exclusive, q.runner_up_twin,
                         symmetry_fits(model),
                         registration.timings.coarse_ms,
                         registration.timings.icp_ms,
@@ -614,13 +614,14 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3}, support {:.3}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3} (region {:.4}), support {:.3}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
         r.registration.quality.fitness,
         r.registration.quality.local_fitness,
         r.registration.quality.inlier_rmse_mm,
         r.registration.quality.noise_mm,
         r.registration.quality.see_through,
+        r.registration.quality.see_through_region,
         r.registration.quality.support,
         r.registration.quality.runner_up_exclusive,
         r.registration.quality.runner_up_twin,

@@ -189,9 +189,12 @@ fn bad_inputs_exit_non_zero_with_a_reason() {
     write_file(&other_scan, &other.scan).unwrap();
     let out = bin().args(["detect", "--sample"]).arg(&sample).arg("--scan").arg(&other_scan).output().unwrap();
     assert_eq!(out.status.code(), Some(3), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    // A registration refusal, whichever of the gate's tests failed first.
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("unreliable")
-            || String::from_utf8_lossy(&out.stderr).contains("ambiguous")
+        err.contains("registration")
+            && ["unreliable", "ambiguous", "contradicts the scan"].iter().any(|w| err.contains(w)),
+        "{err}"
     );
     assert!(out.stdout.is_empty(), "a refused detect must print no response");
     std::fs::remove_dir_all(&dir).ok();

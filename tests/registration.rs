@@ -2,9 +2,14 @@
 //! curved parts sampled independently for sample and scan, a raised ridge, 0.03 mm noise,
 //! a partial view, ~1% outliers, the part in a random pose (rotation up to 180°).
 
-use grindvis_core::math::{rms_between, Iso3};
-use grindvis_core::registration::{register, CoarseMethod, IcpMethod, Registration, RegistrationParams, SampleModel};
-use grindvis_synth::{builtin_part, generate, read_stl, Scene, SceneParams, TriMesh};
+use grindvis_core::cloud::KdIndex;
+use grindvis_core::math::{rms_between, to_f32, to_point, Iso3};
+use grindvis_core::registration::{
+    register, CoarseMethod, GateFailure, IcpMethod, Registration, RegistrationParams, SampleModel,
+};
+use grindvis_synth::{
+    boss_box, builtin_part, generate, read_stl, PointKind, ScannerModel, Scene, SceneParams, TriMesh,
+};
 
 fn mesh(name: &str, longest_mm: f64) -> TriMesh {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name);
@@ -158,6 +163,41 @@ fn gate_refuses_a_scan_of_another_part() {
         "gate passed a registration to the wrong part: {:?}",
         reg.quality
     );
+}
+
+/// The boxed part's model against a scan of another part on a table with a plain fixture
+/// block beside it: the model fits the block's faces, and only its boss, which the block
+/// lacks, shows the pose is wrong — the scanner looks straight through it. Few scan points
+/// lie behind the sample (the block's top where the boss should stand), so the share of
+/// points behind passes; the seen-through region does not.
+#[test]
+fn a_sample_set_on_a_fixture_block_that_lacks_its_boss_is_refused() {
+    let params = RegistrationParams::default();
+    let sample = generate(&boss_box(false).mesh, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() });
+    let model = SampleModel::build(&sample.sample, &params).unwrap();
+    let scanner = Some(ScannerModel { fixture: true, ..ScannerModel::default() });
+    let scene = generate(
+        &builtin_part(),
+        &SceneParams { seed: 12, spacing_mm: 0.18, table: true, scanner, ..SceneParams::default() },
+    );
+    let reg = register(&model, &scene.scan, &params).unwrap();
+    // Where the pose put the box: on the fixture block.
+    let placed: Vec<[f32; 3]> =
+        model.fine.cloud.points.iter().map(|p| to_f32(&reg.scan_from_sample.transform_point(&to_point(p)))).collect();
+    let kd = KdIndex::new(&placed);
+    let (mut on_block, mut on_any) = (0, 0);
+    for (q, kind) in scene.scan.points.iter().zip(&scene.kinds) {
+        if kd.nearest(q).is_some_and(|n| n.distance < 0.3) {
+            on_any += 1;
+            on_block += usize::from(*kind == PointKind::Clutter);
+        }
+    }
+    assert!(on_block > 50_000 && on_block * 100 > 99 * on_any, "{on_block} of {on_any} on the block");
+    assert!(reg.quality.see_through < params.gate.max_see_through, "{:?}", reg.quality);
+    match params.gate.check(&reg.quality) {
+        Err(GateFailure::SeesThroughRegion { share, max }) => assert!(share > 2.0 * max, "{share} vs {max}"),
+        other => panic!("expected the seen-through region to refuse: {other:?} ({:?})", reg.quality),
+    }
 }
 
 #[test]

@@ -196,7 +196,9 @@ pub fn register(
         )
     };
     let contradicts = |v: &visibility::SeeThrough| {
-        v.fraction() > params.gate.max_see_through || v.support() < params.gate.min_support
+        v.fraction() > params.gate.max_see_through
+            || v.hole() > params.gate.max_see_through_region
+            || v.support() < params.gate.min_support
     };
     // Would the gate refuse a pose with this view and quality on its own?
     let weak = |v: &visibility::SeeThrough, q: &quality::Quality| {
@@ -465,6 +467,7 @@ pub fn register(
     let view = chosen_view;
     quality.see_through = view.fraction();
     quality.support = view.support();
+    quality.see_through_region = view.hole();
     quality.support_plane = feats.support_points as f64 / feats.scene().len().max(1) as f64;
     // The noise floor of single measurements, as the difference stage judges them (the fine
     // level averages points per voxel and would understate it): an even subset of the scan.

@@ -48,6 +48,10 @@ pub struct Quality {
     /// Share of the registered sample's visible surface (angular bins, see `visibility`) the
     /// scan covers. 1 when not measured.
     pub support: f64,
+    /// Share of the registered sample's visible surface in its largest connected region that
+    /// the scan sees straight through (points only behind it; see `visibility`). 0 when not
+    /// measured.
+    pub see_through_region: f64,
     /// Noise floor of the fit (mm): a robust σ (1.4826 × the median absolute point-to-plane
     /// residual) of the inliers among single scan points, so that weld-bead flanks and mixed
     /// pixels within the inlier distance do not inflate it as they do the RMSE. (Heights are
@@ -166,6 +170,7 @@ pub fn measure(
         runner_up_exclusive: None,
         runner_up_twin: None,
         see_through: 0.0,
+        see_through_region: 0.0,
         support: 1.0,
         noise_mm: 0.0,
         support_plane: 0.0,
@@ -296,6 +301,14 @@ pub struct QualityGate {
     /// 0.03, and wrong ones 0.16–1.0 — one, 68 mm off at fitness 0.433, measured 0.996
     /// and had passed every other test.
     pub max_see_through: f64,
+    /// Refuse when a connected region of more than this share of the registered sample's
+    /// visible surface is seen straight through ([`Quality::see_through_region`]): a feature
+    /// of the sample the scanned object lacks. Default 0.01: over the sweep
+    /// (`examples/sweep.rs -- 24 1000`) the 288 right poses measured at most 0.0022; the boxed
+    /// part set on a plain fixture block, every other test passed, 0.047 (its boss), and an
+    /// octagonal pocket's pose 156 mm off, which a limit of 0.03 let through once a rival
+    /// beyond it no longer made the view ambiguous, 0.026.
+    pub max_see_through_region: f64,
     /// Refuse when the scan covers less than this share of the registered sample's visible
     /// surface ([`Quality::support`]). Default 0.55: over 78 random scenes
     /// (`examples/sweep.rs -- 6 1000`, clutter, crops of 10–30 % and dropout included) right
@@ -337,6 +350,7 @@ impl Default for QualityGate {
             min_inliers: 200,
             ambiguity_margin: 0.05,
             max_see_through: 0.2,
+            max_see_through_region: 0.01,
             min_support: 0.55,
         }
     }
@@ -388,6 +402,15 @@ pub enum GateFailure {
         /// Allowed fraction.
         max: f64,
     },
+    /// A connected region of the registered sample's visible surface is seen through: a
+    /// feature of the sample the scanned object lacks.
+    #[error("registration contradicts the scan: the scanner looked straight through {:.1} % of the registered sample's visible surface in one piece (at most {:.1} % allowed), measuring only points behind it; a feature of the sample is missing from the scanned object — is this the right workpiece?", share * 100.0, max * 100.0)]
+    SeesThroughRegion {
+        /// Measured share of the visible surface.
+        share: f64,
+        /// Allowed share.
+        max: f64,
+    },
     /// Most of the registered sample's visible surface has no scan points: the sample set on
     /// something else (a fixture, the table), or the part hidden.
     #[error("registration contradicts the scan: only {:.0} % of the registered sample's visible surface has scan points (at least {:.0} % expected); the pose is wrong — set on a fixture or the table? — or the part is hidden: is this the right workpiece, and is it in view?", support * 100.0, min * 100.0)]
@@ -430,6 +453,12 @@ impl QualityGate {
         }
         if q.see_through > self.max_see_through {
             return Err(GateFailure::SeesThrough { fraction: q.see_through, max: self.max_see_through });
+        }
+        if q.see_through_region > self.max_see_through_region {
+            return Err(GateFailure::SeesThroughRegion {
+                share: q.see_through_region,
+                max: self.max_see_through_region,
+            });
         }
         if q.support.is_nan() || q.support < self.min_support {
             return Err(GateFailure::Unsupported { support: q.support, min: self.min_support });
@@ -489,6 +518,7 @@ mod tests {
             runner_up_exclusive: None,
             runner_up_twin: None,
             see_through: 0.0,
+            see_through_region: 0.0,
             support: 1.0,
             local_fitness: 0.0,
             noise_mm: 0.0,

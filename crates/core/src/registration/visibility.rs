@@ -30,6 +30,14 @@ pub struct SeeThrough {
     /// scanner should have seen and did not (a wrong pose set on clutter leaves most of the
     /// sample in empty space; a right one only the cropped or dropped-out part of the view).
     pub empty_bins: usize,
+    /// Bins of the largest 8-connected region of the sample's visible surface (bins whose
+    /// 8 neighbours hold surface too) where the scan holds points behind the surface and none
+    /// at or in front of it: surface the scanner looked straight through. A dropout leaves
+    /// bins empty, not seen through, and a pit is shallower than the tolerance; a feature of
+    /// the sample that the scanned object lacks (a boss on a fixture block that matches the
+    /// rest of a box) is seen through as one piece, however small a share of the scan points
+    /// lies behind it.
+    pub largest_hole_bins: usize,
 }
 
 impl SeeThrough {
@@ -40,6 +48,16 @@ impl SeeThrough {
             1.0
         } else {
             1.0 - self.empty_bins as f64 / self.surface_bins as f64
+        }
+    }
+
+    /// [`SeeThrough::largest_hole_bins`] over the visible surface bins (0 when nothing was
+    /// rendered).
+    pub fn hole(&self) -> f64 {
+        if self.surface_bins == 0 {
+            0.0
+        } else {
+            self.largest_hole_bins as f64 / self.surface_bins as f64
         }
     }
 
@@ -149,6 +167,7 @@ pub fn see_through(
     let surface_bins = near.keys().filter(|&&k| in_view(unkey(k))).count();
     let mut out = SeeThrough { surface_bins, ..SeeThrough::default() };
     let mut seen: FastMap<u64, ()> = FastMap::default();
+    let mut behind_bins: FastMap<u64, ()> = FastMap::default();
     'points: for q in scan {
         let d = to_point(q) - vp;
         if d.z <= 0.0 {
@@ -170,9 +189,38 @@ pub fn see_through(
         out.judged += 1;
         if d.norm() > farthest + tolerance_mm {
             out.behind += 1;
+            if in_view((i, j)) {
+                behind_bins.insert(key(i, j), ());
+            }
         }
     }
     out.empty_bins = out.surface_bins.saturating_sub(seen.len());
+    // Bins seen through, then their largest connected region (keys sorted: the same
+    // answer whatever the map's order).
+    let mut holes: Vec<u64> = behind_bins.keys().filter(|k| !seen.contains_key(k)).copied().collect();
+    holes.sort_unstable();
+    let mut unvisited: FastMap<u64, ()> = holes.iter().map(|&k| (k, ())).collect();
+    let mut stack = Vec::new();
+    for &start in &holes {
+        if unvisited.remove(&start).is_none() {
+            continue;
+        }
+        let mut size = 0;
+        stack.push(start);
+        while let Some(k) = stack.pop() {
+            size += 1;
+            let (i, j) = unkey(k);
+            for di in -1..=1 {
+                for dj in -1..=1 {
+                    let n = key(i + di, j + dj);
+                    if unvisited.remove(&n).is_some() {
+                        stack.push(n);
+                    }
+                }
+            }
+        }
+        out.largest_hole_bins = out.largest_hole_bins.max(size);
+    }
     out
 }
 
@@ -209,5 +257,42 @@ mod tests {
         assert!(behind.fraction() > 0.99, "{behind:?}");
         let front = judge(380.0);
         assert_eq!(front.behind, 0, "{front:?}");
+    }
+
+    /// A plate with a disc standing 10 mm toward the scanner: a scan of the plate alone (the
+    /// disc missing) sees through the disc's surface in one piece, though few of its points
+    /// lie behind the sample; the full part's scan sees through nothing, nor does a scan with
+    /// a patch of dropout (no points there at all).
+    #[test]
+    fn a_missing_feature_is_seen_through_as_one_region_and_a_dropout_is_not() {
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        let disc = |x: f32, y: f32| x * x + y * y <= 64.0;
+        for i in 0..200 {
+            for j in 0..200 {
+                let (x, y) = (i as f32 * 0.3 - 30.0, j as f32 * 0.3 - 30.0);
+                pts.push([x, y, if disc(x, y) { -10.0 } else { 0.0 }]);
+                nrm.push([0.0, 0.0, -1.0]);
+            }
+        }
+        let model = SampleModel::build(&PointCloud::with_normals(pts, nrm), &RegistrationParams::default()).unwrap();
+        let pose = Iso3::translation(0.0, 0.0, 400.0);
+        let scan_of = |with_disc: bool, dropout: bool| -> Vec<[f32; 3]> {
+            (0..120)
+                .flat_map(|i| (0..120).map(move |j| (i as f32 * 0.5 - 30.0, j as f32 * 0.5 - 30.0)))
+                .filter(|&(x, y)| !(dropout && (x - 15.0).powi(2) + y * y <= 36.0))
+                .map(|(x, y)| [x, y, if with_disc && disc(x, y) { 390.0 } else { 400.0 }])
+                .collect()
+        };
+        let judge =
+            |scan: Vec<[f32; 3]>| see_through(&model, &scan, &FieldOfView::of(&scan, [0.0; 3]), &pose, 0.6, 2.0);
+        let missing = judge(scan_of(false, false));
+        // The disc is ~5 % of the plate's area; its bins are one region.
+        assert!(missing.hole() > 0.03 && missing.hole() < 0.07, "{missing:?}");
+        assert!(missing.fraction() < 0.1, "few points behind: {missing:?}");
+        let whole = judge(scan_of(true, false));
+        assert_eq!(whole.largest_hole_bins, 0, "{whole:?}");
+        let dropout = judge(scan_of(true, true));
+        assert_eq!(dropout.largest_hole_bins, 0, "{dropout:?}");
+        assert!(dropout.support() < whole.support(), "{dropout:?} vs {whole:?}");
     }
 }

@@ -83,6 +83,9 @@ pub fn detect_params(p: &proto::DetectParams, prefix: &str) -> Result<DetectPara
     if let Some(m) = fraction(&f("minSupport"), p.min_support)? {
         r.gate.min_support = m;
     }
+    if let Some(m) = fraction(&f("maxSeeThroughRegion"), p.max_see_through_region)? {
+        r.gate.max_see_through_region = m;
+    }
     if p.max_iterations != 0 {
         r.max_iterations = p.max_iterations as usize;
         r.sac_ia.iterations = p.max_iterations as usize;
@@ -170,6 +173,7 @@ pub fn registration(reg: &Registration) -> proto::Registration {
         noise_mm: reg.quality.noise_mm,
         support: reg.quality.support,
         see_through: reg.quality.see_through,
+        see_through_region: reg.quality.see_through_region,
         symmetric: reg.symmetries.iter().any(|s| s.is_exact()),
         symmetries: reg
             .symmetries
@@ -225,6 +229,7 @@ pub fn detect_response(r: &DetectResult, params: &DetectParams, load_ms: f64) ->
         max_rmse_mm: params.registration.gate.max_rmse_for(&reg.quality),
         max_see_through: params.registration.gate.max_see_through,
         min_support: params.registration.gate.min_support,
+        max_see_through_region: params.registration.gate.max_see_through_region,
         min_facing_cos: params.min_facing_cos,
         max_iterations: params.registration.max_iterations as u32,
         support_margin_mm: r.scales.support_margin_mm,
@@ -270,6 +275,10 @@ mod tests {
         assert_eq!(detect_params(&p, "").unwrap_err().field, "maxSeeThrough");
         let p = proto::DetectParams { max_see_through: 0.5, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap().registration.gate.max_see_through, 0.5);
+        let p = proto::DetectParams { max_see_through_region: 1.5, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap_err().field, "maxSeeThroughRegion");
+        let p = proto::DetectParams { max_see_through_region: 0.05, ..Default::default() };
+        assert_eq!(detect_params(&p, "").unwrap().registration.gate.max_see_through_region, 0.05);
         let p = proto::DetectParams { min_facing_cos: 1.5, ..Default::default() };
         assert_eq!(detect_params(&p, "").unwrap_err().field, "minFacingCos");
         let p = proto::DetectParams { min_facing_cos: -1.0, ..Default::default() };
