@@ -26,7 +26,7 @@ use crate::cloud::plane::Plane;
 use crate::cloud::{Bucketed, FastMap};
 use crate::math::dist2;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
-use crate::mesh::{CellCache, MeshSurface};
+use crate::mesh::MeshSurface;
 use crate::registration::SampleModel;
 
 /// Chebyshev radius (fine cells) of the block searched for a sample point whose own tangent
@@ -168,8 +168,8 @@ pub fn difference(
     // the lateral offset (nonzero only beyond an open mesh's border or a corner), its normal
     // for the facing — and the signed distance as the height. The point's sample point is
     // its triangle's anchor.
-    let on_mesh = |surface: &MeshSurface, q: &[f32; 3], cache: &mut CellCache| -> Option<(u32, f32, PointClass)> {
-        let sd = surface.signed_distance_within(*q, reach as f32, cache)?;
+    let on_mesh = |surface: &MeshSurface, q: &[f32; 3]| -> Option<(u32, f32, PointClass)> {
+        let sd = surface.signed_distance_within(*q, reach as f32)?;
         let n = to_vec(&surface.normal(sd.triangle));
         let foot = to_point(&sd.foot);
         let off = to_point(q) - foot;
@@ -221,11 +221,10 @@ pub fn difference(
             let mut out = Vec::new();
             let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
             let mut arena: Vec<u32> = Vec::new();
-            let mut cell_cache = CellCache::default();
             for ch in &chunks {
                 for &(i, ref q) in ch.bucket(b) {
                     if let Some(surface) = &model.surface {
-                        if let Some((s, h, c)) = on_mesh(surface, q, &mut cell_cache) {
+                        if let Some((s, h, c)) = on_mesh(surface, q) {
                             out.push((i, s, h, c));
                         }
                         continue;

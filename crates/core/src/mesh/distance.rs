@@ -44,11 +44,6 @@ struct CellLists {
     entries: Vec<(f32, u32)>,
 }
 
-/// The cell lists a run of queries has looked up (see
-/// [`MeshSurface::signed_distance_within`]); start one per region of queries.
-#[derive(Default)]
-pub struct CellCache(FastMap<u64, (u32, u32)>);
-
 /// Bits per axis of a packed cell key.
 const KEY_BITS: u32 = 21;
 
@@ -65,6 +60,12 @@ impl CellLists {
             key = (key << KEY_BITS) | c as u64;
         }
         Some(key)
+    }
+
+    /// The packed key of cell `ijk` (each coordinate in `0..2^KEY_BITS`).
+    #[inline]
+    fn pack(ijk: [u64; 3]) -> u64 {
+        (ijk[0] << (2 * KEY_BITS)) | (ijk[1] << KEY_BITS) | ijk[2]
     }
 
     /// Center (mm) of the cell with `key`.
@@ -143,8 +144,6 @@ impl MeshSurface {
         }
         let mut cells =
             CellLists { origin: lo.map(|v| v - radius - cell), inv: 1.0 / cell, cell, radius, ..CellLists::default() };
-        // (cell, distance of its center to the triangle, triangle) for every cell within
-        // reach of every triangle.
         // (cell, (distance of its center to the triangle as f32 bits, triangle)) for every
         // cell within reach of every triangle; distances are non-negative, so their bits sort
         // as the values do.
@@ -228,8 +227,10 @@ impl MeshSurface {
                     let p = Vector::new(center(ijk[0], 0), center(ijk[1], 1), center(ijk[2], 2));
                     let d = (p - self.closest_on_triangle(p, t).0).length();
                     if d <= r {
-                        let key = ((ijk[0] as u64) << (2 * KEY_BITS)) | ((ijk[1] as u64) << KEY_BITS) | ijk[2] as u64;
-                        out.push((key, (u64::from(d.to_bits()) << 32) | u64::from(t)));
+                        out.push((
+                            CellLists::pack(ijk.map(|c| c as u64)),
+                            (u64::from(d.to_bits()) << 32) | u64::from(t),
+                        ));
                     }
                 }
             }
@@ -261,13 +262,10 @@ impl MeshSurface {
     /// the nearest listed triangle is at `d ≤ radius − |p − c|` the list holds the answer
     /// and no tree is walked — the case of every scan point on or near the surface. `None`
     /// when the list cannot vouch for its answer (tall material, no list).
-    fn in_cell(&self, p: &[f32; 3], cache: &mut CellCache) -> Option<SurfaceDistance> {
+    fn in_cell(&self, p: &[f32; 3]) -> Option<SurfaceDistance> {
         let cells = &self.cells;
         let key = cells.key(p)?;
-        let (start, end) = *cache.0.entry(key).or_insert_with(|| cells.map.get(&key).copied().unwrap_or((u32::MAX, 0)));
-        if start == u32::MAX {
-            return None;
-        }
+        let &(start, end) = cells.map.get(&key).filter(|r| r.0 != u32::MAX)?;
         let q = Vector::new(p[0], p[1], p[2]);
         let near_mm = (q - cells.center(key)).length();
         // Nearest to the center first: a triangle `D` from it is at least `D − near_mm` from
@@ -291,11 +289,8 @@ impl MeshSurface {
     /// [`MeshSurface::signed_distance`] of `p` within `max_mm`, from its cell's list where
     /// that list holds the answer ([`MeshSurface::with_cells`]), from the BVH otherwise.
     /// Exact either way.
-    ///
-    /// `cache` keeps the cell lists already looked up: queries that come region by region
-    /// (as the difference cloud asks them) then find most of their cells in it.
-    pub fn signed_distance_within(&self, p: [f32; 3], max_mm: f32, cache: &mut CellCache) -> Option<SurfaceDistance> {
-        match self.in_cell(&p, cache) {
+    pub fn signed_distance_within(&self, p: [f32; 3], max_mm: f32) -> Option<SurfaceDistance> {
+        match self.in_cell(&p) {
             Some(sd) => (sd.distance_mm.abs() <= max_mm).then_some(sd),
             None => self.signed_distance(p, max_mm),
         }
@@ -442,25 +437,25 @@ mod tests {
             })
             .collect();
         let surface = MeshSurface::new(&mesh).unwrap().with_cells(1.0, 0.5);
-        let (mut listed, mut near, mut cache) = (0, 0, CellCache::default());
+        let (mut listed, mut near) = (0, 0);
         for _ in 0..4000 {
             // Near the surface (often within the lists' reach) and farther off.
             let s = seeds[rng.below(seeds.len())];
             let spread = if rng.uniform() < 0.8 { 0.5 } else { 4.0 };
             let p = s.map(|c| c + rng.range(-spread, spread) as f32);
             let a = surface.signed_distance(p, f32::MAX).unwrap();
-            let b = surface.signed_distance_within(p, f32::MAX, &mut cache).unwrap();
+            let b = surface.signed_distance_within(p, f32::MAX).unwrap();
             assert!((a.distance_mm - b.distance_mm).abs() < 1e-5, "{p:?}: {a:?} vs {b:?}");
             assert!((0..3).all(|k| (a.foot[k] - b.foot[k]).abs() < 1e-4), "{p:?}: {a:?} vs {b:?}");
             // Within the margin of the surface, the lists always answer.
-            let from_list = surface.in_cell(&p, &mut cache);
+            let from_list = surface.in_cell(&p);
             if a.distance_mm.abs() <= 0.5 {
                 assert!(from_list.is_some(), "{p:?} {a:?}");
                 near += 1;
             }
             listed += usize::from(from_list.is_some());
             // Within a bound: the same, or nothing when the surface is farther.
-            let c = surface.signed_distance_within(p, 1.0, &mut CellCache::default());
+            let c = surface.signed_distance_within(p, 1.0);
             assert_eq!(c.is_some(), a.distance_mm.abs() <= 1.0, "{p:?}: {a:?} vs {c:?}");
         }
         assert!(near > 2000 && listed >= near, "{listed} answered by the lists, {near} near the surface");

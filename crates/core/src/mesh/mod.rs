@@ -13,7 +13,7 @@ mod distance;
 mod sampling;
 pub mod vec3;
 
-pub use distance::{CellCache, MeshSurface, SurfaceDistance};
+pub use distance::{MeshSurface, SurfaceDistance};
 pub use sampling::Sampling;
 
 use crate::math::Iso3;
