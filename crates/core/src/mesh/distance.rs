@@ -25,6 +25,8 @@ pub struct MeshSurface {
     normals: Vec<[f32; 3]>,
     /// Per triangle: corner `a` and the edges `b − a`, `c − a` (mm), for the list walk.
     corners: Vec<[Vector; 3]>,
+    /// Per triangle: its plane and the planes through its edges, for the list walk.
+    prisms: Vec<Prism>,
     cells: CellLists,
     /// Per triangle: a caller's point index near it ([`MeshSurface::with_anchors`]).
     anchors: Vec<u32>,
@@ -38,10 +40,63 @@ struct CellLists {
     inv: f32,
     cell: f32,
     radius: f32,
-    /// Packed cell key → range of `entries` (`u32::MAX` as the start: too many to list).
-    map: FastMap<u64, (u32, u32)>,
+    /// Packed key of a block of 4×4×4 cells → the block's first slot in `slots`.
+    blocks: FastMap<u64, u32>,
+    /// Per cell of every block: its range of `entries` (empty: no list; `u32::MAX` as the
+    /// start: too many to list). Neighbouring scan points read neighbouring slots, where a
+    /// map per cell would scatter them.
+    slots: Vec<(u32, u32)>,
     /// `(distance to the cell's center, triangle)`.
     entries: Vec<(f32, u32)>,
+}
+
+/// The plane of a triangle (unit normal `n`, offset `d = n · a`) and the three planes through
+/// its edges perpendicular to it (unit normals `m` pointing out of the triangle, offsets `e`):
+/// for a point `q` at height `h = n · q − d` whose distances beyond the edge planes are
+/// `o = m · q − e`, the distance to the triangle is at least `√(h² + max(0, o)²)`, and exactly
+/// `|h|` when no `o` is positive (the foot lies inside the face). Four dot products, no
+/// branch: most triangles of a list are passed over by this bound alone.
+#[derive(Clone, Copy)]
+struct Prism {
+    n: Vector,
+    d: f32,
+    m: [Vector; 3],
+    e: [f32; 3],
+}
+
+impl Prism {
+    /// The prism of triangle `a, b, c` (counter-clockwise seen from outside). A degenerate
+    /// triangle gets edge planes that bound nothing and never claim the foot.
+    fn new(a: Vector, b: Vector, c: Vector) -> Self {
+        let n = (b - a).cross(c - a).normalize_or_zero();
+        if n == Vector::ZERO {
+            return Self { n, d: 0.0, m: [Vector::ZERO; 3], e: [-f32::MIN_POSITIVE; 3] };
+        }
+        // Edges in parry3d's order: AB, BC, CA.
+        let edge = |p: Vector, q: Vector| {
+            let m = (q - p).cross(n).normalize_or_zero();
+            (m, m.dot(p))
+        };
+        let [(m0, e0), (m1, e1), (m2, e2)] = [edge(a, b), edge(b, c), edge(c, a)];
+        Self { n, d: n.dot(a), m: [m0, m1, m2], e: [e0, e1, e2] }
+    }
+
+    /// The signed height of `q` over the plane, and how far `q` lies beyond the farthest
+    /// edge plane (≤ 0 inside the prism over the face).
+    #[inline(always)]
+    fn height_and_outside(&self, q: Vector) -> (f32, f32) {
+        let o = (self.m[0].dot(q) - self.e[0]).max(self.m[1].dot(q) - self.e[1]).max(self.m[2].dot(q) - self.e[2]);
+        (self.n.dot(q) - self.d, o)
+    }
+}
+
+/// The low 10 bits of `v` spread to every third bit (for a 30-bit Morton code).
+fn spread_bits(v: u32) -> u32 {
+    let mut x = v & 0x3ff;
+    x = (x | (x << 16)) & 0x0300_00ff;
+    x = (x | (x << 8)) & 0x0300_f00f;
+    x = (x | (x << 4)) & 0x030c_30c3;
+    (x | (x << 2)) & 0x0924_9249
 }
 
 /// Bits per axis of a packed cell key.
@@ -68,15 +123,49 @@ impl CellLists {
         (ijk[0] << (2 * KEY_BITS)) | (ijk[1] << KEY_BITS) | ijk[2]
     }
 
+    /// The cell coordinates of a packed key.
+    #[inline]
+    fn unpack(key: u64) -> [u64; 3] {
+        let mask = (1u64 << KEY_BITS) - 1;
+        [(key >> (2 * KEY_BITS)) & mask, (key >> KEY_BITS) & mask, key & mask]
+    }
+
+    /// The block of cell `key` and the cell's slot within it.
+    #[inline]
+    fn block_of(key: u64) -> (u64, usize) {
+        let ijk = Self::unpack(key);
+        let local = ((ijk[0] & 3) << 4) | ((ijk[1] & 3) << 2) | (ijk[2] & 3);
+        (Self::pack(ijk.map(|c| c >> 2)), local as usize)
+    }
+
+    /// Sets the entry range of cell `key`.
+    fn insert(&mut self, key: u64, range: (u32, u32)) {
+        let (block, local) = Self::block_of(key);
+        let next = (self.slots.len() / 64) as u32;
+        let base = *self.blocks.entry(block).or_insert(next);
+        if base == next {
+            self.slots.resize(self.slots.len() + 64, (0, 0));
+        }
+        self.slots[base as usize * 64 + local] = range;
+    }
+
+    /// The entry range of cell `key`: `None` when the cell has no list or too long a one.
+    #[inline]
+    fn get(&self, key: u64) -> Option<(u32, u32)> {
+        let (block, local) = Self::block_of(key);
+        let base = *self.blocks.get(&block)? as usize;
+        let range = self.slots[base * 64 + local];
+        (range.0 < range.1 && range.0 != u32::MAX).then_some(range)
+    }
+
     /// Center (mm) of the cell with `key`.
     #[inline]
     fn center(&self, key: u64) -> Vector {
-        let mask = (1u64 << KEY_BITS) - 1;
-        let c = |k: usize| ((key >> ((2 - k as u32) * KEY_BITS)) & mask) as f32;
+        let c = Self::unpack(key).map(|c| c as f32);
         Vector::new(
-            (c(0) + 0.5) * self.cell + self.origin[0],
-            (c(1) + 0.5) * self.cell + self.origin[1],
-            (c(2) + 0.5) * self.cell + self.origin[2],
+            (c[0] + 0.5) * self.cell + self.origin[0],
+            (c[1] + 0.5) * self.cell + self.origin[1],
+            (c[2] + 0.5) * self.cell + self.origin[2],
         )
     }
 }
@@ -89,7 +178,7 @@ impl std::fmt::Debug for MeshSurface {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("MeshSurface")
             .field("triangles", &self.normals.len())
-            .field("cells", &self.cells.map.len())
+            .field("blocks", &self.cells.blocks.len())
             .finish()
     }
 }
@@ -118,10 +207,23 @@ impl MeshSurface {
         }
         let vertices: Vec<Vector> =
             mesh.vertices.iter().map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
-        let normals = (0..mesh.triangles.len()).map(|t| mesh.face_normal(t).map(|c| c as f32)).collect();
-        let mesh = ParryMesh::with_flags(vertices, mesh.triangles.clone(), TriMeshFlags::ORIENTED).ok()?;
+        // Triangles in Morton order of their centroids: a bucket of nearby scan points then
+        // reads nearby memory.
+        let mut order: Vec<u32> = (0..mesh.triangles.len() as u32).collect();
+        let (lo, hi) = mesh.bounds().unwrap_or(([0.0; 3], [1.0; 3]));
+        let scale = [0, 1, 2].map(|k| 1023.0 / (hi[k] - lo[k]).max(1e-9));
+        let code = |t: u32| {
+            let [a, b, c] = mesh.corners(t as usize);
+            let q = [0, 1, 2].map(|k| (((a[k] + b[k] + c[k]) / 3.0 - lo[k]) * scale[k]).clamp(0.0, 1023.0) as u32);
+            (spread_bits(q[0]) << 2) | (spread_bits(q[1]) << 1) | spread_bits(q[2])
+        };
+        order.sort_by_cached_key(|&t| code(t));
+        let normals = order.iter().map(|&t| mesh.face_normal(t as usize).map(|c| c as f32)).collect();
+        let triangles = order.iter().map(|&t| mesh.triangles[t as usize]).collect();
+        let mesh = ParryMesh::with_flags(vertices, triangles, TriMeshFlags::ORIENTED).ok()?;
         let corners = mesh.triangles().map(|tri| [tri.a, tri.b - tri.a, tri.c - tri.a]).collect();
-        Some(Self { mesh, normals, corners, cells: CellLists::default(), anchors: Vec::new() })
+        let prisms = mesh.triangles().map(|tri| Prism::new(tri.a, tri.b, tri.c)).collect();
+        Some(Self { mesh, normals, corners, prisms, cells: CellLists::default(), anchors: Vec::new() })
     }
 
     /// Lists, for every cell of edge `cell_mm` whose center lies within
@@ -176,10 +278,11 @@ impl MeshSurface {
             } else {
                 (u32::MAX, 0)
             };
-            cells.map.insert(key, range);
+            cells.insert(key, range);
             first = end;
         }
         cells.entries.shrink_to_fit();
+        cells.slots.shrink_to_fit();
         self.cells = cells;
         self
     }
@@ -257,59 +360,104 @@ impl MeshSurface {
         self.anchors.get(t as usize).copied().unwrap_or(u32::MAX)
     }
 
+    /// The nearest of `entries` (`(distance from c, triangle)`, ascending) to `q`, which lies
+    /// `near_mm` from `c`: its distance, triangle, foot and where the foot lies. A triangle
+    /// `D` from `c` is at least `D − near_mm` from `q`, so the walk stops once that exceeds
+    /// the best found; a triangle whose prism bound is no nearer than the best is passed
+    /// over; one whose face holds the foot is answered by its plane; only the rest (a foot on
+    /// an edge or a corner) take the closest-point test.
+    #[inline]
+    fn walk(
+        &self,
+        q: Vector,
+        entries: &[(f32, u32)],
+        near_mm: f32,
+    ) -> Option<(f32, u32, Vector, TrianglePointLocation)> {
+        let (mut best_d, mut best_t) = (f32::INFINITY, u32::MAX);
+        let (mut foot, mut loc) = (q, TrianglePointLocation::OnVertex(0));
+        for &(from_center, t) in entries {
+            if from_center - near_mm > best_d {
+                break;
+            }
+            let (h, out) = self.prisms[t as usize].height_and_outside(q);
+            let out = out.max(0.0);
+            if h * h + out * out >= best_d * best_d {
+                continue;
+            }
+            if out == 0.0 {
+                let n = self.prisms[t as usize].n;
+                (best_d, best_t, foot, loc) = (h.abs(), t, q - n * h, TrianglePointLocation::OnFace(0, [0.0; 3]));
+                continue;
+            }
+            let (f, l) = self.closest_on_triangle(q, t);
+            let d = (q - f).length();
+            if d < best_d {
+                (best_d, best_t, foot, loc) = (d, t, f, l);
+            }
+        }
+        (best_t != u32::MAX).then_some((best_d, best_t, foot, loc))
+    }
+
     /// [`MeshSurface::signed_distance`] of `p` from the list of the cell holding it. Every
     /// triangle within `d` of `p` lies within `d + |p − c|` of the cell's center `c`, so when
     /// the nearest listed triangle is at `d ≤ radius − |p − c|` the list holds the answer
-    /// and no tree is walked — the case of every scan point on or near the surface. `None`
-    /// when the list cannot vouch for its answer (tall material, no list).
-    fn in_cell(&self, p: &[f32; 3]) -> Option<SurfaceDistance> {
+    /// and no tree is walked — the case of every scan point on or near the surface. `Err`
+    /// when the list cannot vouch for its answer (tall material, no list), with the nearest
+    /// listed triangle's answer if there was one: a bound for the tree.
+    fn in_cell(&self, p: &[f32; 3]) -> Result<SurfaceDistance, Option<SurfaceDistance>> {
         let cells = &self.cells;
-        let key = cells.key(p)?;
-        let &(start, end) = cells.map.get(&key).filter(|r| r.0 != u32::MAX)?;
+        let Some((key, (start, end))) = cells.key(p).and_then(|key| Some((key, cells.get(key)?))) else {
+            return Err(None);
+        };
         let q = Vector::new(p[0], p[1], p[2]);
         let near_mm = (q - cells.center(key)).length();
-        // Nearest to the center first: a triangle `D` from it is at least `D − near_mm` from
-        // `p`, so the walk stops once that exceeds the best found.
-        let mut best: Option<(f32, u32, Vector, TrianglePointLocation)> = None;
-        for &(from_center, t) in &cells.entries[start as usize..end as usize] {
-            if best.as_ref().is_some_and(|b| from_center - near_mm > b.0) {
-                break;
-            }
-            let (foot, loc) = self.closest_on_triangle(q, t);
-            let d = (q - foot).length();
-            if best.as_ref().is_none_or(|b| d < b.0) {
-                best = Some((d, t, foot, loc));
-            }
+        let Some((d, t, foot, loc)) = self.walk(q, &cells.entries[start as usize..end as usize], near_mm) else {
+            return Err(None);
+        };
+        let answer = self.signed(q, t, foot, loc);
+        if d + near_mm > cells.radius {
+            return Err(Some(answer));
         }
-        let (d, t, foot, loc) = best.filter(|b| b.0 + near_mm <= cells.radius)?;
+        Ok(answer)
+    }
+
+    /// The answer for `q` whose foot on triangle `t` is `foot`, at `loc`.
+    #[inline]
+    fn signed(&self, q: Vector, t: u32, foot: Vector, loc: TrianglePointLocation) -> SurfaceDistance {
+        let d = (q - foot).length();
         let inside = (q - foot).dot(self.pseudo_normal(t, loc)) <= 0.0;
-        Some(SurfaceDistance { distance_mm: if inside { -d } else { d }, foot: [foot.x, foot.y, foot.z], triangle: t })
+        SurfaceDistance { distance_mm: if inside { -d } else { d }, foot: [foot.x, foot.y, foot.z], triangle: t }
     }
 
     /// [`MeshSurface::signed_distance`] of `p` within `max_mm`, from its cell's list where
-    /// that list holds the answer ([`MeshSurface::with_cells`]), from the BVH otherwise.
-    /// Exact either way.
+    /// that list holds the answer ([`MeshSurface::with_cells`]), from the BVH otherwise (its
+    /// search bounded by the list's nearest triangle, if any). Exact either way.
     pub fn signed_distance_within(&self, p: [f32; 3], max_mm: f32) -> Option<SurfaceDistance> {
-        match self.in_cell(&p) {
-            Some(sd) => (sd.distance_mm.abs() <= max_mm).then_some(sd),
-            None => self.signed_distance(p, max_mm),
-        }
+        let candidate = match self.in_cell(&p) {
+            Ok(sd) => return (sd.distance_mm.abs() <= max_mm).then_some(sd),
+            Err(listed) => listed,
+        };
+        let within = |sd: &SurfaceDistance| sd.distance_mm.abs() <= max_mm;
+        let bound = candidate.map_or(max_mm, |c| c.distance_mm.abs().min(max_mm));
+        // Widened by a hair so that the candidate itself lies within the tree's bound.
+        self.signed_distance(p, bound * (1.0 + 1e-5) + 1e-6).filter(within).or(candidate.filter(within))
     }
 
     /// Approximate heap size in bytes (triangles, BVH, pseudo-normals, cell lists).
     pub fn heap_bytes(&self) -> usize {
-        // Per triangle: indices, corners, normal, BVH leaf and node, edge pseudo-normals,
-        // anchor; per vertex: position and pseudo-normal.
-        self.normals.len() * (12 + 36 + 12 + 64 + 36 + 4)
+        // Per triangle: indices, corners, normal, prism, BVH leaf and node, edge
+        // pseudo-normals, anchor; per vertex: position and pseudo-normal.
+        self.normals.len() * (12 + 36 + 12 + std::mem::size_of::<Prism>() + 64 + 36 + 4)
             + self.mesh.vertices().len() * 24
             + self.cells.entries.len() * 8
-            + self.cells.map.capacity() * 17
+            + self.cells.slots.len() * 8
+            + self.cells.blocks.capacity() * 13
     }
 
     /// The closest point of triangle `t` to `q` and where it lies (vertex, edge or face,
     /// parry3d's numbering: edge 0 = AB, 1 = BC, 2 = AC), by the Voronoi regions of the
     /// triangle (Ericson, *Real-Time Collision Detection*, 5.1.5), in f32.
-    #[inline]
+    #[inline(always)]
     fn closest_on_triangle(&self, q: Vector, t: u32) -> (Vector, TrianglePointLocation) {
         let [a, ab, ac] = self.corners[t as usize];
         let ap = q - a;
@@ -422,43 +570,86 @@ mod tests {
         assert!(surface.signed_distance([f32::NAN, 0.0, 0.0], 10.0).is_none());
     }
 
+    /// A sphere of `radius` (mm) from `lon × lat` quads (the poles fans), outward.
+    fn uv_sphere(radius: f64, lon: u32, lat: u32) -> TriMesh {
+        let mut vertices = vec![[0.0, 0.0, radius], [0.0, 0.0, -radius]];
+        for i in 1..lat {
+            let th = std::f64::consts::PI * f64::from(i) / f64::from(lat);
+            for j in 0..lon {
+                let ph = 2.0 * std::f64::consts::PI * f64::from(j) / f64::from(lon);
+                vertices.push([radius * th.sin() * ph.cos(), radius * th.sin() * ph.sin(), radius * th.cos()]);
+            }
+        }
+        let at = |i: u32, j: u32| 2 + (i - 1) * lon + j % lon;
+        let mut triangles = Vec::new();
+        for j in 0..lon {
+            triangles.push([0, at(1, j), at(1, j + 1)]);
+            triangles.push([1, at(lat - 1, j + 1), at(lat - 1, j)]);
+            for i in 1..lat - 1 {
+                triangles.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+                triangles.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+            }
+        }
+        let mut mesh = TriMesh { vertices, triangles };
+        mesh.orient_outward();
+        mesh
+    }
+
     /// The cell lists give the same answer as the unbounded search, wherever the point is.
     #[test]
     fn cell_lists_bound_the_search_without_changing_the_answer() {
         let mut rng = crate::rng::Rng::new(5);
-        let mesh = TriMesh::cuboid([20.0, 10.0, 4.0]);
-        let seeds: Vec<[f32; 3]> = (0..3000)
-            .map(|_| {
-                let t = rng.below(12);
-                let [a, b, c] = mesh.corners(t);
-                let (u, v) = (rng.uniform(), rng.uniform());
-                let (u, v) = if u + v > 1.0 { (1.0 - u, 1.0 - v) } else { (u, v) };
-                [0, 1, 2].map(|k| (a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k])) as f32)
-            })
-            .collect();
-        let surface = MeshSurface::new(&mesh).unwrap().with_cells(1.0, 0.5);
-        let (mut listed, mut near) = (0, 0);
-        for _ in 0..4000 {
-            // Near the surface (often within the lists' reach) and farther off.
-            let s = seeds[rng.below(seeds.len())];
-            let spread = if rng.uniform() < 0.8 { 0.5 } else { 4.0 };
-            let p = s.map(|c| c + rng.range(-spread, spread) as f32);
-            let a = surface.signed_distance(p, f32::MAX).unwrap();
-            let b = surface.signed_distance_within(p, f32::MAX).unwrap();
-            assert!((a.distance_mm - b.distance_mm).abs() < 1e-5, "{p:?}: {a:?} vs {b:?}");
-            assert!((0..3).all(|k| (a.foot[k] - b.foot[k]).abs() < 1e-4), "{p:?}: {a:?} vs {b:?}");
-            // Within the margin of the surface, the lists always answer.
-            let from_list = surface.in_cell(&p);
-            if a.distance_mm.abs() <= 0.5 {
-                assert!(from_list.is_some(), "{p:?} {a:?}");
-                near += 1;
+        // A box (large flat faces: feet inside faces, on edges and corners) and a finely
+        // tessellated sphere (curved: the nearest triangle is rarely the first listed, and
+        // feet fall on edges and vertices between near coplanar triangles).
+        for mesh in [TriMesh::cuboid([20.0, 10.0, 4.0]), uv_sphere(6.0, 40, 20)] {
+            let n = mesh.triangles.len();
+            let seeds: Vec<[f32; 3]> = (0..3000)
+                .map(|_| {
+                    let [a, b, c] = mesh.corners(rng.below(n));
+                    let (u, v) = (rng.uniform(), rng.uniform());
+                    let (u, v) = if u + v > 1.0 { (1.0 - u, 1.0 - v) } else { (u, v) };
+                    [0, 1, 2].map(|k| (a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k])) as f32)
+                })
+                .collect();
+            let surface = MeshSurface::new(&mesh).unwrap().with_cells(1.0, 0.5);
+            let (mut listed, mut near) = (0, 0);
+            for _ in 0..4000 {
+                // Near the surface (often within the lists' reach) and farther off.
+                let s = seeds[rng.below(seeds.len())];
+                let spread = if rng.uniform() < 0.8 { 0.5 } else { 4.0 };
+                let p = s.map(|c| c + rng.range(-spread, spread) as f32);
+                let a = surface.signed_distance(p, f32::MAX).unwrap();
+                let b = surface.signed_distance_within(p, f32::MAX).unwrap();
+                assert!((a.distance_mm - b.distance_mm).abs() < 1e-5, "{p:?}: {a:?} vs {b:?}");
+                // The same foot, or (two triangles at the same distance, inside a valley of
+                // the tessellation) another foot as near.
+                let from_p = |f: [f32; 3]| (0..3).map(|k| (p[k] - f[k]).powi(2)).sum::<f32>().sqrt();
+                let same_foot = (0..3).all(|k| (a.foot[k] - b.foot[k]).abs() < 1e-4);
+                assert!(same_foot || (from_p(b.foot) - b.distance_mm.abs()).abs() < 1e-5, "{p:?}: {a:?} vs {b:?}");
+                // Within the margin of the surface, the lists always answer, but for cells
+                // near more triangles than a list holds (the sphere's pole fans).
+                let from_list = surface.in_cell(&p);
+                let overflow = surface.cells.key(&p).is_some_and(|k| {
+                    let (block, local) = CellLists::block_of(k);
+                    surface
+                        .cells
+                        .blocks
+                        .get(&block)
+                        .is_some_and(|&b| surface.cells.slots[b as usize * 64 + local].0 == u32::MAX)
+                });
+                if a.distance_mm.abs() <= 0.5 && !overflow {
+                    assert!(from_list.is_ok(), "{p:?} {a:?}");
+                    near += 1;
+                }
+                listed += usize::from(from_list.is_ok());
+                // Within a bound: the same, or nothing when the surface is farther.
+                let c = surface.signed_distance_within(p, 1.0);
+                assert_eq!(c.is_some(), a.distance_mm.abs() <= 1.0, "{p:?}: {a:?} vs {c:?}");
             }
-            listed += usize::from(from_list.is_some());
-            // Within a bound: the same, or nothing when the surface is farther.
-            let c = surface.signed_distance_within(p, 1.0);
-            assert_eq!(c.is_some(), a.distance_mm.abs() <= 1.0, "{p:?}: {a:?} vs {c:?}");
+            assert!(near > 2000 && listed >= near, "{n} triangles: {listed} answered by the lists, {near} near");
         }
-        assert!(near > 2000 && listed >= near, "{listed} answered by the lists, {near} near the surface");
+        let surface = MeshSurface::new(&TriMesh::cuboid([20.0, 10.0, 4.0])).unwrap();
         // The list walk's own point-triangle distance agrees with parry3d's in every region.
         for _ in 0..4000 {
             let q =
