@@ -7,8 +7,9 @@
 //! Walking the tree for every point of a dense scan costs several times the point-cloud
 //! difference, so [`MeshSurface::with_cells`] also lists, per cell of a grid over the
 //! surface, the triangles near the cell: a scan point on the surface is answered from its
-//! own cell's list, exactly, with one hash lookup and no nearest-point search, and the tree
-//! only answers the rest (BENCHMARKS.md). Everything else in grindvis sees plain arrays.
+//! own cell's list, exactly, with one lookup and no nearest-point search (each listed
+//! triangle first bounded by four planes, [`Prism`]), and the tree only answers the rest
+//! (BENCHMARKS.md). Everything else in grindvis sees plain arrays.
 
 use parry3d::math::Vector;
 use parry3d::query::PointQueryWithLocation;
