@@ -20,7 +20,9 @@
 //! and how the two compare (the truth never found, or found and ranked below), with the FPFH
 //! matches the truth bears out and the coarse hypothesis nearest it; `SWEEP_RANKS=1` prints
 //! that for every scene, with where each scan feature's true partner ranks among the
-//! sample's descriptors (brute force: slow). `SWEEP_VERBOSE=1` prints, under a wrong
+//! sample's descriptors (brute force: slow); `SWEEP_WRONG=1` detects every scan against the
+//! model of the next part in the list instead (a scan of the wrong workpiece: only a refusal
+//! is right, any answer is wrong). `SWEEP_VERBOSE=1` prints, under a wrong
 //! scene, each bead along its crest: covered by a path, seen but not covered, unseen, and the
 //! highest excess measured there; `SWEEP_WHY=1` adds, for every crest point seen and not
 //! covered, what became of the scan points around it.
@@ -168,6 +170,9 @@ fn main() {
     // `SWEEP_SAMPLE=mesh`: the part's mesh is the sample (a CAD model) instead of points
     // sampled from it.
     let mesh_samples = std::env::var("SWEEP_SAMPLE").is_ok_and(|v| v == "mesh");
+    // `SWEEP_WRONG=1`: every scan is detected against the model of the next part in the list
+    // (another part); the only right answer is a refusal.
+    let wrong_part = std::env::var_os("SWEEP_WRONG").is_some();
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     // Each mesh at the size of a real part of its kind (tests/data/README.md).
     let mut parts: Vec<(String, Source)> = vec![("builtin".into(), Source::Mesh(builtin_part()))];
@@ -201,7 +206,12 @@ fn main() {
     let mut total = Tally::default();
     let mut acc = Accuracy::default();
     let (mut false_targets, mut missed_beads, mut pit_targets) = (0usize, 0usize, 0usize);
-    for (index, name, source) in &parts {
+    let mesh_of = |source: &Source, seed: u64| match source {
+        Source::Mesh(m) => m.clone(),
+        Source::Family(f) => procedural_part(*f, seed).mesh,
+    };
+    let all_parts = parts.len();
+    for (pos, (index, name, source)) in parts.iter().enumerate() {
         // Every scene its own seed, so no two parts share conditions.
         for seed in (first..first + per_part).map(|k| k + 1000 * *index as u64) {
             if only_seeds.as_ref().is_some_and(|list| !list.contains(&seed)) {
@@ -236,6 +246,57 @@ fn main() {
             }
             labels.sort();
             labels.dedup();
+            if wrong_part && all_parts > 1 {
+                let (_, other_name, other) = &parts[(pos + 1) % all_parts];
+                let other = mesh_of(other, seed);
+                let model = if mesh_samples {
+                    SampleModel::from_mesh(&other, &params.registration)
+                } else {
+                    let sample = generate(&other, &SceneParams { seed, spacing_mm: 0.4, ..SceneParams::default() });
+                    SampleModel::build(&sample.sample, &params.registration)
+                };
+                let t = Instant::now();
+                let outcome = match model {
+                    Ok(m) => match detect(&m, &scene.scan, &params) {
+                        // An answer is wrong unless the view cannot tell the parts apart:
+                        // the other part at the chosen pose explains the scan's part points
+                        // (all but 1 %), as a view of a flat face both parts have would be.
+                        Ok(r) => {
+                            let part = part_points(&scene);
+                            let explained = explained_by(&m, &part, &r.registration.scan_from_sample);
+                            let share = explained.iter().filter(|e| **e).count() as f64 / part.len().max(1) as f64;
+                            let same = share >= 0.99;
+                            println!(
+                                "{name} {seed} against {other_name}: {}, answered with {} targets ({}; the other part explains {:.1} % of the scan's part points)",
+                                if same { "refused, truly ambiguous (the view cannot tell the parts apart)" } else { "WRONG" },
+                                r.targets.len(),
+                                fit_summary(&r.registration.quality),
+                                100.0 * share
+                            );
+                            if same {
+                                3
+                            } else {
+                                1
+                            }
+                        }
+                        Err(e) => {
+                            println!("{name} {seed} against {other_name}: refused: {e}");
+                            0
+                        }
+                    },
+                    Err(e) => {
+                        println!("{name} {seed} against {other_name}: sample model failed: {e}");
+                        2
+                    }
+                };
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                total.add(outcome, ms);
+                labels.push("wrong part".into());
+                for l in &labels {
+                    classes.entry(l.clone()).or_default().add(outcome, ms);
+                }
+                continue;
+            }
             let t = Instant::now();
             let model = if mesh_samples {
                 SampleModel::from_mesh(&mesh, &params.registration)
@@ -289,6 +350,14 @@ fn main() {
         spread(&acc.width_err),
         acc.width_err.len()
     );
+}
+
+/// The gate's figures of an accepted pose, for the scene's line.
+fn fit_summary(q: &grindvis_core::registration::Quality) -> String {
+    format!(
+        "fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3} (region {:.4}), support {:.3}",
+        q.fitness, q.local_fitness, q.inlier_rmse_mm, q.noise_mm, q.see_through, q.see_through_region, q.support
+    )
 }
 
 /// The self-fitness of each of the sample's symmetries, to 3 decimals.
@@ -614,15 +683,9 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), fitness {:.3} (local {:.3}), rmse {:.3} mm, noise {:.3} mm, see-through {:.3} (region {:.4}), support {:.3}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), {}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
-        r.registration.quality.fitness,
-        r.registration.quality.local_fitness,
-        r.registration.quality.inlier_rmse_mm,
-        r.registration.quality.noise_mm,
-        r.registration.quality.see_through,
-        r.registration.quality.see_through_region,
-        r.registration.quality.support,
+        fit_summary(&r.registration.quality),
         r.registration.quality.runner_up_exclusive,
         r.registration.quality.runner_up_twin,
         symmetry_fits(model),
