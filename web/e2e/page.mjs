@@ -129,6 +129,13 @@ try {
   await page.waitForFunction((id) => window.grindvis.view && window.grindvis.view.id === id, refused.id);
   const reason = await page.textContent('#reason');
   check(reason.includes('registration'), `a refused Detect shows why: “${reason.slice(0, 90)}…”`);
+  const gateRows = await page.$$eval('table.gate tr', (trs) =>
+    trs.map((tr) => ({ cells: [...tr.children].map((td) => td.textContent), fail: tr.classList.contains('fail') })),
+  );
+  const row = (name) => gateRows.find((r) => r.cells[0] === name);
+  check(row('fitness')?.fail === true, 'its gate table marks the fitness it failed (limit 0.999)');
+  const region = row('seen-through region');
+  check(region?.cells[2] === '≤ 1.0 %' && region.fail === false, `and lists the seen-through region within its limit (${region?.cells})`);
   check(
     await page.evaluate(() => window.grindvis.view.sample.count > 0 && window.grindvis.viewer.visible.sample && window.grindvis.drawn > window.grindvis.view.scan.count),
     'and draws its best hypothesis (the sample layer, on) over the scan',

@@ -124,6 +124,7 @@ function renderDetail(v) {
       ${gateRow('inlier RMSE (mm)', r.inlierRmseMm, `≤ ${num(g.maxRmseMm, 4)}`, r.inlierRmseMm <= g.maxRmseMm, (x) => num(x, 4))}
       ${gateRow('noise floor (mm)', r.noiseMm, '', null, (x) => num(x, 4))}
       ${gateRow('see-through', r.seeThrough, `≤ ${pct(g.maxSeeThrough)}`, (r.seeThrough || 0) <= g.maxSeeThrough, pct)}
+      ${gateRow('seen-through region', r.seeThroughRegion, `≤ ${pct(g.maxSeeThroughRegion)}`, (r.seeThroughRegion || 0) <= g.maxSeeThroughRegion, pct)}
       ${gateRow('support', r.support, `≥ ${pct(g.minSupport)}`, (r.support ?? 1) >= g.minSupport, pct)}
       ${gateRow('clutter', r.clutter, '', null, pct)}
       ${g.runnerUpFitness != null ? gateRow('rival fitness', g.runnerUpFitness, `margin ${num(g.ambiguityMargin)}`, null, num) : ''}

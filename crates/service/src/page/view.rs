@@ -53,6 +53,9 @@ pub struct Gate {
     pub max_rmse_mm: f64,
     /// Largest share of the judged scan points allowed behind the sample's surface.
     pub max_see_through: f64,
+    /// Largest share of the sample's visible surface allowed seen straight through in one
+    /// connected region (a feature the scanned object lacks).
+    pub max_see_through_region: f64,
     /// Smallest share of the sample's visible surface the scan must cover.
     pub min_support: f64,
     /// Fitness margin within which a clearly different pose is a rival.
@@ -272,6 +275,7 @@ pub fn gate(reg: &Registration, params: &DetectParams) -> Gate {
         min_fitness: g.min_fitness,
         max_rmse_mm: g.max_rmse_for(q),
         max_see_through: g.max_see_through,
+        max_see_through_region: g.max_see_through_region,
         min_support: g.min_support,
         ambiguity_margin: g.ambiguity_margin,
         runner_up_fitness: q.runner_up_fitness,
