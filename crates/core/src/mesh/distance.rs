@@ -150,13 +150,18 @@ impl CellLists {
         self.slots[base as usize * 64 + local] = range;
     }
 
+    /// The slot of cell `key` as stored (`None` outside every block).
+    #[inline]
+    fn slot(&self, key: u64) -> Option<(u32, u32)> {
+        let (block, local) = Self::block_of(key);
+        let base = *self.blocks.get(&block)? as usize;
+        Some(self.slots[base * 64 + local])
+    }
+
     /// The entry range of cell `key`: `None` when the cell has no list or too long a one.
     #[inline]
     fn get(&self, key: u64) -> Option<(u32, u32)> {
-        let (block, local) = Self::block_of(key);
-        let base = *self.blocks.get(&block)? as usize;
-        let range = self.slots[base * 64 + local];
-        (range.0 < range.1 && range.0 != u32::MAX).then_some(range)
+        self.slot(key).filter(|r| r.0 < r.1 && r.0 != u32::MAX)
     }
 
     /// Center (mm) of the cell with `key`.
@@ -415,17 +420,16 @@ impl MeshSurface {
         let Some((d, t, foot, loc)) = self.walk(q, &cells.entries[start as usize..end as usize], near_mm) else {
             return Err(None);
         };
-        let answer = self.signed(q, t, foot, loc);
+        let answer = self.signed(q, d, t, foot, loc);
         if d + near_mm > cells.radius {
             return Err(Some(answer));
         }
         Ok(answer)
     }
 
-    /// The answer for `q` whose foot on triangle `t` is `foot`, at `loc`.
+    /// The answer for `q` whose foot on triangle `t` is `foot`, at `loc`, `d` from it.
     #[inline]
-    fn signed(&self, q: Vector, t: u32, foot: Vector, loc: TrianglePointLocation) -> SurfaceDistance {
-        let d = (q - foot).length();
+    fn signed(&self, q: Vector, d: f32, t: u32, foot: Vector, loc: TrianglePointLocation) -> SurfaceDistance {
         let inside = (q - foot).dot(self.pseudo_normal(t, loc)) <= 0.0;
         SurfaceDistance { distance_mm: if inside { -d } else { d }, foot: [foot.x, foot.y, foot.z], triangle: t }
     }
@@ -631,14 +635,8 @@ mod tests {
                 // Within the margin of the surface, the lists always answer, but for cells
                 // near more triangles than a list holds (the sphere's pole fans).
                 let from_list = surface.in_cell(&p);
-                let overflow = surface.cells.key(&p).is_some_and(|k| {
-                    let (block, local) = CellLists::block_of(k);
-                    surface
-                        .cells
-                        .blocks
-                        .get(&block)
-                        .is_some_and(|&b| surface.cells.slots[b as usize * 64 + local].0 == u32::MAX)
-                });
+                let overflow =
+                    surface.cells.key(&p).and_then(|k| surface.cells.slot(k)).is_some_and(|r| r.0 == u32::MAX);
                 if a.distance_mm.abs() <= 0.5 && !overflow {
                     assert!(from_list.is_ok(), "{p:?} {a:?}");
                     near += 1;
