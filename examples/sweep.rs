@@ -255,6 +255,7 @@ fn main() {
                     let sample = generate(&other, &SceneParams { seed, spacing_mm: 0.4, ..SceneParams::default() });
                     SampleModel::build(&sample.sample, &params.registration)
                 };
+                // Detect alone is timed (a refusal's cost), not the other model's build.
                 let t = Instant::now();
                 let outcome = match model {
                     Ok(m) => match detect(&m, &scene.scan, &params) {
@@ -268,7 +269,7 @@ fn main() {
                             let same = share >= 0.99;
                             println!(
                                 "{name} {seed} against {other_name}: {}, answered with {} targets ({}; the other part explains {:.1} % of the scan's part points)",
-                                if same { "refused, truly ambiguous (the view cannot tell the parts apart)" } else { "WRONG" },
+                                if same { "answered, truly ambiguous (the view cannot tell the parts apart; not solvable)" } else { "WRONG" },
                                 r.targets.len(),
                                 fit_summary(&r.registration.quality),
                                 100.0 * share
