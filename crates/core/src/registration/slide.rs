@@ -128,8 +128,47 @@ fn explained(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &Iso3, 
 
 /// [`explained`] on one thread (the grid search runs its poses in parallel).
 fn explained_serial(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &Iso3, tau: f64) -> usize {
+    explained_over(model, points, scan_from_sample, tau, 0)
+}
+
+/// [`explained_serial`], exact where the count exceeds `floor`; once the points left cannot
+/// lift it above `floor`, the count so far (at most `floor`) is returned. The grid keeps only
+/// cells above the start's count, and most cells of a grid miss the scan well before the end.
+fn explained_over(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &Iso3, tau: f64, floor: usize) -> usize {
     let explains = quality::explains(model, scan_from_sample, (2.0 * model.scales.fine_voxel_mm) as f32, tau);
-    points.iter().filter(|q| explains(q)).count()
+    let mut count = 0;
+    for (k, q) in points.iter().enumerate() {
+        count += usize::from(explains(q));
+        if count + (points.len() - k - 1) <= floor {
+            break;
+        }
+    }
+    count
+}
+
+/// Every `stride`-th point of `points`, in an order that spreads consecutive points over the
+/// whole set (a fixed multiplicative permutation), so that a grid cell that misses one region
+/// of the scan misses within its first points.
+fn spread_subset(points: &[[f32; 3]], stride: usize) -> Vec<[f32; 3]> {
+    let few: Vec<[f32; 3]> = points.iter().step_by(stride.max(1)).copied().collect();
+    let n = few.len();
+    if n < 3 {
+        return few;
+    }
+    // A step near n / φ coprime to n visits every index once.
+    let mut step = ((n as f64) * 0.618_033_988_75) as usize;
+    while gcd(step, n) != 1 {
+        step += 1;
+    }
+    (0..n).map(|i| few[(i * step) % n]).collect()
+}
+
+/// Greatest common divisor.
+fn gcd(mut a: usize, mut b: usize) -> usize {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
 }
 
 /// What [`unslide`] found.
@@ -208,14 +247,14 @@ pub fn unslide(
     }
     let noise = quality::noise_floor(model, pts, scan_from_sample, d_in);
     let tau = (3.0 * noise).max(0.5 * model.scales.fine_voxel_mm).min(d_in);
-    let stride = pts.len().div_ceil(SEARCH_POINTS).max(1);
-    let few: Vec<[f32; 3]> = pts.iter().step_by(stride).copied().collect();
+    let few = spread_subset(pts, pts.len().div_ceil(SEARCH_POINTS));
     let at = |u: &[f64; 2]| shifted(scan_from_sample, &basis.iter().zip(u).map(|(b, x)| b * *x).sum());
     // The grid scores at a looser tolerance: a cell near the right pose but turned a little
     // (the grid moves only along translations) still stands out.
     let tau_grid = tau.max(GRID_TOLERANCE * d_in);
-    let score = |u: &[f64; 2]| explained_serial(model, &few, &at(u), tau_grid);
-    let here = score(&[0.0, 0.0]);
+    let here = explained_serial(model, &few, &at(&[0.0, 0.0]), tau_grid);
+    // Cells at or below the start are never kept: their counts need not be exact.
+    let score = |u: &[f64; 2]| explained_over(model, &few, &at(u), tau_grid, here);
     let step = COARSE_STEP_FINE * model.scales.fine_voxel_mm;
     let near = (REACH_VOXELS * model.scales.voxel_mm / step).floor() as i64;
     let mut peaks = grid_peaks(basis.len(), [0.0, 0.0], step, near, here, PEAKS, &score);
