@@ -115,6 +115,9 @@ pub enum Levels {
     /// level's correspondence distance): where a rival hypothesis lands well enough to tell
     /// whether it can compete, before the last level pins it down.
     Middle,
+    /// The feature level and the middle one: [`Levels::All`] but for the last level, which
+    /// the caller runs (or cuts short) once it has seen where these land.
+    Head,
     /// The last level alone (the ICP subset at the inlier distance, weighted by the sensor's
     /// noise model, its kernel annealed to the residuals' noise).
     Last,
@@ -132,6 +135,7 @@ pub fn refine_levels(
     let run = match levels {
         Levels::All => 0..3,
         Levels::Middle => 1..2,
+        Levels::Head => 0..2,
         Levels::Last => 2..3,
     };
     let sc = model.scales;

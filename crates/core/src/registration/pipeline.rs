@@ -57,6 +57,20 @@ const CLEARLY_MORE: f64 = 0.1;
 /// was among the candidates.
 const ROUNDS: usize = 3;
 
+/// A pose whose inlier RMSE after the middle ICP level exceeds this many times the gate's
+/// limit fits nowhere: residuals spread evenly over the inlier band measure about 0.58 × its
+/// width, 3.9 × the default limit, and a scan of the wrong workpiece measured 3.4 × (the
+/// bench's). The last level, at the inlier distance, moves such a pose by a fraction of that
+/// band and cannot bring it under the limit (0.56 → 0.56 mm there), so it runs short: the
+/// chosen pose's for [`HOPELESS_ITERATIONS`], a rival's (when the choice fails the gate on
+/// its own, so that nothing is weighed against a sound choice without its last level) not
+/// at all.
+const HOPELESS_RMSE: f64 = 2.0;
+
+/// The chosen pose's last-level iterations when it fits nowhere ([`HOPELESS_RMSE`]); 50
+/// otherwise.
+const HOPELESS_ITERATIONS: usize = 15;
+
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
 
@@ -133,7 +147,17 @@ pub fn register(
     timings.coarse_ms = ms(t);
 
     let t = Instant::now();
-    let mut fine = icp::refine(model, &feats, coarse.scan_from_sample, params, 50);
+    let d_in = feats.inlier_distance_mm;
+    // A pose that fits nowhere after the middle level gets a short last level: a wrong
+    // workpiece's choice ran all three levels to their caps (120 iterations).
+    let fits_nowhere = |pose: &Iso3| {
+        let q = quality::measure(model, &feats.icp_source, pose, d_in);
+        q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(&q)
+    };
+    let head = icp::refine_levels(model, &feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
+    let last_cap = if fits_nowhere(&head.scan_from_sample) { HOPELESS_ITERATIONS } else { 50 };
+    let last = icp::refine_levels(model, &feats, head.scan_from_sample, params, last_cap, icp::Levels::Last);
+    let mut fine = icp::IcpResult { iterations: head.iterations + last.iterations, ..last };
     timings.icp_ms = ms(t);
 
     let t = Instant::now();
@@ -160,7 +184,6 @@ pub fn register(
     // Rivals are scored on the ICP subset (an even stride of the fine level, ~10k points),
     // against the chosen pose scored the same way; only a rival that wins is measured in full.
     let subset = &feats.icp_source;
-    let d_in = feats.inlier_distance_mm;
     let mut chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
     let noise_of = |pose: &Iso3| quality::noise_floor(model, subset, pose, d_in);
     let mut chosen_noise = noise_of(&fine.scan_from_sample);
@@ -343,7 +366,9 @@ pub fn register(
             // choice's fitness less 0.1): the last level would only pin down a loser.
             let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
-            if q_mid.fitness < chosen_sub.fitness - hopeless {
+            if q_mid.fitness < chosen_sub.fitness - hopeless
+                || (weak_choice && q_mid.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(&q_mid))
+            {
                 continue;
             }
             let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
