@@ -47,8 +47,82 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
+/// The packed key of bin (i, j), ordered as (i, j) are (each biased by 2³¹), so that the
+/// bins j0..=j1 of one row i are one run of keys.
 fn key(i: i64, j: i64) -> u64 {
-    ((i as u32 as u64) << 32) | (j as u32 as u64)
+    let biased = |v: i64| u64::from((v as i32 as u32) ^ 0x8000_0000);
+    (biased(i) << 32) | biased(j)
+}
+
+/// The angular bins a point of the cloud must fall in to be gathered: the blocks of `r`
+/// rings around each candidate's bin. A bitmap over the candidates' bounding box of bins
+/// when that box is small (the usual case: a part's candidates span a few hundred bins per
+/// axis), a hash set otherwise; either answers the same.
+enum Wanted {
+    /// Bits of the box `[i0, i0 + w) × [j0, j0 + h)`, row by row.
+    Dense { i0: i64, j0: i64, w: i64, h: i64, bits: Vec<u64> },
+    /// Packed bin keys.
+    Sparse(FastMap<u64, ()>),
+    /// No candidate.
+    Empty,
+}
+
+/// Largest bin box held as a bitmap (bits): 2 MiB.
+const DENSE_BINS: i64 = 1 << 24;
+
+impl Wanted {
+    /// The bins of the blocks `((bi, bj), r)`.
+    fn around(blocks: impl Iterator<Item = ((i64, i64), i64)>) -> Self {
+        Self::around_within(blocks, DENSE_BINS)
+    }
+
+    /// [`Wanted::around`], a bitmap when the box holds at most `dense_bins` bins.
+    fn around_within(blocks: impl Iterator<Item = ((i64, i64), i64)>, dense_bins: i64) -> Self {
+        let blocks: Vec<((i64, i64), i64)> = blocks.collect();
+        let Some(i0) = blocks.iter().map(|((i, _), r)| i - r).min() else { return Self::Empty };
+        let j0 = blocks.iter().map(|((_, j), r)| j - r).min().unwrap_or(0);
+        let i1 = blocks.iter().map(|((i, _), r)| i + r).max().unwrap_or(i0);
+        let j1 = blocks.iter().map(|((_, j), r)| j + r).max().unwrap_or(j0);
+        let (w, h) = (i1 - i0 + 1, j1 - j0 + 1);
+        if w.checked_mul(h).is_some_and(|n| n <= dense_bins) {
+            let mut bits = vec![0u64; ((w * h) as usize).div_ceil(64)];
+            for ((bi, bj), r) in blocks {
+                for i in bi - r..=bi + r {
+                    for j in bj - r..=bj + r {
+                        let at = ((i - i0) * h + (j - j0)) as usize;
+                        bits[at / 64] |= 1 << (at % 64);
+                    }
+                }
+            }
+            Self::Dense { i0, j0, w, h, bits }
+        } else {
+            let mut set = FastMap::default();
+            for ((bi, bj), r) in blocks {
+                for i in bi - r..=bi + r {
+                    for j in bj - r..=bj + r {
+                        set.insert(key(i, j), ());
+                    }
+                }
+            }
+            Self::Sparse(set)
+        }
+    }
+
+    /// Whether bin (i, j) is wanted.
+    fn contains(&self, i: i64, j: i64) -> bool {
+        match self {
+            Self::Dense { i0, j0, w, h, bits } => {
+                let (x, y) = (i - i0, j - j0);
+                if x < 0 || y < 0 || x >= *w || y >= *h {
+                    return false;
+                }
+                let at = (x * h + y) as usize;
+                bits[at / 64] & (1 << (at % 64)) != 0
+            }
+            Self::Sparse(set) => set.contains_key(&key(i, j)),
+            Self::Empty => false,
+        }
+    }
 }
 
 /// For each of `candidates` (indices into `points`), whether it is a mixed pixel (see the
@@ -56,8 +130,9 @@ fn key(i: i64, j: i64) -> u64 {
 ///
 /// # Performance
 /// One parallel pass over `points` keeps those whose viewing direction falls in an angular
-/// bin near a candidate's; each candidate then reads the few bins around its own. Linear in
-/// the cloud, a hash lookup per point.
+/// bin near a candidate's, sorted by bin; each candidate then reads the few bins around its
+/// own, a row of them at a time (one binary search per row). Linear in the cloud, a bit
+/// test per point (a hash lookup where the candidates spread very wide).
 pub fn mixed_among(points: &[[f32; 3]], candidates: &[usize], p: &MixedParams) -> Vec<bool> {
     let reach = p.lateral_mm.max(p.neighbour_radius_mm);
     let view = |q: &[f32; 3]| -> Option<[f32; 3]> {
@@ -76,16 +151,9 @@ pub fn mixed_among(points: &[[f32; 3]], candidates: &[usize], p: &MixedParams) -
         ((f64::from(d[0]) / z / bin).floor() as i64, (f64::from(d[1]) / z / bin).floor() as i64)
     };
     let rings_of = |d: [f32; 3]| (far_z / d[2]).ceil().clamp(1.0, 8.0) as i64;
-    let mut wanted: FastMap<u64, ()> = FastMap::default();
-    for &i in candidates {
-        let Some(d) = points.get(i).and_then(view) else { continue };
-        let ((bi, bj), r) = (bin_of(d), rings_of(d));
-        for di in -r..=r {
-            for dj in -r..=r {
-                wanted.insert(key(bi + di, bj + dj), ());
-            }
-        }
-    }
+    let wanted = Wanted::around(
+        candidates.iter().filter_map(|&i| points.get(i).and_then(view)).map(|d| (bin_of(d), rings_of(d))),
+    );
     let gathered: Vec<Vec<(u64, u32)>> = points
         .par_chunks(1 << 16)
         .enumerate()
@@ -95,16 +163,15 @@ pub fn mixed_among(points: &[[f32; 3]], candidates: &[usize], p: &MixedParams) -
                 .enumerate()
                 .filter_map(|(j, q)| {
                     let (bi, bj) = bin_of(view(q)?);
-                    let k = key(bi, bj);
-                    wanted.contains_key(&k).then_some((k, (c * (1 << 16) + j) as u32))
+                    wanted.contains(bi, bj).then_some((key(bi, bj), (c * (1 << 16) + j) as u32))
                 })
                 .collect()
         })
         .collect();
-    let mut near: FastMap<u64, Vec<u32>> = FastMap::default();
-    for (k, i) in gathered.into_iter().flatten() {
-        near.entry(k).or_default().push(i);
-    }
+    // By bin, then by index: the bins of one row of a block are one run, in the cloud's
+    // order within each bin.
+    let mut gathered: Vec<(u64, u32)> = gathered.into_iter().flatten().collect();
+    gathered.par_sort_unstable();
     let tan = p.max_angle_deg.to_radians().tan();
     let r2 = p.neighbour_radius_mm * p.neighbour_radius_mm;
     candidates
@@ -118,22 +185,21 @@ pub fn mixed_among(points: &[[f32; 3]], candidates: &[usize], p: &MixedParams) -
             let ((bi, bj), r) = (bin_of(d), rings_of(d));
             let (mut front, mut neighbours) = (false, 0usize);
             for di in -r..=r {
-                for dj in -r..=r {
-                    let Some(list) = near.get(&key(bi + di, bj + dj)) else { continue };
-                    for &j in list {
-                        if j as usize == i {
-                            continue;
-                        }
-                        let e = sub(points[j as usize], points[i]);
-                        let len2 = dot(e, e);
-                        if len2 <= r2 {
-                            neighbours += 1;
-                        }
-                        let along = dot(e, ray);
-                        let lateral = (len2 - along * along).max(0.0).sqrt();
-                        if -along > p.min_depth_mm && lateral <= p.lateral_mm && lateral <= tan * -along {
-                            front = true;
-                        }
+                let (lo, hi) = (key(bi + di, bj - r), key(bi + di, bj + r));
+                let from = gathered.partition_point(|e| e.0 < lo);
+                for &(_, j) in gathered[from..].iter().take_while(|e| e.0 <= hi) {
+                    if j as usize == i {
+                        continue;
+                    }
+                    let e = sub(points[j as usize], points[i]);
+                    let len2 = dot(e, e);
+                    if len2 <= r2 {
+                        neighbours += 1;
+                    }
+                    let along = dot(e, ray);
+                    let lateral = (len2 - along * along).max(0.0).sqrt();
+                    if -along > p.min_depth_mm && lateral <= p.lateral_mm && lateral <= tan * -along {
+                        front = true;
                     }
                 }
             }
@@ -162,6 +228,36 @@ mod tests {
     /// 20 mm farther, and a veil of mixed returns on the rays along the step's edge. Every
     /// veil point is mixed; no point of either face is, also where the veil lies in front
     /// of the lower face or an outlier stands in front of the upper one.
+    /// The bitmap and the hash set want the same bins, negative ones and the box's edges
+    /// included.
+    #[test]
+    fn wanted_bins_are_the_same_either_way() {
+        let blocks = [((-3, 5), 1), ((7, -2), 2), ((0, 0), 1), ((-1, -1), 3)];
+        let dense = Wanted::around_within(blocks.into_iter(), DENSE_BINS);
+        let sparse = Wanted::around_within(blocks.into_iter(), 0);
+        assert!(matches!(dense, Wanted::Dense { .. }) && matches!(sparse, Wanted::Sparse(_)));
+        let mut wanted = 0;
+        for i in -12..12 {
+            for j in -12..12 {
+                let truth = blocks.iter().any(|((bi, bj), r)| (i - bi).abs() <= *r && (j - bj).abs() <= *r);
+                assert_eq!(dense.contains(i, j), truth, "bitmap, bin ({i}, {j})");
+                assert_eq!(sparse.contains(i, j), truth, "hash set, bin ({i}, {j})");
+                wanted += usize::from(truth);
+            }
+        }
+        assert!(wanted > 40);
+        assert!(!Wanted::around_within(std::iter::empty(), DENSE_BINS).contains(0, 0));
+    }
+
+    /// Keys order bins as (i, j) do, across zero: a row's bins are one run.
+    #[test]
+    fn keys_keep_the_order_of_bins() {
+        let bins = [(-2i64, -3i64), (-2, 0), (-2, 4), (-1, -7), (0, -1), (0, 0), (3, 2)];
+        for w in bins.windows(2) {
+            assert!(key(w[0].0, w[0].1) < key(w[1].0, w[1].1), "{:?} before {:?}", w[0], w[1]);
+        }
+    }
+
     #[test]
     fn a_veil_between_two_faces_is_mixed_and_the_faces_are_not() {
         let mut rng = Rng::new(3);
