@@ -87,6 +87,32 @@ fn alpha_of(q: &Pt3) -> f64 {
     (-q.z).atan2(q.y)
 }
 
+/// The bin of the turn `a` (radians, |a| < 2τ: the difference of two [`alpha_of`], one
+/// stored as f32) over [`ALPHA_BINS`] of the full turn. The same as `a.rem_euclid(τ)`
+/// binned: for |a| < 2τ the remainder is `a`, `a + τ` or `a − τ`, each exact in floating
+/// point as the library's remainder is (Sterbenz's lemma), and then rounded the same way,
+/// without the library call — the vote's innermost step.
+#[inline]
+fn alpha_bin(a: f64) -> usize {
+    use std::f64::consts::TAU;
+    let r = if a >= TAU {
+        a - TAU
+    } else if a >= 0.0 {
+        a
+    } else if a > -TAU {
+        a + TAU
+    } else {
+        // Past −τ (an f32 α of ±π rounds outward): the remainder is a + τ, exact, ≤ 0.
+        let m = a + TAU;
+        if m < 0.0 {
+            m + TAU
+        } else {
+            m
+        }
+    };
+    ((r / TAU) * ALPHA_BINS as f64) as usize % ALPHA_BINS
+}
+
 /// The feature key of the pair (`p1`, `n1`) → (`p2`, `n2`), or None when the pair is too
 /// close, too far or coplanar.
 fn key(p1: &Pt3, n1: &Vec3, p2: &Pt3, n2: &Vec3, step_mm: f64, diameter_mm: f64) -> Option<u32> {
@@ -205,10 +231,7 @@ impl PpfTable {
                         }
                         let alpha_s = alpha_of(&(to_frame * si));
                         for &(_, mr, alpha_m) in bucket {
-                            let a = f64::from(alpha_m) - alpha_s;
-                            let bin = ((a.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU)
-                                * ALPHA_BINS as f64) as usize
-                                % ALPHA_BINS;
+                            let bin = alpha_bin(f64::from(alpha_m) - alpha_s);
                             acc[mr as usize * ALPHA_BINS + bin] += 1;
                         }
                     }
@@ -276,6 +299,39 @@ mod tests {
     /// A scan of the block moved by a known pose, seen from one side only (the faces whose
     /// normals face −y and +z and +x in the sample frame): the vote finds the pose among its
     /// first hypotheses, though all the faces are planes.
+    /// The turn's bin is the remainder's, over the whole range the vote produces.
+    #[test]
+    fn alpha_bins_match_the_euclidean_remainder() {
+        use std::f64::consts::{PI, TAU};
+        let reference = |a: f64| ((a.rem_euclid(TAU) / TAU) * ALPHA_BINS as f64) as usize % ALPHA_BINS;
+        let mut a = -2.0 * PI - 1e-3;
+        while a <= 2.0 * PI + 1e-3 {
+            assert_eq!(alpha_bin(a), reference(a), "a = {a}");
+            // Its neighbours one unit in the last place either way.
+            for b in [f64::from_bits(a.to_bits() + 1), f64::from_bits(a.to_bits() - 1)] {
+                assert_eq!(alpha_bin(b), reference(b), "a = {b}");
+            }
+            a += TAU / (7.0 * ALPHA_BINS as f64) + 1e-7;
+        }
+        let f32_pi = f64::from(std::f32::consts::PI);
+        for a in [
+            -TAU,
+            -PI,
+            -0.0,
+            0.0,
+            PI,
+            TAU,
+            // One unit in the last place below τ, above −τ and below −τ.
+            f64::from_bits(TAU.to_bits() - 1),
+            f64::from_bits((-TAU).to_bits() - 1),
+            f64::from_bits((-TAU).to_bits() + 1),
+            -f32_pi - PI,
+            f32_pi + PI,
+        ] {
+            assert_eq!(alpha_bin(a), reference(a), "a = {a}");
+        }
+    }
+
     #[test]
     fn the_vote_finds_an_l_block_from_its_faces() {
         let (p, n) = l_block();
