@@ -41,7 +41,9 @@
 //! is of those.
 //!
 //! Over the right scenes: path points against the crest (mean and max per target), the
-//! bead's height (median of the path's excess) and width against the truth.
+//! bead's height (median of the path's excess) and width against the truth. Over every
+//! scene: Detect's own time (the model built beforehand) at the median, p95 and worst, and
+//! the worst over the median — what a cell waits for in the slowest cycle.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -119,6 +121,8 @@ struct Accuracy {
     path_max: Vec<f64>,
     height_err: Vec<f64>,
     width_err: Vec<f64>,
+    /// Detect alone per scene (ms): the model built beforehand, the scoring left out.
+    detect_ms: Vec<f64>,
 }
 
 /// The line a path over `r` may follow: its crest, and at each end the centre line of the
@@ -291,6 +295,7 @@ fn main() {
                     }
                 };
                 let ms = t.elapsed().as_secs_f64() * 1e3;
+                acc.detect_ms.push(ms);
                 total.add(outcome, ms);
                 labels.push("wrong part".into());
                 for l in &labels {
@@ -350,6 +355,15 @@ fn main() {
         spread(&acc.height_err),
         spread(&acc.width_err),
         acc.width_err.len()
+    );
+    let d = &acc.detect_ms;
+    println!(
+        "Detect alone (model prebuilt, {} scenes): median {:.0} / p95 {:.0} / max {:.0} ms, max {:.2} × the median",
+        d.len(),
+        quantile(d, 0.5),
+        quantile(d, 0.95),
+        quantile(d, 1.0),
+        quantile(d, 1.0) / quantile(d, 0.5).max(1e-9)
     );
 }
 
@@ -447,7 +461,10 @@ fn judge(
     acc: &mut Accuracy,
     counts: &mut [&mut usize; 3],
 ) -> usize {
-    let r = match detect(model, &scene.scan, params) {
+    let t = Instant::now();
+    let detected = detect(model, &scene.scan, params);
+    acc.detect_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    let r = match detected {
         Ok(r) => r,
         Err(e) => {
             let detail = match &e {
