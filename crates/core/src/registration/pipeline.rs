@@ -71,6 +71,16 @@ const HOPELESS_RMSE: f64 = 2.0;
 /// otherwise.
 const HOPELESS_ITERATIONS: usize = 15;
 
+/// A screened candidate this close to the chosen pose (RMS over the sample's feature points,
+/// in inlier distances) is in its basin: the screen's ICP, from there, lands within a tenth
+/// of a mm of it (every candidate that came this close did on the bench scans), and the
+/// candidate is skipped as one that only confirms the choice.
+const IN_BASIN: f64 = 0.5;
+
+/// The screen's ICP iterations between two looks at whether a candidate has reached the
+/// chosen pose's basin.
+const SCREEN_STEP: usize = 3;
+
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
 
@@ -341,7 +351,29 @@ pub fn register(
                 if k < verified && ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
                     return None;
                 }
-                let pose = icp::icp(&screen_source, &coarse_target, *alt, &screen).scan_from_sample;
+                // The screen's ICP in steps of a few iterations (its only state is the pose, so
+                // the steps add up to one run); a candidate that reaches the chosen pose's basin
+                // is done: its fine refinement would only confirm the choice, and it is skipped
+                // below. Most of a scan's candidates are the choice's near copies (11 of 15 on
+                // the bench scans, 0.4–15 mm off), which ran all 15 iterations to land there.
+                let mut pose = *alt;
+                let mut done = 0;
+                while done < screen.max_iterations {
+                    if math::rms_between(fpts, &pose, &fine.scan_from_sample) <= IN_BASIN * d_in {
+                        return None;
+                    }
+                    let step = SCREEN_STEP.min(screen.max_iterations - done);
+                    let r = icp::icp(
+                        &screen_source,
+                        &coarse_target,
+                        pose,
+                        &icp::IcpSettings { max_iterations: step, ..screen },
+                    );
+                    (pose, done) = (r.scan_from_sample, done + r.iterations);
+                    if r.converged || r.iterations < step {
+                        break;
+                    }
+                }
                 let f = ransac::evaluate(model, &feats, pose).fitness;
                 (f >= main_screen - screen_margin).then_some((k, pose, f))
             })
