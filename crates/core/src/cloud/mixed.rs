@@ -224,10 +224,6 @@ mod tests {
         }
     }
 
-    /// A step seen from above: an upper face (z = 380) ending at x = 0, a lower face
-    /// 20 mm farther, and a veil of mixed returns on the rays along the step's edge. Every
-    /// veil point is mixed; no point of either face is, also where the veil lies in front
-    /// of the lower face or an outlier stands in front of the upper one.
     /// The bitmap and the hash set want the same bins, negative ones and the box's edges
     /// included.
     #[test]
@@ -258,6 +254,10 @@ mod tests {
         }
     }
 
+    /// A step seen from above: an upper face (z = 380) ending at x = 0, a lower face
+    /// 20 mm farther, and a veil of mixed returns on the rays along the step's edge. Every
+    /// veil point is mixed; no point of either face is, also where the veil lies in front
+    /// of the lower face or an outlier stands in front of the upper one.
     #[test]
     fn a_veil_between_two_faces_is_mixed_and_the_faces_are_not() {
         let mut rng = Rng::new(3);

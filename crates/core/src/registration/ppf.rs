@@ -296,9 +296,6 @@ mod tests {
         (p, n)
     }
 
-    /// A scan of the block moved by a known pose, seen from one side only (the faces whose
-    /// normals face −y and +z and +x in the sample frame): the vote finds the pose among its
-    /// first hypotheses, though all the faces are planes.
     /// The turn's bin is the remainder's, over the whole range the vote produces.
     #[test]
     fn alpha_bins_match_the_euclidean_remainder() {
@@ -332,6 +329,9 @@ mod tests {
         }
     }
 
+    /// A scan of the block moved by a known pose, seen from one side only (the faces whose
+    /// normals face −y and +z and +x in the sample frame): the vote finds the pose among its
+    /// first hypotheses, though all the faces are planes.
     #[test]
     fn the_vote_finds_an_l_block_from_its_faces() {
         let (p, n) = l_block();
