@@ -160,12 +160,10 @@ pub fn register(
     let d_in = feats.inlier_distance_mm;
     // A pose that fits nowhere after the middle level gets a short last level: a wrong
     // workpiece's choice ran all three levels to their caps (120 iterations).
-    let fits_nowhere = |pose: &Iso3| {
-        let q = quality::measure(model, &feats.icp_source, pose, d_in);
-        q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(&q)
-    };
+    let fits_nowhere = |q: &quality::Quality| q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(q);
     let head = icp::refine_levels(model, &feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
-    let last_cap = if fits_nowhere(&head.scan_from_sample) { HOPELESS_ITERATIONS } else { 50 };
+    let q_head = quality::measure(model, &feats.icp_source, &head.scan_from_sample, d_in);
+    let last_cap = if fits_nowhere(&q_head) { HOPELESS_ITERATIONS } else { 50 };
     let last = icp::refine_levels(model, &feats, head.scan_from_sample, params, last_cap, icp::Levels::Last);
     let mut fine = icp::IcpResult { iterations: head.iterations + last.iterations, ..last };
     timings.icp_ms = ms(t);
@@ -398,9 +396,7 @@ pub fn register(
             // choice's fitness less 0.1): the last level would only pin down a loser.
             let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
-            if q_mid.fitness < chosen_sub.fitness - hopeless
-                || (weak_choice && q_mid.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(&q_mid))
-            {
+            if q_mid.fitness < chosen_sub.fitness - hopeless || (weak_choice && fits_nowhere(&q_mid)) {
                 continue;
             }
             let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
