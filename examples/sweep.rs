@@ -259,43 +259,48 @@ fn main() {
                     let sample = generate(&other, &SceneParams { seed, spacing_mm: 0.4, ..SceneParams::default() });
                     SampleModel::build(&sample.sample, &params.registration)
                 };
-                // Detect alone is timed (a refusal's cost), not the other model's build.
-                let t = Instant::now();
+                // Detect alone is timed (a refusal's cost), not the other model's build nor
+                // the scoring of an answer.
+                let mut ms = 0.0;
                 let outcome = match model {
-                    Ok(m) => match detect(&m, &scene.scan, &params) {
-                        // An answer is wrong unless the view cannot tell the parts apart:
-                        // the other part at the chosen pose explains the scan's part points
-                        // (all but 1 %), as a view of a flat face both parts have would be.
-                        Ok(r) => {
-                            let part = part_points(&scene);
-                            let explained = explained_by(&m, &part, &r.registration.scan_from_sample);
-                            let share = explained.iter().filter(|e| **e).count() as f64 / part.len().max(1) as f64;
-                            let same = share >= 0.99;
-                            println!(
+                    Ok(m) => {
+                        let t = Instant::now();
+                        let detected = detect(&m, &scene.scan, &params);
+                        ms = t.elapsed().as_secs_f64() * 1e3;
+                        acc.detect_ms.push(ms);
+                        match detected {
+                            // An answer is wrong unless the view cannot tell the parts apart:
+                            // the other part at the chosen pose explains the scan's part points
+                            // (all but 1 %), as a view of a flat face both parts have would be.
+                            Ok(r) => {
+                                let part = part_points(&scene);
+                                let explained = explained_by(&m, &part, &r.registration.scan_from_sample);
+                                let share = explained.iter().filter(|e| **e).count() as f64 / part.len().max(1) as f64;
+                                let same = share >= 0.99;
+                                println!(
                                 "{name} {seed} against {other_name}: {}, answered with {} targets ({}; the other part explains {:.1} % of the scan's part points)",
                                 if same { "answered, truly ambiguous (the view cannot tell the parts apart; not solvable)" } else { "WRONG" },
                                 r.targets.len(),
                                 fit_summary(&r.registration.quality),
                                 100.0 * share
                             );
-                            if same {
-                                3
-                            } else {
-                                1
+                                if same {
+                                    3
+                                } else {
+                                    1
+                                }
+                            }
+                            Err(e) => {
+                                println!("{name} {seed} against {other_name}: refused: {e}");
+                                0
                             }
                         }
-                        Err(e) => {
-                            println!("{name} {seed} against {other_name}: refused: {e}");
-                            0
-                        }
-                    },
+                    }
                     Err(e) => {
                         println!("{name} {seed} against {other_name}: sample model failed: {e}");
                         2
                     }
                 };
-                let ms = t.elapsed().as_secs_f64() * 1e3;
-                acc.detect_ms.push(ms);
                 total.add(outcome, ms);
                 labels.push("wrong part".into());
                 for l in &labels {
