@@ -300,3 +300,63 @@ fn a_choice_the_gate_would_refuse_gives_way_to_a_clean_rival() {
         assert_eq!(params.gate.check(&reg.quality), Ok(()), "seed {seed}: the right pose is refused");
     }
 }
+
+/// Plates on a table the view crops to about the plate's size: the table is not wider than
+/// the plate, so it is not taken for the support at once, and the plate's top face laid into
+/// it explains more of the scan than the plate itself (plate_holes: 69 % of the scan, 208 mm
+/// off; octagonal_pocket: 142 mm off; both passed the gate). Most of what that pose explains
+/// lies on the plane, so the other reading is registered too — the plane as the table — and
+/// wins: it explains clearly more of the scan, with the part in front of the table.
+#[test]
+fn a_plate_on_a_table_cropped_to_its_size_is_not_laid_into_the_table() {
+    let params = RegistrationParams::default();
+    for (name, longest, seed) in [("plate_holes.STL", 200.0, 11003u64), ("octagonal_pocket.stl", 180.0, 12005)] {
+        let part = mesh(name, longest);
+        let sp = SceneParams::random(seed, None);
+        assert!(sp.table, "{name} {seed}: the scene has no table");
+        let scene = generate(&part, &sp);
+        let (reg, err) = run(&scene, &params);
+        assert!(err <= 0.1, "{name} {seed}: {err:.3} mm off the truth");
+        assert_eq!(params.gate.check(&reg.quality), Ok(()), "{name} {seed}: the right pose is refused");
+        assert_eq!(reg.support_planes.len(), 1, "{name} {seed}: the table is the support");
+        // The table's normal is the one the table points have.
+        let table: Vec<[f32; 3]> = scene
+            .scan
+            .points
+            .iter()
+            .zip(&scene.kinds)
+            .filter(|(_, k)| **k == PointKind::Table)
+            .map(|(p, _)| *p)
+            .collect();
+        let on = table.iter().filter(|p| reg.support_planes[0].distance(p).abs() <= 1.0).count();
+        assert!(on * 10 >= table.len() * 9, "{name} {seed}: {on} of {} table points on the support", table.len());
+    }
+}
+
+/// The other side of the same rule: an angle block whose base, seen behind its leg, faces the
+/// scanner with nothing behind it is doubtful too, but the chosen pose explains the leg as
+/// well (69 % of its inliers on the base): the base stays part of the part, not a table.
+#[test]
+fn a_face_of_the_part_that_looks_like_a_table_stays_part_of_the_part() {
+    use grindvis_core::registration::{RegistrationTimings, ScanFeatures};
+    use grindvis_synth::{procedural_part, PartFamily};
+    let params = RegistrationParams::default();
+    let seed = 11013;
+    let part = procedural_part(PartFamily::AngleBlock, seed);
+    let scene = generate(&part.mesh, &SceneParams::random(seed, None));
+    let model = SampleModel::build(&scene.sample, &params).unwrap();
+    let feats = ScanFeatures::build(&model, &scene.scan, &params, &mut RegistrationTimings::default()).unwrap();
+    let face = feats.doubtful_support.expect("the base is doubtful");
+    let on_face = scene
+        .scan
+        .points
+        .iter()
+        .zip(&scene.kinds)
+        .filter(|(p, k)| **k == PointKind::Part && face.distance(p).abs() < 0.5);
+    assert!(on_face.count() * 4 > scene.scan.len(), "the doubtful plane is the block's base");
+    let reg = register(&model, &scene.scan, &params).unwrap();
+    let err = pose_error(&scene, &reg);
+    assert!(err <= 0.1, "{err:.3} mm off the truth");
+    assert_eq!(params.gate.check(&reg.quality), Ok(()));
+    assert!(reg.support_planes.is_empty(), "the base was taken for a table: {:?}", reg.support_planes);
+}

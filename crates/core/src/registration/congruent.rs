@@ -197,6 +197,7 @@ fn region_features(model: &SampleModel, indices: Vec<usize>, spacing_mm: f64, in
         support_planes: Vec::new(),
         support_points: 0,
         support_tolerance_mm: 0.0,
+        doubtful_support: None,
     }
 }
 

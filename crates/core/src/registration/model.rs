@@ -351,6 +351,9 @@ pub struct ScanFeatures {
     pub support_points: usize,
     /// Distance (mm) from a support plane within which a point lies on it.
     pub support_tolerance_mm: f64,
+    /// A plane of the scan that may be a support or a face of the part
+    /// ([`super::support::Support::doubtful`]), left in `fine`.
+    pub doubtful_support: Option<Plane>,
 }
 
 impl ScanFeatures {
@@ -374,6 +377,22 @@ impl ScanFeatures {
         params: &RegistrationParams,
         timings: &mut RegistrationTimings,
     ) -> Result<Self, RegistrationError> {
+        Self::build_taking(model, scan, params, timings, None)
+    }
+
+    /// [`ScanFeatures::build`] with `take` (scan frame, normal toward the viewpoint) taken out
+    /// as a support plane besides those found: the other reading of a
+    /// [`ScanFeatures::doubtful_support`].
+    ///
+    /// # Errors
+    /// As [`ScanFeatures::build`], and when nothing but the planes is left.
+    pub fn build_taking(
+        model: &SampleModel,
+        scan: &PointCloud,
+        params: &RegistrationParams,
+        timings: &mut RegistrationTimings,
+        take: Option<Plane>,
+    ) -> Result<Self, RegistrationError> {
         check_scale("inlier_distance_mm", params.inlier_distance_mm)?;
         if scan.len() < 30 {
             return Err(RegistrationError::TooFewPoints { which: "scan", got: scan.len(), need: 30 });
@@ -391,13 +410,21 @@ impl ScanFeatures {
         };
         // The table the part lies on: found before anything else, so its points neither
         // match features nor pull ICP, and do not dilute the fitness.
-        let support = super::support::find_support(
+        let mut support = super::support::find_support(
             &fine.points,
             model.diameter_mm,
             params.viewpoint,
             support_threshold(fine_voxel),
             params.seed,
         );
+        if let Some(plane) = take {
+            let tol = support_threshold(fine_voxel);
+            for (on, p) in support.on_support.iter_mut().zip(&fine.points) {
+                *on |= plane.distance(p).abs() <= tol;
+            }
+            support.planes.push(plane);
+            support.doubtful = None;
+        }
         let support_points = support.count();
         let mut with_support = Vec::new();
         if support_points > 0 {
@@ -458,6 +485,7 @@ impl ScanFeatures {
             support_planes: support.planes,
             support_points,
             support_tolerance_mm: support_threshold(fine_voxel),
+            doubtful_support: support.doubtful,
         })
     }
 }

@@ -133,7 +133,10 @@ fn ms(t: Instant) -> f64 {
 /// Registers `model` (built once per workpiece) to `scan` (scanner frame, full resolution).
 ///
 /// Returns the transform and its quality; whether it is trustworthy is for
-/// [`QualityGate::check`] (Detect refuses when it fails).
+/// [`QualityGate::check`] (Detect refuses when it fails). A plane of the scan that may be the
+/// table or a face of the part ([`ScanFeatures::doubtful_support`]) is read both ways when
+/// the chosen pose explains mostly that plane, and the reading that explains more of the
+/// scan, with the part in front of its table, is returned.
 ///
 /// # Errors
 /// [`RegistrationError::TooFewPoints`] when the scan has fewer than 30 finite points.
@@ -145,13 +148,98 @@ pub fn register(
     let t0 = Instant::now();
     let mut timings = RegistrationTimings::default();
     let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
+    let first = solve(model, scan, &feats, params, timings, t0);
+    let Some(plane) = feats.doubtful_support.filter(|_| params.initial.is_none()) else {
+        return Ok(first);
+    };
+    // A plane that may be the table or a face of the part: when the chosen pose explains
+    // next to nothing but that plane, it may have laid a face of the part onto the table (a
+    // plate's top face on a table the view crops to the plate's size: 200 mm off, the plate
+    // itself unexplained). The other reading, the plane taken out as the support, is
+    // registered too, and wins when it explains clearly more of the scan (the plane's points
+    // counted as explained by the support) about as precisely, without sinking the part into
+    // the plane.
+    let tol = feats.support_tolerance_mm;
+    let d_in = feats.inlier_distance_mm as f32;
+    let inv = first.scan_from_sample.inverse();
+    let (on_plane, explained_on_plane) = feats
+        .fine
+        .points
+        .par_chunks(4096)
+        .map(|chunk| {
+            chunk.iter().filter(|p| plane.distance(p).abs() <= tol).fold((0usize, 0usize), |(n, e), q| {
+                let p = math::to_f32(&inv.transform_point(&math::to_point(q)));
+                (n + 1, e + usize::from(model.fine.grid.nearest_within(&p, d_in).is_some()))
+            })
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if (explained_on_plane as f64) <= ON_PLANE_SHARE * first.quality.inliers as f64 {
+        return Ok(first);
+    }
+    let mut timings = first.timings;
+    let t1 = Instant::now();
+    let Ok(other) = ScanFeatures::build_taking(model, scan, params, &mut timings, Some(plane)) else {
+        return Ok(first);
+    };
+    let second = solve(model, scan, &other, params, timings, t1);
+    let pose = second.scan_from_sample;
+    let sunk = model
+        .fine
+        .cloud
+        .points
+        .par_iter()
+        .filter(|s| plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM)
+        .count();
+    let explained = on_plane + second.quality.inliers;
+    let clearly_more = explained as f64 >= first.quality.inliers as f64 + READING_MARGIN * feats.fine.len() as f64;
+    let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.quality.inlier_rmse_mm;
+    if clearly_more && as_precise && (sunk as f64) <= MAX_SUNK * model.fine.cloud.len() as f64 {
+        let mut second = second;
+        second.timings.total_ms = ms(t0);
+        return Ok(second);
+    }
+    Ok(first)
+}
 
+/// Share of the chosen pose's inliers on a doubtful support plane above which its other
+/// reading is tried ([`register`]): the poses laid into a table had 99.96–100 %; a right pose
+/// on a plate whose top face was the doubtful plane 82 % (the pocket's floor and walls the
+/// rest).
+const ON_PLANE_SHARE: f64 = 0.95;
+
+/// The support reading's inlier RMSE may exceed the first reading's by this factor at most: a
+/// pose that explains clutter beside the part explains it loosely (0.172 mm against the right
+/// pose's 0.076 mm on a plate beside a fixture), the plate off its table as tightly as the
+/// table itself (0.148 against 0.161).
+const READING_RMSE_RATIO: f64 = 1.2;
+
+/// The support reading of a doubtful plane wins when it explains this share of the scan more
+/// than the first reading (plate_holes on a cropped table: 0.89 against 0.68; an angle block
+/// whose base was doubtful: the same to 0.01 %, and sunk).
+const READING_MARGIN: f64 = 0.1;
+
+/// A sample point this far (mm) behind a support plane is sunk into it.
+const SUNK_MM: f64 = 2.0;
+
+/// Share of the sample's points sunk into a support plane that a pose may have (noise at the
+/// part's foot, a chamfer's edge).
+const MAX_SUNK: f64 = 0.02;
+
+/// Registers `feats` (built from `scan`), the stage times so far in `timings`, `t0` the start.
+fn solve(
+    model: &SampleModel,
+    scan: &PointCloud,
+    feats: &ScanFeatures,
+    params: &RegistrationParams,
+    mut timings: RegistrationTimings,
+    t0: Instant,
+) -> Registration {
     let t = Instant::now();
     let coarse = match params.initial {
-        Some(initial) => ransac::evaluate(model, &feats, initial),
+        Some(initial) => ransac::evaluate(model, feats, initial),
         None => match params.coarse {
-            CoarseMethod::Ransac => ransac::coarse_ransac(model, &feats, params),
-            CoarseMethod::SacIa => sac_ia::coarse_sac_ia(model, &feats, params),
+            CoarseMethod::Ransac => ransac::coarse_ransac(model, feats, params),
+            CoarseMethod::SacIa => sac_ia::coarse_sac_ia(model, feats, params),
         },
     };
     timings.coarse_ms = ms(t);
@@ -161,10 +249,10 @@ pub fn register(
     // A pose that fits nowhere after the middle level gets a short last level: a wrong
     // workpiece's choice ran all three levels to their caps (120 iterations).
     let fits_nowhere = |q: &quality::Quality| q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(q);
-    let head = icp::refine_levels(model, &feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
+    let head = icp::refine_levels(model, feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
     let q_head = quality::measure(model, &feats.icp_source, &head.scan_from_sample, d_in);
     let last_cap = if fits_nowhere(&q_head) { HOPELESS_ITERATIONS } else { 50 };
-    let last = icp::refine_levels(model, &feats, head.scan_from_sample, params, last_cap, icp::Levels::Last);
+    let last = icp::refine_levels(model, feats, head.scan_from_sample, params, last_cap, icp::Levels::Last);
     let mut fine = icp::IcpResult { iterations: head.iterations + last.iterations, ..last };
     timings.icp_ms = ms(t);
 
@@ -183,7 +271,7 @@ pub fn register(
         spacing_mm: model.scales.voxel_mm,
     };
     let screen = icp::IcpSettings::new(params.icp, model.scales.icp_max_distance_mm, 15, 1e-4);
-    let main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+    let main_screen = ransac::evaluate(model, feats, fine.scan_from_sample).fitness;
     // The screen's ICP runs on at most SCREEN_POINTS of the feature level (a dense scan's raw
     // feature grid holds ~16k voxels, most of them outliers); its result is scored on all.
     const SCREEN_POINTS: usize = 4000;
@@ -206,7 +294,7 @@ pub fn register(
     // ones built from motions of the sample land a few mm off and need their ICP first.
     let verified = candidates.len();
     if params.initial.is_none() {
-        candidates.extend(congruent_alternatives(model, &feats, &fine.scan_from_sample, params));
+        candidates.extend(congruent_alternatives(model, feats, &fine.scan_from_sample, params));
         // The part's own symmetries: the twin poses of the choice are always tried, since
         // the coarse stage may have found only one of them (and maybe not the one the scan's
         // asymmetric feature picks).
@@ -284,7 +372,7 @@ pub fn register(
                         quality: &mut quality::Quality,
                         chosen_view: &mut visibility::SeeThrough,
                         rival: &mut Option<Rival>| {
-        let Some(u) = slide::unslide(model, &feats, &fine.scan_from_sample, params) else { return false };
+        let Some(u) = slide::unslide(model, feats, &fine.scan_from_sample, params) else { return false };
         let view = view_of(&u.icp.scan_from_sample);
         if contradicts(&view) && !contradicts(chosen_view) {
             return false;
@@ -304,7 +392,7 @@ pub fn register(
         let gain = quality.fitness - before.fitness;
         let tighter = quality.inlier_rmse_mm / before.inlier_rmse_mm.max(1e-9);
         *rival = rival.and_then(|old| {
-            let pose = slide::unslide(model, &feats, &old.pose, params)
+            let pose = slide::unslide(model, feats, &old.pose, params)
                 .filter(|u| !contradicts(&view_of(&u.icp.scan_from_sample)))
                 .map_or(old.pose, |u| u.icp.scan_from_sample);
             let (now, _) = against(&pose, &fine.scan_from_sample, quality, &chosen_sub, noise)?;
@@ -346,7 +434,7 @@ pub fn register(
             .par_iter()
             .enumerate()
             .filter_map(|(k, alt)| {
-                if k < verified && ransac::evaluate(model, &feats, *alt).fitness < main_screen - 0.2 {
+                if k < verified && ransac::evaluate(model, feats, *alt).fitness < main_screen - 0.2 {
                     return None;
                 }
                 // The screen's ICP in steps of a few iterations (its only state is the pose, so
@@ -372,7 +460,7 @@ pub fn register(
                         break;
                     }
                 }
-                let f = ransac::evaluate(model, &feats, pose).fitness;
+                let f = ransac::evaluate(model, feats, pose).fitness;
                 (f >= main_screen - screen_margin).then_some((k, pose, f))
             })
             .collect();
@@ -394,12 +482,12 @@ pub fn register(
             // A rival that explains clearly less than the choice once in the fine basin can
             // neither replace it nor make it ambiguous (every rule below asks for at least the
             // choice's fitness less 0.1): the last level would only pin down a loser.
-            let mid = icp::refine_levels(model, &feats, screened, params, 15, icp::Levels::Middle);
+            let mid = icp::refine_levels(model, feats, screened, params, 15, icp::Levels::Middle);
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
             if q_mid.fitness < chosen_sub.fitness - hopeless || (weak_choice && fits_nowhere(&q_mid)) {
                 continue;
             }
-            let last = icp::refine_levels(model, &feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
+            let last = icp::refine_levels(model, feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
             let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
             let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
             if offset <= d_in {
@@ -504,7 +592,7 @@ pub fn register(
             .chain(model.half_turns.iter().map(|m| fine.scan_from_sample * m))
             .collect();
         verified = 0;
-        main_screen = ransac::evaluate(model, &feats, fine.scan_from_sample).fitness;
+        main_screen = ransac::evaluate(model, feats, fine.scan_from_sample).fitness;
     }
     // Searched once more when the choice changed after the first search.
     if searched != Some(fine.scan_from_sample) {
@@ -530,7 +618,7 @@ pub fn register(
     timings.quality_ms = ms(t);
     timings.total_ms = ms(t0);
 
-    Ok(Registration {
+    Registration {
         scan_from_sample: fine.scan_from_sample,
         quality,
         iterations: fine.iterations,
@@ -543,5 +631,5 @@ pub fn register(
         symmetries: model.symmetries.clone(),
         support_planes: feats.support_planes.clone(),
         support_tolerance_mm: feats.support_tolerance_mm,
-    })
+    }
 }

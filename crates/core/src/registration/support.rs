@@ -4,8 +4,10 @@
 //! A plane of the scan is taken for a support only when no face of the sample could be it:
 //! its patch is wider than the sample's diameter (a face of the sample can never be wider
 //! than the sample), it faces the scanner, and next to nothing of the scan lies behind it.
-//! A table cropped to the part's size by the field of view is therefore kept (and handled as
-//! clutter by the fitness near the sample, as before); a plate's own top face is never taken.
+//! A plate's own top face is never taken. A plane that passes every test but the width — a
+//! table cropped to the part's size by the field of view, or a face of the part with nothing
+//! behind it (an angle block's base behind its leg) — is reported as doubtful and left in the
+//! scan: registration weighs both readings ([`super::register`]).
 
 use crate::cloud::plane::{largest_plane, widest_in_plane, Plane};
 
@@ -37,6 +39,11 @@ pub struct Support {
     pub planes: Vec<Plane>,
     /// Per point of the searched cloud: on a support plane.
     pub on_support: Vec<bool>,
+    /// The largest plane examined that faces the scanner with next to nothing behind it but
+    /// is not wider than the sample: a table the view crops to the part's size, or a face of
+    /// the part (an angle block's base behind its leg). Not taken out; registration decides
+    /// ([`super::register`]).
+    pub doubtful: Option<Plane>,
 }
 
 impl Support {
@@ -56,7 +63,7 @@ pub fn find_support(
     threshold_mm: f64,
     seed: u64,
 ) -> Support {
-    let mut support = Support { planes: Vec::new(), on_support: vec![false; points.len()] };
+    let mut support = Support { planes: Vec::new(), on_support: vec![false; points.len()], doubtful: None };
     let positive = |x: f64| x > 0.0 && x.is_finite();
     if points.is_empty() || !positive(sample_diameter_mm) || !positive(threshold_mm) {
         return support;
@@ -86,6 +93,8 @@ pub fn find_support(
         }
         if wide && in_front {
             support.planes.push(plane);
+        } else if in_front && support.doubtful.is_none() {
+            support.doubtful = Some(plane);
         }
     }
     support
@@ -144,7 +153,17 @@ mod tests {
         // diameter (75 mm).
         let (pts, _) = scene(66.0, 46.0);
         let diameter = (60f64.powi(2) + 40f64.powi(2) + 20f64.powi(2)).sqrt();
-        assert!(find_support(&pts, diameter, [0.0; 3], 0.3, 1).planes.is_empty());
+        let cropped = find_support(&pts, diameter, [0.0; 3], 0.3, 1);
+        assert!(cropped.planes.is_empty());
+        assert_eq!(cropped.count(), 0);
+        // The whole table, for a part whose diameter it does not exceed, is doubtful: it
+        // faces the scanner with nothing behind it, and is not taken out.
+        let (whole, _) = scene(160.0, 160.0);
+        let narrow = find_support(&whole, 300.0, [0.0; 3], 0.3, 1);
+        assert!(narrow.planes.is_empty());
+        assert_eq!(narrow.count(), 0);
+        let doubtful = narrow.doubtful.expect("the table is doubtful");
+        assert!(doubtful.normal[2] < -0.999 && doubtful.distance(&[0.0, 0.0, 420.0]).abs() < 0.05, "{doubtful:?}");
         // The top face alone, of a part whose diameter it cannot exceed.
         let top: Vec<[f32; 3]> = (0..9600).map(|k| [(k % 120) as f32 * 0.5, (k / 120) as f32 * 0.5, 400.0]).collect();
         assert!(find_support(&top, 72.2, [0.0; 3], 0.3, 1).planes.is_empty());
@@ -153,6 +172,10 @@ mod tests {
         for p in &mut pts[table..] {
             p[2] = 840.0 - p[2];
         }
-        assert!(find_support(&pts, diameter, [0.0; 3], 0.3, 1).planes.is_empty());
+        let wall = find_support(&pts, diameter, [0.0; 3], 0.3, 1);
+        assert!(wall.planes.is_empty());
+        // Not the wall (the scan lies behind it): the box's far face, all in front of it.
+        let doubtful = wall.doubtful.expect("the box's far face is doubtful");
+        assert!(doubtful.distance(&[0.0, 0.0, 440.0]).abs() < 0.05, "{doubtful:?}");
     }
 }
