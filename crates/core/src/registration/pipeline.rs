@@ -126,6 +126,11 @@ impl Rival {
     }
 }
 
+/// Whether `q` fits nowhere: an inlier RMSE above [`HOPELESS_RMSE`] × the gate's limit.
+fn fits_nowhere(q: &quality::Quality, params: &RegistrationParams) -> bool {
+    q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(q)
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -149,7 +154,10 @@ pub fn register(
     let mut timings = RegistrationTimings::default();
     let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
     let first = solve(model, scan, &feats, params, timings, t0);
-    let Some(plane) = feats.doubtful_support.filter(|_| params.initial.is_none()) else {
+    // A pose that fits nowhere is refused whichever reading holds: a wrong workpiece's scan
+    // would pay for a second registration (1.6 s on a 2-core machine) to be refused again.
+    let doubtful = feats.doubtful_support.filter(|_| params.initial.is_none() && !fits_nowhere(&first.quality, params));
+    let Some(plane) = doubtful else {
         return Ok(first);
     };
     // A plane that may be the table or a face of the part: when the chosen pose explains
@@ -248,7 +256,7 @@ fn solve(
     let d_in = feats.inlier_distance_mm;
     // A pose that fits nowhere after the middle level gets a short last level: a wrong
     // workpiece's choice ran all three levels to their caps (120 iterations).
-    let fits_nowhere = |q: &quality::Quality| q.inlier_rmse_mm > HOPELESS_RMSE * params.gate.max_rmse_for(q);
+    let fits_nowhere = |q: &quality::Quality| fits_nowhere(q, params);
     let head = icp::refine_levels(model, feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
     let q_head = quality::measure(model, &feats.icp_source, &head.scan_from_sample, d_in);
     let last_cap = if fits_nowhere(&q_head) { HOPELESS_ITERATIONS } else { 50 };
