@@ -247,7 +247,27 @@ pub fn unslide(
     }
     let noise = quality::noise_floor(model, pts, scan_from_sample, d_in);
     let tau = (3.0 * noise).max(0.5 * model.scales.fine_voxel_mm).min(d_in);
-    let few = spread_subset(pts, pts.len().div_ceil(SEARCH_POINTS));
+    let step = COARSE_STEP_FINE * model.scales.fine_voxel_mm;
+    let near = (REACH_VOXELS * model.scales.voxel_mm / step).floor() as i64;
+    // Far slides, a step of a feature voxel: the best far cells are then searched at the fine
+    // step about themselves, so a slide by a pocket's length lands as close as a near one.
+    let wide = model.scales.voxel_mm;
+    let far = (WIDE_REACH_VOXELS * model.scales.voxel_mm / wide).floor() as i64;
+    let half = (wide / step).ceil() as i64;
+    // A point farther from the sample at the start than any cell moves it (along each of at
+    // most two directions) plus the reach of `explains` is explained by no cell: left out, it
+    // changes no count, and the cells that miss the scan stop sooner (a fixture beside the
+    // part held 42 % of the subset on the realistic bench scene).
+    let per_axis = (near as f64 * step).max(far as f64 * wide + half as f64 * step);
+    let reach = (std::f64::consts::SQRT_2 * per_axis + 2.0 * model.scales.fine_voxel_mm) as f32;
+    let inv = scan_from_sample.inverse();
+    let reachable: Vec<[f32; 3]> = pts
+        .par_iter()
+        .step_by(pts.len().div_ceil(SEARCH_POINTS).max(1))
+        .filter(|q| model.fine.grid.nearest_within(&to_f32(&inv.transform_point(&to_point(q))), reach).is_some())
+        .copied()
+        .collect();
+    let few = spread_subset(&reachable, 1);
     let at = |u: &[f64; 2]| shifted(scan_from_sample, &basis.iter().zip(u).map(|(b, x)| b * *x).sum());
     // The grid scores at a looser tolerance: a cell near the right pose but turned a little
     // (the grid moves only along translations) still stands out.
@@ -255,18 +275,11 @@ pub fn unslide(
     let here = explained_serial(model, &few, &at(&[0.0, 0.0]), tau_grid);
     // Cells at or below the start are never kept: their counts need not be exact.
     let score = |u: &[f64; 2]| explained_over(model, &few, &at(u), tau_grid, here);
-    let step = COARSE_STEP_FINE * model.scales.fine_voxel_mm;
-    let near = (REACH_VOXELS * model.scales.voxel_mm / step).floor() as i64;
     let mut peaks = grid_peaks(basis.len(), [0.0, 0.0], step, near, here, PEAKS, &score);
-    // Far slides, a step of a feature voxel: the best far cells are then searched at the fine
-    // step about themselves, so a slide by a pocket's length lands as close as a near one.
-    let wide = model.scales.voxel_mm;
-    let far = (WIDE_REACH_VOXELS * model.scales.voxel_mm / wide).floor() as i64;
     for c in grid_peaks(basis.len(), [0.0, 0.0], wide, far, here, PEAKS, &score) {
         if c[0].abs().max(c[1].abs()) <= near as f64 * step {
             continue; // the near grid covered it
         }
-        let half = (wide / step).ceil() as i64;
         peaks.extend(grid_peaks(basis.len(), c, step, half, here, 1, &score));
     }
     if peaks.is_empty() {
