@@ -168,19 +168,11 @@ pub fn register(
     // counted as explained by the support) about as precisely, without sinking the part into
     // the plane.
     let tol = feats.support_tolerance_mm;
-    let d_in = feats.inlier_distance_mm as f32;
-    let inv = first.scan_from_sample.inverse();
-    let (on_plane, explained_on_plane) = feats
-        .fine
-        .points
-        .par_chunks(4096)
-        .map(|chunk| {
-            chunk.iter().filter(|p| plane.distance(p).abs() <= tol).fold((0usize, 0usize), |(n, e), q| {
-                let p = math::to_f32(&inv.transform_point(&math::to_point(q)));
-                (n + 1, e + usize::from(model.fine.grid.nearest_within(&p, d_in).is_some()))
-            })
-        })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let d_in = feats.inlier_distance_mm;
+    let on_plane: Vec<[f32; 3]> =
+        feats.fine.points.iter().filter(|p| plane.distance(p).abs() <= tol).copied().collect();
+    // Explained as the chosen pose's inliers are counted.
+    let explained_on_plane = quality::measure(model, &on_plane, &first.scan_from_sample, d_in).inliers;
     if (explained_on_plane as f64) <= ON_PLANE_SHARE * first.quality.inliers as f64 {
         return Ok(first);
     }
@@ -189,20 +181,16 @@ pub fn register(
     let Ok(other) = ScanFeatures::build_taking(model, scan, params, &mut timings, Some(plane)) else {
         return Ok(first);
     };
-    let second = solve(model, scan, &other, params, timings, t1);
-    let pose = second.scan_from_sample;
-    let sunk = model
-        .fine
-        .cloud
-        .points
-        .par_iter()
-        .filter(|s| plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM)
-        .count();
-    let explained = on_plane + second.quality.inliers;
+    let mut second = solve(model, scan, &other, params, timings, t1);
+    let explained = on_plane.len() + second.quality.inliers;
     let clearly_more = explained as f64 >= first.quality.inliers as f64 + READING_MARGIN * feats.fine.len() as f64;
     let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.quality.inlier_rmse_mm;
-    if clearly_more && as_precise && (sunk as f64) <= MAX_SUNK * model.fine.cloud.len() as f64 {
-        let mut second = second;
+    let sunk = || {
+        let pose = second.scan_from_sample;
+        let behind = |s: &&[f32; 3]| plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
+        model.fine.cloud.points.par_iter().filter(behind).count() as f64 > MAX_SUNK * model.fine.cloud.len() as f64
+    };
+    if clearly_more && as_precise && !sunk() {
         second.timings.total_ms = ms(t0);
         return Ok(second);
     }

@@ -146,21 +146,20 @@ fn explained_over(model: &SampleModel, points: &[[f32; 3]], scan_from_sample: &I
     count
 }
 
-/// Every `stride`-th point of `points`, in an order that spreads consecutive points over the
-/// whole set (a fixed multiplicative permutation), so that a grid cell that misses one region
-/// of the scan misses within its first points.
-fn spread_subset(points: &[[f32; 3]], stride: usize) -> Vec<[f32; 3]> {
-    let few: Vec<[f32; 3]> = points.iter().step_by(stride.max(1)).copied().collect();
-    let n = few.len();
+/// `points` in an order that spreads consecutive points over the whole set (a fixed
+/// multiplicative permutation), so that a grid cell that misses one region of the scan misses
+/// within its first points.
+fn spread(points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
+    let n = points.len();
     if n < 3 {
-        return few;
+        return points;
     }
     // A step near n / φ coprime to n visits every index once.
     let mut step = ((n as f64) * 0.618_033_988_75) as usize;
     while gcd(step, n) != 1 {
         step += 1;
     }
-    (0..n).map(|i| few[(i * step) % n]).collect()
+    (0..n).map(|i| points[(i * step) % n]).collect()
 }
 
 /// Greatest common divisor.
@@ -261,13 +260,13 @@ pub fn unslide(
     let per_axis = (near as f64 * step).max(far as f64 * wide + half as f64 * step);
     let reach = (std::f64::consts::SQRT_2 * per_axis + 2.0 * model.scales.fine_voxel_mm) as f32;
     let inv = scan_from_sample.inverse();
-    let reachable: Vec<[f32; 3]> = pts
-        .par_iter()
-        .step_by(pts.len().div_ceil(SEARCH_POINTS).max(1))
-        .filter(|q| model.fine.grid.nearest_within(&to_f32(&inv.transform_point(&to_point(q))), reach).is_some())
-        .copied()
-        .collect();
-    let few = spread_subset(&reachable, 1);
+    let few = spread(
+        pts.par_iter()
+            .step_by(pts.len().div_ceil(SEARCH_POINTS).max(1))
+            .filter(|q| model.fine.grid.nearest_within(&to_f32(&inv.transform_point(&to_point(q))), reach).is_some())
+            .copied()
+            .collect(),
+    );
     let at = |u: &[f64; 2]| shifted(scan_from_sample, &basis.iter().zip(u).map(|(b, x)| b * *x).sum());
     // The grid scores at a looser tolerance: a cell near the right pose but turned a little
     // (the grid moves only along translations) still stands out.
