@@ -44,48 +44,91 @@ fn plain_working(cell: &SimulatedCell) -> CalibrateOptions {
     CalibrateOptions { working_volume: Some(working_volume(cell)), ..plain() }
 }
 
-/// The calibration observations taken with joint 4 within ±20° at every position, the cell
-/// then working over ±100°: the data leave the joint angles weakly determined against each
-/// other, and a plain fit extrapolates badly to the other orientations.
-fn weak_design(seed: u64) -> (SimulatedCell, CellParams) {
-    let params = CellParams { seed, roll_spread_deg: 20.0, ..CellParams::default() };
+/// The calibration observations taken with joint 4 within ±`spread_deg` at every position,
+/// the cell then working over ±100°: the narrower the spread, the weaker the joint angles are
+/// determined against each other and the worse a plain fit extrapolates to the other
+/// orientations.
+fn weak_design(seed: u64, spread_deg: f64) -> (SimulatedCell, CellParams) {
+    let params = CellParams { seed, roll_spread_deg: spread_deg, ..CellParams::default() };
     (simulate_cell(&params), params)
 }
 
+/// Cells 1–40 of every design below: no seed is picked.
+const CELLS: std::ops::RangeInclusive<u64> = 1..=40;
+
+/// A design is weak here when its smallest identifiable singular value is below this share of
+/// the largest (the paper's design: 6.7–8.2e-3 on these cells; a plain fit of such a weak
+/// design can extrapolate to several times the floor's max).
+const WEAK_RATIO: f64 = 5.5e-3;
+
 #[test]
 fn the_prior_keeps_a_weak_design_near_the_floor() {
-    let (mut sum_plain, mut sum_map) = (0.0, 0.0);
-    let seeds = [1, 2, 3, 4, 5, 6];
-    for seed in seeds {
-        let (cell, _) = weak_design(seed);
+    // Joint 4 within ±45°: every cell's weakest direction is weaker than `WEAK_RATIO`.
+    let (mut sum_plain, mut sum_map, mut worst_max) = (0.0, 0.0, 0.0f64);
+    for seed in CELLS {
+        let (cell, _) = weak_design(seed, 45.0);
         let o = obs(&cell);
         let p = calibrate(&cell.model, &o, &plain_working(&cell)).unwrap();
         let m = calibrate(&cell.model, &o, &working(&cell)).unwrap();
         let (gp, floor) = held_out(&cell, &p.calibration);
         let (gm, _) = held_out(&cell, &m.calibration);
-        let predicted = m.predicted.unwrap();
-        eprintln!(
-            "seed {seed}: held-out mean / max over the floor: plain {:.2} / {:.2}, with the prior {:.2} / {:.2} \
-             (its covariance predicts {:.2} for the mean)",
-            gp.mean_mm / floor.mean_mm,
-            gp.max_mm / floor.max_mm,
-            gm.mean_mm / floor.mean_mm,
-            gm.max_mm / floor.max_mm,
-            predicted.mean_mm / predicted.floor_mean_mm
-        );
+        let w = &p.weak_directions[0];
+        assert!(w.ratio < WEAK_RATIO, "seed {seed}: the design is weak ({:.1e})", w.ratio);
+        assert!(w.description.contains(" against "), "{}", w.description);
         assert!(gm.max_mm <= 1.5 * floor.max_mm, "seed {seed}: max {:.4} vs floor {:.4}", gm.max_mm, floor.max_mm);
+        assert!(m.predicted.unwrap().max_mm < p.predicted.unwrap().max_mm, "seed {seed}");
+        worst_max = worst_max.max(gm.max_mm / floor.max_mm);
         sum_plain += gp.mean_mm / floor.mean_mm;
         sum_map += gm.mean_mm / floor.mean_mm;
-        // The weak direction is named, and without the prior its consequence is a warning.
-        let w = &p.weak_directions[0];
-        assert!(w.description.contains(" against "), "{}", w.description);
-        assert!(p.warnings.iter().any(|x| x.contains("predicted max error")), "seed {seed}: {:?}", p.warnings);
-        assert!(m.predicted.unwrap().max_mm < p.predicted.unwrap().max_mm);
     }
-    let n = seeds.len() as f64;
-    eprintln!("mean over the floor, averaged: plain {:.3}, with the prior {:.3}", sum_plain / n, sum_map / n);
+    let n = CELLS.count() as f64;
+    eprintln!(
+        "±45°: held-out mean over the floor averaged: plain {:.3}, with the prior {:.3}; worst max with the prior {worst_max:.2}",
+        sum_plain / n,
+        sum_map / n
+    );
     assert!(sum_map / n <= 1.1, "{}", sum_map / n);
     assert!(sum_map < sum_plain, "the prior must help where the data are weak");
+}
+
+/// Joint 4 within ±20°: a third of [`WEAK_RATIO`]. No prior of the robot's tolerances brings
+/// the held-out mean to the floor here (the data do not hold the information); what the
+/// calibration must do is say so — the covariance predicts the error it will have, the
+/// warning names the weak direction — and show the way out: its suggested poses.
+#[test]
+fn a_design_too_weak_for_the_prior_is_predicted_warned_and_mended_by_the_suggested_poses() {
+    const ADD: usize = 6;
+    let (mut measured, mut predicted, mut mended, mut warned) = (0.0, 0.0, 0.0, 0);
+    for seed in CELLS {
+        let (cell, params) = weak_design(seed, 20.0);
+        let o = obs(&cell);
+        let opts = CalibrateOptions { suggest_poses: ADD, ..working(&cell) };
+        let m = calibrate(&cell.model, &o, &opts).unwrap();
+        let (gm, floor) = held_out(&cell, &m.calibration);
+        let p = m.predicted.unwrap();
+        measured += gm.mean_mm / floor.mean_mm;
+        predicted += p.mean_mm / p.floor_mean_mm;
+        warned += usize::from(m.warnings.iter().any(|x| x.starts_with("predicted ") && x.contains(" against ")));
+        assert_eq!(m.suggested_poses.len(), ADD, "seed {seed}");
+        let mut o2 = o.clone();
+        for (k, s) in m.suggested_poses.iter().enumerate() {
+            o2.push(
+                observe_at(&cell, &params, &s.joints_deg, s.sphere_base, k as u64, format!("added-{k}")).observation,
+            );
+        }
+        let again = calibrate(&cell.model, &o2, &working(&cell)).unwrap();
+        let (g2, _) = held_out(&cell, &again.calibration);
+        mended += g2.mean_mm / floor.mean_mm;
+    }
+    let n = CELLS.count() as f64;
+    let (measured, predicted, mended) = (measured / n, predicted / n, mended / n);
+    eprintln!(
+        "±20°: held-out mean over the floor with the prior {measured:.3} (predicted {predicted:.3}), \
+         {warned} of {n} warned; with the {ADD} suggested poses {mended:.3}"
+    );
+    assert!((measured / predicted - 1.0).abs() <= 0.05, "{measured} vs predicted {predicted}");
+    assert!(warned as f64 >= 0.9 * n, "{warned} warnings");
+    assert!(mended <= 1.1 && mended < measured, "{mended}");
 }
 
 #[test]
@@ -129,7 +172,8 @@ fn corrupt(o: &mut [Observation], count: usize, seed: u64) -> Vec<usize> {
 
 #[test]
 fn gross_observations_are_dropped_named_and_cost_nothing() {
-    for seed in [1, 2, 3] {
+    let mut worst_max = 0.0f64;
+    for seed in 1..=20 {
         let cell = simulate_cell(&CellParams { seed, ..CellParams::default() });
         let clean = obs(&cell);
         let c = calibrate(&cell.model, &clean, &CalibrateOptions::default()).unwrap();
@@ -156,12 +200,16 @@ fn gross_observations_are_dropped_named_and_cost_nothing() {
                 g.mean_mm,
                 gc.mean_mm
             );
-            assert!(g.max_mm <= 1.05 * gc.max_mm, "seed {seed}, {count}: max {} vs {}", g.max_mm, gc.max_mm);
+            // The max of sixty held-out errors moves more than their mean when a few readings
+            // fewer determine the fit.
+            assert!(g.max_mm <= 1.1 * gc.max_mm, "seed {seed}, {count}: max {} vs {}", g.max_mm, gc.max_mm);
+            worst_max = worst_max.max(g.max_mm / gc.max_mm);
             assert!(gp.mean_mm > 1.3 * gc.mean_mm, "a plain fit should suffer from {count} gross readings");
             // The fit statistics are over the observations kept.
             assert!(r.fit.max_mm < 0.5, "{:?}", r.fit);
         }
     }
+    eprintln!("worst held-out max after the drop over the clean set's: {worst_max:.3}");
 }
 
 #[test]
@@ -181,9 +229,8 @@ fn a_model_that_does_not_fit_is_not_trimmed_to_fit() {
 fn suggested_poses_beat_random_ones() {
     const ADD: usize = 6;
     let (mut sum_suggested, mut sum_random, mut sum_before) = (0.0, 0.0, 0.0);
-    let seeds = [1, 2, 3, 4, 5, 6];
-    for seed in seeds {
-        let (cell, params) = weak_design(seed);
+    for seed in CELLS {
+        let (cell, params) = weak_design(seed, 20.0);
         let o = obs(&cell);
         // Without the prior, where the weak direction shows in the held-out error.
         let opts = CalibrateOptions { suggest_poses: ADD, ..plain_working(&cell) };
@@ -220,7 +267,7 @@ fn suggested_poses_beat_random_ones() {
         sum_random += random.max_mm / floor.max_mm;
         sum_before += before.max_mm / floor.max_mm;
     }
-    let n = seeds.len() as f64;
+    let n = CELLS.count() as f64;
     eprintln!(
         "averaged: before {:.3}, suggested {:.3}, random {:.3}",
         sum_before / n,
@@ -232,7 +279,10 @@ fn suggested_poses_beat_random_ones() {
 
 #[test]
 fn the_predicted_error_matches_the_held_out_error() {
-    for seed in 1..=12 {
+    // The prediction is of the mean and of the median max a held-out set of this size shows;
+    // one set's max scatters around the latter.
+    let mut max_errors = Vec::new();
+    for seed in CELLS {
         let cell = simulate_cell(&CellParams { seed, ..CellParams::default() });
         let r = calibrate(&cell.model, &obs(&cell), &working(&cell)).unwrap();
         let p = r.predicted.unwrap();
@@ -247,23 +297,30 @@ fn the_predicted_error_matches_the_held_out_error() {
             r.cross_validation.unwrap().max_mm
         );
         assert!((p.mean_mm / got.mean_mm - 1.0).abs() <= 0.3, "seed {seed}: {} vs {}", p.mean_mm, got.mean_mm);
-        assert!((p.max_mm / got.max_mm - 1.0).abs() <= 0.3, "seed {seed}: max {} vs {}", p.max_mm, got.max_mm);
+        assert!((p.max_mm / got.max_mm - 1.0).abs() <= 0.4, "seed {seed}: max {} vs {}", p.max_mm, got.max_mm);
         assert!(p.grid_points >= 16);
+        max_errors.push((p.max_mm / got.max_mm - 1.0).abs());
     }
+    max_errors.sort_by(f64::total_cmp);
+    let within = max_errors.iter().filter(|&&e| e <= 0.3).count();
+    let median = max_errors[max_errors.len() / 2];
+    eprintln!("max predicted within 30 % in {within} of {} cells, median error {median:.3}", max_errors.len());
+    assert!(within as f64 >= 0.9 * max_errors.len() as f64 && median <= 0.15, "{max_errors:?}");
 }
 
 /// The weak design's figures over many cells, for BENCHMARKS.md (prints, asserts nothing
 /// beyond the fits succeeding): `cargo test --release --test calibration_robust -- --ignored
-/// --nocapture`. Joint 4 within ±20°, ±30° and ±45° while calibrating, ±100° in use.
+/// --nocapture`. Joint 4 within ±20° … ±100° (the paper's design) while calibrating, ±100° in
+/// use.
 #[test]
 #[ignore]
 fn weak_designs_over_forty_cells() {
-    for spread in [20.0, 30.0, 45.0] {
+    for spread in [20.0, 30.0, 45.0, 60.0, 100.0] {
         let (mut plain_mean, mut map_mean, mut map_max, mut above) = (0.0, 0.0, 0.0f64, 0);
-        let seeds = 1..=40u64;
-        let n = seeds.clone().count() as f64;
-        for seed in seeds {
-            let cell = simulate_cell(&CellParams { seed, roll_spread_deg: spread, ..CellParams::default() });
+        let (mut weakest, mut least_weak) = (f64::INFINITY, 0.0f64);
+        let n = CELLS.count() as f64;
+        for seed in CELLS {
+            let (cell, _) = weak_design(seed, spread);
             let o = obs(&cell);
             let p = calibrate(&cell.model, &o, &plain_working(&cell)).unwrap();
             let m = calibrate(&cell.model, &o, &working(&cell)).unwrap();
@@ -273,10 +330,13 @@ fn weak_designs_over_forty_cells() {
             map_mean += gm.mean_mm / floor.mean_mm / n;
             map_max = map_max.max(gm.max_mm / floor.max_mm);
             above += usize::from(gm.mean_mm > 1.1 * floor.mean_mm);
+            let ratio = p.weak_directions.first().map_or(1.0, |w| w.ratio);
+            (weakest, least_weak) = (weakest.min(ratio), least_weak.max(ratio));
         }
         eprintln!(
-            "±{spread}°, seeds 1–40: held-out mean over the floor averaged: plain {plain_mean:.3}, with the prior \
-             {map_mean:.3} ({above} cells above 1.1); with the prior the largest max over the floor {map_max:.2}"
+            "±{spread}°, seeds 1–40 (weakest direction {weakest:.1e}–{least_weak:.1e}): held-out mean over the floor \
+             averaged: plain {plain_mean:.3}, with the prior {map_mean:.3} ({above} cells above 1.1); with the prior \
+             the largest max over the floor {map_max:.2}"
         );
     }
 }

@@ -301,6 +301,10 @@ pub(crate) fn weak_directions(f: &Fitted, grid: &Grid) -> Vec<WeakDirection> {
 /// A predicted max beyond this multiple of the noise's own is worth a warning.
 const WARN_MAX_RATIO: f64 = 1.5;
 
+/// So is a predicted mean beyond this multiple of the noise's own: the fit then adds a tenth
+/// to every position the cell works at, on average.
+const WARN_MEAN_RATIO: f64 = 1.1;
+
 /// Warnings about what the prediction shows.
 pub(crate) fn warn(
     predicted: Option<&Prediction>,
@@ -309,20 +313,33 @@ pub(crate) fn warn(
     warnings: &mut Vec<String>,
 ) {
     let Some(p) = predicted else { return };
-    if p.max_mm > WARN_MAX_RATIO * p.floor_max_mm {
-        let why = weak.first().map_or(String::new(), |w| {
+    let why = || {
+        weak.first().map_or(String::new(), |w| {
             format!(
                 "; the weakest direction, {} (singular value {:.1e} of the largest), alone accounts for up to {:.3} mm",
                 w.description, w.ratio, w.effect_mm
             )
-        });
+        })
+    };
+    let advice = "add the suggested poses (or observations at other sphere positions and orientations) and \
+                  calibrate again";
+    if p.max_mm > WARN_MAX_RATIO * p.floor_max_mm {
         warnings.push(format!(
             "predicted max error over the working volume {:.3} mm, {:.1} × what the sensors' noise alone gives \
-             ({:.3} mm){why}: add the suggested poses (or observations at other sphere positions and \
-             orientations) and calibrate again",
+             ({:.3} mm){}: {advice}",
             p.max_mm,
             p.max_mm / p.floor_max_mm,
             p.floor_max_mm,
+            why(),
+        ));
+    } else if p.mean_mm > WARN_MEAN_RATIO * p.floor_mean_mm {
+        warnings.push(format!(
+            "predicted mean error over the working volume {:.3} mm, {:.2} × what the sensors' noise alone gives \
+             ({:.3} mm){}: {advice}",
+            p.mean_mm,
+            p.mean_mm / p.floor_mean_mm,
+            p.floor_mean_mm,
+            why(),
         ));
     }
     if let Some(cv) = cross_validation {
