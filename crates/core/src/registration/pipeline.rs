@@ -368,6 +368,12 @@ fn solve(
                         quality: &mut quality::Quality,
                         chosen_view: &mut visibility::SeeThrough,
                         rival: &mut Option<Rival>| {
+        // A choice that fits nowhere is no slid copy of the part's pose (a slid plate still
+        // lies on its faces at the noise floor): nothing to search (a wrong workpiece's
+        // choice paid 0.3 s of a 1.8 s refusal for it).
+        if fits_nowhere(quality) {
+            return false;
+        }
         let Some(u) = slide::unslide(model, feats, &fine.scan_from_sample, params) else { return false };
         let view = view_of(&u.icp.scan_from_sample);
         if contradicts(&view) && !contradicts(chosen_view) {
