@@ -81,6 +81,10 @@ const IN_BASIN: f64 = 0.5;
 /// chosen pose's basin.
 const SCREEN_STEP: usize = 3;
 
+/// A rival's middle-level ICP iterations before the first look at whether it fits nowhere
+/// (of 15; a wrong workpiece's eight rivals ran all 15 to measure the RMSE they had after 5).
+const MID_LOOK: usize = 5;
+
 /// Scan points the noise floor is measured on.
 const NOISE_POINTS: usize = 20_000;
 
@@ -484,7 +488,18 @@ fn solve(
             // A rival that explains clearly less than the choice once in the fine basin can
             // neither replace it nor make it ambiguous (every rule below asks for at least the
             // choice's fitness less 0.1): the last level would only pin down a loser.
-            let mid = icp::refine_levels(model, feats, screened, params, 15, icp::Levels::Middle);
+            // When the choice fails the gate on its own, a rival that fits nowhere a third of
+            // the way through the middle level is dropped there (that level's only state is
+            // the pose, so the two parts add up to one run).
+            let mut mid = icp::refine_levels(model, feats, screened, params, MID_LOOK, icp::Levels::Middle);
+            if !mid.converged && mid.iterations == MID_LOOK {
+                if weak_choice && fits_nowhere(&quality::measure(model, subset, &mid.scan_from_sample, d_in)) {
+                    continue;
+                }
+                let rest =
+                    icp::refine_levels(model, feats, mid.scan_from_sample, params, 15 - MID_LOOK, icp::Levels::Middle);
+                mid = icp::IcpResult { iterations: mid.iterations + rest.iterations, ..rest };
+            }
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
             if q_mid.fitness < chosen_sub.fitness - hopeless || (weak_choice && fits_nowhere(&q_mid)) {
                 continue;
