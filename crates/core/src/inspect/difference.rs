@@ -26,7 +26,7 @@ use crate::cloud::plane::Plane;
 use crate::cloud::{Bucketed, FastMap};
 use crate::math::dist2;
 use crate::math::{to_f32, to_point, to_vec, Iso3};
-use crate::mesh::MeshSurface;
+use crate::mesh::{MeshSurface, SurfaceDistance};
 use crate::registration::SampleModel;
 
 /// Chebyshev radius (fine cells) of the block searched for a sample point whose own tangent
@@ -168,21 +168,22 @@ pub fn difference(
     // the lateral offset (nonzero only beyond an open mesh's border or a corner), its normal
     // for the facing — and the signed distance as the height. The point's sample point is
     // its triangle's anchor.
-    let on_mesh = |surface: &MeshSurface, q: &[f32; 3]| -> Option<(u32, f32, PointClass)> {
-        let sd = surface.signed_distance_within(*q, reach as f32)?;
-        let n = to_vec(&surface.normal(sd.triangle));
-        let foot = to_point(&sd.foot);
-        let off = to_point(q) - foot;
-        let along = n.dot(&off);
-        let to_eye = eye - foot;
-        let faces = params.min_facing_cos <= -1.0 || n.dot(&to_eye) > params.min_facing_cos * to_eye.norm();
-        let s = surface.anchor(sd.triangle);
-        if off.norm_squared() - along * along > margin2 || !faces {
-            return Some((s, 0.0, PointClass::Outside));
-        }
-        let (h, c) = by_height(f64::from(sd.distance_mm));
-        Some((s, h, c))
-    };
+    let on_mesh =
+        |surface: &MeshSurface, q: &[f32; 3], sd: Option<SurfaceDistance>| -> Option<(u32, f32, PointClass)> {
+            let sd = sd?;
+            let n = to_vec(&surface.normal(sd.triangle));
+            let foot = to_point(&sd.foot);
+            let off = to_point(q) - foot;
+            let along = n.dot(&off);
+            let to_eye = eye - foot;
+            let faces = params.min_facing_cos <= -1.0 || n.dot(&to_eye) > params.min_facing_cos * to_eye.norm();
+            let s = surface.anchor(sd.triangle);
+            if off.norm_squared() - along * along > margin2 || !faces {
+                return Some((s, 0.0, PointClass::Outside));
+            }
+            let (h, c) = by_height(f64::from(sd.distance_mm));
+            Some((s, h, c))
+        };
     // Scan points come in any order (the synthetic ones shuffled), and a nearest search in
     // random order misses the cache on every lookup. So the work is done bucket by bucket:
     // pass 1 counting-sorts each chunk of the scan by a coarse cell (16 fine cells wide) of
@@ -222,13 +223,20 @@ pub fn difference(
             let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
             let mut arena: Vec<u32> = Vec::new();
             for ch in &chunks {
+                if let Some(surface) = &model.surface {
+                    surface.signed_distances_within(
+                        ch.bucket(b),
+                        |item| item.1,
+                        reach as f32,
+                        |&(i, ref q), sd| {
+                            if let Some((s, h, c)) = on_mesh(surface, q, sd) {
+                                out.push((i, s, h, c));
+                            }
+                        },
+                    );
+                    continue;
+                }
                 for &(i, ref q) in ch.bucket(b) {
-                    if let Some(surface) = &model.surface {
-                        if let Some((s, h, c)) = on_mesh(surface, q) {
-                            out.push((i, s, h, c));
-                        }
-                        continue;
-                    }
                     let cands = match grid.key_of(q) {
                         Some(key) => {
                             let (s, e) = *blocks.entry(key).or_insert_with(|| {

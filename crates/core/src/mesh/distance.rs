@@ -411,8 +411,24 @@ impl MeshSurface {
     /// when the list cannot vouch for its answer (tall material, no list), with the nearest
     /// listed triangle's answer if there was one: a bound for the tree.
     fn in_cell(&self, p: &[f32; 3]) -> Result<SurfaceDistance, Option<SurfaceDistance>> {
+        self.in_listed_cell(p, self.listed(p))
+    }
+
+    /// The key and entry range of the cell holding `p`, if it has a list.
+    #[inline]
+    fn listed(&self, p: &[f32; 3]) -> Option<(u64, (u32, u32))> {
+        self.cells.key(p).and_then(|key| Some((key, self.cells.get(key)?)))
+    }
+
+    /// [`MeshSurface::in_cell`] with the cell already looked up ([`MeshSurface::listed`]).
+    #[inline]
+    fn in_listed_cell(
+        &self,
+        p: &[f32; 3],
+        listed: Option<(u64, (u32, u32))>,
+    ) -> Result<SurfaceDistance, Option<SurfaceDistance>> {
         let cells = &self.cells;
-        let Some((key, (start, end))) = cells.key(p).and_then(|key| Some((key, cells.get(key)?))) else {
+        let Some((key, (start, end))) = listed else {
             return Err(None);
         };
         let q = Vector::new(p[0], p[1], p[2]);
@@ -438,7 +454,52 @@ impl MeshSurface {
     /// that list holds the answer ([`MeshSurface::with_cells`]), from the BVH otherwise (its
     /// search bounded by the list's nearest triangle, if any). Exact either way.
     pub fn signed_distance_within(&self, p: [f32; 3], max_mm: f32) -> Option<SurfaceDistance> {
-        let candidate = match self.in_cell(&p) {
+        self.settle(p, self.in_cell(&p), max_mm)
+    }
+
+    /// [`MeshSurface::signed_distance_within`] of each of `items` (its point: `point`), in
+    /// order, handed to `answer` with the item. The same answers, sooner: the cells' lists
+    /// of a batch of points are looked up, and the head of each list read, before any list
+    /// is walked, so that the batch's cache misses (cell slot, list, first triangle: three
+    /// dependent loads per point on a sparse scan) overlap instead of following each other.
+    pub fn signed_distances_within<T>(
+        &self,
+        items: &[T],
+        point: impl Fn(&T) -> [f32; 3],
+        max_mm: f32,
+        mut answer: impl FnMut(&T, Option<SurfaceDistance>),
+    ) {
+        const BATCH: usize = 16;
+        for batch in items.chunks(BATCH) {
+            let mut listed = [None; BATCH];
+            for (l, item) in listed.iter_mut().zip(batch) {
+                *l = self.listed(&point(item));
+            }
+            // Read ahead: the head of each list and its first triangle's prism.
+            let mut ahead = 0.0f32;
+            for &(_, (start, _)) in listed.iter().flatten() {
+                if let Some(&(from_center, t)) = self.cells.entries.get(start as usize) {
+                    ahead += from_center + self.prisms.get(t as usize).map_or(0.0, |pr| pr.n.x);
+                }
+            }
+            std::hint::black_box(ahead);
+            for (item, l) in batch.iter().zip(listed) {
+                let p = point(item);
+                answer(item, self.settle(p, self.in_listed_cell(&p, l), max_mm));
+            }
+        }
+    }
+
+    /// The answer within `max_mm` for `p` from its cell's list (`listed`, see
+    /// [`MeshSurface::in_cell`]), or from the BVH where the list cannot vouch for it.
+    #[inline]
+    fn settle(
+        &self,
+        p: [f32; 3],
+        listed: Result<SurfaceDistance, Option<SurfaceDistance>>,
+        max_mm: f32,
+    ) -> Option<SurfaceDistance> {
+        let candidate = match listed {
             Ok(sd) => return (sd.distance_mm.abs() <= max_mm).then_some(sd),
             Err(listed) => listed,
         };
@@ -647,6 +708,19 @@ mod tests {
                 assert_eq!(c.is_some(), a.distance_mm.abs() <= 1.0, "{p:?}: {a:?} vs {c:?}");
             }
             assert!(near > 2000 && listed >= near, "{n} triangles: {listed} answered by the lists, {near} near");
+            // A batch at a time: the same answers, in order, for every point (37 points: two
+            // full batches and a partial one), within a bound and without.
+            let mut own = crate::rng::Rng::new(6);
+            let points: Vec<[f32; 3]> =
+                (0..37 * 20).map(|_| seeds[own.below(seeds.len())].map(|c| c + own.range(-2.0, 2.0) as f32)).collect();
+            for max_mm in [f32::MAX, 1.0] {
+                for items in points.chunks(37) {
+                    let mut got = Vec::new();
+                    surface.signed_distances_within(items, |p| *p, max_mm, |p, sd| got.push((*p, sd)));
+                    let want: Vec<_> = items.iter().map(|p| (*p, surface.signed_distance_within(*p, max_mm))).collect();
+                    assert_eq!(got, want);
+                }
+            }
         }
         let surface = MeshSurface::new(&TriMesh::cuboid([20.0, 10.0, 4.0])).unwrap();
         // The list walk's own point-triangle distance agrees with parry3d's in every region.
