@@ -313,33 +313,23 @@ pub(crate) fn warn(
     warnings: &mut Vec<String>,
 ) {
     let Some(p) = predicted else { return };
-    let why = || {
-        weak.first().map_or(String::new(), |w| {
-            format!(
-                "; the weakest direction, {} (singular value {:.1e} of the largest), alone accounts for up to {:.3} mm",
-                w.description, w.ratio, w.effect_mm
-            )
-        })
-    };
-    let advice = "add the suggested poses (or observations at other sphere positions and orientations) and \
-                  calibrate again";
-    if p.max_mm > WARN_MAX_RATIO * p.floor_max_mm {
+    let why = weak.first().map_or(String::new(), |w| {
+        format!(
+            "; the weakest direction, {} (singular value {:.1e} of the largest), alone accounts for up to {:.3} mm",
+            w.description, w.ratio, w.effect_mm
+        )
+    });
+    // The max first: it is what a cell's worst part sees.
+    let beyond =
+        [("max", p.max_mm, p.floor_max_mm, WARN_MAX_RATIO), ("mean", p.mean_mm, p.floor_mean_mm, WARN_MEAN_RATIO)]
+            .into_iter()
+            .find(|&(_, value, floor, ratio)| value > ratio * floor);
+    if let Some((kind, value, floor, _)) = beyond {
         warnings.push(format!(
-            "predicted max error over the working volume {:.3} mm, {:.1} × what the sensors' noise alone gives \
-             ({:.3} mm){}: {advice}",
-            p.max_mm,
-            p.max_mm / p.floor_max_mm,
-            p.floor_max_mm,
-            why(),
-        ));
-    } else if p.mean_mm > WARN_MEAN_RATIO * p.floor_mean_mm {
-        warnings.push(format!(
-            "predicted mean error over the working volume {:.3} mm, {:.2} × what the sensors' noise alone gives \
-             ({:.3} mm){}: {advice}",
-            p.mean_mm,
-            p.mean_mm / p.floor_mean_mm,
-            p.floor_mean_mm,
-            why(),
+            "predicted {kind} error over the working volume {value:.3} mm, {:.2} × what the sensors' noise alone \
+             gives ({floor:.3} mm){why}: add the suggested poses (or observations at other sphere positions and \
+             orientations) and calibrate again",
+            value / floor,
         ));
     }
     if let Some(cv) = cross_validation {
