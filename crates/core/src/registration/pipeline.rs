@@ -64,7 +64,8 @@ const ROUNDS: usize = 3;
 /// band and cannot bring it under the limit (0.56 → 0.56 mm there), so it runs short: the
 /// chosen pose's for [`HOPELESS_ITERATIONS`], a rival's (when the choice fails the gate on
 /// its own, so that nothing is weighed against a sound choice without its last level) not
-/// at all.
+/// at all — nor the rest of its middle level once it fits nowhere after [`MID_LOOK`]
+/// iterations. A choice that fits nowhere gets no slide search either.
 const HOPELESS_RMSE: f64 = 2.0;
 
 /// The chosen pose's last-level iterations when it fits nowhere ([`HOPELESS_RMSE`]); 50
