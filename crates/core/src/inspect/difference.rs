@@ -220,10 +220,8 @@ pub fn difference(
         .into_par_iter()
         .map(|b| {
             let mut out = Vec::new();
-            let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
-            let mut arena: Vec<u32> = Vec::new();
-            for ch in &chunks {
-                if let Some(surface) = &model.surface {
+            if let Some(surface) = &model.surface {
+                for ch in &chunks {
                     surface.signed_distances_within(
                         ch.bucket(b),
                         |item| item.1,
@@ -234,8 +232,12 @@ pub fn difference(
                             }
                         },
                     );
-                    continue;
                 }
+                return out;
+            }
+            let mut blocks: FastMap<u64, (u32, u32)> = FastMap::default();
+            let mut arena: Vec<u32> = Vec::new();
+            for ch in &chunks {
                 for &(i, ref q) in ch.bucket(b) {
                     let cands = match grid.key_of(q) {
                         Some(key) => {
