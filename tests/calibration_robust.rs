@@ -127,7 +127,7 @@ fn a_design_too_weak_for_the_prior_is_predicted_warned_and_mended_by_the_suggest
          {warned} of {n} warned; with the {ADD} suggested poses {mended:.3}"
     );
     assert!((measured / predicted - 1.0).abs() <= 0.05, "{measured} vs predicted {predicted}");
-    assert!(warned as f64 >= 0.9 * n, "{warned} warnings");
+    assert_eq!(warned, CELLS.count(), "every cell is warned");
     assert!(mended <= 1.1 && mended < measured, "{mended}");
 }
 
@@ -236,6 +236,12 @@ fn suggested_poses_beat_random_ones() {
         let opts = CalibrateOptions { suggest_poses: ADD, ..plain_working(&cell) };
         let r = calibrate(&cell.model, &o, &opts).unwrap();
         assert_eq!(r.suggested_poses.len(), ADD);
+        // Without the prior the weak direction's consequence is a warning that names it.
+        assert!(
+            r.warnings.iter().any(|x| x.starts_with("predicted ") && x.contains(" against ")),
+            "seed {seed}: {:?}",
+            r.warnings
+        );
         let mut last = f64::INFINITY;
         for s in &r.suggested_poses {
             cell.model.check_joints(&s.joints_deg).unwrap();
