@@ -23,7 +23,6 @@ use crate::cloud::FastMap;
 /// pseudo-normals, and the triangle lists of the cells the surface passes through.
 pub struct MeshSurface {
     mesh: ParryMesh,
-    normals: Vec<[f32; 3]>,
     /// Per triangle: corner `a` and the edges `b − a`, `c − a` (mm), for the list walk.
     corners: Vec<[Vector; 3]>,
     /// Per triangle: its plane and the planes through its edges, for the list walk.
@@ -109,7 +108,8 @@ impl CellLists {
     fn key(&self, p: &[f32; 3]) -> Option<u64> {
         let mut key = 0u64;
         for (v, o) in p.iter().zip(self.origin) {
-            let c = ((v - o) * self.inv).floor();
+            // Non-negative here, so truncation is the floor (without a call to `floorf`).
+            let c = (v - o) * self.inv;
             if !(c >= 0.0 && c < (1u32 << KEY_BITS) as f32) {
                 return None;
             }
@@ -183,7 +183,7 @@ const MAX_CELL_TRIANGLES: usize = 64;
 impl std::fmt::Debug for MeshSurface {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("MeshSurface")
-            .field("triangles", &self.normals.len())
+            .field("triangles", &self.prisms.len())
             .field("blocks", &self.cells.blocks.len())
             .finish()
     }
@@ -224,12 +224,11 @@ impl MeshSurface {
             (spread_bits(q[0]) << 2) | (spread_bits(q[1]) << 1) | spread_bits(q[2])
         };
         order.sort_by_cached_key(|&t| code(t));
-        let normals = order.iter().map(|&t| mesh.face_normal(t as usize).map(|c| c as f32)).collect();
         let triangles = order.iter().map(|&t| mesh.triangles[t as usize]).collect();
         let mesh = ParryMesh::with_flags(vertices, triangles, TriMeshFlags::ORIENTED).ok()?;
         let corners = mesh.triangles().map(|tri| [tri.a, tri.b - tri.a, tri.c - tri.a]).collect();
         let prisms = mesh.triangles().map(|tri| Prism::new(tri.a, tri.b, tri.c)).collect();
-        Some(Self { mesh, normals, corners, prisms, cells: CellLists::default(), anchors: Vec::new() })
+        Some(Self { mesh, corners, prisms, cells: CellLists::default(), anchors: Vec::new() })
     }
 
     /// Lists, for every cell of edge `cell_mm` whose center lies within
@@ -511,9 +510,9 @@ impl MeshSurface {
 
     /// Approximate heap size in bytes (triangles, BVH, pseudo-normals, cell lists).
     pub fn heap_bytes(&self) -> usize {
-        // Per triangle: indices, corners, normal, prism, BVH leaf and node, edge
+        // Per triangle: indices, corners, prism, BVH leaf and node, edge
         // pseudo-normals, anchor; per vertex: position and pseudo-normal.
-        self.normals.len() * (12 + 36 + 12 + std::mem::size_of::<Prism>() + 64 + 36 + 4)
+        self.prisms.len() * (12 + 36 + std::mem::size_of::<Prism>() + 64 + 36 + 4)
             + self.mesh.vertices().len() * 24
             + self.cells.entries.len() * 8
             + self.cells.slots.len() * 8
@@ -565,10 +564,8 @@ impl MeshSurface {
     /// triangle `t`: the face's normal inside it, the angle-weighted pseudo-normal on an
     /// edge or a corner (as parry3d's own projection takes it).
     fn pseudo_normal(&self, t: u32, loc: TrianglePointLocation) -> Vector {
-        let face = || {
-            let n = self.normals[t as usize];
-            Vector::new(n[0], n[1], n[2])
-        };
+        // The prism's normal: the face's, and already in cache after the walk.
+        let face = || self.prisms[t as usize].n;
         let Some(pn) = self.mesh.pseudo_normals() else { return face() };
         match loc {
             TrianglePointLocation::OnEdge(i, _) => {
@@ -584,12 +581,12 @@ impl MeshSurface {
 
     /// Number of triangles.
     pub fn triangles(&self) -> usize {
-        self.normals.len()
+        self.prisms.len()
     }
 
     /// Unit outward normal of triangle `t` (`[0, 0, 0]` for a degenerate one).
     pub fn normal(&self, t: u32) -> [f32; 3] {
-        self.normals.get(t as usize).copied().unwrap_or([0.0; 3])
+        self.prisms.get(t as usize).map_or([0.0; 3], |p| p.n.to_array())
     }
 
     /// The nearest surface point to `p` (mm, mesh frame) and the signed distance to it, or
