@@ -12,8 +12,8 @@ use grindvis_core::registration::{
     register, GateFailure, RegistrationParams, RegistrationTimings, SampleModel, SampleSymmetry, ScanFeatures,
 };
 use grindvis_synth::{
-    boss_box, builtin_part, distance_to_polyline, generate, procedural_part, PartFamily, PointKind, RidgeSpec,
-    ScannerModel, Scene, SceneParams, TriMesh,
+    boss_box, builtin_part, distance_to_polyline, generate, hole_plate, load_mesh, procedural_part, PartFamily,
+    PointKind, RidgeSpec, ScannerModel, Scene, SceneParams, TriMesh, HOLE_PLATE_PITCH_MM,
 };
 use nalgebra::Vector3;
 
@@ -300,4 +300,50 @@ fn a_choice_replaced_twice_still_gets_its_half_turn_tried() {
     let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
     let off = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
     assert!(off <= 0.1, "seed {seed}: {off:.3} mm off the truth");
+}
+
+/// A plate with a row of holes at a known pitch: the pitch is found as a repeat of the part
+/// (a translation, no symmetry); a part without one has none.
+#[test]
+fn a_plates_hole_pitch_is_found_as_a_repeat_and_a_cast_part_has_none() {
+    let params = RegistrationParams::default();
+    let plate = generate(&hole_plate().mesh, &SceneParams { seed: 1, spacing_mm: 0.4, ..SceneParams::default() });
+    let model = SampleModel::build(&plate.sample, &params).unwrap();
+    assert!(!model.symmetries.iter().any(SampleSymmetry::is_exact), "{:?}", model.symmetries);
+    let pitch = |s: &SampleSymmetry| {
+        let t = s.motion.translation.vector;
+        let along = t.x.abs();
+        (s.motion.rotation.angle().to_degrees(), (along - HOLE_PLATE_PITCH_MM).abs().max(t.y.abs()).max(t.z.abs()))
+    };
+    let found: Vec<(f64, f64)> = model.repeats.iter().map(pitch).collect();
+    assert!(
+        found.iter().any(|&(angle, off)| angle < 0.5 && off <= 3.0),
+        "no repeat within 3 mm of the {HOLE_PLATE_PITCH_MM} mm pitch along x: {found:?} (turn °, mm off)"
+    );
+    let cast = generate(&builtin_part(), &SceneParams { seed: 1, spacing_mm: 0.4, ..SceneParams::default() });
+    let model = SampleModel::build(&cast.sample, &params).unwrap();
+    assert!(model.repeats.is_empty(), "the cast part repeats: {:?}", model.repeats);
+}
+
+/// A plate whose view shows holes and one edge, where the coarse stage's hypotheses and the
+/// rival replacing the choice all sit one pitch off the truth: the truth is the choice moved
+/// by a repeat of the plate, tried as a candidate. Refused as ambiguous or answered right,
+/// never answered a pitch off.
+#[test]
+fn a_view_of_a_hole_pattern_is_not_answered_a_pitch_off() {
+    let params = DetectParams::default();
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/plate_holes.STL");
+    let mesh = load_mesh(&data).unwrap().scaled_to_longest_side(200.0);
+    let seed = 26002;
+    let scene = generate(&mesh, &SceneParams::random(seed, None));
+    let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+    assert!(!model.repeats.is_empty(), "the plate's repeats were not found");
+    match detect(&model, &scene.scan, &params) {
+        Ok(r) => {
+            let off = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
+            assert!(off <= 0.5, "answered {off:.3} mm off the truth");
+        }
+        Err(DetectError::Unreliable { .. }) => {}
+        Err(e) => panic!("{e}"),
+    }
 }

@@ -52,7 +52,9 @@ mod tests;
 pub use generate::generate;
 pub use grindvis_core::mesh::{Sampling, TriMesh};
 pub use grindvis_io::mesh::{load_mesh, read_obj, read_ply, read_stl, MeshError};
-pub use parts::{boss_box, procedural_part, random_part, PartFamily, ProceduralPart, Symmetry};
+pub use parts::{
+    boss_box, hole_plate, procedural_part, random_part, PartFamily, ProceduralPart, Symmetry, HOLE_PLATE_PITCH_MM,
+};
 pub use scanner::ScannerModel;
 pub use scene::{distance_to_polyline, BeadShape, Ground, PitSpec, PointKind, Ridge, RidgeSpec, Scene, SceneParams};
 pub use shapes::{builtin_part, cuboid};

@@ -4,6 +4,7 @@
 
 use super::{clique, icp, model, ransac, RegistrationParams, SampleModel, ScanFeatures};
 use crate::cloud::PointCloud;
+use crate::features::PROJECTED_DIMS as PROJECTED;
 use crate::math::{self, Iso3};
 
 /// A rigid motion that carries the sample (nearly) onto itself.
@@ -139,6 +140,155 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
     out.sort_by(|a, b| b.fitness.total_cmp(&a.fitness));
     out
 }
+
+/// Translations that carry a good share of the sample onto itself without being symmetries
+/// of it (none for most parts): a plate's hole pattern shifted by its pitch, a row of ribs
+/// by theirs. A view that sees only the repeated features and one edge of the part lies
+/// under the true pose and under that pose shifted by the pitch, and feature matches, all
+/// alike, rarely propose the true one, so the runner-up screen tries the choice moved by
+/// each of these both ways.
+///
+/// Found by voting: the feature-level points whose descriptors stand out from the part's
+/// flat faces (the most distinctive quarter, at most [`REPEAT_POINTS`]) are each paired
+/// with their [`REPEAT_PARTNERS`] most similar others with the normal alike (a translation
+/// keeps normals) more than two feature radii away; each pair votes for its offset in bins
+/// of two voxels. The [`REPEATS`] strongest offsets (each bin with its neighbours, their
+/// votes' mean offset; no two within two bins, a pair's opposite counted as the same) are
+/// kept when they put at least [`MIN_REPEAT`] of the sample on its own surface, move it by
+/// two feature radii, and are no symmetry already known. Deterministic.
+pub fn self_translations(model: &SampleModel, symmetries: &[SampleSymmetry]) -> Vec<SampleSymmetry> {
+    let pts = &model.feature_level.cloud.points;
+    let normals = model.feature_level.normals();
+    let feats = &model.projected;
+    let n = pts.len().min(normals.len()).min(feats.len());
+    if n < 30 {
+        return Vec::new();
+    }
+    // Distinctiveness: distance from the mean descriptor (flat faces sit near it).
+    let mut mean = [0f32; PROJECTED];
+    for f in &feats[..n] {
+        for (m, v) in mean.iter_mut().zip(f) {
+            *m += v / n as f32;
+        }
+    }
+    let from_mean = |f: &[f32; PROJECTED]| f.iter().zip(&mean).map(|(a, b)| (a - b) * (a - b)).sum::<f32>();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| from_mean(&feats[b]).total_cmp(&from_mean(&feats[a])).then(a.cmp(&b)));
+    order.truncate((n / 4).max(30));
+    let stride = order.len().div_ceil(REPEAT_POINTS).max(1);
+    let salient: Vec<usize> = order.into_iter().step_by(stride).collect();
+    let apart2 = (2.0 * model.scales.feature_radius_mm).powi(2) as f32;
+    let bin = 2.0 * model.scales.voxel_mm;
+    let key = |t: [f32; 3]| t.map(|c| (f64::from(c) / bin).round() as i64);
+    use rayon::prelude::*;
+    // Per salient point, its most similar partners' offsets (a pair and its opposite are
+    // one translation, taken the way whose first nonzero bin coordinate is positive).
+    let offsets: Vec<Vec<[f32; 3]>> = salient
+        .par_iter()
+        .map(|&i| {
+            let mut near: Vec<(f32, usize)> = salient
+                .iter()
+                .filter(|&&j| {
+                    j != i
+                        && math::to_vec(&normals[i]).dot(&math::to_vec(&normals[j])) > 0.95
+                        && math::dist2(&pts[i], &pts[j]) > apart2
+                })
+                .map(|&j| (feats[i].iter().zip(&feats[j]).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(), j))
+                .collect();
+            near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            near.iter()
+                .take(REPEAT_PARTNERS)
+                .map(|&(_, j)| {
+                    let t = [0, 1, 2].map(|k| pts[j][k] - pts[i][k]);
+                    let k = key(t);
+                    if (k[0], k[1], k[2]) < (0, 0, 0) {
+                        t.map(|c| -c)
+                    } else {
+                        t
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    // Per bin: its votes and their sum, for the mean offset.
+    let mut votes: std::collections::BTreeMap<[i64; 3], (usize, [f64; 3])> = std::collections::BTreeMap::new();
+    for t in offsets.into_iter().flatten() {
+        let e = votes.entry(key(t)).or_insert((0, [0.0; 3]));
+        e.0 += 1;
+        for (sum, v) in e.1.iter_mut().zip(t) {
+            *sum += f64::from(v);
+        }
+    }
+    // A bin with its neighbours: the count and the mean offset of their votes.
+    let around = |k: &[i64; 3]| -> (usize, [f64; 3]) {
+        let (mut count, mut sum) = (0, [0.0; 3]);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some((c, s)) = votes.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        count += c;
+                        (0..3).for_each(|a| sum[a] += s[a]);
+                    }
+                }
+            }
+        }
+        (count, sum.map(|v| v / count.max(1) as f64))
+    };
+    let mut ranked: Vec<([i64; 3], usize, [f64; 3])> = votes
+        .keys()
+        .map(|k| {
+            let (c, mean) = around(k);
+            (*k, c, mean)
+        })
+        .collect();
+    ranked.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut picked: Vec<([i64; 3], [f64; 3])> = Vec::new();
+    for (k, v, mean) in ranked {
+        if picked.len() == REPEATS || v < REPEAT_VOTES {
+            break;
+        }
+        let close = |p: &[i64; 3], q: &[i64; 3]| (0..3).all(|a| (p[a] - q[a]).abs() <= 2);
+        if picked.iter().all(|(p, _)| !close(p, &k) && !close(&p.map(|c| -c), &k)) {
+            picked.push((k, mean));
+        }
+    }
+    // The voted offset as it is: an ICP of the sample onto itself would slide it along the
+    // faces (a plate's copy shifted by any amount still lies on the plate) away from the
+    // pitch the features agree on. Its self-fitness at the fine level is measured, not
+    // refined.
+    let apart = model.scales.feature_radius_mm;
+    let known: Vec<Iso3> = symmetries.iter().map(|s| s.motion).collect();
+    let fine_pts = &model.fine.cloud.points;
+    let fine_stride = fine_pts.len().div_ceil(SELF_FINE_POINTS).max(1);
+    let fine_subset: Vec<[f32; 3]> = fine_pts.iter().step_by(fine_stride).copied().collect();
+    let mut out: Vec<SampleSymmetry> = Vec::new();
+    for (_, t) in picked {
+        let motion = Iso3::translation(t[0], t[1], t[2]);
+        let fitness = fine_self_fitness(model, &fine_subset, fine_stride, &motion);
+        let kept: Vec<Iso3> = out.iter().flat_map(|s| [s.motion, s.motion.inverse()]).collect();
+        let moves = |others: &[Iso3]| moves_apart(pts, &motion, others, apart);
+        if fitness >= MIN_REPEAT && moves(&known) && moves(&kept) {
+            out.push(SampleSymmetry { motion, fitness });
+        }
+    }
+    out
+}
+
+/// Salient feature-level points voting in [`self_translations`].
+const REPEAT_POINTS: usize = 800;
+
+/// Most similar partners of each salient point in [`self_translations`].
+const REPEAT_PARTNERS: usize = 8;
+
+/// Offsets refined in [`self_translations`].
+const REPEATS: usize = 3;
+
+/// Least votes (with the neighbouring bins) of an offset worth refining.
+const REPEAT_VOTES: usize = 12;
+
+/// Least self-fitness of a repeat: a plate's hole pattern shifted by its pitch keeps the
+/// overlap of the plate with its shifted copy.
+const MIN_REPEAT: f64 = 0.3;
 
 /// Does motion `m` carry `pts` somewhere new: more than two `apart_mm` from where they are
 /// (less only slides them over themselves, which on smooth or flat faces always fits a

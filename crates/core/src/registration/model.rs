@@ -77,6 +77,10 @@ pub struct SampleModel {
     /// The rigid motions that carry the sample (nearly) onto itself, best first; empty for
     /// most parts ([`super::congruent::self_symmetries`]).
     pub symmetries: Vec<super::SampleSymmetry>,
+    /// Translations that carry a good share of the sample onto itself without being
+    /// symmetries (a hole pattern's pitch); empty for most parts
+    /// ([`super::congruent::self_translations`]).
+    pub repeats: Vec<super::SampleSymmetry>,
     /// Half turns of the sample about its three principal axes through the median of its
     /// points in those axes: the other faces a prismatic part (a plate, a box, a
     /// housing) offers a view of one face. Tried from every chosen pose, since feature
@@ -183,6 +187,7 @@ impl SampleModel {
             full_points: sample.len(),
             had_normals,
             symmetries: Vec::new(),
+            repeats: Vec::new(),
             half_turns: Vec::new(),
             diameter_mm: 0.0,
             surface: None,
@@ -201,6 +206,7 @@ impl SampleModel {
         );
         model.half_turns = principal_half_turns(&model.fine.cloud.points);
         model.symmetries = super::congruent::self_symmetries(&model, params);
+        model.repeats = super::congruent::self_translations(&model, &model.symmetries);
         Ok(model)
     }
 

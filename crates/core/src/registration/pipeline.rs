@@ -302,6 +302,7 @@ fn solve(
         candidates.extend(model.symmetries.iter().map(|s| fine.scan_from_sample * s.motion));
         candidates.extend(model.half_turns.iter().map(|m| fine.scan_from_sample * m));
     }
+    let (mut candidates, mut shifted) = with_repeats(candidates, model, &fine.scan_from_sample, fits_nowhere(&quality));
     // The free-space check of a pose: a pose that contradicts the scan cannot be the answer,
     // so it neither rivals the choice nor is kept as it.
     let fov = visibility::FieldOfView::of(feats.scene(), params.viewpoint);
@@ -472,7 +473,7 @@ fn solve(
             })
             .collect();
         screened.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
-        for (_, screened, _) in screened {
+        for (k, screened, _) in screened {
             // Already in the chosen pose's basin (the feature-level ICP lands within a few
             // hundredths of a mm of it), or in one refined before: the fine refinement would
             // only confirm that.
@@ -533,12 +534,18 @@ fn solve(
             let more = q_fitness > quality.fitness + 0.01 && q.inlier_rmse_mm <= chosen_sub.inlier_rmse_mm * looser;
             let tighter = q_fitness >= quality.fitness - params.gate.ambiguity_margin
                 && q.inlier_rmse_mm * quality::AMBIGUOUS_RMSE_RATIO < chosen_sub.inlier_rmse_mm;
+            // The choice's copy shifted by a repeat of the part replaces it only by explaining
+            // more of the scan: on a view of the repeated features such a copy passes the free
+            // space and the gate about as often as the choice fails them (a support a point
+            // short), so the two rules below, which ask only that, are not for it.
+            let unshifted = k < shifted;
             // A rival consistent with the free space replaces a choice that is not.
-            let freer = contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
+            let freer = unshifted && contradicts(&chosen_view) && q_fitness >= quality.fitness - 0.1;
             // A rival the gate's own tests pass replaces a choice they fail, if it explains
             // a fair share of what the choice explains and the points each explains alone
             // do not speak for the choice.
-            let cleaner = weak(&chosen_view, &quality)
+            let cleaner = unshifted
+                && weak(&chosen_view, &quality)
                 && !weak(&rival_view, &q)
                 && q_fitness >= CLEANER_SHARE * quality.fitness
                 && !apart.chosen_clearly_better();
@@ -603,12 +610,13 @@ fn solve(
             chosen_sub = quality::measure(model, subset, &fine.scan_from_sample, d_in);
             chosen_noise = noise_of(&fine.scan_from_sample);
         }
-        candidates = model
+        let twins = model
             .symmetries
             .iter()
             .map(|s| fine.scan_from_sample * s.motion)
             .chain(model.half_turns.iter().map(|m| fine.scan_from_sample * m))
             .collect();
+        (candidates, shifted) = with_repeats(twins, model, &fine.scan_from_sample, fits_nowhere(&quality));
         verified = 0;
         main_screen = ransac::evaluate(model, feats, fine.scan_from_sample).fitness;
     }
@@ -650,4 +658,17 @@ fn solve(
         support_planes: feats.support_planes.clone(),
         support_tolerance_mm: feats.support_tolerance_mm,
     }
+}
+
+/// `candidates` followed by `choice` moved by each of the part's repeats both ways (the view
+/// of a hole pattern and one edge also fits the pose shifted by the pitch), and the index
+/// where those shifted copies begin. None for a choice that fits nowhere (`hopeless`): a
+/// copy shifted by the pitch lies on the repeated features only where the choice itself
+/// does, and a wrong workpiece's refusal would pay for screening them.
+fn with_repeats(mut candidates: Vec<Iso3>, model: &SampleModel, choice: &Iso3, hopeless: bool) -> (Vec<Iso3>, usize) {
+    let start = candidates.len();
+    if !hopeless {
+        candidates.extend(model.repeats.iter().flat_map(|r| [choice * r.motion, choice * r.motion.inverse()]));
+    }
+    (candidates, start)
 }

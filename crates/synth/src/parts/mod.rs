@@ -129,6 +129,30 @@ pub fn boss_box(hole: bool) -> ProceduralPart {
     ProceduralPart { family: PartFamily::Housing, symmetry, mesh }
 }
 
+/// A part with a translational repeat known by construction: a 200 × 80 × 10 mm plate (edges
+/// rounded by 1.5 mm) with five Ø10 mm through holes in a row 10 mm off its long centre
+/// line, at [`HOLE_PLATE_PITCH_MM`] along x from x = −80 mm. Shifted by the pitch, four of
+/// the holes land on holes and four fifths of the plate on the plate; no rigid motion
+/// carries it wholly onto itself (the row is off both centre lines, so no half turn does).
+/// Meshed like [`procedural_part`]; the plate's center is the origin.
+pub fn hole_plate() -> ProceduralPart {
+    let body = boxed([0.0; 3], [100.0, 40.0, 5.0], 1.5);
+    let holes = (0..5)
+        .map(|k| Solid::CylinderZ {
+            center: [-80.0 + f64::from(k) * HOLE_PLATE_PITCH_MM, 10.0, 0.0],
+            radius: 5.0,
+            height: 14.0,
+        })
+        .collect();
+    let solid = Solid::Difference(Box::new(body), holes, 0.0);
+    let (lo, hi) = ([-101.0, -41.0, -6.0], [101.0, 41.0, 6.0]);
+    let mesh = nets::mesh_solid(&solid, lo, hi, 0.8);
+    ProceduralPart { family: PartFamily::PocketedBlock, symmetry: Symmetry::None, mesh }
+}
+
+/// Pitch (mm) of [`hole_plate`]'s holes.
+pub const HOLE_PLATE_PITCH_MM: f64 = 36.0;
+
 /// A part of a family chosen by `seed` (each family equally often over consecutive seeds).
 pub fn random_part(seed: u64) -> ProceduralPart {
     procedural_part(PartFamily::ALL[(seed % PartFamily::ALL.len() as u64) as usize], seed)
