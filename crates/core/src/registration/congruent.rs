@@ -280,10 +280,11 @@ const REPEAT_POINTS: usize = 800;
 /// Most similar partners of each salient point in [`self_translations`].
 const REPEAT_PARTNERS: usize = 8;
 
-/// Offsets refined in [`self_translations`].
+/// Strongest offsets measured in [`self_translations`] (each kept or dropped by its
+/// self-fitness; none is refined).
 const REPEATS: usize = 3;
 
-/// Least votes (with the neighbouring bins) of an offset worth refining.
+/// Least votes (with the neighbouring bins) of an offset worth measuring.
 const REPEAT_VOTES: usize = 12;
 
 /// Least self-fitness of a repeat: a plate's hole pattern shifted by its pitch keeps the
