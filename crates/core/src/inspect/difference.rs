@@ -65,7 +65,10 @@ pub struct DifferenceParams {
     /// Least cosine between a sample point's normal and its direction to the scanner for the
     /// sample there to support a measurement; a scan point over a face turned (nearly) away
     /// from the scanner is outside — the scanner cannot see material on such a face, so a
-    /// return there is a mixed pixel or multipath along a silhouette. −1 disables the check.
+    /// return there is a mixed pixel or multipath along a silhouette. Extra material may
+    /// stand on a face turned [`EXTRA_FACING_SLACK`] further away (a bead on a face seen
+    /// edge-on rises into view; the target stage drops the mixed pixels among it by their
+    /// rays). −1 disables the check.
     pub min_facing_cos: f64,
     /// The support plane the registration set aside (the table, scan frame), if any: a scan
     /// point within `support_tolerance_mm` of it is outside without a search — most of a
@@ -127,7 +130,8 @@ pub fn difference(
     // Which sample points face the scanner, once per call (the sample is far smaller than a
     // dense scan, and each scan point asks about several sample points).
     let eye = sample_from_scan.transform_point(&crate::math::Pt3::from(params.viewpoint));
-    let facing: Vec<bool> = if params.min_facing_cos <= -1.0 || normals.len() != sample.len() || model.surface.is_some()
+    // The cosine of each sample point's incidence.
+    let facing: Vec<f32> = if params.min_facing_cos <= -1.0 || normals.len() != sample.len() || model.surface.is_some()
     {
         Vec::new()
     } else {
@@ -136,11 +140,13 @@ pub fn difference(
             .zip(normals.par_iter())
             .map(|(s, n)| {
                 let to_eye = eye - to_point(s);
-                to_vec(n).dot(&to_eye) > params.min_facing_cos * to_eye.norm()
+                (to_vec(n).dot(&to_eye) / to_eye.norm().max(1e-12)) as f32
             })
             .collect()
     };
-    let faces_scanner = |s_idx: usize| facing.get(s_idx).copied().unwrap_or(true);
+    // Whether the sample at `s_idx` supports a measurement `d` mm above it (see
+    // [`supports`]).
+    let faces_scanner = |s_idx: usize, d: f64| facing.get(s_idx).is_none_or(|&c| supports(f64::from(c), d, params));
 
     let by_height = |d: f64| -> (f32, PointClass) {
         if d.abs() > params.max_height_mm {
@@ -157,7 +163,7 @@ pub fn difference(
         let off = to_point(q) - to_point(&sample[s_idx]);
         let d = normals.get(s_idx).map_or(0.0, |n| to_vec(n).dot(&off));
         let lateral2 = (off.norm_squared() - d * d).max(0.0);
-        if off.norm() > reach || lateral2 > margin2 || !faces_scanner(s_idx) {
+        if off.norm() > reach || lateral2 > margin2 || !faces_scanner(s_idx, d) {
             (0.0, PointClass::Outside)
         } else {
             by_height(d)
@@ -176,7 +182,8 @@ pub fn difference(
             let off = to_point(q) - foot;
             let along = n.dot(&off);
             let to_eye = eye - foot;
-            let faces = params.min_facing_cos <= -1.0 || n.dot(&to_eye) > params.min_facing_cos * to_eye.norm();
+            let faces = params.min_facing_cos <= -1.0
+                || supports(n.dot(&to_eye) / to_eye.norm().max(1e-12), f64::from(sd.distance_mm), params);
             let s = surface.anchor(sd.triangle);
             if off.norm_squared() - along * along > margin2 || !faces {
                 return Some((s, 0.0, PointClass::Outside));
@@ -314,6 +321,20 @@ pub fn difference(
     Difference { height_mm, class, nearest, extra, missing, outside, params: *params }
 }
 
+/// How far (in cosine) beyond [`DifferenceParams::min_facing_cos`] a face may turn from the
+/// scanner and still carry extra material: a bead on a face seen edge-on stands out of it
+/// toward the scanner, which measures its crest and near flank. Over 312 random scenes
+/// (`examples/sweep.rs -- 24 1000`), beads on faces seen at 89–90° lost up to 70 % of
+/// their crest to the facing test.
+const EXTRA_FACING_SLACK: f64 = 0.15;
+
+/// Whether a face seen at incidence cosine `cos` supports a scan point `d` mm above it:
+/// facing the scanner by more than [`DifferenceParams::min_facing_cos`], or — for extra
+/// material, `d` above the threshold — by more than [`EXTRA_FACING_SLACK`] less.
+fn supports(cos: f64, d: f64, params: &DifferenceParams) -> bool {
+    cos > params.min_facing_cos || (d > params.threshold_mm && cos > params.min_facing_cos - EXTRA_FACING_SLACK)
+}
+
 /// A dense grid of coarse buckets over the box `lo..hi` with cells of about `edge` mm (grown
 /// so that there are at most 2¹⁶ buckets): their count, and the bucket of a point (`None`
 /// outside the box).
@@ -348,8 +369,8 @@ mod tests {
     use crate::rng::Rng;
 
     /// Material is judged only on faces the scanner can see: a bump over a face turned away
-    /// from the scanner, or seen at grazing incidence, is outside (mixed pixels along a
-    /// silhouette sit over such faces).
+    /// from the scanner is outside (mixed pixels along a silhouette sit over such faces); a
+    /// bump over a face seen edge-on stands out of it into view and counts.
     #[test]
     fn a_face_turned_away_from_the_scanner_supports_no_difference() {
         let mut rng = Rng::new(8);
@@ -375,7 +396,8 @@ mod tests {
         };
         assert_eq!(extra_from([0.0, 0.0, 400.0]), 200, "facing the scanner: all extra");
         assert_eq!(extra_from([0.0, 0.0, -400.0]), 0, "turned away");
-        assert_eq!(extra_from([4000.0, 0.0, 100.0]), 0, "grazing (cos 0.025)");
+        assert_eq!(extra_from([4000.0, 0.0, 100.0]), 200, "edge-on (cos 0.025)");
+        assert_eq!(extra_from([4000.0, 0.0, -816.0]), 0, "turned away by 12° (cos -0.2)");
     }
 
     #[test]
