@@ -121,6 +121,9 @@ struct Accuracy {
     path_max: Vec<f64>,
     height_err: Vec<f64>,
     width_err: Vec<f64>,
+    /// The largest path max and width error so far, with the scene's seed.
+    worst_path: (f64, u64),
+    worst_width: (f64, u64),
     /// Detect alone per scene (ms): the model built beforehand, the scoring left out.
     detect_ms: Vec<f64>,
 }
@@ -351,14 +354,16 @@ fn main() {
         format!("median {:.3} / p95 {:.3} / max {:.3}", quantile(v, 0.5), quantile(v, 0.95), quantile(v, 1.0))
     };
     println!(
-        "right scenes, per target: path mean from crest {} mm; path max {} mm",
+        "right scenes, per target: path mean from crest {} mm; path max {} mm (seed {})",
         spread(&acc.path_mean),
-        spread(&acc.path_max)
+        spread(&acc.path_max),
+        acc.worst_path.1
     );
     println!(
-        "bead height error {} mm; width error {} mm ({} targets)",
+        "bead height error {} mm; width error {} mm (seed {}) ({} targets)",
         spread(&acc.height_err),
         spread(&acc.width_err),
+        acc.worst_width.1,
         acc.width_err.len()
     );
     let d = &acc.detect_ms;
@@ -589,13 +594,20 @@ fn judge(
             let truth = &scene.ridges[*k];
             acc.path_mean.push(d.iter().sum::<f64>() / d.len().max(1) as f64);
             acc.path_max.push(*max);
+            if *max > acc.worst_path.0 {
+                acc.worst_path = (*max, seed);
+            }
             let mut ex: Vec<f64> = t.path.iter().map(|p| p.excess_mm).collect();
             ex.sort_by(f64::total_cmp);
             if let Some(h) = ex.get(ex.len() / 2) {
                 acc.height_err.push((h - truth.height_mm).abs());
             }
             if t.width_mm > 0.0 {
-                acc.width_err.push((t.width_mm - truth.width_mm).abs());
+                let e = (t.width_mm - truth.width_mm).abs();
+                acc.width_err.push(e);
+                if e > acc.worst_width.0 {
+                    acc.worst_width = (e, seed);
+                }
             }
             if std::env::var_os("SWEEP_VERBOSE").is_some() {
                 println!(
@@ -800,9 +812,11 @@ fn truth_against_choice(
     // The motion from the truth to the choice, in the sample frame.
     let rel = scene.scan_from_sample.inverse() * chosen.scan_from_sample;
     println!(
-        "    chosen = truth · motion: a turn of {:.4}° and a shift of {:.3?} mm",
+        "    chosen = truth · motion: a turn of {:.4}° about {:.3?} and a shift of {:.3?} mm; the sample's half turns about {:.3?}",
         rel.rotation.angle().to_degrees(),
-        rel.translation.vector.as_slice()
+        rel.rotation.axis().map(|a| a.into_inner()).unwrap_or_default().as_slice(),
+        rel.translation.vector.as_slice(),
+        model.half_turns.iter().map(|m| m.rotation.axis().map(|a| a.into_inner()).unwrap_or_default()).map(|a| [a.x, a.y, a.z]).collect::<Vec<_>>()
     );
     println!(
         "    from the truth: pose {:.3} mm off, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.3}, support {:.3}; against the choice {apart:?}",
