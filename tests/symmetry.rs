@@ -302,24 +302,6 @@ fn a_choice_replaced_twice_still_gets_its_half_turn_tried() {
     assert!(off <= 0.1, "seed {seed}: {off:.3} mm off the truth");
 }
 
-/// A pocketed plate seen so that the coarse stage's best poses show it the wrong way up:
-/// the truth is the choice's half turn about an axis 7° off the plate's principal one (the
-/// pocket tilts those), which the screen cannot reach; the half turns settled onto the
-/// plate's own outline at model build can, and the scene is answered with the truth.
-#[test]
-fn a_plate_turned_over_is_answered_by_its_settled_half_turn() {
-    let params = DetectParams::default();
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/octagonal_pocket.stl");
-    let mesh = load_mesh(&data).unwrap().scaled_to_longest_side(180.0);
-    let seed = 8011;
-    let scene = generate(&mesh, &SceneParams::random(seed, None));
-    let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
-    assert!(model.half_turns.len() > 3, "no half turn settled: {} principal ones only", model.half_turns.len());
-    let r = detect(&model, &scene.scan, &params).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
-    let off = rms_between(&scene.sample.points, &r.registration.scan_from_sample, &scene.scan_from_sample);
-    assert!(off <= 0.1, "seed {seed}: {off:.3} mm off the truth");
-}
-
 /// A plate with a row of holes at a known pitch: the pitch is found as a repeat of the part
 /// (a translation, no symmetry); a part without one has none.
 #[test]

@@ -432,39 +432,3 @@ pub(super) fn congruent_alternatives(
     }
     motions.into_iter().map(|m| pose * m).collect()
 }
-
-/// The half turns `turns` (about the sample's principal axes) each carried by a short ICP of
-/// the sample onto itself to the half turn that fits it best nearby, where that differs
-/// from the principal one: a part's pocket or boss tilts its principal axes off the axis
-/// its outline is symmetric about, and a turn a few degrees off that axis lands the far
-/// face too far off for the screen's ICP. Returns the moved ones (feature-level ICP of an
-/// even subset, as for the proposals of [`self_symmetries`]).
-pub fn settled_half_turns(model: &SampleModel, params: &RegistrationParams, turns: &[Iso3]) -> Vec<Iso3> {
-    let pts = &model.feature_level.cloud.points;
-    let normals = model.feature_level.normals();
-    if pts.len() < 30 || normals.len() != pts.len() {
-        return Vec::new();
-    }
-    let target =
-        icp::Target { points: pts, normals, index: &model.feature_level.grid, spacing_mm: model.scales.voxel_mm };
-    let settings = icp::IcpSettings::new(params.icp, model.scales.icp_max_distance_mm, 15, 1e-4);
-    let stride = pts.len().div_ceil(SELF_COARSE_POINTS).max(1);
-    let subset: Vec<[f32; 3]> = pts.iter().step_by(stride).copied().collect();
-    use rayon::prelude::*;
-    let moved: Vec<Iso3> =
-        turns.par_iter().map(|m| icp::icp(&subset, &target, *m, &settings).scan_from_sample).collect();
-    let voxel = model.scales.voxel_mm;
-    let mut out: Vec<Iso3> = Vec::new();
-    for (m, start) in moved.into_iter().zip(turns) {
-        if math::rms_between(pts, &m, start) > voxel
-            && m.rotation.angle() > SETTLED_TURN_DEG.to_radians()
-            && out.iter().chain(turns).all(|o| math::rms_between(pts, &m, o) > voxel)
-        {
-            out.push(m);
-        }
-    }
-    out
-}
-
-/// A settled half turn must still turn the sample this far (degrees).
-const SETTLED_TURN_DEG: f64 = 150.0;

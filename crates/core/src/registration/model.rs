@@ -84,9 +84,7 @@ pub struct SampleModel {
     /// Half turns of the sample about its three principal axes through the median of its
     /// points in those axes: the other faces a prismatic part (a plate, a box, a
     /// housing) offers a view of one face. Tried from every chosen pose, since feature
-    /// matches on flat faces cannot propose them. After the three, the ones a short ICP of
-    /// the sample onto itself moved to the part's own outline
-    /// ([`super::congruent::settled_half_turns`]; none for most parts).
+    /// matches on flat faces cannot propose them.
     pub half_turns: Vec<Iso3>,
     /// An upper bound (mm) of the sample's diameter (its largest point-to-point distance, to
     /// within 1 %): no face of the sample is wider, so a scan plane wider than this is a
@@ -207,8 +205,6 @@ impl SampleModel {
             voxel,
         );
         model.half_turns = principal_half_turns(&model.fine.cloud.points);
-        let settled = super::congruent::settled_half_turns(&model, params, &model.half_turns);
-        model.half_turns.extend(settled);
         model.symmetries = super::congruent::self_symmetries(&model, params);
         model.repeats = super::congruent::self_translations(&model, &model.symmetries);
         Ok(model)
