@@ -399,3 +399,40 @@ fn the_piece_of_a_bead_beyond_a_dropout_near_its_end_is_followed() {
     }
     assert!(accepted >= 2, "only {accepted} of 3 scenes accepted");
 }
+
+/// A bead on a face the scanner sees edge-on (its normal within a degree of square to the
+/// rays) stands out of that face into view: it is material, not clutter. Two scenes of the
+/// sweep (a CAD part and an angle block, each bead ≥ 0.78 mm high): every bead has most of
+/// its scan points in targets — where the face's points counted as outside the support, the
+/// edge-on beads had none or a sixth of theirs.
+#[test]
+fn a_bead_on_a_face_seen_edge_on_is_a_target() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    for (file, mm, seed) in [("featuretype.STL", 150.0, 3010), ("angle_block.STL", 110.0, 6004)] {
+        let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
+        let scene = generate(&mesh, &SceneParams::random(seed, None));
+        let r = run(&scene).unwrap_or_else(|| panic!("{file} {seed}: refused"));
+        let in_target: std::collections::HashSet<usize> =
+            r.targets.iter().flat_map(|t| t.indices.iter().copied()).collect();
+        assert!(!scene.ridges.is_empty(), "{file} {seed}: the scene has no bead");
+        for (k, ridge) in scene.ridges.iter().enumerate() {
+            let crest: Vec<Vector3<f64>> = ridge.crest.iter().map(|p| Vector3::from(*p)).collect();
+            let reach = ridge.width_mm + ridge.height_mm;
+            let bead: Vec<usize> = (0..scene.scan.points.len())
+                .filter(|&i| scene.kinds[i] == PointKind::Ridge)
+                .filter(|&i| {
+                    let p = scene.scan.points[i];
+                    let q = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                    distance_to_polyline(&q, &crest).0 <= reach
+                })
+                .collect();
+            let found = bead.iter().filter(|i| in_target.contains(i)).count();
+            assert!(
+                found * 2 >= bead.len(),
+                "{file} {seed}: bead {k} ({:.2} mm high) has {found} of its {} scan points in targets",
+                ridge.height_mm,
+                bead.len()
+            );
+        }
+    }
+}
