@@ -91,8 +91,7 @@ pub fn self_symmetries(model: &SampleModel, params: &RegistrationParams) -> Vec<
     // coarse voxels: fine ICP over an even subset, then the share of that subset the motion
     // puts on the fine surface.
     let fine_pts = &model.fine.cloud.points;
-    let stride = fine_pts.len().div_ceil(SELF_FINE_POINTS).max(1);
-    let fine_subset: Vec<[f32; 3]> = fine_pts.iter().step_by(stride).copied().collect();
+    let (fine_subset, stride) = fine_self_subset(model);
     let fine_target = icp::Target {
         points: fine_pts,
         normals: model.fine.normals(),
@@ -171,7 +170,8 @@ pub fn self_translations(model: &SampleModel, symmetries: &[SampleSymmetry]) -> 
             *m += v / n as f32;
         }
     }
-    let from_mean = |f: &[f32; PROJECTED]| f.iter().zip(&mean).map(|(a, b)| (a - b) * (a - b)).sum::<f32>();
+    let sq = |a: &[f32; PROJECTED], b: &[f32; PROJECTED]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
+    let from_mean = |f: &[f32; PROJECTED]| sq(f, &mean);
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| from_mean(&feats[b]).total_cmp(&from_mean(&feats[a])).then(a.cmp(&b)));
     order.truncate((n / 4).max(30));
@@ -193,7 +193,7 @@ pub fn self_translations(model: &SampleModel, symmetries: &[SampleSymmetry]) -> 
                         && math::to_vec(&normals[i]).dot(&math::to_vec(&normals[j])) > 0.95
                         && math::dist2(&pts[i], &pts[j]) > apart2
                 })
-                .map(|&j| (feats[i].iter().zip(&feats[j]).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(), j))
+                .map(|&j| (sq(&feats[i], &feats[j]), j))
                 .collect();
             near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             near.iter()
@@ -258,9 +258,7 @@ pub fn self_translations(model: &SampleModel, symmetries: &[SampleSymmetry]) -> 
     // refined.
     let apart = model.scales.feature_radius_mm;
     let known: Vec<Iso3> = symmetries.iter().map(|s| s.motion).collect();
-    let fine_pts = &model.fine.cloud.points;
-    let fine_stride = fine_pts.len().div_ceil(SELF_FINE_POINTS).max(1);
-    let fine_subset: Vec<[f32; 3]> = fine_pts.iter().step_by(fine_stride).copied().collect();
+    let (fine_subset, fine_stride) = fine_self_subset(model);
     let mut out: Vec<SampleSymmetry> = Vec::new();
     for (_, t) in picked {
         let motion = Iso3::translation(t[0], t[1], t[2]);
@@ -305,6 +303,14 @@ const SELF_COARSE_POINTS: usize = 2_000;
 
 /// Fine-level points of the self-fitness of a symmetry.
 const SELF_FINE_POINTS: usize = 8_000;
+
+/// An even subset of about [`SELF_FINE_POINTS`] of the sample's fine level and its stride,
+/// the points a self-fitness ([`fine_self_fitness`]) is measured on.
+fn fine_self_subset(model: &SampleModel) -> (Vec<[f32; 3]>, usize) {
+    let fine_pts = &model.fine.cloud.points;
+    let stride = fine_pts.len().div_ceil(SELF_FINE_POINTS).max(1);
+    (fine_pts.iter().step_by(stride).copied().collect(), stride)
+}
 
 /// Share of `points` (every `stride`-th fine-level point, sample frame) that `motion` puts
 /// within 1.5 fine voxels of the fine level with the normals alike.
