@@ -121,7 +121,8 @@ struct Accuracy {
     path_max: Vec<f64>,
     height_err: Vec<f64>,
     width_err: Vec<f64>,
-    /// The largest path max and width error so far, with the scene's seed.
+    /// The largest path mean, path max and width error so far, with the scene's seed.
+    worst_mean: (f64, u64),
     worst_path: (f64, u64),
     worst_width: (f64, u64),
     /// Detect alone per scene (ms): the model built beforehand, the scoring left out.
@@ -354,8 +355,9 @@ fn main() {
         format!("median {:.3} / p95 {:.3} / max {:.3}", quantile(v, 0.5), quantile(v, 0.95), quantile(v, 1.0))
     };
     println!(
-        "right scenes, per target: path mean from crest {} mm; path max {} mm (seed {})",
+        "right scenes, per target: path mean from crest {} mm (seed {}); path max {} mm (seed {})",
         spread(&acc.path_mean),
+        acc.worst_mean.1,
         spread(&acc.path_max),
         acc.worst_path.1
     );
@@ -592,7 +594,11 @@ fn judge(
         for (t, m) in r.targets.iter().zip(&target_ok) {
             let Some((k, max, d)) = m else { continue };
             let truth = &scene.ridges[*k];
-            acc.path_mean.push(d.iter().sum::<f64>() / d.len().max(1) as f64);
+            let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
+            acc.path_mean.push(mean);
+            if mean > acc.worst_mean.0 {
+                acc.worst_mean = (mean, seed);
+            }
             acc.path_max.push(*max);
             if *max > acc.worst_path.0 {
                 acc.worst_path = (*max, seed);

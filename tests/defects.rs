@@ -436,3 +436,48 @@ fn a_bead_on_a_face_seen_edge_on_is_a_target() {
         }
     }
 }
+
+/// A bead a third of a millimetre high on a curved face (a cast figure) and beside a hole (a
+/// plate): its crest clears the threshold by a couple of tenths, which a neighbouring sample
+/// point's tangent plane on the same face — tilted by the curvature — must not explain away.
+/// Two scenes of the sweep: at least 85 % of the crest the scan sees lies within 1 mm of a
+/// target's path (where any sample point near the bead could explain it, 77 % on the figure).
+#[test]
+fn a_thin_bead_on_a_curved_face_is_found_along_its_crest() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    for (file, mm, seed) in [("bunny.ply", 155.0, 5017), ("plate_holes.STL", 200.0, 7001)] {
+        let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
+        let scene = generate(&mesh, &SceneParams::random(seed, None));
+        let r = run(&scene).unwrap_or_else(|| panic!("{file} {seed}: refused"));
+        let paths: Vec<Vec<Vector3<f64>>> =
+            r.targets.iter().map(|t| t.path.iter().map(|p| p.position).collect()).collect();
+        let ridge_points: Vec<Vector3<f64>> = (0..scene.scan.points.len())
+            .filter(|&i| scene.kinds[i] == PointKind::Ridge)
+            .map(|i| {
+                let p = scene.scan.points[i];
+                Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
+            })
+            .collect();
+        let thin: Vec<_> = scene.ridges.iter().filter(|b| b.height_mm < 0.4).collect();
+        assert!(!thin.is_empty(), "{file} {seed}: the scene has no thin bead");
+        for ridge in thin {
+            // Crest points the scan saw: a bead point within half the bead's width.
+            let seen: Vec<Vector3<f64>> = ridge
+                .crest
+                .iter()
+                .map(|p| Vector3::from(*p))
+                .filter(|c| ridge_points.iter().any(|q| (q - c).norm() <= 0.5 * ridge.width_mm))
+                .collect();
+            let covered = seen
+                .iter()
+                .filter(|c| paths.iter().any(|path| path.len() >= 2 && distance_to_polyline(c, path).0 <= 1.0))
+                .count();
+            assert!(
+                covered as f64 >= 0.85 * seen.len() as f64 && seen.len() >= 10,
+                "{file} {seed}: {covered} of the {} crest points seen ({:.2} mm high bead) within 1 mm of a path",
+                seen.len(),
+                ridge.height_mm
+            );
+        }
+    }
+}

@@ -34,6 +34,14 @@ use crate::registration::SampleModel;
 /// other face of a 60° edge (one cell holds only voxels straddling it).
 const EXPLAIN_RINGS: u32 = 2;
 
+/// A sample point explains an apparent difference by its tangent plane only when it lies on
+/// another face than the nearest sample point: their normals at least 15° apart (cosine
+/// below this). On one smooth face a neighbour's plane, up to two cells away and tilted by
+/// the curvature and the sample's own normal noise, can explain a thin bead away: over 312
+/// random scenes (`examples/sweep.rs -- 24 1000`) beads 0.33–0.35 mm high on a curved face
+/// and beside a hole kept 77 % of their crest (the sweep asks 80 %); with this, 92–96 %.
+const EXPLAIN_OTHER_FACE_COS: f32 = 0.966;
+
 /// Classification of one scan point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PointClass {
@@ -280,15 +288,24 @@ pub fn difference(
                         // ~spacing · sin(dihedral) above or below it (and a voxel straddling
                         // the edge averages both faces). A difference that close to the
                         // sample counts only if no sample point within EXPLAIN_RINGS cells
-                        // explains it by its own plane (on a smooth face they all give about
-                        // the same height; a tall bead stands too far off to be checked).
+                        // on another face explains it by its own plane (on a smooth face they
+                        // all give about the same height, [`EXPLAIN_OTHER_FACE_COS`]; a tall
+                        // bead stands too far off to be checked).
                         if matches!(c, PointClass::Extra | PointClass::Missing)
                             && dist <= f64::from(EXPLAIN_RINGS) * cell
                         {
+                            let n0 = normals.get(s).copied();
                             if let Some(key) = grid.key_of(q) {
                                 grid.for_each_in_block(key, EXPLAIN_RINGS, |slot| {
-                                    if c != PointClass::Surface {
-                                        let hc = classify(q, grid.index_at(slot));
+                                    let other = grid.index_at(slot);
+                                    let same_face = match (n0, normals.get(other)) {
+                                        (Some(a), Some(b)) => {
+                                            a[0] * b[0] + a[1] * b[1] + a[2] * b[2] > EXPLAIN_OTHER_FACE_COS
+                                        }
+                                        _ => false,
+                                    };
+                                    if c != PointClass::Surface && !same_face {
+                                        let hc = classify(q, other);
                                         if hc.1 == PointClass::Surface {
                                             (h, c) = hc;
                                         }
