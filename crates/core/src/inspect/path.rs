@@ -1,11 +1,13 @@
 //! Machining path points of one target (paper sec. 3.6, and a refined mode).
 //!
-//! Both modes box the target with the minimum-volume OBB and cut it along its longest side.
+//! Both modes box the target with the minimum-volume OBB and cut it along its longest side;
+//! the refined mode cuts a curved bead (its center line more than 1 mm off the box's axis)
+//! along that line instead, so that a station never spans two stretches of a bend.
 //!
 //! - [`PathMode::Paper`]: the paper's four steps — `n` equal slices (default 6), the
 //!   centroid of each slice's difference points, snapped to the nearest scan point.
-//! - [`PathMode::Refined`] (default): stations every `spacing` mm from one end of the box to
-//!   the other *including both ends* (inset by 1 mm) (so the path covers the whole bead, not 5/6 of it); at
+//! - [`PathMode::Refined`] (default): stations every `spacing` mm from one end of the box (or
+//!   the center line) to the other *including both ends* (inset by 1 mm) (so the path covers the whole bead, not 5/6 of it); at
 //!   each station the window of points within half a spacing, of which those in the top band
 //!   (≥ 80% of the window's highest excess, spikes more than 20 % above its third highest left out) are averaged — the crest line, not the bead's
 //!   hollow centroid — and that mean snapped along the surface normal to the window point
@@ -69,8 +71,18 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         return Vec::new();
     };
     let axis = obb.axes.column(0).into_owned();
-    let along: Vec<f64> = t.points.iter().map(|p| (p - obb.center).dot(&axis)).collect();
-    let half = obb.half_extents.x;
+    let straight: Vec<f64> = t.points.iter().map(|p| (p - obb.center).dot(&axis)).collect();
+    // Where along the bead each point lies: along the box for a straight bead (and in the
+    // paper's mode), along its own center line for a curved one.
+    let curved = match mode {
+        PathMode::Refined { .. } => along_center_line(t.points, &obb),
+        _ => None,
+    };
+    let (along, lo_end, hi_end) = match curved {
+        Some((along, lo, hi)) => (along, lo, hi),
+        None => (straight, -obb.half_extents.x, obb.half_extents.x),
+    };
+    let half = 0.5 * (hi_end - lo_end);
     // (point index, excess height reported there)
     let mut picks: Vec<(usize, f64)> = Vec::new();
     match mode {
@@ -78,7 +90,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
             let n = slices.max(1);
             let w = 2.0 * half / n as f64;
             for s in 0..n {
-                let lo = -half + s as f64 * w;
+                let lo = lo_end + s as f64 * w;
                 let members: Vec<usize> =
                     (0..t.points.len()).filter(|&i| along[i] >= lo && (along[i] < lo + w || s == n - 1)).collect();
                 if members.is_empty() {
@@ -105,7 +117,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 e.get(e.len().saturating_sub(1) * 95 / 100).copied().unwrap_or(0.0)
             };
             for s in 0..n {
-                let at = -half + inset + s as f64 * step;
+                let at = lo_end + inset + s as f64 * step;
                 let window: Vec<usize> = (0..t.points.len()).filter(|&i| (along[i] - at).abs() <= win).collect();
                 // A stray point above the bead (an outlier the cluster took in) must neither
                 // set the band nor be snapped to: points more than 20 % above the third
@@ -327,6 +339,152 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
     Some(2.0 * if f1 < f2 { x1 } else { x2 })
 }
 
+/// Edge (mm) of the cells whose centroids trace a curved bead's center line
+/// ([`along_center_line`]): about a bead's width, so that the cells form a chain along it.
+const CENTER_LINE_CELL_MM: f64 = 2.0;
+
+/// A bead whose center line strays farther than this (mm) from its box's long axis is
+/// curved: its stations follow the line, not the box.
+const CURVED_MM: f64 = 1.0;
+
+/// For a curved target, each point's position (mm) along the target's center line, and the
+/// line's extent in that measure (the points' least and greatest); `None` for a straight
+/// one (the line within [`CURVED_MM`] of the box's long axis) or one the line cannot trace.
+///
+/// The line: the points' centroids in cells of [`CENTER_LINE_CELL_MM`], neighbouring cells
+/// (26-connected) linked, and the shortest chain between the two cells farthest apart along
+/// the links (the second of two farthest-cell searches), smoothed; a point's position is the
+/// arc length to its foot on the nearest segment (beyond the ends, the end segments'
+/// extensions). Slabs across the box cut a bead that bends through more than a quarter
+/// turn twice, and a station there averages two stretches of crest.
+fn along_center_line(points: &[Vector3<f64>], obb: &super::obb::Obb) -> Option<(Vec<f64>, f64, f64)> {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    let key = |p: &Vector3<f64>| (p / CENTER_LINE_CELL_MM).map(|c| c.floor() as i64);
+    let mut cells: crate::cloud::FastMap<[i64; 3], usize> = crate::cloud::FastMap::default();
+    let mut sums: Vec<(Vector3<f64>, f64)> = Vec::new();
+    for p in points {
+        let k = key(p);
+        let c = *cells.entry([k.x, k.y, k.z]).or_insert_with(|| {
+            sums.push((Vector3::zeros(), 0.0));
+            sums.len() - 1
+        });
+        sums[c].0 += p;
+        sums[c].1 += 1.0;
+    }
+    if sums.len() < 3 {
+        return None;
+    }
+    let nodes: Vec<Vector3<f64>> = sums.iter().map(|(s, n)| s / *n).collect();
+    // Cells in a fixed order (first point's), links in a fixed order: the same line
+    // whatever the map's iteration order.
+    let mut links: Vec<Vec<(usize, f64)>> = vec![Vec::new(); nodes.len()];
+    for (k, &c) in cells.iter() {
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if (dx, dy, dz) == (0, 0, 0) {
+                        continue;
+                    }
+                    if let Some(&o) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        links[c].push((o, (nodes[c] - nodes[o]).norm()));
+                    }
+                }
+            }
+        }
+    }
+    for l in &mut links {
+        l.sort_by_key(|a| a.0);
+    }
+    // Shortest chains from `from`: (distance, previous cell) per cell.
+    let chains = |from: usize| -> Vec<(f64, usize)> {
+        let mut best = vec![(f64::INFINITY, usize::MAX); nodes.len()];
+        best[from] = (0.0, from);
+        let mut heap = BinaryHeap::new();
+        heap.push(Reverse((0u64, from)));
+        while let Some(Reverse((d, c))) = heap.pop() {
+            let d = f64::from_bits(d);
+            if d > best[c].0 {
+                continue;
+            }
+            for &(o, w) in &links[c] {
+                if d + w < best[o].0 {
+                    best[o] = (d + w, c);
+                    heap.push(Reverse(((d + w).to_bits(), o)));
+                }
+            }
+        }
+        best
+    };
+    let farthest = |best: &[(f64, usize)]| -> Option<usize> {
+        if best.iter().any(|b| b.0.is_infinite()) {
+            return None; // cells in more than one piece: no single line
+        }
+        (0..best.len()).max_by(|&a, &b| best[a].0.total_cmp(&best[b].0).then(b.cmp(&a)))
+    };
+    let a = farthest(&chains(0))?;
+    let from_a = chains(a);
+    let b = farthest(&from_a)?;
+    let mut line = vec![nodes[b]];
+    let mut c = b;
+    while c != a {
+        c = from_a[c].1;
+        line.push(nodes[c]);
+    }
+    if line.len() < 3 {
+        return None;
+    }
+    // Smoothed: each inner vertex halfway to its neighbours' mean, twice.
+    for _ in 0..2 {
+        let prev = line.clone();
+        for k in 1..line.len() - 1 {
+            line[k] = 0.5 * prev[k] + 0.25 * (prev[k - 1] + prev[k + 1]);
+        }
+    }
+    let axis = obb.axes.column(0).into_owned();
+    let off_axis = line
+        .iter()
+        .map(|p| {
+            let d = p - obb.center;
+            (d - axis * d.dot(&axis)).norm()
+        })
+        .fold(0.0, f64::max);
+    if off_axis <= CURVED_MM {
+        return None;
+    }
+    let mut start = vec![0.0; line.len()];
+    for k in 1..line.len() {
+        start[k] = start[k - 1] + (line[k] - line[k - 1]).norm();
+    }
+    let last = line.len() - 2;
+    let along: Vec<f64> = points
+        .iter()
+        .map(|p| {
+            let mut best = (f64::INFINITY, 0.0);
+            for k in 0..=last {
+                let ab = line[k + 1] - line[k];
+                let l2 = ab.norm_squared().max(1e-12);
+                let raw = (p - line[k]).dot(&ab) / l2;
+                let s = if k == 0 {
+                    raw.min(1.0)
+                } else if k == last {
+                    raw.max(0.0)
+                } else {
+                    raw.clamp(0.0, 1.0)
+                };
+                let d2 = (p - line[k] - ab * s).norm_squared();
+                if d2 < best.0 {
+                    best = (d2, start[k] + s * l2.sqrt());
+                }
+            }
+            best.1
+        })
+        .collect();
+    let lo = along.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = along.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    Some((along, lo, hi))
+}
+
 fn nearest(points: &[Vector3<f64>], c: Vector3<f64>) -> Option<usize> {
     (0..points.len()).min_by(|&a, &b| (points[a] - c).norm_squared().total_cmp(&(points[b] - c).norm_squared()))
 }
@@ -396,6 +554,61 @@ mod tests {
             let path = extract_path(&t, PathMode::Refined { spacing_mm: 2.5 });
             let got = bead_width(&t, &path, 0.12).expect("a bead this size has a width");
             assert!((got - w).abs() <= 0.3, "{h} × {w} seen from one side: width {got:.3} mm");
+        }
+    }
+
+    /// A U-shaped bead (two 15 mm legs 12 mm apart joined by a half circle): the box's long
+    /// side runs along the legs, and a slab across it holds both legs, whose mean lies
+    /// between them, 6 mm off the crest. Stations along the bead's own center line stay on
+    /// the crest all the way round, in order, and reach both ends.
+    #[test]
+    fn a_curved_bead_is_followed_round_its_bend() {
+        let (h, w, r, leg) = (1.5, 2.5, 6.0, 15.0);
+        let mut crest: Vec<Vector3<f64>> = Vec::new();
+        for k in 0..=150 {
+            crest.push(Vector3::new(-r, -leg + f64::from(k) * 0.1, 0.0));
+        }
+        for k in 1..180 {
+            let a = std::f64::consts::PI * (1.0 - f64::from(k) / 180.0);
+            crest.push(Vector3::new(r * a.cos(), r * a.sin(), 0.0));
+        }
+        for k in 0..=150 {
+            crest.push(Vector3::new(r, -f64::from(k) * 0.1, 0.0));
+        }
+        let off_crest = |p: &Vector3<f64>| {
+            crest.iter().map(|c| (Vector3::new(p.x, p.y, 0.0) - c).norm()).fold(f64::INFINITY, f64::min)
+        };
+        let mut rng = Rng::new(9);
+        let (mut points, mut excess) = (Vec::new(), Vec::new());
+        for i in -35..=35 {
+            for j in -55..=25 {
+                let (x, y) = (f64::from(i) * 0.3, f64::from(j) * 0.3);
+                let d = off_crest(&Vector3::new(x, y, 0.0));
+                let e = if d < 0.5 * w { h * (std::f64::consts::PI * d / w).cos().powi(2) } else { 0.0 }
+                    + 0.03 * rng.gaussian();
+                if e > 0.12 {
+                    points.push(Vector3::new(x, y, e));
+                    excess.push(e);
+                }
+            }
+        }
+        let normals = vec![Vector3::z(); points.len()];
+        let t = TargetPoints { points: &points, excess: &excess, normals: &normals };
+        let path = extract_path(&t, PathMode::Refined { spacing_mm: 2.5 });
+        assert!(path.len() >= 15, "{} path points", path.len());
+        for (k, p) in path.iter().enumerate() {
+            let off = off_crest(&p.position);
+            assert!(off <= 0.4, "path point {k} at {:?} is {off:.2} mm off the crest", p.position);
+        }
+        // In order along the bead: consecutive points a station apart, never across the U.
+        for pair in path.windows(2) {
+            let step = (pair[1].position - pair[0].position).norm();
+            assert!(step <= 4.0, "a step of {step:.2} mm between path points");
+        }
+        let ends = [path[0].position, path[path.len() - 1].position];
+        for end in [crest[0], crest[crest.len() - 1]] {
+            let reach = ends.iter().map(|e| (Vector3::new(e.x, e.y, 0.0) - end).norm()).fold(f64::INFINITY, f64::min);
+            assert!(reach <= 2.5, "the path ends {reach:.2} mm from the bead's end at {end:?}");
         }
     }
 }
