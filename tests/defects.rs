@@ -400,6 +400,17 @@ fn the_piece_of_a_bead_beyond_a_dropout_near_its_end_is_followed() {
     assert!(accepted >= 2, "only {accepted} of 3 scenes accepted");
 }
 
+/// Scene `seed` of `examples/sweep.rs` (the ideal or realistic scanner as it draws) of the
+/// mesh `file` in `tests/data` scaled to `mm` on its longest side, and Detect's answer; a
+/// refusal fails the test.
+fn sweep_scene(file: &str, mm: f64, seed: u64) -> (Scene, DetectResult) {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
+    let scene = generate(&mesh, &SceneParams::random(seed, None));
+    let r = run(&scene).unwrap_or_else(|| panic!("{file} {seed}: refused"));
+    (scene, r)
+}
+
 /// A bead on a face the scanner sees edge-on (its normal within a degree of square to the
 /// rays) stands out of that face into view: it is material, not clutter. Two scenes of the
 /// sweep (a CAD part and an angle block, each bead ≥ 0.78 mm high): every bead has most of
@@ -407,11 +418,8 @@ fn the_piece_of_a_bead_beyond_a_dropout_near_its_end_is_followed() {
 /// edge-on beads had none or a sixth of theirs.
 #[test]
 fn a_bead_on_a_face_seen_edge_on_is_a_target() {
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     for (file, mm, seed) in [("featuretype.STL", 150.0, 3010), ("angle_block.STL", 110.0, 6004)] {
-        let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
-        let scene = generate(&mesh, &SceneParams::random(seed, None));
-        let r = run(&scene).unwrap_or_else(|| panic!("{file} {seed}: refused"));
+        let (scene, r) = sweep_scene(file, mm, seed);
         let in_target: std::collections::HashSet<usize> =
             r.targets.iter().flat_map(|t| t.indices.iter().copied()).collect();
         assert!(!scene.ridges.is_empty(), "{file} {seed}: the scene has no bead");
@@ -441,14 +449,11 @@ fn a_bead_on_a_face_seen_edge_on_is_a_target() {
 /// plate): its crest clears the threshold by a couple of tenths, which a neighbouring sample
 /// point's tangent plane on the same face — tilted by the curvature — must not explain away.
 /// Two scenes of the sweep: at least 85 % of the crest the scan sees lies within 1 mm of a
-/// target's path (where any sample point near the bead could explain it, 77 % on the figure).
+/// target's path (where any sample point near the bead could explain it, 78 % on the figure).
 #[test]
 fn a_thin_bead_on_a_curved_face_is_found_along_its_crest() {
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     for (file, mm, seed) in [("bunny.ply", 155.0, 5017), ("plate_holes.STL", 200.0, 7001)] {
-        let mesh = grindvis_synth::load_mesh(&data.join(file)).unwrap().scaled_to_longest_side(mm);
-        let scene = generate(&mesh, &SceneParams::random(seed, None));
-        let r = run(&scene).unwrap_or_else(|| panic!("{file} {seed}: refused"));
+        let (scene, r) = sweep_scene(file, mm, seed);
         let paths: Vec<Vec<Vector3<f64>>> =
             r.targets.iter().map(|t| t.path.iter().map(|p| p.position).collect()).collect();
         let ridge_points: Vec<Vector3<f64>> = (0..scene.scan.points.len())
