@@ -294,17 +294,17 @@ pub fn difference(
                         if matches!(c, PointClass::Extra | PointClass::Missing)
                             && dist <= f64::from(EXPLAIN_RINGS) * cell
                         {
-                            let n0 = normals.get(s).copied();
+                            let n0 = normals.get(s);
                             if let Some(key) = grid.key_of(q) {
                                 grid.for_each_in_block(key, EXPLAIN_RINGS, |slot| {
+                                    if c == PointClass::Surface {
+                                        return;
+                                    }
                                     let other = grid.index_at(slot);
-                                    let same_face = match (n0, normals.get(other)) {
-                                        (Some(a), Some(b)) => {
-                                            a[0] * b[0] + a[1] * b[1] + a[2] * b[2] > EXPLAIN_OTHER_FACE_COS
-                                        }
-                                        _ => false,
-                                    };
-                                    if c != PointClass::Surface && !same_face {
+                                    let same_face = n0.zip(normals.get(other)).is_some_and(|(a, b)| {
+                                        a[0] * b[0] + a[1] * b[1] + a[2] * b[2] > EXPLAIN_OTHER_FACE_COS
+                                    });
+                                    if !same_face {
                                         let hc = classify(q, other);
                                         if hc.1 == PointClass::Surface {
                                             (h, c) = hc;

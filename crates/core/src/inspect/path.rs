@@ -71,17 +71,15 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         return Vec::new();
     };
     let axis = obb.axes.column(0).into_owned();
-    let straight: Vec<f64> = t.points.iter().map(|p| (p - obb.center).dot(&axis)).collect();
-    // Where along the bead each point lies: along the box for a straight bead (and in the
-    // paper's mode), along its own center line for a curved one.
-    let curved = match mode {
-        PathMode::Refined { .. } => along_center_line(t.points, &obb),
-        _ => None,
-    };
-    let (along, lo_end, hi_end) = match curved {
-        Some((along, lo, hi)) => (along, lo, hi),
-        None => (straight, -obb.half_extents.x, obb.half_extents.x),
-    };
+    // Where along the bead each point lies (and the least and greatest of it): along its own
+    // center line for a curved bead in the refined mode, along the box otherwise.
+    let (along, lo_end, hi_end) = matches!(mode, PathMode::Refined { .. })
+        .then(|| along_center_line(t.points, &obb))
+        .flatten()
+        .unwrap_or_else(|| {
+            let along = t.points.iter().map(|p| (p - obb.center).dot(&axis)).collect();
+            (along, -obb.half_extents.x, obb.half_extents.x)
+        });
     let half = 0.5 * (hi_end - lo_end);
     // (point index, excess height reported there)
     let mut picks: Vec<(usize, f64)> = Vec::new();
@@ -360,12 +358,11 @@ const CURVED_MM: f64 = 1.0;
 fn along_center_line(points: &[Vector3<f64>], obb: &super::obb::Obb) -> Option<(Vec<f64>, f64, f64)> {
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
-    let key = |p: &Vector3<f64>| (p / CENTER_LINE_CELL_MM).map(|c| c.floor() as i64);
+    let key = |p: &Vector3<f64>| [p.x, p.y, p.z].map(|c| (c / CENTER_LINE_CELL_MM).floor() as i64);
     let mut cells: crate::cloud::FastMap<[i64; 3], usize> = crate::cloud::FastMap::default();
     let mut sums: Vec<(Vector3<f64>, f64)> = Vec::new();
     for p in points {
-        let k = key(p);
-        let c = *cells.entry([k.x, k.y, k.z]).or_insert_with(|| {
+        let c = *cells.entry(key(p)).or_insert_with(|| {
             sums.push((Vector3::zeros(), 0.0));
             sums.len() - 1
         });
