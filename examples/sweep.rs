@@ -127,6 +127,18 @@ struct Accuracy {
     worst_width: (f64, u64),
     /// Detect alone per scene (ms): the model built beforehand, the scoring left out.
     detect_ms: Vec<f64>,
+    /// The slowest Detect so far (ms) and its scene's seed.
+    slowest: (f64, u64),
+}
+
+impl Accuracy {
+    /// Records one Detect's time (ms) on scene `seed`.
+    fn timed(&mut self, ms: f64, seed: u64) {
+        self.detect_ms.push(ms);
+        if ms > self.slowest.0 {
+            self.slowest = (ms, seed);
+        }
+    }
 }
 
 /// The line a path over `r` may follow: its crest, and at each end the centre line of the
@@ -271,7 +283,7 @@ fn main() {
                         let t = Instant::now();
                         let detected = detect(&m, &scene.scan, &params);
                         ms = t.elapsed().as_secs_f64() * 1e3;
-                        acc.detect_ms.push(ms);
+                        acc.timed(ms, seed);
                         match detected {
                             // An answer is wrong unless the view cannot tell the parts apart:
                             // the other part at the chosen pose explains the scan's part points
@@ -370,11 +382,12 @@ fn main() {
     );
     let d = &acc.detect_ms;
     println!(
-        "Detect alone (model prebuilt, {} scenes): median {:.0} / p95 {:.0} / max {:.0} ms, max {:.2} × the median",
+        "Detect alone (model prebuilt, {} scenes): median {:.0} / p95 {:.0} / max {:.0} ms (seed {}), max {:.2} × the median",
         d.len(),
         quantile(d, 0.5),
         quantile(d, 0.95),
         quantile(d, 1.0),
+        acc.slowest.1,
         quantile(d, 1.0) / quantile(d, 0.5).max(1e-9)
     );
 }
@@ -475,7 +488,7 @@ fn judge(
 ) -> usize {
     let t = Instant::now();
     let detected = detect(model, &scene.scan, params);
-    acc.detect_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    acc.timed(t.elapsed().as_secs_f64() * 1e3, seed);
     let r = match detected {
         Ok(r) => r,
         Err(e) => {
