@@ -189,7 +189,14 @@ pub fn register(
     let mut second = solve(model, scan, &other, params, timings, t1);
     let explained = on_plane.len() + second.quality.inliers;
     let clearly_more = explained as f64 >= first.quality.inliers as f64 + READING_MARGIN * feats.fine.len() as f64;
-    let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.quality.inlier_rmse_mm;
+    // A first reading that explains the plane and next to nothing else has laid the part into
+    // it: its RMSE is the plane's own and says nothing of the part, so the other reading need
+    // only fit as tightly as the gate asks of any pose (a plate cropped with its table: the
+    // truth's 0.148 mm against the plane's 0.089).
+    let plane_only = first.quality.inliers.saturating_sub(explained_on_plane) as f64
+        <= PLANE_ONLY_SHARE * first.quality.inliers as f64;
+    let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.quality.inlier_rmse_mm
+        || (plane_only && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
     let sunk = || {
         let pose = second.scan_from_sample;
         let behind = |s: &&[f32; 3]| plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
@@ -213,6 +220,11 @@ const ON_PLANE_SHARE: f64 = 0.95;
 /// pose's 0.076 mm on a plate beside a fixture), the plate off its table as tightly as the
 /// table itself (0.148 against 0.161).
 const READING_RMSE_RATIO: f64 = 1.2;
+
+/// Share of the first reading's inliers off a doubtful plane below which that reading
+/// explains the plane alone ([`register`]): the plates laid into their cropped table had
+/// none off it.
+const PLANE_ONLY_SHARE: f64 = 0.01;
 
 /// The support reading of a doubtful plane wins when it explains this share of the scan more
 /// than the first reading (plate_holes on a cropped table: 0.89 against 0.68; an angle block
