@@ -116,7 +116,8 @@ fn no_target_on_the_table_the_fixture_or_mixed_pixels() {
         let scanner = ScannerModel { fixture: true, ..ScannerModel::default() };
         let scene = generate(
             &builtin_part(),
-            &SceneParams { table: true, scanner: Some(scanner), ..SceneParams::with_seed(seed) },
+            // The whole part in view, so that the fixture beside it is too.
+            &SceneParams { table: true, partial: false, scanner: Some(scanner), ..SceneParams::with_seed(seed) },
         );
         let count = |k: PointKind| scene.kinds.iter().filter(|x| **x == k).count();
         assert!(count(PointKind::Clutter) > 0 && count(PointKind::MixedPixel) > 0 && count(PointKind::Table) > 0);

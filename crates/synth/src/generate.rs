@@ -93,12 +93,16 @@ fn make_scan(
     let posed = if fixture.triangles.is_empty() { part.clone() } else { part.merged(&fixture) };
     let rays = ray_grid(&posed, s);
     let seen = view::visible_samples(&posed, &rays, s, min_cos, &mut Rng::stream(p.seed, stream::SCAN));
-    let (mut vis, clutter): (Vec<ViewPoint>, Vec<ViewPoint>) = seen.into_iter().partition(|v| v.t < part_triangles);
+    let (mut vis, mut clutter): (Vec<ViewPoint>, Vec<ViewPoint>) = seen.into_iter().partition(|v| v.t < part_triangles);
+    // The field of view cuts the part, and the fixture and table beside it, alike.
+    let mut kept = None;
     if p.partial {
         let mut rng = Rng::stream(p.seed, stream::CROP);
         let fraction = rng.range(0.1, 0.3);
-        view::crop(&mut vis, fraction, &mut rng);
+        kept = view::crop(&mut vis, fraction, &mut rng);
     }
+    let in_view = |q: V3| kept.is_none_or(|k| k.keeps(q));
+    clutter.retain(|v| in_view(v.p));
 
     let mut rng = Rng::stream(p.seed, stream::RIDGES);
     let (placed, (vis, excess)) = if p.ridges.is_empty() || vis.is_empty() {
@@ -145,7 +149,7 @@ fn make_scan(
     if p.table {
         let (table, plane) = view::table_points(&posed, &rays, s, &mut Rng::stream(p.seed, stream::TABLE));
         table_plane = plane;
-        for t in table {
+        for t in table.into_iter().filter(|&t| in_view(t)) {
             let sd = match (scanner, plane) {
                 (Some(m), Some(pl)) => m.range_sigma(t, pl.n),
                 _ => p.noise_mm,

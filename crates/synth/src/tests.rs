@@ -370,3 +370,25 @@ fn a_tall_bead_seen_obliquely_hides_its_far_flank_and_the_surface_behind_it() {
         assert!(!hidden[across.iter().position(|a| a.abs() < 1e-9).unwrap()], "the crest is seen");
     }
 }
+
+#[test]
+fn the_field_of_view_cuts_the_table_and_fixture_with_the_part() {
+    // Without dropout patches, which land elsewhere on another set of points.
+    let scanner = ScannerModel { dropouts: 0, ..ScannerModel::default() };
+    let count = |partial: bool, kind: PointKind| {
+        let params = SceneParams {
+            spacing_mm: 0.6,
+            table: true,
+            partial,
+            scanner: Some(scanner.clone()),
+            ..SceneParams::with_seed(8)
+        };
+        generate(part(), &params).kinds.iter().filter(|&&k| k == kind).count()
+    };
+    let (whole_table, cut_table) = (count(false, PointKind::Table), count(true, PointKind::Table));
+    let (whole_fixture, cut_fixture) = (count(false, PointKind::Clutter), count(true, PointKind::Clutter));
+    assert!(whole_table > 10_000 && whole_fixture > 1_000, "table {whole_table}, fixture {whole_fixture}");
+    // The cut removes 10–30 % of the part; the plane runs on across the table beside it.
+    assert!((cut_table as f64) < 0.95 * whole_table as f64, "table {cut_table} of {whole_table}");
+    assert!(cut_fixture <= whole_fixture, "fixture {cut_fixture} of {whole_fixture}");
+}

@@ -53,11 +53,29 @@ pub(crate) fn visible_samples(
         .collect()
 }
 
+/// The side of a field-of-view cut that stays: points `x` with `d · x ≥ threshold`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Kept {
+    /// Unit normal of the cut plane, toward the kept side.
+    pub d: V3,
+    /// Offset (mm) of the plane along `d`.
+    pub threshold: f64,
+}
+
+impl Kept {
+    /// Is `p` on the kept side?
+    #[inline]
+    pub(crate) fn keeps(&self, p: V3) -> bool {
+        dot(p, self.d) >= self.threshold
+    }
+}
+
 /// Removes the fraction `fraction` (0–1) of `view` on one side of a random plane through the
-/// line of sight (a limited field of view / a part partly outside the scan volume).
-pub(crate) fn crop(view: &mut Vec<ViewPoint>, fraction: f64, rng: &mut Rng) {
+/// line of sight (a limited field of view / a part partly outside the scan volume) and
+/// returns the side kept, so that the table and fixture are cut by the same field of view.
+pub(crate) fn crop(view: &mut Vec<ViewPoint>, fraction: f64, rng: &mut Rng) -> Option<Kept> {
     if view.is_empty() || fraction <= 0.0 {
-        return;
+        return None;
     }
     let center = view.iter().fold([0.0; 3], |acc, v| axpy(acc, v.p, 1.0 / view.len() as f64));
     let sight = normalize(center).unwrap_or([0.0, 0.0, 1.0]);
@@ -66,7 +84,9 @@ pub(crate) fn crop(view: &mut Vec<ViewPoint>, fraction: f64, rng: &mut Rng) {
     let mut proj: Vec<f64> = view.iter().map(|v| dot(v.p, d)).collect();
     let k = ((fraction.min(1.0) * view.len() as f64) as usize).min(view.len() - 1);
     let (_, &mut threshold, _) = proj.select_nth_unstable_by(k, f64::total_cmp);
-    view.retain(|v| dot(v.p, d) >= threshold);
+    let kept = Kept { d, threshold };
+    view.retain(|v| kept.keeps(v.p));
+    Some(kept)
 }
 
 /// Moves `p` along the ray from the scanner by a Gaussian of `sigma` mm (triangulation
