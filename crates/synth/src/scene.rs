@@ -140,7 +140,7 @@ pub struct SceneParams {
     /// mesh frame — use a small `max_rotation_deg` for the test scan to overlap it.
     pub sample_normals: bool,
     /// `true` (default): crop away a random 10–30% of the visible part (a half-space through
-    /// the line of sight).
+    /// the line of sight); the same field of view cuts the table and the fixture beside it.
     pub partial: bool,
     /// The sensor: `None` (default) is ideal (isotropic `noise_mm` along the ray, shuffled
     /// points); `Some` applies a realistic [`ScannerModel`] (range- and incidence-dependent
