@@ -314,27 +314,20 @@ fn a_choice_the_gate_would_refuse_gives_way_to_a_clean_rival() {
 #[test]
 fn a_plate_on_a_table_cropped_to_its_size_is_not_laid_into_the_table() {
     let params = RegistrationParams::default();
-    for (name, longest, seed) in [("plate_holes.STL", 200.0, 11003u64)] {
-        let part = mesh(name, longest);
-        let sp = SceneParams::random(seed, None);
-        assert!(sp.table, "{name} {seed}: the scene has no table");
-        let scene = generate(&part, &sp);
-        let (reg, err) = run(&scene, &params);
-        assert!(err <= 0.1, "{name} {seed}: {err:.3} mm off the truth");
-        assert_eq!(params.gate.check(&reg.quality), Ok(()), "{name} {seed}: the right pose is refused");
-        assert_eq!(reg.support_planes.len(), 1, "{name} {seed}: the table is the support");
-        // The table's normal is the one the table points have.
-        let table: Vec<[f32; 3]> = scene
-            .scan
-            .points
-            .iter()
-            .zip(&scene.kinds)
-            .filter(|(_, k)| **k == PointKind::Table)
-            .map(|(p, _)| *p)
-            .collect();
-        let on = table.iter().filter(|p| reg.support_planes[0].distance(p).abs() <= 1.0).count();
-        assert!(on * 10 >= table.len() * 9, "{name} {seed}: {on} of {} table points on the support", table.len());
-    }
+    let (name, longest, seed) = ("plate_holes.STL", 200.0, 11003u64);
+    let part = mesh(name, longest);
+    let sp = SceneParams::random(seed, None);
+    assert!(sp.table, "{name} {seed}: the scene has no table");
+    let scene = generate(&part, &sp);
+    let (reg, err) = run(&scene, &params);
+    assert!(err <= 0.1, "{name} {seed}: {err:.3} mm off the truth");
+    assert_eq!(params.gate.check(&reg.quality), Ok(()), "{name} {seed}: the right pose is refused");
+    assert_eq!(reg.support_planes.len(), 1, "{name} {seed}: the table is the support");
+    // The table's normal is the one the table points have.
+    let table: Vec<[f32; 3]> =
+        scene.scan.points.iter().zip(&scene.kinds).filter(|(_, k)| **k == PointKind::Table).map(|(p, _)| *p).collect();
+    let on = table.iter().filter(|p| reg.support_planes[0].distance(p).abs() <= 1.0).count();
+    assert!(on * 10 >= table.len() * 9, "{name} {seed}: {on} of {} table points on the support", table.len());
 }
 
 /// The other side of the same rule: an angle block whose base, seen behind its leg, faces the
