@@ -381,7 +381,7 @@ fn the_field_of_view_cuts_the_table_and_fixture_with_the_part() {
             table: true,
             partial,
             scanner: Some(scanner.clone()),
-            ..SceneParams::with_seed(8)
+            ..SceneParams::with_seed(7)
         };
         generate(part(), &params).kinds.iter().filter(|&&k| k == kind).count()
     };
@@ -390,5 +390,9 @@ fn the_field_of_view_cuts_the_table_and_fixture_with_the_part() {
     assert!(whole_table > 10_000 && whole_fixture > 1_000, "table {whole_table}, fixture {whole_fixture}");
     // The cut removes 10–30 % of the part; the plane runs on across the table beside it.
     assert!((cut_table as f64) < 0.95 * whole_table as f64, "table {cut_table} of {whole_table}");
-    assert!(cut_fixture <= whole_fixture, "fixture {cut_fixture} of {whole_fixture}");
+    // Here the cut runs through the fixture too: part of it stays in view, part goes.
+    assert!(
+        cut_fixture > 0 && (cut_fixture as f64) < 0.95 * whole_fixture as f64,
+        "fixture {cut_fixture} of {whole_fixture}"
+    );
 }
