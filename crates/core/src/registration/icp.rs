@@ -205,6 +205,12 @@ pub fn refine_levels(
 
 const CHUNK: usize = 2048;
 
+/// Levenberg–Marquardt damping of the point-to-plane normal equations, relative to the mean
+/// diagonal of each block: far below any direction a surface constrains (a groove's slide
+/// shows at 10⁻³–10⁻²), far above one it leaves free (a plate's slide: the normals' noise
+/// squared, 10⁻¹⁰ at 10⁻⁵ rad).
+const DAMPING: f64 = 1e-6;
+
 /// A correspondence of the point-to-plane ICP: (source index, target index, residual mm).
 type Correspondence = (u32, u32, f64);
 
@@ -263,12 +269,13 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
         let c = scale;
         let c2 = c * c;
         // Pass 2: the weighted normal equations, summed per chunk and then in chunk order.
-        let parts: Vec<(Matrix6<f64>, Vector6<f64>, usize)> = pairs
+        let parts: Vec<(Matrix6<f64>, Vector6<f64>, usize, f64)> = pairs
             .par_iter()
             .map(|chunk| {
                 let mut h = Matrix6::zeros();
                 let mut g = Vector6::zeros();
                 let mut n = 0;
+                let mut reach = 0.0f64;
                 for &(k, t, r) in chunk {
                     let u = r * r / c2;
                     if u >= 1.0 {
@@ -282,22 +289,32 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                     h += j * j.transpose() * w;
                     g += j * (w * r);
                     n += 1;
+                    reach = reach.max(p.coords.norm());
                 }
-                (h, g, n)
+                (h, g, n, reach)
             })
             .collect();
-        let (mut h, mut g, mut n) = (Matrix6::zeros(), Vector6::zeros(), 0);
-        for (ph, pg, pn) in parts {
+        let (mut h, mut g, mut n, mut reach) = (Matrix6::zeros(), Vector6::zeros(), 0, 0.0f64);
+        for (ph, pg, pn, pr) in parts {
             h += ph;
             g += pg;
             n += pn;
+            reach = reach.max(pr);
         }
         used = n;
         if n < 6 {
             break;
         }
+        // A whisper of damping (Levenberg–Marquardt, per block: rotation and translation
+        // have different units), so that a direction the residuals do not constrain gets no
+        // step rather than one set by the noise of the normals.
+        let (rot, tra) = ((0..3).map(|i| h[(i, i)]).sum::<f64>(), (3..6).map(|i| h[(i, i)]).sum::<f64>());
+        for i in 0..3 {
+            h[(i, i)] += DAMPING * rot / 3.0;
+            h[(i + 3, i + 3)] += DAMPING * tra / 3.0;
+        }
         let Some(chol) = h.cholesky() else { break };
-        let x = chol.solve(&(-g));
+        let Some(x) = trust_region(chol.solve(&(-g)), reach, s.max_distance_mm) else { break };
         let omega = Vector3::new(x[0], x[1], x[2]);
         let delta =
             Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
@@ -308,6 +325,24 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
         }
     }
     IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used }
+}
+
+/// Caps a Gauss–Newton step `x` (rotation vector, then translation, in the sample frame) so
+/// that it moves no correspondence farther than `max_move_mm` (`reach_mm`: the farthest
+/// correspondence from the sample's origin, about which the step rotates). Correspondences
+/// are searched within that distance, so a longer step is not supported by them: it comes
+/// from a direction the residuals do not constrain (a plane alone leaves the slide along it
+/// free), where a nearly singular system can send the pose anywhere.
+/// `None` for a step that is not finite.
+fn trust_region(x: Vector6<f64>, reach_mm: f64, max_move_mm: f64) -> Option<Vector6<f64>> {
+    let moved = Vector3::new(x[0], x[1], x[2]).norm() * reach_mm + Vector3::new(x[3], x[4], x[5]).norm();
+    if !moved.is_finite() {
+        None
+    } else if moved <= max_move_mm {
+        Some(x)
+    } else {
+        Some(x * (max_move_mm / moved))
+    }
 }
 
 fn point_to_point(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
@@ -417,6 +452,34 @@ mod tests {
         let r = icp(&scan, &target, rough, &annealed);
         let e_rough = crate::math::rms_between(&sample.points, &r.scan_from_sample, &truth);
         assert!(e_rough < 0.01, "from a rough start: {e_rough} mm off");
+    }
+
+    /// A plate alone constrains only the motion across it: the slide along it and the turn
+    /// about its normal rest on the normals' noise (here 10⁻⁵ rad), and the normal equations
+    /// are nearly singular there. Damped, with steps capped at the correspondence distance,
+    /// the pose stays put along the plate; undamped and uncapped this fit ended 250 mm away
+    /// (and one on a real scene 3·10¹¹ mm away).
+    #[test]
+    fn a_plate_alone_does_not_send_the_pose_away() {
+        let mut rng = Rng::new(4);
+        let points: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| [rng.range(-40.0, 40.0) as f32, rng.range(-30.0, 30.0) as f32, (0.01 * rng.gaussian()) as f32])
+            .collect();
+        let normals: Vec<[f32; 3]> = (0..points.len())
+            .map(|_| {
+                let n = Vector3::new(1e-5 * rng.gaussian(), 1e-5 * rng.gaussian(), 1.0).normalize();
+                [n.x as f32, n.y as f32, n.z as f32]
+            })
+            .collect();
+        let index = CellGrid::new(&points, 0.5);
+        let target = Target { points: &points, normals: &normals, index: &index, spacing_mm: 0.5 };
+        let scan: Vec<[f32; 3]> = points.iter().step_by(4).map(|p| [p[0] + 0.3, p[1] - 0.2, p[2] + 0.4]).collect();
+        let s = IcpSettings { anneal_to_mm: Some(0.0), ..IcpSettings::new(IcpMethod::PointToPlane, 1.5, 60, 1e-9) };
+        let r = icp(&scan, &target, Iso3::identity(), &s);
+        let moved = r.scan_from_sample.translation.vector;
+        // Across the plate the offset is found; along it, the pose stays where the scan is.
+        assert!((moved.z - 0.4).abs() < 0.01, "across the plate: {moved:?}");
+        assert!(moved.xy().norm() < 5.0 && r.scan_from_sample.rotation.angle() < 0.1, "{:?}", r.scan_from_sample);
     }
 
     #[test]
