@@ -158,12 +158,11 @@ pub fn register(
     let t0 = Instant::now();
     let mut timings = RegistrationTimings::default();
     let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
-    let first = solve(model, scan, &feats, params, timings, t0);
+    let begun = begin(model, &feats, params, timings);
     // A pose that fits nowhere is refused whichever reading holds: a wrong workpiece's scan
     // would pay for a second registration (1.6 s on a 2-core machine) to be refused again.
-    let doubtful = feats.doubtful_support.filter(|_| params.initial.is_none() && !fits_nowhere(&first.quality, params));
-    let Some(plane) = doubtful else {
-        return Ok(first);
+    let Some(plane) = feats.doubtful_support.filter(|_| params.initial.is_none()) else {
+        return Ok(finish(model, scan, &feats, params, begun, t0));
     };
     // A plane that may be the table or a face of the part: when the chosen pose explains
     // next to nothing but that plane, it may have laid a face of the part onto the table (a
@@ -172,41 +171,95 @@ pub fn register(
     // registered too, and wins when it explains clearly more of the scan (the plane's points
     // counted as explained by the support) about as precisely, without sinking the part into
     // the plane.
-    let tol = feats.support_tolerance_mm;
-    let d_in = feats.inlier_distance_mm;
-    let on_plane: Vec<[f32; 3]> =
-        feats.fine.points.iter().filter(|p| plane.distance(p).abs() <= tol).copied().collect();
-    // Explained as the chosen pose's inliers are counted.
-    let explained_on_plane = quality::measure(model, &on_plane, &first.scan_from_sample, d_in).inliers;
-    if (explained_on_plane as f64) <= ON_PLANE_SHARE * first.quality.inliers as f64 {
+    let reading = OtherReading::new(model, &feats, plane);
+    let read_other = |timings: RegistrationTimings| {
+        let t1 = Instant::now();
+        let mut timings = timings;
+        let other = ScanFeatures::build_taking(model, scan, params, &mut timings, Some(plane)).ok()?;
+        Some(solve(model, scan, &other, params, timings, t1))
+    };
+    // The other reading first when the pose found before the runner-up screen has laid the
+    // part into the plane: where that reading wins and passes the gate, the screen of the
+    // first one (its rounds refine rivals that, laid into the plane too, explain as little:
+    // 3.5 s of a 4 s registration on an octagonal pocket) is not run.
+    let mut second = None;
+    if !fits_nowhere(&begun.quality, params) && reading.tried_for(&begun.quality, &begun.fine.scan_from_sample) {
+        second = read_other(begun.timings);
+        if let Some(mut s) = second.take() {
+            if reading.wins(&s, &begun.quality, &begun.fine.scan_from_sample, params)
+                && params.gate.check(&s.quality).is_ok()
+            {
+                s.timings.total_ms = ms(t0);
+                return Ok(s);
+            }
+            second = Some(s);
+        }
+    }
+    let first = finish(model, scan, &feats, params, begun, t0);
+    if fits_nowhere(&first.quality, params) || !reading.tried_for(&first.quality, &first.scan_from_sample) {
         return Ok(first);
     }
-    let mut timings = first.timings;
-    let t1 = Instant::now();
-    let Ok(other) = ScanFeatures::build_taking(model, scan, params, &mut timings, Some(plane)) else {
+    let Some(mut second) = second.or_else(|| read_other(first.timings)) else {
         return Ok(first);
     };
-    let mut second = solve(model, scan, &other, params, timings, t1);
-    let explained = on_plane.len() + second.quality.inliers;
-    let clearly_more = explained as f64 >= first.quality.inliers as f64 + READING_MARGIN * feats.fine.len() as f64;
-    // A first reading that explains the plane and next to nothing else has laid the part into
-    // it: its RMSE is the plane's own and says nothing of the part, so the other reading need
-    // only fit as tightly as the gate asks of any pose (a plate cropped with its table: the
-    // truth's 0.148 mm against the plane's 0.089).
-    let plane_only = first.quality.inliers.saturating_sub(explained_on_plane) as f64
-        <= PLANE_ONLY_SHARE * first.quality.inliers as f64;
-    let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.quality.inlier_rmse_mm
-        || (plane_only && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
-    let sunk = || {
-        let pose = second.scan_from_sample;
-        let behind = |s: &&[f32; 3]| plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
-        model.fine.cloud.points.par_iter().filter(behind).count() as f64 > MAX_SUNK * model.fine.cloud.len() as f64
-    };
-    if clearly_more && as_precise && !sunk() {
+    if reading.wins(&second, &first.quality, &first.scan_from_sample, params) {
         second.timings.total_ms = ms(t0);
         return Ok(second);
     }
     Ok(first)
+}
+
+/// The other reading of a doubtful support plane ([`register`]): the plane taken out as the
+/// table, weighed against a first reading that kept it in the scan.
+struct OtherReading<'a> {
+    model: &'a SampleModel,
+    plane: crate::cloud::plane::Plane,
+    /// The scan's fine points on the plane.
+    on_plane: Vec<[f32; 3]>,
+    /// Scan fine points in all.
+    scan_points: usize,
+    inlier_distance_mm: f64,
+}
+
+impl<'a> OtherReading<'a> {
+    fn new(model: &'a SampleModel, feats: &ScanFeatures, plane: crate::cloud::plane::Plane) -> Self {
+        let tol = feats.support_tolerance_mm;
+        let on_plane = feats.fine.points.iter().filter(|p| plane.distance(p).abs() <= tol).copied().collect();
+        Self { model, plane, on_plane, scan_points: feats.fine.len(), inlier_distance_mm: feats.inlier_distance_mm }
+    }
+
+    /// The plane's points a first reading at `pose` explains, counted as its inliers are.
+    fn explained_on_plane(&self, pose: &Iso3) -> usize {
+        quality::measure(self.model, &self.on_plane, pose, self.inlier_distance_mm).inliers
+    }
+
+    /// Whether a first reading (`q` at `pose`) explains mostly the plane, so that the other
+    /// reading must be tried.
+    fn tried_for(&self, q: &quality::Quality, pose: &Iso3) -> bool {
+        self.explained_on_plane(pose) as f64 > ON_PLANE_SHARE * q.inliers as f64
+    }
+
+    /// Whether the other reading `second` wins over the first (`first` at `pose`).
+    fn wins(&self, second: &Registration, first: &quality::Quality, pose: &Iso3, params: &RegistrationParams) -> bool {
+        let explained_on_plane = self.explained_on_plane(pose);
+        let explained = self.on_plane.len() + second.quality.inliers;
+        let clearly_more = explained as f64 >= first.inliers as f64 + READING_MARGIN * self.scan_points as f64;
+        // A first reading that explains the plane and next to nothing else has laid the part
+        // into it: its RMSE is the plane's own and says nothing of the part, so the other
+        // reading need only fit as tightly as the gate asks of any pose (a plate cropped with
+        // its table: the truth's 0.148 mm against the plane's 0.089).
+        let plane_only =
+            first.inliers.saturating_sub(explained_on_plane) as f64 <= PLANE_ONLY_SHARE * first.inliers as f64;
+        let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.inlier_rmse_mm
+            || (plane_only && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
+        let sunk = || {
+            let pose = second.scan_from_sample;
+            let behind = |s: &&[f32; 3]| self.plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
+            let points = &self.model.fine.cloud.points;
+            points.par_iter().filter(behind).count() as f64 > MAX_SUNK * points.len() as f64
+        };
+        clearly_more && as_precise && !sunk()
+    }
 }
 
 /// Share of the chosen pose's inliers on a doubtful support plane above which its other
@@ -244,9 +297,28 @@ fn solve(
     scan: &PointCloud,
     feats: &ScanFeatures,
     params: &RegistrationParams,
-    mut timings: RegistrationTimings,
+    timings: RegistrationTimings,
     t0: Instant,
 ) -> Registration {
+    finish(model, scan, feats, params, begin(model, feats, params, timings), t0)
+}
+
+/// The chosen pose after the coarse stage and ICP, before the runner-up screen.
+struct Begun {
+    coarse: super::CoarseResult,
+    fine: icp::IcpResult,
+    /// Over the scan's fine level.
+    quality: quality::Quality,
+    timings: RegistrationTimings,
+}
+
+/// The coarse stage and ICP of [`solve`].
+fn begin(
+    model: &SampleModel,
+    feats: &ScanFeatures,
+    params: &RegistrationParams,
+    mut timings: RegistrationTimings,
+) -> Begun {
     let t = Instant::now();
     let coarse = match params.initial {
         Some(initial) => ransac::evaluate(model, feats, initial),
@@ -261,16 +333,30 @@ fn solve(
     let d_in = feats.inlier_distance_mm;
     // A pose that fits nowhere after the middle level gets a short last level: a wrong
     // workpiece's choice ran all three levels to their caps (120 iterations).
-    let fits_nowhere = |q: &quality::Quality| fits_nowhere(q, params);
     let head = icp::refine_levels(model, feats, coarse.scan_from_sample, params, 50, icp::Levels::Head);
     let q_head = quality::measure(model, &feats.icp_source, &head.scan_from_sample, d_in);
-    let last_cap = if fits_nowhere(&q_head) { HOPELESS_ITERATIONS } else { 50 };
+    let last_cap = if fits_nowhere(&q_head, params) { HOPELESS_ITERATIONS } else { 50 };
     let last = icp::refine_levels(model, feats, head.scan_from_sample, params, last_cap, icp::Levels::Last);
-    let mut fine = icp::IcpResult { iterations: head.iterations + last.iterations, ..last };
+    let fine = icp::IcpResult { iterations: head.iterations + last.iterations, ..last };
+    let quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, d_in);
     timings.icp_ms = ms(t);
+    Begun { coarse, fine, quality, timings }
+}
 
+/// The runner-up screen, the slide search and the quality measures of [`solve`], after
+/// [`begin`].
+fn finish(
+    model: &SampleModel,
+    scan: &PointCloud,
+    feats: &ScanFeatures,
+    params: &RegistrationParams,
+    begun: Begun,
+    t0: Instant,
+) -> Registration {
+    let Begun { coarse, mut fine, mut quality, mut timings } = begun;
+    let d_in = feats.inlier_distance_mm;
+    let fits_nowhere = |q: &quality::Quality| fits_nowhere(q, params);
     let t = Instant::now();
-    let mut quality = quality::measure(model, &feats.fine.points, &fine.scan_from_sample, feats.inlier_distance_mm);
     // Refine the strongest other hypotheses too: a better one replaces the choice, and one
     // that explains the scan (nearly) as well from a clearly different pose makes the result
     // ambiguous — a symmetric view cannot tell the two apart, so the gate must refuse.
