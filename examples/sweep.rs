@@ -294,7 +294,7 @@ fn main() {
                                 let share = explained.iter().filter(|e| **e).count() as f64 / part.len().max(1) as f64;
                                 let same = share >= 0.99;
                                 println!(
-                                "{name} {seed} against {other_name}: {}, answered with {} targets ({}; the other part explains {:.1} % of the scan's part points)",
+                                "{name} {seed} against {other_name}: {}, answered with {} targets ({}; the other part explains {:.1} % of the scan's part points; detect {ms:.0} ms)",
                                 if same { "answered, truly ambiguous (the view cannot tell the parts apart; not solvable)" } else { "WRONG" },
                                 r.targets.len(),
                                 fit_summary(&r.registration.quality),
@@ -307,7 +307,7 @@ fn main() {
                                 }
                             }
                             Err(e) => {
-                                println!("{name} {seed} against {other_name}: refused: {e}");
+                                println!("{name} {seed} against {other_name}: refused in {ms:.0} ms: {e}");
                                 0
                             }
                         }
@@ -488,7 +488,8 @@ fn judge(
 ) -> usize {
     let t = Instant::now();
     let detected = detect(model, &scene.scan, params);
-    acc.timed(t.elapsed().as_secs_f64() * 1e3, seed);
+    let detect_ms = t.elapsed().as_secs_f64() * 1e3;
+    acc.timed(detect_ms, seed);
     let r = match detected {
         Ok(r) => r,
         Err(e) => {
@@ -498,7 +499,7 @@ fn judge(
                     let pose =
                         rms_between(&scene.sample.points, &registration.scan_from_sample, &scene.scan_from_sample);
                     format!(
-                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4} (region {:.4}), support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms]",
+                        " [chosen pose {pose:.3} mm off the truth, fitness {:.3} (local {:.3}), rmse {:.3} mm, see-through {:.4} (region {:.4}), support {:.3}; rival rmse {:?} mm, told apart by {:?}, twin {:?}; sample symmetries {:?}; coarse {:.0} ms, icp {:.0} ms; detect {detect_ms:.0} ms]",
                         q.fitness, q.local_fitness, q.inlier_rmse_mm, q.see_through, q.see_through_region, q.support, q.runner_up_rmse_mm, q.runner_up_exclusive, q.runner_up_twin,
                         symmetry_fits(model),
                         registration.timings.coarse_ms,
@@ -737,7 +738,7 @@ fn judge(
         }
     }
     println!(
-        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), {}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, {} beads, {} targets, crest covered {:?}",
+        "{name}{note} {seed}: {} — pose {pose:.3} mm (on sample {on_sample:.3}), {}, rival {:?} (twin {:?}), sample symmetries {:?}, coarse {:.0} ms, icp {:.0} ms, detect {detect_ms:.0} ms, {} beads, {} targets, crest covered {:?}",
         if ok { "right" } else { "WRONG" },
         fit_summary(&r.registration.quality),
         r.registration.quality.runner_up_exclusive,
