@@ -518,6 +518,8 @@ fn finish(
     // that screens weaker cannot win, and the count, not a clock, bounds the cost of a scan
     // with many rivals, so the answer stays the same on any machine.
     let mut refined: Vec<Iso3> = Vec::new();
+    // Where the refined candidates landed: after the middle ICP level and after the last.
+    let mut landed: Vec<Iso3> = Vec::new();
     // The refined rivals weighed against the choice, and the choices a rival replaced.
     let mut weighed: Vec<Iso3> = Vec::new();
     // The choice the slide search last ran on (its result, when it moved the choice).
@@ -600,12 +602,22 @@ fn finish(
                     icp::refine_levels(model, feats, mid.scan_from_sample, params, 15 - MID_LOOK, icp::Levels::Middle);
                 mid = icp::IcpResult { iterations: mid.iterations + rest.iterations, ..rest };
             }
+            // Landed in the chosen pose's basin, or where a candidate refined before landed (the
+            // twins of a plate with a row of holes: four of one round's eight ended on the same
+            // pose): the last level would end where that one did.
+            let landed_before = math::rms_between(fpts, &mid.scan_from_sample, &fine.scan_from_sample) <= d_in
+                || landed.iter().any(|p| math::rms_between(fpts, &mid.scan_from_sample, p) <= d_in);
+            landed.push(mid.scan_from_sample);
+            if landed_before {
+                continue;
+            }
             let q_mid = quality::measure(model, subset, &mid.scan_from_sample, d_in);
             if q_mid.fitness < chosen_sub.fitness - hopeless || (weak_choice && fits_nowhere(&q_mid)) {
                 continue;
             }
             let last = icp::refine_levels(model, feats, mid.scan_from_sample, params, 15, icp::Levels::Last);
             let r = icp::IcpResult { iterations: mid.iterations + last.iterations, ..last };
+            landed.push(r.scan_from_sample);
             let offset = math::rms_between(fpts, &r.scan_from_sample, &fine.scan_from_sample);
             if offset <= d_in {
                 continue; // the same pose, reached from elsewhere
