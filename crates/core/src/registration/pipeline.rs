@@ -159,8 +159,6 @@ pub fn register(
     let mut timings = RegistrationTimings::default();
     let feats = ScanFeatures::build(model, scan, params, &mut timings)?;
     let begun = begin(model, &feats, params, timings);
-    // A pose that fits nowhere is refused whichever reading holds: a wrong workpiece's scan
-    // would pay for a second registration (1.6 s on a 2-core machine) to be refused again.
     let Some(plane) = feats.doubtful_support.filter(|_| params.initial.is_none()) else {
         return Ok(finish(model, scan, &feats, params, begun, t0));
     };
@@ -182,13 +180,16 @@ pub fn register(
     // part into the plane: where that reading wins and passes the gate, the screen of the
     // first one (its rounds refine rivals that, laid into the plane too, explain as little:
     // 3.5 s of a 4 s registration on an octagonal pocket) is not run.
+    // A pose that fits nowhere gets it too when all it explains is the plane (an octagonal
+    // pocket's with a mesh sample: 46 of its 24 552 inliers off the plane): its misfit is the
+    // part laid into the plane, not a wrong workpiece.
     let mut second = None;
-    if !fits_nowhere(&begun.quality, params) && reading.tried_for(&begun.quality, &begun.fine.scan_from_sample) {
+    let pose = begun.fine.scan_from_sample;
+    let plane_only = || reading.plane_only(&begun.quality, &pose);
+    if reading.tried_for(&begun.quality, &pose) && (!fits_nowhere(&begun.quality, params) || plane_only()) {
         second = read_other(begun.timings);
         if let Some(mut s) = second.take() {
-            if reading.wins(&s, &begun.quality, &begun.fine.scan_from_sample, params)
-                && params.gate.check(&s.quality).is_ok()
-            {
+            if reading.wins(&s, &begun.quality, &pose, params) && params.gate.check(&s.quality).is_ok() {
                 s.timings.total_ms = ms(t0);
                 return Ok(s);
             }
@@ -196,6 +197,8 @@ pub fn register(
         }
     }
     let first = finish(model, scan, &feats, params, begun, t0);
+    // A pose that fits nowhere is refused whichever reading holds: a wrong workpiece's scan
+    // would pay for a second registration (1.6 s on a 2-core machine) to be refused again.
     if fits_nowhere(&first.quality, params) || !reading.tried_for(&first.quality, &first.scan_from_sample) {
         return Ok(first);
     }
@@ -239,19 +242,23 @@ impl<'a> OtherReading<'a> {
         self.explained_on_plane(pose) as f64 > ON_PLANE_SHARE * q.inliers as f64
     }
 
+    /// Whether a first reading (`q` at `pose`) explains the plane and next to nothing else
+    /// ([`PLANE_ONLY_SHARE`]): it has laid the part into the plane.
+    fn plane_only(&self, q: &quality::Quality, pose: &Iso3) -> bool {
+        q.inliers.saturating_sub(self.explained_on_plane(pose)) as f64 <= PLANE_ONLY_SHARE * q.inliers as f64
+    }
+
     /// Whether the other reading `second` wins over the first (`first` at `pose`).
     fn wins(&self, second: &Registration, first: &quality::Quality, pose: &Iso3, params: &RegistrationParams) -> bool {
-        let explained_on_plane = self.explained_on_plane(pose);
         let explained = self.on_plane.len() + second.quality.inliers;
         let clearly_more = explained as f64 >= first.inliers as f64 + READING_MARGIN * self.scan_points as f64;
-        // A first reading that explains the plane and next to nothing else has laid the part
-        // into it: its RMSE is the plane's own and says nothing of the part, so the other
-        // reading need only fit as tightly as the gate asks of any pose (a plate cropped with
-        // its table: the truth's 0.148 mm against the plane's 0.089).
-        let plane_only =
-            first.inliers.saturating_sub(explained_on_plane) as f64 <= PLANE_ONLY_SHARE * first.inliers as f64;
+        // A first reading that has laid the part into the plane has the plane's own RMSE,
+        // which says nothing of the part, so the other reading need only fit as tightly as
+        // the gate asks of any pose (a plate cropped with its table: the truth's 0.148 mm
+        // against the plane's 0.089).
         let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.inlier_rmse_mm
-            || (plane_only && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
+            || (self.plane_only(first, pose)
+                && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
         let sunk = || {
             let pose = second.scan_from_sample;
             let behind = |s: &&[f32; 3]| self.plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
