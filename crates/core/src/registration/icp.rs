@@ -275,7 +275,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                 let mut h = Matrix6::zeros();
                 let mut g = Vector6::zeros();
                 let mut n = 0;
-                let mut reach = 0.0f64;
+                let mut reach2 = 0.0f64;
                 for &(k, t, r) in chunk {
                     let u = r * r / c2;
                     if u >= 1.0 {
@@ -289,17 +289,17 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
                     h += j * j.transpose() * w;
                     g += j * (w * r);
                     n += 1;
-                    reach = reach.max(p.coords.norm());
+                    reach2 = reach2.max(p.coords.norm_squared());
                 }
-                (h, g, n, reach)
+                (h, g, n, reach2)
             })
             .collect();
-        let (mut h, mut g, mut n, mut reach) = (Matrix6::zeros(), Vector6::zeros(), 0, 0.0f64);
+        let (mut h, mut g, mut n, mut reach2) = (Matrix6::zeros(), Vector6::zeros(), 0, 0.0f64);
         for (ph, pg, pn, pr) in parts {
             h += ph;
             g += pg;
             n += pn;
-            reach = reach.max(pr);
+            reach2 = reach2.max(pr);
         }
         used = n;
         if n < 6 {
@@ -314,7 +314,7 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
             h[(i + 3, i + 3)] += DAMPING * tra / 3.0;
         }
         let Some(chol) = h.cholesky() else { break };
-        let Some(x) = trust_region(chol.solve(&(-g)), reach, s.max_distance_mm) else { break };
+        let Some(x) = trust_region(chol.solve(&(-g)), reach2.sqrt(), s.max_distance_mm) else { break };
         let omega = Vector3::new(x[0], x[1], x[2]);
         let delta =
             Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));

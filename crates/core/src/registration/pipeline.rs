@@ -170,9 +170,8 @@ pub fn register(
     // counted as explained by the support) about as precisely, without sinking the part into
     // the plane.
     let reading = OtherReading::new(model, &feats, plane);
-    let read_other = |timings: RegistrationTimings| {
+    let read_other = |mut timings: RegistrationTimings| {
         let t1 = Instant::now();
-        let mut timings = timings;
         let other = ScanFeatures::build_taking(model, scan, params, &mut timings, Some(plane)).ok()?;
         Some(solve(model, scan, &other, params, timings, t1))
     };
@@ -183,29 +182,31 @@ pub fn register(
     // A pose that fits nowhere gets it too when all it explains is the plane (an octagonal
     // pocket's with a mesh sample: 46 of its 24 552 inliers off the plane): its misfit is the
     // part laid into the plane, not a wrong workpiece.
-    let mut second = None;
-    let pose = begun.fine.scan_from_sample;
-    let plane_only = || reading.plane_only(&begun.quality, &pose);
-    if reading.tried_for(&begun.quality, &pose) && (!fits_nowhere(&begun.quality, params) || plane_only()) {
-        second = read_other(begun.timings);
-        if let Some(mut s) = second.take() {
-            if reading.wins(&s, &begun.quality, &pose, params) && params.gate.check(&s.quality).is_ok() {
-                s.timings.total_ms = ms(t0);
-                return Ok(s);
-            }
-            second = Some(s);
+    let early = reading.judge(&begun.quality, &begun.fine.scan_from_sample);
+    let second = match (early.tried && (!fits_nowhere(&begun.quality, params) || early.plane_only))
+        .then(|| read_other(begun.timings))
+        .flatten()
+    {
+        Some(mut s) if reading.wins(&s, &early, params) && params.gate.check(&s.quality).is_ok() => {
+            s.timings.total_ms = ms(t0);
+            return Ok(s);
         }
-    }
+        other => other,
+    };
     let first = finish(model, scan, &feats, params, begun, t0);
     // A pose that fits nowhere is refused whichever reading holds: a wrong workpiece's scan
     // would pay for a second registration (1.6 s on a 2-core machine) to be refused again.
-    if fits_nowhere(&first.quality, params) || !reading.tried_for(&first.quality, &first.scan_from_sample) {
+    if fits_nowhere(&first.quality, params) {
+        return Ok(first);
+    }
+    let judged = reading.judge(&first.quality, &first.scan_from_sample);
+    if !judged.tried {
         return Ok(first);
     }
     let Some(mut second) = second.or_else(|| read_other(first.timings)) else {
         return Ok(first);
     };
-    if reading.wins(&second, &first.quality, &first.scan_from_sample, params) {
+    if reading.wins(&second, &judged, params) {
         second.timings.total_ms = ms(t0);
         return Ok(second);
     }
@@ -224,6 +225,19 @@ struct OtherReading<'a> {
     inlier_distance_mm: f64,
 }
 
+/// A first reading as [`OtherReading`] judges it.
+struct FirstReading {
+    /// Its inliers (over the scan's fine level).
+    inliers: usize,
+    /// Its inlier RMSE (mm).
+    rmse_mm: f64,
+    /// It explains mostly the plane ([`ON_PLANE_SHARE`]), so the other reading must be tried.
+    tried: bool,
+    /// It explains the plane and next to nothing else ([`PLANE_ONLY_SHARE`]): it has laid the
+    /// part into the plane.
+    plane_only: bool,
+}
+
 impl<'a> OtherReading<'a> {
     fn new(model: &'a SampleModel, feats: &ScanFeatures, plane: crate::cloud::plane::Plane) -> Self {
         let tol = feats.support_tolerance_mm;
@@ -231,34 +245,29 @@ impl<'a> OtherReading<'a> {
         Self { model, plane, on_plane, scan_points: feats.fine.len(), inlier_distance_mm: feats.inlier_distance_mm }
     }
 
-    /// The plane's points a first reading at `pose` explains, counted as its inliers are.
-    fn explained_on_plane(&self, pose: &Iso3) -> usize {
-        quality::measure(self.model, &self.on_plane, pose, self.inlier_distance_mm).inliers
+    /// A first reading with quality `q` at `pose`, the plane's points it explains counted as
+    /// its inliers are.
+    fn judge(&self, q: &quality::Quality, pose: &Iso3) -> FirstReading {
+        let on_plane = quality::measure(self.model, &self.on_plane, pose, self.inlier_distance_mm).inliers;
+        let inliers = q.inliers as f64;
+        FirstReading {
+            inliers: q.inliers,
+            rmse_mm: q.inlier_rmse_mm,
+            tried: on_plane as f64 > ON_PLANE_SHARE * inliers,
+            plane_only: q.inliers.saturating_sub(on_plane) as f64 <= PLANE_ONLY_SHARE * inliers,
+        }
     }
 
-    /// Whether a first reading (`q` at `pose`) explains mostly the plane, so that the other
-    /// reading must be tried.
-    fn tried_for(&self, q: &quality::Quality, pose: &Iso3) -> bool {
-        self.explained_on_plane(pose) as f64 > ON_PLANE_SHARE * q.inliers as f64
-    }
-
-    /// Whether a first reading (`q` at `pose`) explains the plane and next to nothing else
-    /// ([`PLANE_ONLY_SHARE`]): it has laid the part into the plane.
-    fn plane_only(&self, q: &quality::Quality, pose: &Iso3) -> bool {
-        q.inliers.saturating_sub(self.explained_on_plane(pose)) as f64 <= PLANE_ONLY_SHARE * q.inliers as f64
-    }
-
-    /// Whether the other reading `second` wins over the first (`first` at `pose`).
-    fn wins(&self, second: &Registration, first: &quality::Quality, pose: &Iso3, params: &RegistrationParams) -> bool {
+    /// Whether the other reading `second` wins over the `first`.
+    fn wins(&self, second: &Registration, first: &FirstReading, params: &RegistrationParams) -> bool {
         let explained = self.on_plane.len() + second.quality.inliers;
         let clearly_more = explained as f64 >= first.inliers as f64 + READING_MARGIN * self.scan_points as f64;
         // A first reading that has laid the part into the plane has the plane's own RMSE,
         // which says nothing of the part, so the other reading need only fit as tightly as
         // the gate asks of any pose (a plate cropped with its table: the truth's 0.148 mm
         // against the plane's 0.089).
-        let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.inlier_rmse_mm
-            || (self.plane_only(first, pose)
-                && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
+        let as_precise = second.quality.inlier_rmse_mm <= READING_RMSE_RATIO * first.rmse_mm
+            || (first.plane_only && second.quality.inlier_rmse_mm <= params.gate.max_rmse_for(&second.quality));
         let sunk = || {
             let pose = second.scan_from_sample;
             let behind = |s: &&[f32; 3]| self.plane.distance(&math::to_f32(&(pose * math::to_point(s)))) < -SUNK_MM;
