@@ -8,8 +8,9 @@
 //! difference, so [`MeshSurface::with_cells`] also lists, per cell of a grid over the
 //! surface, the triangles near the cell: a scan point on the surface is answered from its
 //! own cell's list, exactly, with one lookup and no nearest-point search (each listed
-//! triangle first bounded by four planes, [`Prism`]), and the tree only answers the rest
-//! (BENCHMARKS.md). Everything else in grindvis sees plain arrays.
+//! triangle first bounded by four planes, [`Prism`]; the walk ends at the first face holding
+//! the foot where all of a cell's triangles lie in one plane, as on a machined part's flat
+//! faces), and the tree only answers the rest (BENCHMARKS.md). Everything else in grindvis sees plain arrays.
 
 use parry3d::math::Vector;
 use parry3d::query::PointQueryWithLocation;
@@ -43,7 +44,8 @@ struct CellLists {
     /// Packed key of a block of 4×4×4 cells → the block's first slot in `slots`.
     blocks: FastMap<u64, u32>,
     /// Per cell of every block: its range of `entries` (empty: no list; `u32::MAX` as the
-    /// start: too many to list). Neighbouring scan points read neighbouring slots, where a
+    /// start: too many to list), the end's top bit set ([`PLANAR`]) when every listed
+    /// triangle lies in one plane. Neighbouring scan points read neighbouring slots, where a
     /// map per cell would scatter them.
     slots: Vec<(u32, u32)>,
     /// `(distance to the cell's center, triangle)`.
@@ -158,10 +160,11 @@ impl CellLists {
         Some(self.slots[base * 64 + local])
     }
 
-    /// The entry range of cell `key`: `None` when the cell has no list or too long a one.
+    /// The entry range of cell `key` (the end may carry [`PLANAR`]): `None` when the cell has
+    /// no list or too long a one.
     #[inline]
     fn get(&self, key: u64) -> Option<(u32, u32)> {
-        self.slot(key).filter(|r| r.0 < r.1 && r.0 != u32::MAX)
+        self.slot(key).filter(|r| r.0 < r.1 & !PLANAR && r.0 != u32::MAX)
     }
 
     /// Center (mm) of the cell with `key`.
@@ -175,6 +178,15 @@ impl CellLists {
         )
     }
 }
+
+/// The flag on a cell's range end ([`CellLists::slots`]) that says all its listed triangles lie
+/// in one plane: a point whose foot falls inside one of them is answered by it, as every other
+/// listed triangle is at least that far (most cells of a machined part lie on a flat face).
+const PLANAR: u32 = 1 << 31;
+
+/// How far (mm) the planes of a planar cell's triangles may part within the cell's radius: a
+/// tenth of a micrometre, the rounding of f32 coordinates of a part some 100 mm across.
+const PLANAR_TOLERANCE_MM: f32 = 1e-4;
 
 /// Most triangles listed for one cell; a point in a cell near more (a very fine mesh) is
 /// answered by the BVH.
@@ -279,7 +291,8 @@ impl MeshSurface {
                 cells
                     .entries
                     .extend(near[first..end].iter().map(|&(_, e)| (f32::from_bits((e >> 32) as u32), e as u32)));
-                (start, cells.entries.len() as u32)
+                let planar = self.coplanar(&cells.entries[start as usize..], cells.center(key), radius);
+                (start, cells.entries.len() as u32 | if planar { PLANAR } else { 0 })
             } else {
                 (u32::MAX, 0)
             };
@@ -290,6 +303,19 @@ impl MeshSurface {
         cells.slots.shrink_to_fit();
         self.cells = cells;
         self
+    }
+
+    /// Whether the planes of the triangles of `entries` part by at most [`PLANAR_TOLERANCE_MM`]
+    /// within `radius` of `center`, with the same outward side.
+    fn coplanar(&self, entries: &[(f32, u32)], center: Vector, radius: f32) -> bool {
+        let Some(&(_, first)) = entries.first() else { return false };
+        let p0 = &self.prisms[first as usize];
+        let h0 = p0.n.dot(center) - p0.d;
+        p0.n != Vector::ZERO
+            && entries.iter().all(|&(_, t)| {
+                let p = &self.prisms[t as usize];
+                ((p.n.dot(center) - p.d) - h0).abs() + (p.n - p0.n).length() * radius <= PLANAR_TOLERANCE_MM
+            })
     }
 
     /// Appends to `out` every cell of `cells` whose center lies within its radius of
@@ -369,14 +395,16 @@ impl MeshSurface {
     /// `near_mm` from `c`: its distance, triangle, foot and where the foot lies. A triangle
     /// `D` from `c` is at least `D − near_mm` from `q`, so the walk stops once that exceeds
     /// the best found; a triangle whose prism bound is no nearer than the best is passed
-    /// over; one whose face holds the foot is answered by its plane; only the rest (a foot on
-    /// an edge or a corner) take the closest-point test.
+    /// over; one whose face holds the foot is answered by its plane, and ends the walk when
+    /// the entries are `planar` (every other one lies in that plane, no nearer); only the
+    /// rest (a foot on an edge or a corner) take the closest-point test.
     #[inline]
     fn walk(
         &self,
         q: Vector,
         entries: &[(f32, u32)],
         near_mm: f32,
+        planar: bool,
     ) -> Option<(f32, u32, Vector, TrianglePointLocation)> {
         let (mut best_d, mut best_t) = (f32::INFINITY, u32::MAX);
         let (mut foot, mut loc) = (q, TrianglePointLocation::OnVertex(0));
@@ -392,6 +420,9 @@ impl MeshSurface {
             if out == 0.0 {
                 let n = self.prisms[t as usize].n;
                 (best_d, best_t, foot, loc) = (h.abs(), t, q - n * h, TrianglePointLocation::OnFace(0, [0.0; 3]));
+                if planar {
+                    break;
+                }
                 continue;
             }
             let (f, l) = self.closest_on_triangle(q, t);
@@ -432,7 +463,8 @@ impl MeshSurface {
         };
         let q = Vector::new(p[0], p[1], p[2]);
         let near_mm = (q - cells.center(key)).length();
-        let Some((d, t, foot, loc)) = self.walk(q, &cells.entries[start as usize..end as usize], near_mm) else {
+        let entries = &cells.entries[start as usize..(end & !PLANAR) as usize];
+        let Some((d, t, foot, loc)) = self.walk(q, entries, near_mm, end & PLANAR != 0) else {
             return Err(None);
         };
         let answer = self.signed(q, d, t, foot, loc);
@@ -676,6 +708,15 @@ mod tests {
                 })
                 .collect();
             let surface = MeshSurface::new(&mesh).unwrap().with_cells(1.0, 0.5);
+            // The box's cells away from its edges list one face's triangles: planar, their
+            // walk ends at the face holding the foot. Near the edges, and on the sphere, not.
+            let slots = surface.cells.slots.iter().filter(|r| r.0 < r.1 & !PLANAR).collect::<Vec<_>>();
+            let planar = slots.iter().filter(|r| r.1 & PLANAR != 0).count() as f64 / slots.len() as f64;
+            if n == 12 {
+                assert!(planar > 0.5, "{planar} of the box's cells planar");
+            } else {
+                assert!(planar < 0.05, "{planar} of the sphere's cells planar");
+            }
             let (mut listed, mut near) = (0, 0);
             for _ in 0..4000 {
                 // Near the surface (often within the lists' reach) and farther off.
