@@ -62,12 +62,25 @@ pub struct IcpSettings {
     /// its component along the surface normal (the residual) does too, whatever the
     /// incidence — so weights go as range⁻⁴. `None`: equal weights.
     pub viewpoint: Option<[f64; 3]>,
+    /// Point-to-plane: how much farther than `max_distance_mm` (as a share of it) a source
+    /// point without a correspondence is searched, so that it is not searched again until
+    /// the source has moved that far ([`FAR_SLACK`]); 0 searches every point every iteration.
+    /// The same correspondences, and so the same result, either way.
+    pub far_slack: f64,
 }
 
 impl IcpSettings {
     /// Settings with a fixed Tukey scale and equal weights.
     pub fn new(method: IcpMethod, max_distance_mm: f64, max_iterations: usize, tolerance: f64) -> Self {
-        Self { method, max_distance_mm, max_iterations, tolerance, anneal_to_mm: None, viewpoint: None }
+        Self {
+            method,
+            max_distance_mm,
+            max_iterations,
+            tolerance,
+            anneal_to_mm: None,
+            viewpoint: None,
+            far_slack: FAR_SLACK,
+        }
     }
 }
 
@@ -214,6 +227,16 @@ const DAMPING: f64 = 1e-6;
 /// A correspondence of the point-to-plane ICP: (source index, target index, residual mm).
 type Correspondence = (u32, u32, f64);
 
+/// The default of [`IcpSettings::far_slack`]: how much farther than the correspondence distance (as a share of it) a source point without
+/// a correspondence is searched, from the second iteration on: one with no target point even
+/// there cannot gain a correspondence until the steps since have moved the source that far,
+/// and is not searched again until then. The table and the fixture beside a part, half of a
+/// realistic scan's fine level, otherwise search the whole correspondence ball every
+/// iteration (the costliest query of all: nothing to stop it early), and the last level's 15
+/// iterations spent most of their time there. The correspondences are the same as with a
+/// search of every point every iteration.
+const FAR_SLACK: f64 = 0.5;
+
 fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
@@ -228,19 +251,36 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
     let mut used = 0;
     let mut it = 0;
     let mut scale = s.max_distance_mm;
+    // Far points ([`IcpSettings::far_slack`]): per source point, the travel when it was last
+    // found farther than `probe` from every target point (NaN: not known to be far).
+    let slack = s.far_slack.max(0.0) * s.max_distance_mm;
+    let probe = (s.max_distance_mm + slack) as f32;
+    let mut far_at = vec![f64::NAN; source.len()];
+    let mut travel = Travel::new(source, &sample_from_scan);
     while it < s.max_iterations {
+        let moved = travel.moved_mm;
         it += 1;
         // Pass 1: each point's correspondence and residual, chunk by chunk in order.
         let pairs: Vec<Vec<Correspondence>> = source
             .par_chunks(CHUNK)
+            .zip(far_at.par_chunks_mut(CHUNK))
             .enumerate()
-            .map(|(c, chunk)| {
+            .map(|(c, (chunk, far_at))| {
                 chunk
                     .iter()
+                    .zip(far_at.iter_mut())
                     .enumerate()
-                    .filter_map(|(k, q)| {
+                    .filter_map(|(k, (q, far_at))| {
+                        if moved - *far_at < slack {
+                            return None;
+                        }
                         let p = sample_from_scan.transform_point(&to_point(q));
-                        let nb = target.index.nearest_within(&to_f32(&p), dmax)?;
+                        let Some(nb) = target.index.nearest_within(&to_f32(&p), dmax) else {
+                            if it > 1 && slack > 0.0 && target.index.nearest_within(&to_f32(&p), probe).is_none() {
+                                *far_at = moved;
+                            }
+                            return None;
+                        };
                         let nrm = to_vec(&target.normals[nb.index]);
                         let r = nrm.dot(&(p - to_point(&target.points[nb.index])));
                         Some(((c * CHUNK + k) as u32, nb.index as u32, r))
@@ -319,12 +359,38 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
         let delta =
             Iso3::from_parts(Vector3::new(x[3], x[4], x[5]).into(), UnitQuaternion::from(Rotation3::new(omega)));
         sample_from_scan = delta * sample_from_scan;
+        travel.step(&omega, &Vector3::new(x[3], x[4], x[5]));
         if annealed && omega.norm() * 100.0 + Vector3::new(x[3], x[4], x[5]).norm() < s.tolerance {
             converged = true;
             break;
         }
     }
     IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used }
+}
+
+/// A bound on how far (mm) any source point has moved in the sample frame since a fit began:
+/// each step turns the source by θ about the sample's origin and shifts it, moving a point
+/// `|p|` from the origin by at most `θ·|p|` plus the shift, and `|p|` itself grows by at most
+/// the travel so far.
+struct Travel {
+    /// The source's farthest point from the sample's origin at the start (mm).
+    reach0_mm: f64,
+    /// The bound so far (mm).
+    moved_mm: f64,
+}
+
+impl Travel {
+    /// No travel yet, for `source` (scan frame) at `sample_from_scan`.
+    fn new(source: &[[f32; 3]], sample_from_scan: &Iso3) -> Self {
+        let reach0_mm =
+            source.iter().map(|q| sample_from_scan.transform_point(&to_point(q)).coords.norm()).fold(0.0, f64::max);
+        Self { reach0_mm, moved_mm: 0.0 }
+    }
+
+    /// Adds a step: rotation vector `omega` (rad), then translation `shift` (mm).
+    fn step(&mut self, omega: &Vector3<f64>, shift: &Vector3<f64>) {
+        self.moved_mm += omega.norm() * (self.reach0_mm + self.moved_mm) + shift.norm();
+    }
 }
 
 /// Caps a Gauss–Newton step `x` (rotation vector, then translation, in the sample frame) so
@@ -397,6 +463,77 @@ mod tests {
         let idx = KdIndex::new(&c.points);
         estimate_normals(&mut c, &idx, &NormalParams { viewpoint: [0.0, 0.0, 100.0], ..NormalParams::default() });
         c
+    }
+
+    /// Source points far from the target are searched again only once the source has moved
+    /// far enough to bring them into reach: the result is the one of a search of every point
+    /// every iteration, to the bit, also where the fit's turn carries far points into reach.
+    #[test]
+    fn far_points_skipped_give_the_same_fit() {
+        let sample = surface(40_000, 4);
+        let index = CellGrid::new(&sample.points, 0.5);
+        let target = Target {
+            points: &sample.points,
+            normals: sample.normals.as_deref().unwrap(),
+            index: &index,
+            spacing_mm: 0.4,
+        };
+        // The surface's points seen from a pose turned 1.1° about y and raised 0.5 mm, and
+        // clutter: points 1.0–1.45 mm above the surface near its x = −40 mm end, which the
+        // turn lifts another 1.1–1.3 mm, out of the 1.5 mm reach (and past the 2.25 mm probe)
+        // at the start and back into it as the fit turns back; and points far above.
+        let mut rng = Rng::new(5);
+        let truth = Iso3::from_parts(
+            Vector3::new(0.0, 0.0, 0.5).into(),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.019),
+        );
+        let mut scan: Vec<[f32; 3]> = sample.points.iter().step_by(4).map(|p| to_f32(&(truth * to_point(p)))).collect();
+        let seen = scan.len();
+        for _ in 0..3000 {
+            let (x, y) = (rng.range(-40.0, -30.0), rng.range(-30.0, 30.0));
+            let z = 5.0 * (x / 15.0).sin() * (y / 11.0).cos() + 0.01 * x * y;
+            scan.push(to_f32(&(truth * Pt3::new(x, y, z + rng.range(1.0, 1.45)))));
+            scan.push([rng.range(-40.0, 40.0) as f32, rng.range(-30.0, 30.0) as f32, rng.range(20.0, 60.0) as f32]);
+        }
+        let settings = IcpSettings::new(IcpMethod::PointToPlane, 1.5, 30, 1e-6);
+        let skipping = icp(&scan, &target, Iso3::identity(), &settings);
+        let searching = icp(&scan, &target, Iso3::identity(), &IcpSettings { far_slack: 0.0, ..settings });
+        assert_eq!(skipping.iterations, searching.iterations);
+        assert_eq!(skipping.correspondences, searching.correspondences);
+        assert_eq!(skipping.scan_from_sample, searching.scan_from_sample);
+        // The clutter slab came into reach: more correspondences than the surface's own points.
+        assert!(skipping.correspondences > seen, "{} of {seen}", skipping.correspondences);
+    }
+
+    /// The travel bound holds every point's motion over a run of turns and shifts, also far
+    /// from the origin, where a small turn moves a point most; and for steps that keep one
+    /// direction, as a fit's do, it is close to the farthest point's motion.
+    #[test]
+    fn the_travel_bound_holds_every_points_motion() {
+        let mut rng = Rng::new(9);
+        let start: Vec<[f32; 3]> = (0..500).map(|_| [0, 1, 2].map(|_| rng.range(-300.0, 300.0) as f32)).collect();
+        for steady in [false, true] {
+            let mut pose = Iso3::identity();
+            let mut travel = Travel::new(&start, &pose);
+            let (omega0, shift0) = (Vector3::new(0.004, -0.002, 0.003), Vector3::new(0.2, 0.1, -0.3));
+            for _ in 0..40 {
+                let (omega, shift) = if steady {
+                    (omega0, shift0)
+                } else {
+                    (
+                        Vector3::new(rng.range(-0.01, 0.01), rng.range(-0.01, 0.01), rng.range(-0.01, 0.01)),
+                        Vector3::new(rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), rng.range(-0.5, 0.5)),
+                    )
+                };
+                pose = Iso3::from_parts(shift.into(), UnitQuaternion::from(Rotation3::new(omega))) * pose;
+                travel.step(&omega, &shift);
+                let farthest = start.iter().map(|q| (pose * to_point(q) - to_point(q)).norm()).fold(0.0, f64::max);
+                assert!(farthest <= travel.moved_mm, "{farthest} > {}", travel.moved_mm);
+                if steady {
+                    assert!(travel.moved_mm < 1.5 * farthest, "{} for {farthest}", travel.moved_mm);
+                }
+            }
+        }
     }
 
     /// Two beads 0.8 mm high within the last level's correspondence distance: with the
