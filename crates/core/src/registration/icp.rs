@@ -101,9 +101,46 @@ pub struct Target<'a> {
 pub fn icp(source: &[[f32; 3]], target: &Target<'_>, scan_from_sample: Iso3, s: &IcpSettings) -> IcpResult {
     match s.method {
         IcpMethod::PointToPlane if target.normals.len() == target.points.len() => {
-            point_to_plane(source, target, scan_from_sample, s)
+            point_to_plane(source, target, scan_from_sample, s, None).0
         }
         _ => point_to_point(source, target, scan_from_sample, s),
+    }
+}
+
+/// [`icp`] with a look at the pose (`scan_from_sample`) before every `every`-th iteration
+/// (the first included): when `stop` says so, the fit ends there, with `true`. The same fit
+/// as [`icp`] run `every` iterations at a time with the look between the runs (a fit with a
+/// fixed kernel has no state but the pose), without starting the far points'
+/// ([`IcpSettings::far_slack`]) bookkeeping afresh each time.
+pub fn icp_watched(
+    source: &[[f32; 3]],
+    target: &Target<'_>,
+    scan_from_sample: Iso3,
+    s: &IcpSettings,
+    every: usize,
+    stop: &dyn Fn(&Iso3) -> bool,
+) -> (IcpResult, bool) {
+    match s.method {
+        IcpMethod::PointToPlane if target.normals.len() == target.points.len() => {
+            point_to_plane(source, target, scan_from_sample, s, Some((every.max(1), stop)))
+        }
+        _ => {
+            let (mut pose, mut done) = (scan_from_sample, 0);
+            let mut last = IcpResult { scan_from_sample, iterations: 0, converged: false, correspondences: 0 };
+            while done < s.max_iterations {
+                if stop(&pose) {
+                    return (last, true);
+                }
+                let step = every.max(1).min(s.max_iterations - done);
+                let r = point_to_point(source, target, pose, &IcpSettings { max_iterations: step, ..*s });
+                (pose, done) = (r.scan_from_sample, done + r.iterations);
+                last = IcpResult { iterations: done, ..r };
+                if r.converged || r.iterations < step {
+                    break;
+                }
+            }
+            (last, false)
+        }
     }
 }
 
@@ -237,7 +274,16 @@ type Correspondence = (u32, u32, f64);
 /// search of every point every iteration.
 const FAR_SLACK: f64 = 0.5;
 
-fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &IcpSettings) -> IcpResult {
+/// A look at the pose every so many iterations that may end the fit ([`icp_watched`]).
+type Watch<'w> = Option<(usize, &'w dyn Fn(&Iso3) -> bool)>;
+
+fn point_to_plane(
+    source: &[[f32; 3]],
+    target: &Target<'_>,
+    start: Iso3,
+    s: &IcpSettings,
+    watch: Watch<'_>,
+) -> (IcpResult, bool) {
     let mut sample_from_scan = start.inverse();
     let dmax = s.max_distance_mm as f32;
     // Range weights relative to the mean range, so the Hessian keeps its scale.
@@ -258,6 +304,17 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
     let mut far_at = vec![f64::NAN; source.len()];
     let mut travel = Travel::new(source, &sample_from_scan);
     while it < s.max_iterations {
+        if let Some((every, stop)) = watch {
+            if it % every == 0 && stop(&sample_from_scan.inverse()) {
+                let r = IcpResult {
+                    scan_from_sample: sample_from_scan.inverse(),
+                    iterations: it,
+                    converged: false,
+                    correspondences: used,
+                };
+                return (r, true);
+            }
+        }
         let moved = travel.moved_mm;
         it += 1;
         // Pass 1: each point's correspondence and residual, chunk by chunk in order.
@@ -365,7 +422,10 @@ fn point_to_plane(source: &[[f32; 3]], target: &Target<'_>, start: Iso3, s: &Icp
             break;
         }
     }
-    IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used }
+    (
+        IcpResult { scan_from_sample: sample_from_scan.inverse(), iterations: it, converged, correspondences: used },
+        false,
+    )
 }
 
 /// A bound on how far (mm) any source point has moved in the sample frame since a fit began:
@@ -503,6 +563,48 @@ mod tests {
         assert_eq!(skipping.scan_from_sample, searching.scan_from_sample);
         // The clutter slab came into reach: more correspondences than the surface's own points.
         assert!(skipping.correspondences > seen, "{} of {seen}", skipping.correspondences);
+    }
+
+    /// A watched fit is the fit run a few iterations at a time with the look between the
+    /// runs: the same pose where the look stops it, and where it does not.
+    #[test]
+    fn a_watched_fit_is_the_fit_in_steps() {
+        let sample = surface(40_000, 6);
+        let index = CellGrid::new(&sample.points, 0.5);
+        let target = Target {
+            points: &sample.points,
+            normals: sample.normals.as_deref().unwrap(),
+            index: &index,
+            spacing_mm: 0.4,
+        };
+        let truth = Iso3::from_parts(
+            Vector3::new(0.8, -0.6, 0.4).into(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.03),
+        );
+        let scan: Vec<[f32; 3]> = sample.points.iter().step_by(8).map(|p| to_f32(&(truth * to_point(p)))).collect();
+        let settings = IcpSettings::new(IcpMethod::PointToPlane, 3.0, 15, 1e-6);
+        let off = |pose: &Iso3| (pose.translation.vector - truth.translation.vector).norm();
+        for near_mm in [0.05, 0.0] {
+            let stop = |pose: &Iso3| off(pose) <= near_mm;
+            let (watched, stopped) = icp_watched(&scan, &target, Iso3::identity(), &settings, 3, &stop);
+            let (mut pose, mut done, mut stepped_stop) = (Iso3::identity(), 0, false);
+            while done < settings.max_iterations {
+                if stop(&pose) {
+                    stepped_stop = true;
+                    break;
+                }
+                let step = 3.min(settings.max_iterations - done);
+                let r = icp(&scan, &target, pose, &IcpSettings { max_iterations: step, ..settings });
+                (pose, done) = (r.scan_from_sample, done + r.iterations);
+                if r.converged || r.iterations < step {
+                    break;
+                }
+            }
+            assert_eq!(stopped, stepped_stop, "near {near_mm}");
+            assert_eq!(stopped, near_mm > 0.0, "near {near_mm}: the look stops the fit only when asked to");
+            let apart = (watched.scan_from_sample.inverse() * pose).translation.vector.norm();
+            assert!(apart < 1e-9, "near {near_mm}: {apart} mm apart");
+        }
     }
 
     /// The travel bound holds every point's motion over a run of turns and shifts, also far

@@ -561,29 +561,18 @@ fn finish(
                 if k < verified && ransac::evaluate(model, feats, *alt).fitness < main_screen - 0.2 {
                     return None;
                 }
-                // The screen's ICP in steps of a few iterations (its only state is the pose, so
-                // the steps add up to one run); a candidate that reaches the chosen pose's basin
-                // is done: its fine refinement would only confirm the choice, and it is skipped
-                // below. Most of a scan's candidates are the choice's near copies (11 of 15 on
-                // the bench scans, 0.4–15 mm off), which ran all 15 iterations to land there.
-                let mut pose = *alt;
-                let mut done = 0;
-                while done < screen.max_iterations {
-                    if math::rms_between(fpts, &pose, &fine.scan_from_sample) <= IN_BASIN * d_in {
-                        return None;
-                    }
-                    let step = SCREEN_STEP.min(screen.max_iterations - done);
-                    let r = icp::icp(
-                        &screen_source,
-                        &coarse_target,
-                        pose,
-                        &icp::IcpSettings { max_iterations: step, ..screen },
-                    );
-                    (pose, done) = (r.scan_from_sample, done + r.iterations);
-                    if r.converged || r.iterations < step {
-                        break;
-                    }
+                // The screen's ICP with a look every few iterations; a candidate that reaches
+                // the chosen pose's basin is done: its fine refinement would only confirm the
+                // choice, and it is skipped below. Most of a scan's candidates are the choice's
+                // near copies (11 of 15 on the bench scans, 0.4–15 mm off), which ran all 15
+                // iterations to land there.
+                let in_basin = |pose: &Iso3| math::rms_between(fpts, pose, &fine.scan_from_sample) <= IN_BASIN * d_in;
+                let (r, stopped) =
+                    icp::icp_watched(&screen_source, &coarse_target, *alt, &screen, SCREEN_STEP, &in_basin);
+                if stopped {
+                    return None;
                 }
+                let pose = r.scan_from_sample;
                 let f = ransac::evaluate(model, feats, pose).fitness;
                 (f >= main_screen - screen_margin).then_some((k, pose, f))
             })
