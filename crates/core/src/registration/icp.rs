@@ -253,7 +253,7 @@ pub fn refine_levels(
     }
 }
 
-const CHUNK: usize = 2048;
+const CHUNK: usize = 512;
 
 /// Levenberg–Marquardt damping of the point-to-plane normal equations, relative to the mean
 /// diagonal of each block: far below any direction a surface constrains (a groove's slide
