@@ -5,8 +5,10 @@
 //! realistic one (range- and incidence-dependent noise, mixed pixels, multipath, dropout, a
 //! table and a fixture in view); the sample is the part's surface with normals, built once.
 //! Each scene also prints the floor of the job — loading the scan plus one nearest-neighbour
-//! pass of every scan point against the sample — and Detect's ratio to it. Prints the best of N runs per stage, writes the clouds and the figures
-//! to `target/bench-data/` for `benches/open3d_compare.py`.
+//! pass of every scan point against the sample — and Detect's ratio to it. Last, a machined
+//! part (the boss box, flat faces) scanned at ~1.4M points: its difference against a
+//! point-cloud sample and against its CAD mesh. Prints the best of N runs per stage, writes
+//! the clouds and the figures to `target/bench-data/` for `benches/open3d_compare.py`.
 
 use grindvis_core::cloud::{
     estimate_normals, voxel_downsample_dense, voxel_downsample_points, CellGrid, KdIndex, Neighbourhood, NormalParams,
@@ -25,6 +27,23 @@ use common::best_ms;
 /// Voxels of the dense (outlier-free) grid at `v`.
 fn coarse_surface_points(points: &[[f32; 3]], v: f64) -> usize {
     voxel_downsample_dense(points, v, 0.1).len()
+}
+
+/// The difference stage's settings as `detect()` set them for `det` (registered as `reg`).
+fn difference_params(
+    det: &grindvis_core::inspect::DetectResult,
+    reg: &grindvis_core::registration::Registration,
+    dparams: &DetectParams,
+) -> DifferenceParams {
+    DifferenceParams {
+        threshold_mm: det.scales.difference_threshold_mm,
+        support_margin_mm: det.scales.support_margin_mm,
+        max_height_mm: dparams.max_height_mm,
+        viewpoint: dparams.registration.viewpoint,
+        min_facing_cos: dparams.min_facing_cos,
+        support_plane: reg.support_planes.first().copied(),
+        support_tolerance_mm: reg.support_tolerance_mm,
+    }
 }
 
 fn main() {
@@ -146,15 +165,7 @@ fn main() {
             grindvis_core::math::rms_between(&scene.sample.points, &reg.scan_from_sample, &scene.scan_from_sample);
         let dparams = DetectParams::default();
         let (t_detect, det) = best_ms(runs, || detect(&model, scan, &dparams).expect("detect"));
-        let diff_params = DifferenceParams {
-            threshold_mm: det.scales.difference_threshold_mm,
-            support_margin_mm: det.scales.support_margin_mm,
-            max_height_mm: dparams.max_height_mm,
-            viewpoint: dparams.registration.viewpoint,
-            min_facing_cos: dparams.min_facing_cos,
-            support_plane: reg.support_planes.first().copied(),
-            support_tolerance_mm: reg.support_tolerance_mm,
-        };
+        let diff_params = difference_params(&det, &reg, &dparams);
         let (t_diff, _) = best_ms(runs, || difference(&model, &scan.points, &reg.scan_from_sample, &diff_params));
         // The mesh's frame is the sample's: the same pose measures against the triangles.
         let (t_diff_mesh, _) =
@@ -239,6 +250,35 @@ fn main() {
             "ms": {"normals15k": t_n15, "fpfh15k": t_f15, "load": t_load, "voxel": t_voxel, "normals": t_normals, "fpfh": t_fpfh, "coarse": t_coarse, "icp": t_icp, "total": t_total, "detect": t_detect, "difference": t_diff, "difference_mesh": t_diff_mesh, "floor": floor},
         }));
     }
+    // A machined part's CAD sample: flat faces, where each cell's triangles mostly lie in one
+    // plane (the part above is a freeform height field, the costliest case for the triangles).
+    let machined = grindvis_synth::boss_box(false).mesh;
+    let sample = generate(&machined, &SceneParams { seed: 11, spacing_mm: 0.4, ..SceneParams::default() }).sample;
+    let point_model = SampleModel::build(&sample, &params).expect("model of the machined part");
+    let (t_machined_model, machined_model) =
+        best_ms(1, || SampleModel::from_mesh(&machined, &params).expect("CAD model of the machined part"));
+    let spacing = if quick { 0.25 } else { 0.07 };
+    let scene = generate(&machined, &SceneParams { seed: 12, spacing_mm: spacing, ..SceneParams::default() });
+    let dparams = DetectParams::default();
+    let det = detect(&point_model, &scene.scan, &dparams).expect("detect on the machined part");
+    let reg = &det.registration;
+    let diff_params = difference_params(&det, reg, &dparams);
+    let (t_diff, _) =
+        best_ms(runs, || difference(&point_model, &scene.scan.points, &reg.scan_from_sample, &diff_params));
+    let (t_diff_mesh, _) =
+        best_ms(runs, || difference(&machined_model, &scene.scan.points, &reg.scan_from_sample, &diff_params));
+    println!(
+        "\nmachined part (boss box, {} triangles -> CAD model in {t_machined_model:.1} ms): {} scan points",
+        machined.triangles.len(),
+        scene.scan.len()
+    );
+    println!("  {:<28} {:>9.1} ms  (full resolution)", "difference cloud", t_diff);
+    println!(
+        "  {:<28} {:>9.1} ms  (against the triangles: {:.2} × the point-cloud difference)",
+        "difference, CAD sample",
+        t_diff_mesh,
+        t_diff_mesh / t_diff.max(1e-9)
+    );
     let json = serde_json::json!({ "threads": threads, "scenes": json_scenes });
     std::fs::write(out_dir.join("grindvis.json"), serde_json::to_string_pretty(&json).unwrap_or_default()).ok();
 }
