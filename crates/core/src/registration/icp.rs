@@ -526,8 +526,9 @@ mod tests {
     }
 
     /// Source points far from the target are searched again only once the source has moved
-    /// far enough to bring them into reach: the result is the one of a search of every point
-    /// every iteration, to the bit, also where the fit's turn carries far points into reach.
+    /// far enough to bring them into reach: with clutter above a curved surface, in reach and
+    /// out of it, and far above it, the result is the one of a search of every point every
+    /// iteration, to the bit.
     #[test]
     fn far_points_skipped_give_the_same_fit() {
         let sample = surface(40_000, 4);
@@ -563,6 +564,42 @@ mod tests {
         assert_eq!(skipping.scan_from_sample, searching.scan_from_sample);
         // The clutter slab came into reach: more correspondences than the surface's own points.
         assert!(skipping.correspondences > seen, "{} of {seen}", skipping.correspondences);
+    }
+
+    /// Far points come back when the fit turns them into reach. A plane seen turned 1.1°
+    /// about an axis through its near end, with two arms along that axis 300 mm out: the arms
+    /// hold the step's turn to 0.005 rad (no correspondence may move farther than the reach),
+    /// so the fit turns back over four steps, and the points 200–300 mm out, 4–6 mm off the
+    /// plane at the start and 3–4.5 mm after the first step, are set aside at the second and
+    /// must be searched again as the turn brings them in.
+    #[test]
+    fn far_points_come_back_when_the_fit_turns_them_into_reach() {
+        let plane: Vec<[f32; 3]> = (0..160)
+            .flat_map(|i| (0..310).map(move |j| [-10.0 + 2.0 * i as f32, -310.0 + 2.0 * j as f32, 0.0]))
+            .collect();
+        let normals = vec![[0.0f32, 0.0, 1.0]; plane.len()];
+        let index = CellGrid::new(&plane, 2.0);
+        let target = Target { points: &plane, normals: &normals, index: &index, spacing_mm: 2.0 };
+        let strip = |x0: f64, x1: f64, y0: f64, y1: f64| -> Vec<Pt3> {
+            let (nx, ny) = (((x1 - x0) / 2.0) as usize + 1, ((y1 - y0) / 2.0) as usize + 1);
+            (0..nx)
+                .flat_map(|i| (0..ny).map(move |j| Pt3::new(x0 + 2.0 * i as f64, y0 + 2.0 * j as f64, 0.0)))
+                .collect()
+        };
+        let near = strip(0.0, 60.0, -20.0, 20.0);
+        let far = strip(200.0, 300.0, -20.0, 20.0);
+        let arms = [strip(0.0, 0.0, 250.0, 300.0), strip(0.0, 0.0, -300.0, -250.0)].concat();
+        let turn = Iso3::from_parts(Vector3::zeros().into(), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.02));
+        let scan: Vec<[f32; 3]> = [&near[..], &far, &arms].concat().iter().map(|p| to_f32(&(turn * p))).collect();
+        let settings = IcpSettings::new(IcpMethod::PointToPlane, 1.5, 30, 1e-6);
+        let skipping = icp(&scan, &target, Iso3::identity(), &settings);
+        let searching = icp(&scan, &target, Iso3::identity(), &IcpSettings { far_slack: 0.0, ..settings });
+        assert_eq!(skipping, searching);
+        // Every point found its plane in the end, the far ones too, and the turn is undone.
+        assert_eq!(skipping.correspondences, scan.len());
+        assert!(skipping.iterations >= 4, "{} iterations", skipping.iterations);
+        let left = (skipping.scan_from_sample.rotation * turn.rotation.inverse()).angle();
+        assert!(left < 1e-6, "{left} rad left");
     }
 
     /// A watched fit is the fit run a few iterations at a time with the look between the
