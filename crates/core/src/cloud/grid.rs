@@ -7,7 +7,11 @@
 //! radius `r` visits the `(2m + 1)³` cells with `m = ⌈r / h⌉`: the block of Chebyshev radius
 //! `m` around the query's cell holds every point within `m·h` of it, so the answer is exact.
 //! A kd-tree descends ~log n levels per query and visits leaves of 32 points; on a scanned
-//! surface with `h` near the radius the grid reads ~27 small buckets and nothing else.
+//! surface with `h` near the radius the grid reads ~27 small buckets and nothing else. A
+//! nearest search that finds nothing in its first 27 cells asks a bitmap of the occupied
+//! 4×4×4-cell blocks before it widens: a query off the surface (a scan's table, a fixture,
+//! an outlier, seen from the sample) is answered empty from a few bits, where the widening
+//! search read every row of its ball.
 
 use rayon::prelude::*;
 
@@ -24,10 +28,58 @@ const MAX_RINGS: u32 = 24;
 /// Where each occupied cell's points are in the sorted arrays.
 enum Cells {
     /// Compact boxes: `start[(x·ny + y)·nz + z]` is the first slot of cell (x, y, z), and
-    /// the cells of one z-run are one contiguous slice (one read per row of a block).
-    Dense { dims: [i64; 3], start: Vec<u32> },
+    /// the cells of one z-run are one contiguous slice (one read per row of a block);
+    /// `coarse` flags the occupied blocks of [`COARSE`]³ cells.
+    Dense { dims: [i64; 3], start: Vec<u32>, coarse: Coarse },
     /// Sparse boxes: occupied cells in a hash map from packed key to slot range.
     Sparse(FastMap<u64, (u32, u32)>),
+}
+
+/// Cells per axis of a [`Coarse`] block.
+const COARSE: i64 = 4;
+
+/// Which blocks of [`COARSE`]³ cells hold a point, one bit each: a nearest search whose
+/// first 27 cells hold nothing asks these before it widens, and a ball over empty blocks
+/// only (a scan's table or fixture seen from the sample, an outlier) is answered at once,
+/// where the widening search would read every row of the ball.
+struct Coarse {
+    dims: [i64; 3],
+    bits: Vec<u64>,
+}
+
+impl Coarse {
+    /// The blocks of the occupied cells `cells` (coordinates) in a grid of `dims` cells.
+    fn new(dims: [i64; 3], cells: impl Iterator<Item = [i64; 3]>) -> Self {
+        let dims = dims.map(|d| (d + COARSE - 1) / COARSE);
+        let mut bits = vec![0u64; (dims.iter().product::<i64>() as usize).div_ceil(64)];
+        for c in cells {
+            let i = Self::linear(dims, c.map(|v| v / COARSE));
+            bits[i / 64] |= 1 << (i % 64);
+        }
+        Self { dims, bits }
+    }
+
+    #[inline]
+    fn linear(dims: [i64; 3], b: [i64; 3]) -> usize {
+        ((b[0] * dims[1] + b[1]) * dims[2] + b[2]) as usize
+    }
+
+    /// Whether any block meeting the cells `lo..=hi` (per axis, any coordinates) holds a point.
+    fn any(&self, lo: [i64; 3], hi: [i64; 3]) -> bool {
+        let b0 = [0, 1, 2].map(|k| lo[k].div_euclid(COARSE).max(0));
+        let b1 = [0, 1, 2].map(|k| hi[k].div_euclid(COARSE).min(self.dims[k] - 1));
+        for x in b0[0]..=b1[0] {
+            for y in b0[1]..=b1[1] {
+                for z in b0[2]..=b1[2] {
+                    let i = Self::linear(self.dims, [x, y, z]);
+                    if self.bits[i / 64] >> (i % 64) & 1 != 0 {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
 }
 
 /// Dense indexing is used when the box holds at most this many cells per point (plus a
@@ -100,7 +152,9 @@ impl CellGrid {
                 for c in 0..t {
                     start[c + 1] += start[c];
                 }
-                Cells::Dense { dims, start }
+                let unpack = |k: u64| [(k >> (2 * BITS)) & MASK, (k >> BITS) & MASK, k & MASK].map(|v| v as i64);
+                let coarse = Coarse::new(dims, keyed.iter().map(|&(k, _)| unpack(k)));
+                Cells::Dense { dims, start, coarse }
             }
             _ => {
                 let mut map = FastMap::default();
@@ -148,7 +202,7 @@ impl CellGrid {
     /// budgets.
     pub fn heap_bytes(&self) -> usize {
         let cells = match &self.cells {
-            Cells::Dense { start, .. } => start.len() * 4,
+            Cells::Dense { start, coarse, .. } => start.len() * 4 + coarse.bits.len() * 8,
             Cells::Sparse(map) => map.capacity() * 17,
         };
         self.sorted.len() * 16 + cells + self.kd.as_ref().map_or(0, |k| k.len() * 16)
@@ -277,7 +331,7 @@ impl CellGrid {
     #[inline]
     fn visit_run(&self, x: i64, y: i64, z0: i64, z1: i64, f: &mut impl FnMut(usize)) {
         match &self.cells {
-            Cells::Dense { dims, start } => {
+            Cells::Dense { dims, start, .. } => {
                 if x < 0 || y < 0 || x >= dims[0] || y >= dims[1] {
                     return;
                 }
@@ -474,6 +528,15 @@ impl CellGrid {
             }
             if to >= rings {
                 break;
+            }
+            // Nothing in the first block: nothing at all in the ball's blocks either, often.
+            if best.is_none() && from == 0 {
+                if let Cells::Dense { coarse, .. } = &self.cells {
+                    let r = i64::from(rings);
+                    if !coarse.any(c.map(|v| v - r), c.map(|v| v + r)) {
+                        return None;
+                    }
+                }
             }
             if let Some(kd) = &self.kd {
                 // Past the first block (hash index) or the 9³ block (dense index, one slice per

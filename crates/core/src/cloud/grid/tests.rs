@@ -100,3 +100,25 @@ fn far_queries_find_nothing_and_blocks_hold_their_cells() {
     let empty = CellGrid::new(&[], 1.0);
     assert!(empty.is_empty() && empty.nearest_within(&[0.0; 3], 1.0).is_none());
 }
+
+/// Between two planes 5 mm apart, on cells of 0.25 mm: the first 27 cells around a query
+/// 2.4 mm above the lower plane hold nothing, the coarse blocks decide whether the search
+/// widens, and it must still find the plane just within the radius — and nothing just
+/// beyond it.
+#[test]
+fn a_search_past_empty_cells_finds_a_point_just_within_the_radius() {
+    let pts: Vec<[f32; 3]> = (0..41)
+        .flat_map(|i| {
+            (0..41).flat_map(move |j| [0.0f32, 5.0].map(|z| [i as f32 * 0.5 - 10.0, j as f32 * 0.5 - 10.0, z]))
+        })
+        .collect();
+    let grid = CellGrid::new(&pts, 0.25);
+    let mut rng = Rng::new(12);
+    for _ in 0..200 {
+        let q = [rng.range(-9.0, 9.0) as f32, rng.range(-9.0, 9.0) as f32, rng.range(1.5, 3.5) as f32];
+        for r in [0.9, 1.6, 2.2, 2.6, 3.4] {
+            let want = brute(&pts, &q, r).first().map(|x| x.0);
+            assert_eq!(grid.nearest_within(&q, r).map(|n| n.index as u32), want, "within {r} of {q:?}");
+        }
+    }
+}
