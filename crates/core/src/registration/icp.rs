@@ -525,6 +525,11 @@ mod tests {
         c
     }
 
+    /// `sample` with its normals as a target, searched through `index`.
+    fn surface_target<'a>(sample: &'a PointCloud, index: &'a CellGrid) -> Target<'a> {
+        Target { points: &sample.points, normals: sample.normals.as_deref().unwrap(), index, spacing_mm: 0.5 }
+    }
+
     /// Source points far from the target are searched again only once the source has moved
     /// far enough to bring them into reach: with clutter above a curved surface, in reach and
     /// out of it, and far above it, the result is the one of a search of every point every
@@ -533,16 +538,12 @@ mod tests {
     fn far_points_skipped_give_the_same_fit() {
         let sample = surface(40_000, 4);
         let index = CellGrid::new(&sample.points, 0.5);
-        let target = Target {
-            points: &sample.points,
-            normals: sample.normals.as_deref().unwrap(),
-            index: &index,
-            spacing_mm: 0.4,
-        };
+        let target = surface_target(&sample, &index);
         // The surface's points seen from a pose turned 1.1° about y and raised 0.5 mm, and
         // clutter: points 1.0–1.45 mm above the surface near its x = −40 mm end, which the
-        // turn lifts another 1.1–1.3 mm, out of the 1.5 mm reach (and past the 2.25 mm probe)
-        // at the start and back into it as the fit turns back; and points far above.
+        // turn lifts another 1.1–1.3 mm (most of them out of the 1.5 mm reach at the start, in
+        // it at the end), and points far above, which the fit sets aside. (Points set aside
+        // and brought back into reach: the next test.)
         let mut rng = Rng::new(5);
         let truth = Iso3::from_parts(
             Vector3::new(0.0, 0.0, 0.5).into(),
@@ -608,12 +609,7 @@ mod tests {
     fn a_watched_fit_is_the_fit_in_steps() {
         let sample = surface(40_000, 6);
         let index = CellGrid::new(&sample.points, 0.5);
-        let target = Target {
-            points: &sample.points,
-            normals: sample.normals.as_deref().unwrap(),
-            index: &index,
-            spacing_mm: 0.4,
-        };
+        let target = surface_target(&sample, &index);
         let truth = Iso3::from_parts(
             Vector3::new(0.8, -0.6, 0.4).into(),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.03),
@@ -682,12 +678,7 @@ mod tests {
     fn the_annealed_kernel_keeps_beads_from_tilting_the_pose() {
         let sample = surface(40_000, 2);
         let index = CellGrid::new(&sample.points, 0.5);
-        let target = Target {
-            points: &sample.points,
-            normals: sample.normals.as_deref().unwrap(),
-            index: &index,
-            spacing_mm: 0.5,
-        };
+        let target = surface_target(&sample, &index);
         let truth = Iso3::new(Vector3::new(0.0, 0.0, 400.0), Vector3::new(0.01, 0.02, 0.0));
         let mut rng = Rng::new(9);
         let normals = sample.normals.as_deref().unwrap();
@@ -765,12 +756,7 @@ mod tests {
         let truth = Iso3::new(Vector3::new(0.8, -0.5, 0.6), Vector3::new(0.02, -0.015, 0.03));
         // The scan is the sample seen through the truth: exact correspondences exist.
         let scan: Vec<[f32; 3]> = sample.points.iter().step_by(3).map(|p| to_f32(&(truth * to_point(p)))).collect();
-        let target = Target {
-            points: &sample.points,
-            normals: sample.normals.as_deref().unwrap(),
-            index: &index,
-            spacing_mm: 0.5,
-        };
+        let target = surface_target(&sample, &index);
         for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
             let s = IcpSettings::new(method, 3.0, 100, 1e-9);
             let r = icp(&scan, &target, Iso3::identity(), &s);
