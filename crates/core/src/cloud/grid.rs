@@ -1,9 +1,12 @@
-//! A hashed cell grid (a "cell list"): exact fixed-radius and nearest-neighbour queries on
-//! surface clouds, faster than a kd-tree when the radius is a few point spacings.
+//! A cell grid (a "cell list"): exact fixed-radius and nearest-neighbour queries on surface
+//! clouds, faster than a kd-tree when the radius is a few point spacings.
 //!
 //! Points are bucketed into cubic cells of edge `h`, sorted by cell so each cell's points are
-//! contiguous (a copy in that order keeps a query's reads in a few cache lines), and only
-//! occupied cells are stored, in a hash map from the packed cell key to its slice. A query of
+//! contiguous (a copy in that order keeps a query's reads in a few cache lines). A compact
+//! box indexes every cell's first slot in one array; a sparse one (a flat part, a scan with
+//! far outliers) stores only the occupied 4×4×4-cell blocks, each with its cells' slots,
+//! found through a directory of blocks (an array, or a hash map when even the blocks of the
+//! box are too many), so a run of cells costs a lookup per block, not per cell. A query of
 //! radius `r` visits the `(2m + 1)³` cells with `m = ⌈r / h⌉`: the block of Chebyshev radius
 //! `m` around the query's cell holds every point within `m·h` of it, so the answer is exact.
 //! A kd-tree descends ~log n levels per query and visits leaves of 32 points; on a scanned
@@ -28,15 +31,50 @@ const MAX_RINGS: u32 = 24;
 /// Where each occupied cell's points are in the sorted arrays.
 enum Cells {
     /// Compact boxes: `start[(x·ny + y)·nz + z]` is the first slot of cell (x, y, z), and
-    /// the cells of one z-run are one contiguous slice (one read per row of a block);
-    /// `coarse` flags the occupied blocks of [`COARSE`]³ cells.
-    Dense { dims: [i64; 3], start: Vec<u32>, coarse: Coarse },
-    /// Sparse boxes: occupied cells in a hash map from packed key to slot range.
-    Sparse(FastMap<u64, (u32, u32)>),
+    /// the cells of one z-run are one contiguous slice (one read per row of a block).
+    Dense { dims: [i64; 3], start: Vec<u32> },
+    /// Sparse boxes (a flat part's box, a scan with far outliers): per occupied block of
+    /// [`COARSE`]³ cells, the slot bounds of its cells, found through a directory of blocks.
+    Blocked { bounds: Vec<u32>, directory: Directory },
 }
 
-/// Cells per axis of a [`Coarse`] block.
+/// Cells per axis of a block: of the occupied-block bitmap ([`Coarse`]) and of the blocked
+/// layout ([`Cells::Blocked`]).
 const COARSE: i64 = 4;
+
+/// Slot bounds per (x, y) column of a block: the first slot of each of its [`COARSE`]
+/// cells along z, and the end of the last.
+const COLUMN: usize = COARSE as usize + 1;
+
+/// Slot bounds per occupied block of the blocked layout.
+const BLOCK_BOUNDS: usize = (COARSE * COARSE) as usize * COLUMN;
+
+/// Where an occupied block's bounds start (in units of [`BLOCK_BOUNDS`]).
+enum Directory {
+    /// `id[(bx·ny + by)·nz + bz]`, `u32::MAX` for an empty block: boxes of at most the dense
+    /// budget's count of blocks.
+    Dense { dims: [i64; 3], id: Vec<u32> },
+    /// Occupied blocks in a hash map from packed block key: one lookup per block a run
+    /// crosses instead of one per cell.
+    Hashed(FastMap<u64, u32>),
+}
+
+impl Directory {
+    /// The occupied block at block coordinates `b` (non-negative), if any.
+    #[inline]
+    fn get(&self, b: [i64; 3]) -> Option<usize> {
+        match self {
+            Directory::Dense { dims, id } => {
+                if b[0] >= dims[0] || b[1] >= dims[1] || b[2] >= dims[2] {
+                    return None;
+                }
+                let k = id[((b[0] * dims[1] + b[1]) * dims[2] + b[2]) as usize];
+                (k != u32::MAX).then_some(k as usize)
+            }
+            Directory::Hashed(map) => map.get(&pack(b[0] as u64, b[1] as u64, b[2] as u64)).map(|&k| k as usize),
+        }
+    }
+}
 
 /// Which blocks of [`COARSE`]³ cells hold a point, one bit each: a nearest search whose
 /// first 27 cells hold nothing asks these before it widens, and a ball over empty blocks
@@ -84,8 +122,13 @@ impl Coarse {
 
 /// Dense indexing is used when the box holds at most this many cells per point (plus a
 /// floor), i.e. at most ~192 bytes of index per point: a scanned part's fine level at its
-/// own voxel qualifies (~40 cells per point), a sparse or huge box does not.
+/// own voxel qualifies (~40 cells per point), a flat part's box or a huge one does not. The
+/// same budget bounds the blocked layout's dense directory (4 bytes per block of 64 cells)
+/// and the occupied-block bitmap.
 const DENSE_CELLS_PER_POINT: usize = 48;
+
+/// Cells (or blocks) every grid may index densely whatever its point count.
+const DENSE_FLOOR: usize = 1 << 16;
 
 /// A cell grid over a fixed set of `f32` points (mm), built once and shared read-only.
 ///
@@ -99,6 +142,8 @@ pub struct CellGrid {
     sorted: Vec<[f32; 3]>,
     /// Original index of each entry of `sorted`.
     index: Vec<u32>,
+    /// The occupied blocks, where the box's blocks fit the dense budget.
+    coarse: Option<Coarse>,
     /// kd-tree over the same points for searches past the 27-cell block (see
     /// [`CellGrid::with_kd_fallback`]).
     kd: Option<KdIndex>,
@@ -111,6 +156,13 @@ impl CellGrid {
     /// # Performance
     /// One parallel key pass and one parallel sort: ~5 ms for 125k points on 2 cores.
     pub fn new(points: &[[f32; 3]], cell_mm: f64) -> Self {
+        Self::with_dense_budget(points, cell_mm, DENSE_CELLS_PER_POINT * points.len() + DENSE_FLOOR)
+    }
+
+    /// [`CellGrid::new`] with at most `dense` cells (or blocks) indexed densely: the cells
+    /// when the box holds at most that many, else the blocks when they fit, else a hash map
+    /// of the occupied blocks. The layout changes the cost of a query, never its answer.
+    fn with_dense_budget(points: &[[f32; 3]], cell_mm: f64, dense: usize) -> Self {
         let mut cell = if cell_mm.is_finite() && cell_mm > 0.0 { cell_mm } else { 1.0 };
         let (lo, hi) = super::bounds_of(points).unwrap_or(([0.0; 3], [0.0; 3]));
         let origin = [f64::from(lo[0]), f64::from(lo[1]), f64::from(lo[2])];
@@ -134,16 +186,20 @@ impl CellGrid {
             .collect();
         keyed.par_sort_unstable();
         // Packed keys order cells as (x, y, z) lexicographically, which is also the order of
-        // the dense linear index, so one sort serves both layouts.
+        // the dense linear index, so one sort serves every layout.
         // Every point's coordinates are at most those of the upper corner (one ring spare).
         let top = cell_coords(&origin, inv, &hi).unwrap_or([0; 3]);
         let dims = [top[0] + 2, top[1] + 2, top[2] + 2];
-        let total = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d as usize));
-        let cells = match total {
-            Some(t) if t <= DENSE_CELLS_PER_POINT * keyed.len() + (1 << 16) => {
+        let count = |dims: [i64; 3]| dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d as usize));
+        let block_dims = dims.map(|d| (d + COARSE - 1) / COARSE);
+        let blocks_fit = count(block_dims).is_some_and(|t| t <= dense);
+        let occupied = || keyed.iter().map(|&(k, _)| unpack(k));
+        let coarse = blocks_fit.then(|| Coarse::new(dims, occupied()));
+        let cells = match count(dims) {
+            Some(t) if t <= dense => {
                 let lin = |k: u64| {
-                    let (x, y, z) = ((k >> (2 * BITS)) & MASK, (k >> BITS) & MASK, k & MASK);
-                    ((x as usize * dims[1] as usize) + y as usize) * dims[2] as usize + z as usize
+                    let [x, y, z] = unpack(k).map(|v| v as usize);
+                    ((x * dims[1] as usize) + y) * dims[2] as usize + z
                 };
                 let mut start = vec![0u32; t + 1];
                 for &(k, _) in &keyed {
@@ -152,26 +208,13 @@ impl CellGrid {
                 for c in 0..t {
                     start[c + 1] += start[c];
                 }
-                let unpack = |k: u64| [(k >> (2 * BITS)) & MASK, (k >> BITS) & MASK, k & MASK].map(|v| v as i64);
-                let coarse = Coarse::new(dims, keyed.iter().map(|&(k, _)| unpack(k)));
-                Cells::Dense { dims, start, coarse }
+                Cells::Dense { dims, start }
             }
-            _ => {
-                let mut map = FastMap::default();
-                map.reserve(keyed.len() / 4);
-                let mut first = 0usize;
-                for i in 1..=keyed.len() {
-                    if i == keyed.len() || keyed[i].0 != keyed[first].0 {
-                        map.insert(keyed[first].0, (first as u32, i as u32));
-                        first = i;
-                    }
-                }
-                Cells::Sparse(map)
-            }
+            _ => blocked(&keyed, block_dims, blocks_fit),
         };
         let sorted = keyed.par_iter().map(|&(_, i)| points[i as usize]).collect();
         let index = keyed.into_iter().map(|(_, i)| i).collect();
-        Self { origin, inv, cell, cells, sorted, index, kd: None }
+        Self { origin, inv, cell, cells, sorted, index, coarse, kd: None }
     }
 
     /// [`CellGrid::new`] plus a kd-tree over the same points: nearest searches that the
@@ -202,10 +245,27 @@ impl CellGrid {
     /// budgets.
     pub fn heap_bytes(&self) -> usize {
         let cells = match &self.cells {
-            Cells::Dense { start, coarse, .. } => start.len() * 4 + coarse.bits.len() * 8,
-            Cells::Sparse(map) => map.capacity() * 17,
+            Cells::Dense { start, .. } => start.len() * 4,
+            Cells::Blocked { bounds, directory } => {
+                bounds.len() * 4
+                    + match directory {
+                        Directory::Dense { id, .. } => id.len() * 4,
+                        Directory::Hashed(map) => map.capacity() * 13,
+                    }
+            }
         };
-        self.sorted.len() * 16 + cells + self.kd.as_ref().map_or(0, |k| k.len() * 16)
+        let coarse = self.coarse.as_ref().map_or(0, |c| c.bits.len() * 8);
+        self.sorted.len() * 16 + cells + coarse + self.kd.as_ref().map_or(0, |k| k.len() * 16)
+    }
+
+    /// The layout in use: "dense", "blocked" (dense directory) or "hashed".
+    #[cfg(test)]
+    fn layout(&self) -> &'static str {
+        match &self.cells {
+            Cells::Dense { .. } => "dense",
+            Cells::Blocked { directory: Directory::Dense { .. }, .. } => "blocked",
+            Cells::Blocked { directory: Directory::Hashed(_), .. } => "hashed",
+        }
     }
 
     /// Cell edge (mm) in use.
@@ -343,15 +403,21 @@ impl CellGrid {
                 let (s, e) = (start[row + z0 as usize], start[row + z1 as usize + 1]);
                 (s as usize..e as usize).for_each(f);
             }
-            Cells::Sparse(map) => {
-                let range = 0..=MASK as i64;
-                if !range.contains(&x) || !range.contains(&y) {
+            Cells::Blocked { bounds, directory } => {
+                if x < 0 || y < 0 || x > MASK as i64 || y > MASK as i64 {
                     return;
                 }
-                for z in z0.max(0)..=z1.min(MASK as i64) {
-                    if let Some(&(s, e)) = map.get(&pack(x as u64, y as u64, z as u64)) {
-                        (s as usize..e as usize).for_each(&mut *f);
-                    }
+                let (z0, z1) = (z0.max(0), z1.min(MASK as i64));
+                if z0 > z1 {
+                    return;
+                }
+                let column = ((x % COARSE) * COARSE + y % COARSE) as usize * COLUMN;
+                let (bx, by) = (x / COARSE, y / COARSE);
+                for bz in z0 / COARSE..=z1 / COARSE {
+                    let Some(block) = directory.get([bx, by, bz]) else { continue };
+                    let at = block * BLOCK_BOUNDS + column;
+                    let (lo, hi) = ((z0 - bz * COARSE).max(0) as usize, (z1 - bz * COARSE).min(COARSE - 1) as usize);
+                    (bounds[at + lo] as usize..bounds[at + hi + 1] as usize).for_each(&mut *f);
                 }
             }
         }
@@ -531,7 +597,7 @@ impl CellGrid {
             }
             // Nothing in the first block: nothing at all in the ball's blocks either, often.
             if best.is_none() && from == 0 {
-                if let Cells::Dense { coarse, .. } = &self.cells {
+                if let Some(coarse) = &self.coarse {
                     let r = i64::from(rings);
                     if !coarse.any(c.map(|v| v - r), c.map(|v| v + r)) {
                         return None;
@@ -541,7 +607,10 @@ impl CellGrid {
             if let Some(kd) = &self.kd {
                 // Past the first block (hash index) or the 9³ block (dense index, one slice per
                 // row) the tree is cheaper than a widening block.
-                let limit = if matches!(self.cells, Cells::Dense { .. }) { 4 } else { 1 };
+                let limit = match &self.cells {
+                    Cells::Blocked { directory: Directory::Hashed(_), .. } => 1,
+                    _ => 4,
+                };
                 if to >= limit {
                     // Bounded: nothing lies within the block already searched, so the ball
                     // holds few points, where an unbounded search from a point far off a
@@ -580,6 +649,68 @@ fn cell_coords(origin: &[f64; 3], inv: f64, q: &[f32; 3]) -> Option<[i64; 3]> {
 #[inline]
 fn pack(x: u64, y: u64, z: u64) -> u64 {
     (x << (2 * BITS)) | (y << BITS) | z
+}
+
+/// The cell coordinates of a packed key.
+#[inline]
+fn unpack(k: u64) -> [i64; 3] {
+    [(k >> (2 * BITS)) & MASK, (k >> BITS) & MASK, k & MASK].map(|v| v as i64)
+}
+
+/// The blocked layout of the sorted `keyed` cells in a box of `block_dims` blocks, its
+/// directory dense when `dense_directory`. Blocks are numbered in the order of their first
+/// cell, so the layout is the same on any thread count.
+fn blocked(keyed: &[(u64, u32)], block_dims: [i64; 3], dense_directory: bool) -> Cells {
+    let block_of = |c: [i64; 3]| c.map(|v| v / COARSE);
+    let mut directory = if dense_directory {
+        let total = block_dims.iter().product::<i64>() as usize;
+        Directory::Dense { dims: block_dims, id: vec![u32::MAX; total] }
+    } else {
+        Directory::Hashed(FastMap::default())
+    };
+    let mut bounds: Vec<u32> = Vec::new();
+    // The first slot of every occupied cell and the end of each column's last; the rest
+    // (u32::MAX) filled below.
+    let mut first = 0usize;
+    for i in 1..=keyed.len() {
+        if i < keyed.len() && keyed[i].0 == keyed[first].0 {
+            continue;
+        }
+        let c = unpack(keyed[first].0);
+        let b = block_of(c);
+        let block = match directory.get(b) {
+            Some(k) => k,
+            None => {
+                let k = bounds.len() / BLOCK_BOUNDS;
+                bounds.resize(bounds.len() + BLOCK_BOUNDS, u32::MAX);
+                match &mut directory {
+                    Directory::Dense { dims, id } => id[((b[0] * dims[1] + b[1]) * dims[2] + b[2]) as usize] = k as u32,
+                    Directory::Hashed(map) => {
+                        map.insert(pack(b[0] as u64, b[1] as u64, b[2] as u64), k as u32);
+                    }
+                }
+                k
+            }
+        };
+        let at = block * BLOCK_BOUNDS + ((c[0] % COARSE) * COARSE + c[1] % COARSE) as usize * COLUMN;
+        bounds[at + (c[2] % COARSE) as usize] = first as u32;
+        // A column's cells are consecutive slots: the last one seen ends it.
+        bounds[at + COLUMN - 1] = i as u32;
+        first = i;
+    }
+    // An empty cell starts where the next occupied one of its column does (an empty range);
+    // an empty column is all zeros.
+    for column in bounds.chunks_mut(COLUMN) {
+        if column[COLUMN - 1] == u32::MAX {
+            column.fill(0);
+        }
+        for z in (0..COLUMN - 1).rev() {
+            if column[z] == u32::MAX {
+                column[z] = column[z + 1];
+            }
+        }
+    }
+    Cells::Blocked { bounds, directory }
 }
 
 /// A candidate block in structure-of-arrays form, for [`CellGrid::radius_lists`].

@@ -20,60 +20,92 @@ fn brute(points: &[[f32; 3]], q: &[f32; 3], r: f32) -> Vec<(u32, f32)> {
     v
 }
 
+/// The grid over `pts` in each of its three layouts (the dense cells, the blocks through a
+/// dense directory, the blocks through a hash map), with and without the kd-tree behind it.
+fn layouts(pts: &[[f32; 3]], cell: f64) -> Vec<(CellGrid, CellGrid)> {
+    let cells = CellGrid::with_dense_budget(pts, cell, usize::MAX);
+    let Cells::Dense { start, .. } = &cells.cells else { panic!("an unbounded budget must give dense cells") };
+    // Just short of the cells, enough for the blocks (1/64 of them, plus the spare ring).
+    let blocks = start.len() / 8;
+    let built: Vec<(CellGrid, CellGrid)> = [usize::MAX, blocks, 0]
+        .into_iter()
+        .map(|budget| {
+            let kd = CellGrid { kd: Some(KdIndex::new(pts)), ..CellGrid::with_dense_budget(pts, cell, budget) };
+            (CellGrid::with_dense_budget(pts, cell, budget), kd)
+        })
+        .collect();
+    let names: Vec<&str> = built.iter().map(|(g, _)| g.layout()).collect();
+    assert_eq!(names, ["dense", "blocked", "hashed"], "cell {cell}");
+    built
+}
+
 #[test]
 fn radius_and_nearest_match_brute_force() {
     let pts = surface(20_000, 3);
     let mut rng = Rng::new(4);
     for cell in [0.3, 0.7, 2.5] {
-        let grid = CellGrid::new(&pts, cell);
-        let with_kd = CellGrid::with_kd_fallback(&pts, cell);
-        for _ in 0..300 {
-            let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
-            // Mostly a few cells; one in ten wider than the cell-by-cell limit.
-            let r = if rng.range(0.0, 1.0) < 0.1 { rng.range(8.0, 20.0) } else { rng.range(0.1, 3.0) } as f32;
-            let want = brute(&pts, &q, r);
-            let mut got: Vec<u32> = grid.radius_nearest(&q, r, usize::MAX).iter().map(|n| n.index as u32).collect();
-            got.sort_unstable();
-            let mut w: Vec<u32> = want.iter().map(|x| x.0).collect();
-            w.sort_unstable();
-            assert_eq!(got, w, "radius {r} at {q:?}, cell {cell}");
-            // capped: exactly the nearest `max`
-            let capped = grid.radius_nearest(&q, r, 5);
-            assert_eq!(capped.len(), want.len().min(5));
-            for n in &capped {
-                assert!(want.iter().take(5).any(|x| x.0 as usize == n.index));
-            }
-            let all = brute(&pts, &q, f32::INFINITY);
-            let k = 1 + (rng.range(0.0, 40.0) as usize);
-            let got: Vec<u32> = grid.knn(&q, k).iter().map(|n| n.index as u32).collect();
-            let w: Vec<u32> = all.iter().take(k).map(|x| x.0).collect();
-            assert_eq!(got, w, "knn {k} at {q:?}, cell {cell}");
-            let nn = grid.nearest_within(&q, r).map(|n| n.index as u32);
-            assert_eq!(nn, want.first().map(|x| x.0), "nearest within {r} at {q:?}, cell {cell}");
-            // With the kd-tree behind the first block: the same answers.
-            let nn = with_kd.nearest_within(&q, r).map(|n| n.index as u32);
-            assert_eq!(nn, want.first().map(|x| x.0), "kd-backed nearest within {r} at {q:?}");
-            assert_eq!(with_kd.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
-            assert_eq!(grid.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
+        for (grid, with_kd) in layouts(&pts, cell) {
+            check_against_brute_force(&pts, &grid, &with_kd, cell, &mut rng);
         }
     }
 }
 
+fn check_against_brute_force(pts: &[[f32; 3]], grid: &CellGrid, with_kd: &CellGrid, cell: f64, rng: &mut Rng) {
+    for _ in 0..300 {
+        let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
+        // Mostly a few cells; one in ten wider than the cell-by-cell limit.
+        let r = if rng.range(0.0, 1.0) < 0.1 { rng.range(8.0, 20.0) } else { rng.range(0.1, 3.0) } as f32;
+        let want = brute(pts, &q, r);
+        let mut got: Vec<u32> = grid.radius_nearest(&q, r, usize::MAX).iter().map(|n| n.index as u32).collect();
+        got.sort_unstable();
+        let mut w: Vec<u32> = want.iter().map(|x| x.0).collect();
+        w.sort_unstable();
+        assert_eq!(got, w, "radius {r} at {q:?}, cell {cell}");
+        // capped: exactly the nearest `max`
+        let capped = grid.radius_nearest(&q, r, 5);
+        assert_eq!(capped.len(), want.len().min(5));
+        for n in &capped {
+            assert!(want.iter().take(5).any(|x| x.0 as usize == n.index));
+        }
+        let all = brute(pts, &q, f32::INFINITY);
+        let k = 1 + (rng.range(0.0, 40.0) as usize);
+        let got: Vec<u32> = grid.knn(&q, k).iter().map(|n| n.index as u32).collect();
+        let w: Vec<u32> = all.iter().take(k).map(|x| x.0).collect();
+        assert_eq!(got, w, "knn {k} at {q:?}, cell {cell}");
+        let nn = grid.nearest_within(&q, r).map(|n| n.index as u32);
+        assert_eq!(nn, want.first().map(|x| x.0), "nearest within {r} at {q:?}, cell {cell}");
+        // With the kd-tree behind the first block: the same answers.
+        let nn = with_kd.nearest_within(&q, r).map(|n| n.index as u32);
+        assert_eq!(nn, want.first().map(|x| x.0), "kd-backed nearest within {r} at {q:?}");
+        assert_eq!(with_kd.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
+        assert_eq!(grid.nearest(&q).map(|n| n.index as u32), all.first().map(|x| x.0));
+    }
+}
+
 #[test]
-fn radius_lists_equal_a_search_per_point() {
+fn radius_lists_equal_the_brute_force_neighbourhoods() {
     let pts = surface(6_000, 8);
     for (cell, r, max) in [(1.0, 1.0, usize::MAX), (1.0, 1.0, 7), (0.4, 1.3, 20), (2.0, 0.9, 12), (0.05, 2.0, 5)] {
-        let grid = CellGrid::new(&pts, cell);
-        assert!(grid.is_built_over(&pts));
-        let lists = grid.radius_lists(r, max);
-        assert_eq!(lists.len(), pts.len());
-        for (i, list) in lists.iter().enumerate() {
-            let mut want: Vec<(u32, u32)> =
-                grid.radius_nearest(&pts[i], r, max).iter().map(|n| (n.index as u32, n.distance.to_bits())).collect();
-            let mut got: Vec<(u32, u32)> = list.iter().map(|&(j, d)| (j, d.to_bits())).collect();
-            want.sort_unstable();
-            got.sort_unstable();
-            assert_eq!(got, want, "point {i}, cell {cell}, radius {r}, max {max}");
+        // The finest cells are too many for a dense index of cells or of blocks.
+        let grids: Vec<CellGrid> = if cell < 0.1 {
+            let grid = CellGrid::new(&pts, cell);
+            assert_eq!(grid.layout(), "hashed");
+            vec![grid]
+        } else {
+            layouts(&pts, cell).into_iter().map(|(grid, _)| grid).collect()
+        };
+        for grid in grids {
+            assert!(grid.is_built_over(&pts));
+            let lists = grid.radius_lists(r, max);
+            assert_eq!(lists.len(), pts.len());
+            for (i, list) in lists.iter().enumerate() {
+                let mut want: Vec<(u32, u32)> =
+                    brute(&pts, &pts[i], r).iter().take(max).map(|&(j, d2)| (j, d2.sqrt().to_bits())).collect();
+                let mut got: Vec<(u32, u32)> = list.iter().map(|&(j, d)| (j, d.to_bits())).collect();
+                want.sort_unstable();
+                got.sort_unstable();
+                assert_eq!(got, want, "point {i}, cell {cell}, radius {r}, max {max}, {}", grid.layout());
+            }
         }
     }
     let other: Vec<[f32; 3]> = pts.iter().map(|p| [p[0] + 0.01, p[1], p[2]]).collect();
@@ -112,13 +144,14 @@ fn a_search_past_empty_cells_finds_a_point_just_within_the_radius() {
             (0..41).flat_map(move |j| [0.0f32, 5.0].map(|z| [i as f32 * 0.5 - 10.0, j as f32 * 0.5 - 10.0, z]))
         })
         .collect();
-    let grid = CellGrid::new(&pts, 0.25);
-    let mut rng = Rng::new(12);
-    for _ in 0..200 {
-        let q = [rng.range(-9.0, 9.0) as f32, rng.range(-9.0, 9.0) as f32, rng.range(1.5, 3.5) as f32];
-        for r in [0.9, 1.6, 2.2, 2.6, 3.4] {
-            let want = brute(&pts, &q, r).first().map(|x| x.0);
-            assert_eq!(grid.nearest_within(&q, r).map(|n| n.index as u32), want, "within {r} of {q:?}");
+    for (grid, _) in layouts(&pts, 0.25) {
+        let mut rng = Rng::new(12);
+        for _ in 0..200 {
+            let q = [rng.range(-9.0, 9.0) as f32, rng.range(-9.0, 9.0) as f32, rng.range(1.5, 3.5) as f32];
+            for r in [0.9, 1.6, 2.2, 2.6, 3.4] {
+                let want = brute(&pts, &q, r).first().map(|x| x.0);
+                assert_eq!(grid.nearest_within(&q, r).map(|n| n.index as u32), want, "within {r} of {q:?}");
+            }
         }
     }
 }
