@@ -9,7 +9,8 @@ use std::f64::consts::PI;
 use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
 use grindvis_core::math::{rms_between, Iso3};
 use grindvis_core::registration::{
-    register, GateFailure, RegistrationParams, RegistrationTimings, SampleModel, SampleSymmetry, ScanFeatures,
+    exclusive_inliers, register, Explained, GateFailure, RegistrationParams, RegistrationTimings, SampleModel,
+    SampleSymmetry, ScanFeatures,
 };
 use grindvis_synth::{
     boss_box, builtin_part, distance_to_polyline, generate, hole_plate, load_mesh, procedural_part, PartFamily,
@@ -112,6 +113,38 @@ fn a_hole_that_breaks_the_symmetry_decides_where_it_is_seen_and_refuses_where_no
             ),
         }
     }
+}
+
+/// The points the chosen pose explains, found once and compared with each rival's: the hole
+/// seen from above tells the truth from its half turn (points only the truth explains, few
+/// the other way), a pose is never apart from itself, and the kept set answers only for the
+/// pose, noise and reach it was found with.
+#[test]
+fn the_points_a_choice_explains_tell_its_twin_apart() {
+    let part = boss_box(true);
+    let params = DetectParams::default();
+    let scene = scene(&top_up(&part.mesh), 4, 0);
+    let model = SampleModel::build(&scene.sample, &params.registration).unwrap();
+    let turn = half_turn(&model.symmetries).unwrap_or_else(|| panic!("{:?}", model.symmetries));
+    let (truth, twin) = (scene.scan_from_sample, scene.scan_from_sample * turn.motion);
+    let points = &scene.scan.points;
+    let (d_in, noise, reach) = (0.3, 0.02, 2.0 * model.scales.fine_voxel_mm);
+    let chosen = Explained::new(&model, points, &truth, d_in, noise, reach);
+    let apart = chosen.apart_from(&model, points, &twin);
+    assert!(
+        apart.chosen_clearly_better() && apart.chosen_only >= 3 * apart.rival_only,
+        "the hole must speak for the truth: {apart:?}"
+    );
+    assert_eq!(apart, exclusive_inliers(&model, points, &truth, &twin, d_in, noise, reach));
+    let the_other_way = exclusive_inliers(&model, points, &twin, &truth, d_in, noise, reach);
+    assert_eq!((the_other_way.chosen_only, the_other_way.rival_only), (apart.rival_only, apart.chosen_only));
+    let itself = chosen.apart_from(&model, points, &truth);
+    assert_eq!((itself.chosen_only, itself.rival_only), (0, 0));
+    assert!(chosen.is_for(points.len(), &truth, d_in, noise, reach));
+    assert!(!chosen.is_for(points.len(), &twin, d_in, noise, reach));
+    assert!(!chosen.is_for(points.len(), &truth, d_in, 0.05, reach));
+    assert!(!chosen.is_for(points.len(), &truth, d_in, noise, 2.0 * reach));
+    assert!(!chosen.is_for(points.len() - 1, &truth, d_in, noise, reach));
 }
 
 /// A window of about 13 % of the sample's surface, with 2 % outliers: registered right, or

@@ -53,7 +53,8 @@ pub use kabsch::rigid_fit;
 pub use model::{ModelScales, SampleModel, ScanFeatures};
 pub use pipeline::register;
 pub use quality::{
-    exclusive_inliers, noise_floor, Exclusive, GateFailure, Quality, QualityGate, MIN_SCAN_FITNESS, NEAR_SAMPLE_MM,
+    exclusive_inliers, noise_floor, Exclusive, Explained, GateFailure, Quality, QualityGate, MIN_SCAN_FITNESS,
+    NEAR_SAMPLE_MM,
 };
 pub use scale::{feature_voxel, point_spacing};
 pub use types::{

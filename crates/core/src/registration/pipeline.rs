@@ -1,6 +1,7 @@
 //! [`register`]: the coarse stage, ICP, the runner-up screen (a better or an equally good
 //! rival pose) and the quality measures the gate checks.
 
+use std::cell::RefCell;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -442,6 +443,18 @@ fn finish(
     let mut chosen_view = view_of(&fine.scan_from_sample);
     let twin_radius = model.scales.feature_radius_mm;
     let fpts = &model.feature_level.cloud.points;
+    // The points the choice explains at the noise floor, kept while it stays the choice:
+    // every rival is told apart from the same choice (slot 0: all fine points, for twins;
+    // 1: the ICP subset).
+    let chosen_explained: RefCell<[Option<quality::Explained>; 2]> = RefCell::new([None, None]);
+    let apart = |slot: usize, points: &[[f32; 3]], choice: &Iso3, pose: &Iso3, noise: f64, reach: f64| {
+        let mut kept = chosen_explained.borrow_mut();
+        let chosen = match &mut kept[slot] {
+            Some(e) if e.is_for(points.len(), choice, d_in, noise, reach) => e,
+            other => other.insert(quality::Explained::new(model, points, choice, d_in, noise, reach)),
+        };
+        chosen.apart_from(model, points, pose)
+    };
     // `pose` measured as a rival of `choice` (`full`: the choice's full-level quality;
     // `sub` and `noise`: its quality and noise floor on the ICP subset), with the pose's own
     // quality on the subset; None where it is the choice itself.
@@ -463,16 +476,8 @@ fn finish(
                 // points), and within two fine voxels of a sample point, so that where the
                 // sample's own scan has a gap under one twin the points there count against it.
                 apart: match twin {
-                    Some(_) => quality::exclusive_inliers(
-                        model,
-                        &feats.fine.points,
-                        choice,
-                        pose,
-                        d_in,
-                        noise,
-                        2.0 * model.scales.fine_voxel_mm,
-                    ),
-                    None => quality::exclusive_inliers(model, subset, choice, pose, d_in, noise, d_in),
+                    Some(_) => apart(0, &feats.fine.points, choice, pose, noise, 2.0 * model.scales.fine_voxel_mm),
+                    None => apart(1, subset, choice, pose, noise, d_in),
                 },
                 twin,
                 pose: *pose,

@@ -214,23 +214,71 @@ pub fn exclusive_inliers(
     noise_mm: f64,
     reach_mm: f64,
 ) -> Exclusive {
-    let d_in = reach_mm as f32;
-    // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
-    // level averages points per voxel) differs between two poses by a few hundredths of a mm.
-    let tight = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);
-    let (in_a, in_b) = (explains(model, a, d_in, tight), explains(model, b, d_in, tight));
-    let parts: Vec<(usize, usize)> = scan_fine
-        .par_chunks(4096)
-        .map(|chunk| {
-            chunk.iter().fold((0, 0), |(x, y), q| match (in_a(q), in_b(q)) {
-                (true, false) => (x + 1, y),
-                (false, true) => (x, y + 1),
-                _ => (x, y),
+    let chosen = Explained::new(model, scan_fine, a, inlier_distance_mm, noise_mm, reach_mm);
+    chosen.apart_from(model, scan_fine, b)
+}
+
+/// Which points of a scan the sample explains at the noise floor under one pose, as
+/// [`exclusive_inliers`] tests them: found once for the chosen pose, then compared with
+/// every rival's ([`Explained::apart_from`]), which halves the cost of telling each apart.
+#[derive(Debug, Clone)]
+pub struct Explained {
+    pose: Iso3,
+    reach_mm: f32,
+    tolerance_mm: f64,
+    /// Per scan point, in order.
+    explained: Vec<bool>,
+}
+
+impl Explained {
+    /// The points of `scan_fine` (scan frame) the sample at `pose` explains, with the reach
+    /// and tolerance of [`exclusive_inliers`] for `inlier_distance_mm`, `noise_mm` and
+    /// `reach_mm`.
+    pub fn new(
+        model: &SampleModel,
+        scan_fine: &[[f32; 3]],
+        pose: &Iso3,
+        inlier_distance_mm: f64,
+        noise_mm: f64,
+        reach_mm: f64,
+    ) -> Self {
+        let reach_mm = reach_mm as f32;
+        // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
+        // level averages points per voxel) differs between two poses by a few hundredths of a mm.
+        let tolerance_mm = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);
+        let test = explains(model, pose, reach_mm, tolerance_mm);
+        let explained = scan_fine.par_chunks(4096).flat_map_iter(|chunk| chunk.iter().map(&test)).collect();
+        Self { pose: *pose, reach_mm, tolerance_mm, explained }
+    }
+
+    /// True when this is what [`Explained::new`] gives for these arguments over `points` scan
+    /// points.
+    pub fn is_for(&self, points: usize, pose: &Iso3, inlier_distance_mm: f64, noise_mm: f64, reach_mm: f64) -> bool {
+        self.explained.len() == points
+            && self.pose == *pose
+            && self.reach_mm == reach_mm as f32
+            && self.tolerance_mm == (3.0 * noise_mm).max(0.1 * inlier_distance_mm)
+    }
+
+    /// The points this pose explains and the sample at `rival` does not, and the other way
+    /// ([`exclusive_inliers`] of this pose and `rival`); `scan_fine` the points this was
+    /// found over.
+    pub fn apart_from(&self, model: &SampleModel, scan_fine: &[[f32; 3]], rival: &Iso3) -> Exclusive {
+        let test = explains(model, rival, self.reach_mm, self.tolerance_mm);
+        let parts: Vec<(usize, usize)> = scan_fine
+            .par_chunks(4096)
+            .zip(self.explained.par_chunks(4096))
+            .map(|(chunk, by_chosen)| {
+                chunk.iter().zip(by_chosen).fold((0, 0), |(x, y), (q, &a)| match (a, test(q)) {
+                    (true, false) => (x + 1, y),
+                    (false, true) => (x, y + 1),
+                    _ => (x, y),
+                })
             })
-        })
-        .collect();
-    let (chosen_only, rival_only) = parts.iter().fold((0, 0), |s, p| (s.0 + p.0, s.1 + p.1));
-    Exclusive { chosen_only, rival_only, compared: scan_fine.len() }
+            .collect();
+        let (chosen_only, rival_only) = parts.iter().fold((0, 0), |s, p| (s.0 + p.0, s.1 + p.1));
+        Exclusive { chosen_only, rival_only, compared: scan_fine.len() }
+    }
 }
 
 /// Scan points two poses explain apart at the noise floor ([`exclusive_inliers`]).
