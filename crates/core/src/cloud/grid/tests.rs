@@ -52,7 +52,14 @@ fn radius_and_nearest_match_brute_force() {
 
 fn check_against_brute_force(pts: &[[f32; 3]], grid: &CellGrid, with_kd: &CellGrid, cell: f64, rng: &mut Rng) {
     for _ in 0..300 {
-        let q = [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32];
+        // Half of the queries near the surface (where the query's own cell usually holds a
+        // point and bounds the search), half anywhere in and around its box.
+        let q = if rng.range(0.0, 1.0) < 0.5 {
+            let p = pts[(rng.range(0.0, 1.0) * pts.len() as f64) as usize % pts.len()];
+            p.map(|v| v + rng.range(-0.6, 0.6) as f32)
+        } else {
+            [rng.range(-35.0, 35.0) as f32, rng.range(-25.0, 25.0) as f32, rng.range(-2.0, 12.0) as f32]
+        };
         // Mostly a few cells; one in ten wider than the cell-by-cell limit.
         let r = if rng.range(0.0, 1.0) < 0.1 { rng.range(8.0, 20.0) } else { rng.range(0.1, 3.0) } as f32;
         let want = brute(pts, &q, r);
