@@ -22,7 +22,8 @@
 //! that for every scene, with where each scan feature's true partner ranks among the
 //! sample's descriptors (brute force: slow); `SWEEP_WRONG=1` detects every scan against the
 //! model of the next part in the list instead (a scan of the wrong workpiece: only a refusal
-//! is right, any answer is wrong). `SWEEP_VERBOSE=1` prints, under a wrong
+//! is right, any answer is wrong). `SWEEP_TIMES=3` times the best of three runs of Detect
+//! per scene (each must give the same pose). `SWEEP_VERBOSE=1` prints, under a wrong
 //! scene, each bead along its crest: covered by a path, seen but not covered, unseen, and the
 //! highest excess measured there; `SWEEP_WHY=1` adds, for every crest point seen and not
 //! covered, what became of the scan points around it.
@@ -48,7 +49,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use grindvis_core::inspect::{detect, DetectError, DetectParams};
+use grindvis_core::inspect::{detect, DetectError, DetectParams, DetectResult};
 use grindvis_core::math::rms_between;
 use grindvis_core::registration::SampleModel;
 use grindvis_synth::{
@@ -392,6 +393,11 @@ fn main() {
     );
 }
 
+/// Runs of Detect per scene, the best timed (`SWEEP_TIMES`, default 1).
+fn times() -> usize {
+    std::env::var("SWEEP_TIMES").ok().and_then(|s| s.parse().ok()).unwrap_or(1).max(1)
+}
+
 /// The gate's figures of an accepted pose, for the scene's line.
 fn fit_summary(q: &grindvis_core::registration::Quality) -> String {
     format!(
@@ -488,7 +494,16 @@ fn judge(
 ) -> usize {
     let t = Instant::now();
     let detected = detect(model, &scene.scan, params);
-    let detect_ms = t.elapsed().as_secs_f64() * 1e3;
+    let mut detect_ms = t.elapsed().as_secs_f64() * 1e3;
+    // `SWEEP_TIMES=k`: the best of k runs (a shared machine's hiccups leave the tail alone),
+    // each the same answer as the first.
+    for _ in 1..times() {
+        let t = Instant::now();
+        let again = detect(model, &scene.scan, params);
+        detect_ms = detect_ms.min(t.elapsed().as_secs_f64() * 1e3);
+        let pose = |d: &Result<DetectResult, _>| d.as_ref().ok().map(|r| r.registration.scan_from_sample);
+        assert_eq!(pose(&again), pose(&detected), "seed {seed}: a second Detect answered differently");
+    }
     acc.timed(detect_ms, seed);
     let r = match detected {
         Ok(r) => r,
