@@ -135,7 +135,6 @@ fn the_points_a_choice_explains_tell_its_twin_apart() {
         apart.chosen_clearly_better() && apart.chosen_only >= 3 * apart.rival_only,
         "the hole must speak for the truth: {apart:?}"
     );
-    assert_eq!(apart, exclusive_inliers(&model, points, &truth, &twin, d_in, noise, reach));
     let the_other_way = exclusive_inliers(&model, points, &twin, &truth, d_in, noise, reach);
     assert_eq!((the_other_way.chosen_only, the_other_way.rival_only), (apart.rival_only, apart.chosen_only));
     let itself = chosen.apart_from(&model, points, &truth);

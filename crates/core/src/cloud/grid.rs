@@ -68,12 +68,28 @@ impl Directory {
                 if b[0] >= dims[0] || b[1] >= dims[1] || b[2] >= dims[2] {
                     return None;
                 }
-                let k = id[((b[0] * dims[1] + b[1]) * dims[2] + b[2]) as usize];
+                let k = id[Coarse::linear(*dims, b)];
                 (k != u32::MAX).then_some(k as usize)
             }
             Directory::Hashed(map) => map.get(&pack(b[0] as u64, b[1] as u64, b[2] as u64)).map(|&k| k as usize),
         }
     }
+
+    /// Records block `k` at block coordinates `b` (inside the box).
+    fn insert(&mut self, b: [i64; 3], k: usize) {
+        match self {
+            Directory::Dense { dims, id } => id[Coarse::linear(*dims, b)] = k as u32,
+            Directory::Hashed(map) => {
+                map.insert(pack(b[0] as u64, b[1] as u64, b[2] as u64), k as u32);
+            }
+        }
+    }
+}
+
+/// Where the bounds of column (x, y) (cell coordinates) start within its block's.
+#[inline]
+fn column_of(x: i64, y: i64) -> usize {
+    ((x % COARSE) * COARSE + y % COARSE) as usize * COLUMN
 }
 
 /// Which blocks of [`COARSE`]³ cells hold a point, one bit each: a nearest search whose
@@ -193,8 +209,7 @@ impl CellGrid {
         let count = |dims: [i64; 3]| dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d as usize));
         let block_dims = dims.map(|d| (d + COARSE - 1) / COARSE);
         let blocks_fit = count(block_dims).is_some_and(|t| t <= dense);
-        let occupied = || keyed.iter().map(|&(k, _)| unpack(k));
-        let coarse = blocks_fit.then(|| Coarse::new(dims, occupied()));
+        let coarse = blocks_fit.then(|| Coarse::new(dims, keyed.iter().map(|&(k, _)| unpack(k))));
         let cells = match count(dims) {
             Some(t) if t <= dense => {
                 let lin = |k: u64| {
@@ -391,7 +406,7 @@ impl CellGrid {
     #[inline]
     fn visit_run(&self, x: i64, y: i64, z0: i64, z1: i64, f: &mut impl FnMut(usize)) {
         match &self.cells {
-            Cells::Dense { dims, start, .. } => {
+            Cells::Dense { dims, start } => {
                 if x < 0 || y < 0 || x >= dims[0] || y >= dims[1] {
                     return;
                 }
@@ -411,7 +426,7 @@ impl CellGrid {
                 if z0 > z1 {
                     return;
                 }
-                let column = ((x % COARSE) * COARSE + y % COARSE) as usize * COLUMN;
+                let column = column_of(x, y);
                 let (bx, by) = (x / COARSE, y / COARSE);
                 for bz in z0 / COARSE..=z1 / COARSE {
                     let Some(block) = directory.get([bx, by, bz]) else { continue };
@@ -605,8 +620,9 @@ impl CellGrid {
                 }
             }
             if let Some(kd) = &self.kd {
-                // Past the first block (hash index) or the 9³ block (dense index, one slice per
-                // row) the tree is cheaper than a widening block.
+                // Past the first block (a hashed directory) or the 9³ block (dense cells, one
+                // slice per row; blocks through an array) the tree is cheaper than a widening
+                // block.
                 let limit = match &self.cells {
                     Cells::Blocked { directory: Directory::Hashed(_), .. } => 1,
                     _ => 4,
@@ -678,21 +694,13 @@ fn blocked(keyed: &[(u64, u32)], block_dims: [i64; 3], dense_directory: bool) ->
         }
         let c = unpack(keyed[first].0);
         let b = block_of(c);
-        let block = match directory.get(b) {
-            Some(k) => k,
-            None => {
-                let k = bounds.len() / BLOCK_BOUNDS;
-                bounds.resize(bounds.len() + BLOCK_BOUNDS, u32::MAX);
-                match &mut directory {
-                    Directory::Dense { dims, id } => id[((b[0] * dims[1] + b[1]) * dims[2] + b[2]) as usize] = k as u32,
-                    Directory::Hashed(map) => {
-                        map.insert(pack(b[0] as u64, b[1] as u64, b[2] as u64), k as u32);
-                    }
-                }
-                k
-            }
-        };
-        let at = block * BLOCK_BOUNDS + ((c[0] % COARSE) * COARSE + c[1] % COARSE) as usize * COLUMN;
+        let block = directory.get(b).unwrap_or_else(|| {
+            let k = bounds.len() / BLOCK_BOUNDS;
+            bounds.resize(bounds.len() + BLOCK_BOUNDS, u32::MAX);
+            directory.insert(b, k);
+            k
+        });
+        let at = block * BLOCK_BOUNDS + column_of(c[0], c[1]);
         bounds[at + (c[2] % COARSE) as usize] = first as u32;
         // A column's cells are consecutive slots: the last one seen ends it.
         bounds[at + COLUMN - 1] = i as u32;

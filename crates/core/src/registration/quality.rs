@@ -243,9 +243,7 @@ impl Explained {
         reach_mm: f64,
     ) -> Self {
         let reach_mm = reach_mm as f32;
-        // Not below a tenth of the inlier distance: the sample's own discretisation (its fine
-        // level averages points per voxel) differs between two poses by a few hundredths of a mm.
-        let tolerance_mm = (3.0 * noise_mm).max(0.1 * inlier_distance_mm);
+        let tolerance_mm = Self::tolerance(inlier_distance_mm, noise_mm);
         let test = explains(model, pose, reach_mm, tolerance_mm);
         let explained = scan_fine.par_chunks(4096).flat_map_iter(|chunk| chunk.iter().map(&test)).collect();
         Self { pose: *pose, reach_mm, tolerance_mm, explained }
@@ -257,7 +255,14 @@ impl Explained {
         self.explained.len() == points
             && self.pose == *pose
             && self.reach_mm == reach_mm as f32
-            && self.tolerance_mm == (3.0 * noise_mm).max(0.1 * inlier_distance_mm)
+            && self.tolerance_mm == Self::tolerance(inlier_distance_mm, noise_mm)
+    }
+
+    /// The point-to-plane residual (mm) up to which a point is explained: 3 × the noise, not
+    /// below a tenth of the inlier distance (the sample's own discretisation — its fine level
+    /// averages points per voxel — differs between two poses by a few hundredths of a mm).
+    fn tolerance(inlier_distance_mm: f64, noise_mm: f64) -> f64 {
+        (3.0 * noise_mm).max(0.1 * inlier_distance_mm)
     }
 
     /// The points this pose explains and the sample at `rival` does not, and the other way
