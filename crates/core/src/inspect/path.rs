@@ -13,7 +13,10 @@
 //!   hollow centroid — and that mean snapped along the surface normal to the window point
 //!   least offset across it; the height reported is the mean of the three highest points within 1 mm of it.
 //!   Stations lower than half the median station height (on a rounded end past the crest,
-//!   or beside a gap in the data where only a flank's toe is left) are dropped.
+//!   or beside a gap in the data where only a flank's toe is left) are dropped. Beside a wall
+//!   of the part (a fillet weld in a concave corner) a point's excess is its distance to the
+//!   wall, so there the station ranks its points by their rise above the face the bead lies
+//!   on instead, and reports that height and that face's normal.
 //!
 //! Every point carries the sample surface's normal under it (in the scan frame, toward the
 //! scanner: the surface the tool restores; a PCA normal of a bead's crest tilts with its
@@ -81,8 +84,9 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
             (along, -obb.half_extents.x, obb.half_extents.x)
         });
     let half = 0.5 * (hi_end - lo_end);
-    // (point index, excess height reported there)
-    let mut picks: Vec<(usize, f64)> = Vec::new();
+    // (point index, excess height reported there, the base face's normal where a wall
+    // stands beside the bead)
+    let mut picks: Vec<(usize, f64, Option<Vector3<f64>>)> = Vec::new();
     match mode {
         PathMode::Paper { slices } => {
             let n = slices.max(1);
@@ -96,7 +100,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 }
                 let c = members.iter().map(|&i| t.points[i]).sum::<Vector3<f64>>() / members.len() as f64;
                 if let Some(i) = nearest(t.points, c) {
-                    picks.push((i, t.excess[i]));
+                    picks.push((i, t.excess[i], None));
                 }
             }
         }
@@ -109,6 +113,7 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
             let n = (span / spacing).ceil().max(1.0) as usize + 1;
             let step = span / (n - 1).max(1) as f64;
             let win = 0.5 * step.max(2.0 * CREST_RADIUS_MM);
+            let base = base_normal(t);
             let high = {
                 let mut e = t.excess.to_vec();
                 e.sort_by(f64::total_cmp);
@@ -127,45 +132,52 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 let Some(&third) = ranked.get(2.min(ranked.len().saturating_sub(1))) else { continue };
                 let limit = 1.2 * third.max(high).max(0.0);
                 let window: Vec<usize> = window.into_iter().filter(|&i| t.excess[i] <= limit).collect();
-                let Some(top) = window.iter().map(|&i| t.excess[i]).max_by(f64::total_cmp) else { continue };
-                let band: Vec<usize> = window.iter().copied().filter(|&i| t.excess[i] >= 0.8 * top).collect();
+                // How high each window point stands: its excess, or, beside a wall of the
+                // part, its rise above the base face (`rise_beside_a_wall`).
+                let (up, h) = match base.and_then(|base| rise_beside_a_wall(t, &window, base)) {
+                    Some((up, rise)) => (Some(up), rise),
+                    None => (None, window.iter().map(|&i| t.excess[i]).collect()),
+                };
+                let Some(top) = h.iter().copied().max_by(f64::total_cmp) else { continue };
+                let band: Vec<usize> = (0..window.len()).filter(|&k| h[k] >= 0.8 * top).collect();
                 // The crest: the band's mean weighted by (e / top)¹⁶, so that the points
                 // nearest the top decide. A steep bead seen obliquely shows the scanner
                 // one flank only, even within the band, and a plain mean leans onto it.
-                let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &i| {
-                    let r = (t.excess[i] / top).powi(16);
-                    (s + t.points[i] * r, w + r)
+                let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &k| {
+                    let r = (h[k] / top).powi(16);
+                    (s + t.points[window[k]] * r, w + r)
                 });
-                let c = if weight > 0.0 { sum / weight } else { t.points[band[0]] };
+                let c = if weight > 0.0 { sum / weight } else { t.points[window[band[0]]] };
                 // The band's centroid lies under the curved crest; snap along the surface
                 // normal, i.e. to the window point with the smallest offset across it.
-                let n = band
-                    .iter()
-                    .map(|&i| t.normals[i])
-                    .sum::<Vector3<f64>>()
-                    .try_normalize(1e-12)
-                    .unwrap_or(Vector3::z());
-                let lateral = |i: usize| {
-                    let d = t.points[i] - c;
+                let n = up.unwrap_or_else(|| {
+                    band.iter()
+                        .map(|&k| t.normals[window[k]])
+                        .sum::<Vector3<f64>>()
+                        .try_normalize(1e-12)
+                        .unwrap_or(Vector3::z())
+                });
+                let lateral = |k: usize| {
+                    let d = t.points[window[k]] - c;
                     (d - n * d.dot(&n)).norm_squared()
                 };
                 let best = band.iter().copied().min_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
-                if let Some(i) = best {
+                if let Some(k) = best {
+                    let i = window[k];
                     if picks.last().map(|p| p.0) != Some(i) {
                         // Height of the bead here: the mean of the three highest points within
                         // `CREST_RADIUS_MM` — its crest, less noisy than any single point; few points
                         // lie on a narrow crest, so a percentile would sit on the flanks.
-                        let mut ex: Vec<f64> = window
-                            .iter()
-                            .filter(|&&j| {
-                                (t.points[j] - t.points[i]).norm_squared() <= CREST_RADIUS_MM * CREST_RADIUS_MM
+                        let mut ex: Vec<f64> = (0..window.len())
+                            .filter(|&j| {
+                                (t.points[window[j]] - t.points[i]).norm_squared() <= CREST_RADIUS_MM * CREST_RADIUS_MM
                             })
-                            .map(|&j| t.excess[j])
+                            .map(|j| h[j])
                             .collect();
                         ex.sort_by(|a, b| b.total_cmp(a));
                         let top = ex.len().min(3);
                         let height = ex[..top].iter().sum::<f64>() / top.max(1) as f64;
-                        picks.push((i, height));
+                        picks.push((i, height, up));
                     }
                 }
             }
@@ -182,11 +194,11 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
         picks.retain(|p| p.1 >= half);
     }
     // Path order: along the box's longest side (already), tangents by central differences.
-    let pos: Vec<Vector3<f64>> = picks.iter().map(|&(i, _)| t.points[i]).collect();
+    let pos: Vec<Vector3<f64>> = picks.iter().map(|&(i, ..)| t.points[i]).collect();
     (0..picks.len())
         .map(|k| {
-            let (i, excess_mm) = picks[k];
-            let n = t.normals[i];
+            let (i, excess_mm, up) = picks[k];
+            let n = up.unwrap_or(t.normals[i]);
             let raw = if pos.len() < 2 { axis } else { pos[(k + 1).min(pos.len() - 1)] - pos[k.saturating_sub(1)] };
             let tangent = (raw - n * raw.dot(&n))
                 .try_normalize(1e-12)
@@ -226,7 +238,8 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
     // (path segment, position along it 0–1, signed offset across it, e / h, h) per usable
     // point.
     let mut across_path: Vec<(usize, f64, f64, f64, f64)> = Vec::with_capacity(t.points.len());
-    for (p, &e) in t.points.iter().zip(t.excess) {
+    let cos30 = 30f64.to_radians().cos();
+    for ((p, &e), normal) in t.points.iter().zip(t.excess).zip(t.normals) {
         // The nearest segment of the crest line, then the point's foot along the path's
         // normal there.
         let mut best: Option<(f64, usize)> = None;
@@ -243,6 +256,10 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
         let Some((_, k)) = best else { continue };
         let (a, b) = (&path[k], &path[k + 1]);
         let n = (a.normal + b.normal).try_normalize(1e-12).unwrap_or(a.normal);
+        // A point measured against a wall beside the bead (its normal far off the path's)
+        // stands higher above the base face than its excess says: its rise above the path's
+        // base is taken where that is the greater (`rise_beside_a_wall`).
+        let e = if normal.dot(&n) < cos30 { e.max((p - base[k]).dot(&n)) } else { e };
         let p = p - n * e;
         let ab = base[k + 1] - base[k];
         let l2 = ab.norm_squared();
@@ -482,6 +499,71 @@ fn along_center_line(points: &[Vector3<f64>], obb: &super::obb::Obb) -> Option<(
     Some((along, lo, hi))
 }
 
+/// The normal of the face a target's bead lies on: the one most of the target's lowest
+/// quarter of points (by excess: its toes) share within 15°, from up to 24 candidates. Beside
+/// a wall the points against the wall stand higher than the toes, so the face wins even at
+/// stations where the bead crowds the wall. `None` for fewer than 8 points.
+fn base_normal(t: &TargetPoints<'_>) -> Option<Vector3<f64>> {
+    const CANDIDATES: usize = 24;
+    if t.points.len() < 8 {
+        return None;
+    }
+    let mut low: Vec<usize> = (0..t.points.len()).collect();
+    low.sort_by(|&a, &b| t.excess[a].total_cmp(&t.excess[b]));
+    low.truncate(t.points.len() / 4);
+    let cos15 = 15f64.to_radians().cos();
+    low.iter()
+        .step_by(low.len().div_ceil(CANDIDATES))
+        .map(|&c| t.normals[c])
+        .max_by_key(|n| low.iter().filter(|&&j| t.normals[j].dot(n) >= cos15).count())
+}
+
+/// A bead beside a wall of the part (a fillet weld in a concave corner): where the wall is
+/// nearer to a point than the face the bead lies on, the point's excess — its distance to the
+/// nearest sample surface — is its distance to the wall, and the window's highest excess lies
+/// between crest and wall, below and beside the crest. The face here: the mean normal of the
+/// window's points within 15° of the target's `base` ([`base_normal`]), its level along that
+/// normal the median foot (`p · n − e`) of those points; each point's rise is its height
+/// above that level along that normal. `None` (the excess stands) unless some points' normals
+/// are more than 30° off the face's and agree on one wall, the toes lie on the face, and the
+/// highest rise exceeds the highest excess by 0.2 mm and 10 % — never on a face, a convex
+/// edge (the points past it hang below the face), a concave fillet (its normals turn through
+/// every angle), a bead running up the wall, or a curved base (its points fall away from the
+/// tangent plane; where the normal turns by more than 15° along the bead, no window point
+/// shares the target's and nothing changes).
+fn rise_beside_a_wall(t: &TargetPoints<'_>, window: &[usize], base: Vector3<f64>) -> Option<(Vector3<f64>, Vec<f64>)> {
+    let (cos15, cos30) = (15f64.to_radians().cos(), 30f64.to_radians().cos());
+    let on_face: Vec<usize> = window.iter().copied().filter(|&j| t.normals[j].dot(&base) >= cos15).collect();
+    if on_face.len() < 4 {
+        return None;
+    }
+    let up = on_face.iter().map(|&j| t.normals[j]).sum::<Vector3<f64>>().try_normalize(1e-12)?;
+    // A wall: the points off the face's normal by more than 30° lie against one plane (nine
+    // in ten of their normals within 10° of their mean), and the bead's toes are mostly on the
+    // face (fewer than three in four of the window's lowest quarter are against the wall). A
+    // concave fillet turns its normals through every angle in between, and where the toes
+    // are against the wall too, the bead runs up the wall itself: there the excess is the
+    // height above the surface.
+    let off: Vec<usize> = window.iter().copied().filter(|&j| t.normals[j].dot(&up) < cos30).collect();
+    let wall = off.iter().map(|&j| t.normals[j]).sum::<Vector3<f64>>().try_normalize(1e-12)?;
+    let cos10 = 10f64.to_radians().cos();
+    let against = off.iter().filter(|&&j| t.normals[j].dot(&wall) >= cos10).count();
+    let mut low = window.to_vec();
+    low.sort_by(|&a, &b| t.excess[a].total_cmp(&t.excess[b]));
+    low.truncate(window.len() / 4);
+    let toes_off = low.iter().filter(|&&j| t.normals[j].dot(&up) < cos30).count();
+    if against * 10 < off.len() * 9 || toes_off * 4 >= low.len() * 3 {
+        return None;
+    }
+    let mut feet: Vec<f64> = on_face.iter().map(|&j| t.points[j].dot(&up) - t.excess[j]).collect();
+    feet.sort_by(f64::total_cmp);
+    let level = feet[feet.len() / 2];
+    let rise: Vec<f64> = window.iter().map(|&j| t.points[j].dot(&up) - level).collect();
+    let top_rise = rise.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let top_excess = window.iter().map(|&j| t.excess[j]).fold(f64::NEG_INFINITY, f64::max);
+    (top_rise > top_excess + 0.2f64.max(0.1 * top_excess)).then_some((up, rise))
+}
+
 fn nearest(points: &[Vector3<f64>], c: Vector3<f64>) -> Option<usize> {
     (0..points.len()).min_by(|&a, &b| (points[a] - c).norm_squared().total_cmp(&(points[b] - c).norm_squared()))
 }
@@ -607,5 +689,48 @@ mod tests {
             let reach = ends.iter().map(|e| (Vector3::new(e.x, e.y, 0.0) - end).norm()).fold(f64::INFINITY, f64::min);
             assert!(reach <= 2.5, "the path ends {reach:.2} mm from the bead's end at {end:?}");
         }
+    }
+    /// A bead in a concave corner, beside a wall of the part (a fillet weld): the wall
+    /// (y = −1.7 mm, rising from the face z = 0) is nearer than the face to the points on the
+    /// bead's wall side, so their excess is their distance to the wall and the highest excess
+    /// lies beside the crest, 0.7 mm below it. The path still runs
+    /// on the crest, with the crest's height and the base face's normal, and the width is the
+    /// bead's.
+    #[test]
+    fn a_bead_beside_a_wall_keeps_its_crest_and_height() {
+        let (h, w, wall) = (2.8, 2.6, -1.7);
+        let cos2 = |t: f64| (0.5 * std::f64::consts::PI * t).cos().powi(2);
+        let mut rng = Rng::new(11);
+        let (mut points, mut excess, mut normals) = (Vec::new(), Vec::new(), Vec::new());
+        for i in -80..=80 {
+            for j in -40..=40 {
+                let (x, y) = (f64::from(i) * 0.2, f64::from(j) * 0.05);
+                if y <= wall {
+                    continue;
+                }
+                let t = 2.0 * y.abs() / w;
+                let z = if t < 1.0 { h * cos2(t) } else { 0.0 } + 0.02 * rng.gaussian();
+                let to_wall = y - wall;
+                let (e, n) = if z <= to_wall { (z, Vector3::z()) } else { (to_wall, Vector3::y()) };
+                if e > 0.12 {
+                    points.push(Vector3::new(x, y, z));
+                    excess.push(e);
+                    normals.push(n);
+                }
+            }
+        }
+        let top_excess = excess.iter().copied().fold(0.0, f64::max);
+        assert!(top_excess < h - 0.5, "the wall must hide the crest's height from the excess ({top_excess:.2} mm)");
+        let t = TargetPoints { points: &points, excess: &excess, normals: &normals };
+        let path = extract_path(&t, PathMode::Refined { spacing_mm: 2.5 });
+        assert!(path.len() >= 10, "{} path points", path.len());
+        for (k, p) in path.iter().enumerate() {
+            let off = (Vector3::new(0.0, p.position.y, p.position.z) - Vector3::new(0.0, 0.0, h)).norm();
+            assert!(off <= 0.3, "path point {k} at {:?} is {off:.2} mm off the crest", p.position);
+            assert!((p.excess_mm - h).abs() <= 0.1, "path point {k}: height {:.3} mm, the bead's {h}", p.excess_mm);
+            assert!(p.normal.dot(&Vector3::z()) > 0.999, "path point {k}: normal {:?}", p.normal);
+        }
+        let got = bead_width(&t, &path, 0.12).expect("a bead this size has a width");
+        assert!((got - w).abs() <= 0.3, "beside the wall: width {got:.3} mm, the bead's {w}");
     }
 }
