@@ -16,7 +16,8 @@
 //!   or beside a gap in the data where only a flank's toe is left) are dropped. Beside a wall
 //!   of the part (a fillet weld in a concave corner) a point's excess is its distance to the
 //!   wall, so there the station ranks its points by their rise above the face the bead lies
-//!   on instead, and reports that height and that face's normal.
+//!   on instead, and reports that height and that face's normal, where that reads the bead
+//!   higher than the excess does.
 //!
 //! Every point carries the sample surface's normal under it (in the scan frame, toward the
 //! scanner: the surface the tool restores; a PCA normal of a bead's crest tilts with its
@@ -132,51 +133,18 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 let Some(&third) = ranked.get(2.min(ranked.len().saturating_sub(1))) else { continue };
                 let limit = 1.2 * third.max(high).max(0.0);
                 let window: Vec<usize> = window.into_iter().filter(|&i| t.excess[i] <= limit).collect();
-                // How high each window point stands: its excess, or, beside a wall of the
-                // part, its rise above the base face (`rise_beside_a_wall`).
-                let (up, h) = match base.and_then(|base| rise_beside_a_wall(t, &window, base)) {
-                    Some((up, rise)) => (Some(up), rise),
-                    None => (None, window.iter().map(|&i| t.excess[i]).collect()),
-                };
-                let Some(top) = h.iter().copied().max_by(f64::total_cmp) else { continue };
-                let band: Vec<usize> = (0..window.len()).filter(|&k| h[k] >= 0.8 * top).collect();
-                // The crest: the band's mean weighted by (e / top)¹⁶, so that the points
-                // nearest the top decide. A steep bead seen obliquely shows the scanner
-                // one flank only, even within the band, and a plain mean leans onto it.
-                let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &k| {
-                    let r = (h[k] / top).powi(16);
-                    (s + t.points[window[k]] * r, w + r)
-                });
-                let c = if weight > 0.0 { sum / weight } else { t.points[window[band[0]]] };
-                // The band's centroid lies under the curved crest; snap along the surface
-                // normal, i.e. to the window point with the smallest offset across it.
-                let n = up.unwrap_or_else(|| {
-                    band.iter()
-                        .map(|&k| t.normals[window[k]])
-                        .sum::<Vector3<f64>>()
-                        .try_normalize(1e-12)
-                        .unwrap_or(Vector3::z())
-                });
-                let lateral = |k: usize| {
-                    let d = t.points[window[k]] - c;
-                    (d - n * d.dot(&n)).norm_squared()
-                };
-                let best = band.iter().copied().min_by(|&a, &b| lateral(a).total_cmp(&lateral(b)));
-                if let Some(k) = best {
-                    let i = window[k];
+                // The crest by excess; beside a wall of the part, by the rise above the face
+                // the bead lies on (`rise_beside_a_wall`) where that reads the bead higher —
+                // a reading that puts the crest lower than the excess does took the wrong
+                // face for the base.
+                let excess: Vec<f64> = window.iter().map(|&i| t.excess[i]).collect();
+                let plain = crest_of(t, &window, &excess, None);
+                let beside_wall = base
+                    .and_then(|base| rise_beside_a_wall(t, &window, base))
+                    .and_then(|(up, rise)| crest_of(t, &window, &rise, Some(up)))
+                    .filter(|wall| plain.is_none_or(|plain| wall.1 > plain.1));
+                if let Some((i, height, up)) = beside_wall.or(plain) {
                     if picks.last().map(|p| p.0) != Some(i) {
-                        // Height of the bead here: the mean of the three highest points within
-                        // `CREST_RADIUS_MM` — its crest, less noisy than any single point; few points
-                        // lie on a narrow crest, so a percentile would sit on the flanks.
-                        let mut ex: Vec<f64> = (0..window.len())
-                            .filter(|&j| {
-                                (t.points[window[j]] - t.points[i]).norm_squared() <= CREST_RADIUS_MM * CREST_RADIUS_MM
-                            })
-                            .map(|j| h[j])
-                            .collect();
-                        ex.sort_by(|a, b| b.total_cmp(a));
-                        let top = ex.len().min(3);
-                        let height = ex[..top].iter().sum::<f64>() / top.max(1) as f64;
                         picks.push((i, height, up));
                     }
                 }
@@ -238,6 +206,22 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
     // (path segment, position along it 0–1, signed offset across it, e / h, h) per usable
     // point.
     let mut across_path: Vec<(usize, f64, f64, f64, f64)> = Vec::with_capacity(t.points.len());
+    // The stations set beside a wall (`rise_beside_a_wall`): their height, a rise above the
+    // face, exceeds every excess around them, where a station's height is otherwise the mean
+    // of the highest excesses within `CREST_RADIUS_MM`.
+    let beside_wall: Vec<bool> = path
+        .iter()
+        .map(|q| {
+            let around = t
+                .points
+                .iter()
+                .zip(t.excess)
+                .filter(|(p, _)| (*p - q.position).norm_squared() <= CREST_RADIUS_MM * CREST_RADIUS_MM)
+                .map(|(_, &e)| e)
+                .fold(f64::NEG_INFINITY, f64::max);
+            q.excess_mm > around + 1e-9
+        })
+        .collect();
     let cos30 = 30f64.to_radians().cos();
     for ((p, &e), normal) in t.points.iter().zip(t.excess).zip(t.normals) {
         // The nearest segment of the crest line, then the point's foot along the path's
@@ -256,10 +240,11 @@ pub fn bead_width(t: &TargetPoints<'_>, path: &[PathPoint], threshold_mm: f64) -
         let Some((_, k)) = best else { continue };
         let (a, b) = (&path[k], &path[k + 1]);
         let n = (a.normal + b.normal).try_normalize(1e-12).unwrap_or(a.normal);
-        // A point measured against a wall beside the bead (its normal far off the path's)
+        // Beside a wall, a point measured against the wall (its normal far off the path's)
         // stands higher above the base face than its excess says: its rise above the path's
         // base is taken where that is the greater (`rise_beside_a_wall`).
-        let e = if normal.dot(&n) < cos30 { e.max((p - base[k]).dot(&n)) } else { e };
+        let against_wall = (beside_wall[k] || beside_wall[k + 1]) && normal.dot(&n) < cos30;
+        let e = if against_wall { e.max((p - base[k]).dot(&n)) } else { e };
         let p = p - n * e;
         let ab = base[k + 1] - base[k];
         let l2 = ab.norm_squared();
@@ -497,6 +482,45 @@ fn along_center_line(points: &[Vector3<f64>], obb: &super::obb::Obb) -> Option<(
     let lo = along.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = along.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     Some((along, lo, hi))
+}
+
+/// One station's crest among its `window` (indices into `t`) ranked by `h` (per window
+/// point: its excess, or its rise above the face of normal `up`): the band of points within
+/// 80 % of the highest, their mean weighted by (h / top)¹⁶ so that the points nearest the top
+/// decide (a steep bead seen obliquely shows the scanner one flank only, even within the
+/// band, and a plain mean leans onto it), snapped along the surface normal (`up`, or the
+/// band's mean normal) to the band point least offset across it. Returns that point, the
+/// bead's height there — the mean `h` of the three highest points within `CREST_RADIUS_MM`
+/// (less noisy than any single point; few points lie on a narrow crest, so a percentile would
+/// sit on the flanks) — and `up`.
+fn crest_of(
+    t: &TargetPoints<'_>,
+    window: &[usize],
+    h: &[f64],
+    up: Option<Vector3<f64>>,
+) -> Option<(usize, f64, Option<Vector3<f64>>)> {
+    let top = h.iter().copied().max_by(f64::total_cmp)?;
+    let band: Vec<usize> = (0..window.len()).filter(|&k| h[k] >= 0.8 * top).collect();
+    let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &k| {
+        let r = (h[k] / top).powi(16);
+        (s + t.points[window[k]] * r, w + r)
+    });
+    let c = if weight > 0.0 { sum / weight } else { t.points[window[*band.first()?]] };
+    let n = up.unwrap_or_else(|| {
+        band.iter().map(|&k| t.normals[window[k]]).sum::<Vector3<f64>>().try_normalize(1e-12).unwrap_or(Vector3::z())
+    });
+    let lateral = |k: usize| {
+        let d = t.points[window[k]] - c;
+        (d - n * d.dot(&n)).norm_squared()
+    };
+    let i = window[band.iter().copied().min_by(|&a, &b| lateral(a).total_cmp(&lateral(b)))?];
+    let mut near: Vec<f64> = (0..window.len())
+        .filter(|&j| (t.points[window[j]] - t.points[i]).norm_squared() <= CREST_RADIUS_MM * CREST_RADIUS_MM)
+        .map(|j| h[j])
+        .collect();
+    near.sort_by(|a, b| b.total_cmp(a));
+    let three = near.len().min(3);
+    Some((i, near[..three].iter().sum::<f64>() / three.max(1) as f64, up))
 }
 
 /// The normal of the face a target's bead lies on: the one most of the target's lowest
