@@ -138,10 +138,12 @@ pub fn extract_path(t: &TargetPoints<'_>, mode: PathMode) -> Vec<PathPoint> {
                 // a reading that puts the crest lower than the excess does took the wrong
                 // face for the base.
                 let excess: Vec<f64> = window.iter().map(|&i| t.excess[i]).collect();
-                let plain = crest_of(t, &window, &excess, None);
+                let plain = crest_of(t, &window, &excess, None).map(|(i, height)| (i, height, None));
                 let beside_wall = base
                     .and_then(|base| rise_beside_a_wall(t, &window, base))
-                    .and_then(|(up, rise)| crest_of(t, &window, &rise, Some(up)))
+                    .and_then(|(up, rise)| {
+                        crest_of(t, &window, &rise, Some(up)).map(|(i, height)| (i, height, Some(up)))
+                    })
                     .filter(|wall| plain.is_none_or(|plain| wall.1 > plain.1));
                 if let Some((i, height, up)) = beside_wall.or(plain) {
                     if picks.last().map(|p| p.0) != Some(i) {
@@ -489,16 +491,11 @@ fn along_center_line(points: &[Vector3<f64>], obb: &super::obb::Obb) -> Option<(
 /// 80 % of the highest, their mean weighted by (h / top)¹⁶ so that the points nearest the top
 /// decide (a steep bead seen obliquely shows the scanner one flank only, even within the
 /// band, and a plain mean leans onto it), snapped along the surface normal (`up`, or the
-/// band's mean normal) to the band point least offset across it. Returns that point, the
-/// bead's height there — the mean `h` of the three highest points within `CREST_RADIUS_MM`
+/// band's mean normal) to the band point least offset across it. Returns that point and the
+/// bead's height there: the mean `h` of the three highest points within `CREST_RADIUS_MM`
 /// (less noisy than any single point; few points lie on a narrow crest, so a percentile would
-/// sit on the flanks) — and `up`.
-fn crest_of(
-    t: &TargetPoints<'_>,
-    window: &[usize],
-    h: &[f64],
-    up: Option<Vector3<f64>>,
-) -> Option<(usize, f64, Option<Vector3<f64>>)> {
+/// sit on the flanks).
+fn crest_of(t: &TargetPoints<'_>, window: &[usize], h: &[f64], up: Option<Vector3<f64>>) -> Option<(usize, f64)> {
     let top = h.iter().copied().max_by(f64::total_cmp)?;
     let band: Vec<usize> = (0..window.len()).filter(|&k| h[k] >= 0.8 * top).collect();
     let (sum, weight) = band.iter().fold((Vector3::zeros(), 0.0), |(s, w), &k| {
@@ -520,7 +517,15 @@ fn crest_of(
         .collect();
     near.sort_by(|a, b| b.total_cmp(a));
     let three = near.len().min(3);
-    Some((i, near[..three].iter().sum::<f64>() / three.max(1) as f64, up))
+    Some((i, near[..three].iter().sum::<f64>() / three.max(1) as f64))
+}
+
+/// The quarter of `points` (indices into `t`) with the lowest excess, lowest first (ties in
+/// index order): a bead's toes.
+fn lowest_quarter(t: &TargetPoints<'_>, mut points: Vec<usize>) -> Vec<usize> {
+    points.sort_by(|&a, &b| t.excess[a].total_cmp(&t.excess[b]));
+    points.truncate(points.len() / 4);
+    points
 }
 
 /// The normal of the face a target's bead lies on: the one most of the target's lowest
@@ -532,9 +537,7 @@ fn base_normal(t: &TargetPoints<'_>) -> Option<Vector3<f64>> {
     if t.points.len() < 8 {
         return None;
     }
-    let mut low: Vec<usize> = (0..t.points.len()).collect();
-    low.sort_by(|&a, &b| t.excess[a].total_cmp(&t.excess[b]));
-    low.truncate(t.points.len() / 4);
+    let low = lowest_quarter(t, (0..t.points.len()).collect());
     let cos15 = 15f64.to_radians().cos();
     low.iter()
         .step_by(low.len().div_ceil(CANDIDATES))
@@ -572,9 +575,7 @@ fn rise_beside_a_wall(t: &TargetPoints<'_>, window: &[usize], base: Vector3<f64>
     let wall = off.iter().map(|&j| t.normals[j]).sum::<Vector3<f64>>().try_normalize(1e-12)?;
     let cos10 = 10f64.to_radians().cos();
     let against = off.iter().filter(|&&j| t.normals[j].dot(&wall) >= cos10).count();
-    let mut low = window.to_vec();
-    low.sort_by(|&a, &b| t.excess[a].total_cmp(&t.excess[b]));
-    low.truncate(window.len() / 4);
+    let low = lowest_quarter(t, window.to_vec());
     let toes_off = low.iter().filter(|&&j| t.normals[j].dot(&up) < cos30).count();
     if against * 10 < off.len() * 9 || toes_off * 4 >= low.len() * 3 {
         return None;
@@ -714,6 +715,7 @@ mod tests {
             assert!(reach <= 2.5, "the path ends {reach:.2} mm from the bead's end at {end:?}");
         }
     }
+
     /// A bead in a concave corner, beside a wall of the part (a fillet weld): the wall
     /// (y = −1.7 mm, rising from the face z = 0) is nearer than the face to the points on the
     /// bead's wall side, so their excess is their distance to the wall and the highest excess
